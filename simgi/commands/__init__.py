@@ -1,0 +1,1 @@
+"""simgi subcommands, one module each (see :mod:`simgi.cli`)."""

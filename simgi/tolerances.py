@@ -1,0 +1,18 @@
+"""Named tolerances used across simgi and its tests, in one place (trimesh style)."""
+
+#: TUM pose files round-trip translation (mm) and quaternion components to this.
+POSE_ROUNDTRIP = 1e-9
+#: Distance (mm) below which two vertices count as coincident when checking watertightness.
+MERGE_MM = 1e-6
+#: Relative tolerance of the peristaltic wave speed measured from the mesh over time.
+WAVE_SPEED_RTOL = 0.05
+#: Back-projected depth pixels must lie on the mesh within this distance (mm).
+DEPTH_ON_MESH_MM = 0.02
+#: Rendered normals must agree with mesh normals within this angle (degrees).
+NORMAL_DEG = 1.0
+#: Radiometric known-answer test (flat Lambertian wall, one point light): relative error.
+RADIOMETRY_RTOL = 0.02
+#: Chessboard corners found in rendered calibration views vs cv2.projectPoints (px RMS).
+CALIB_CORNER_PX = 0.3
+#: Iterative undistortion criteria (DESIGN.md): OpenCV's default 5 iterations are not enough.
+UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100 iters, 1e-12
