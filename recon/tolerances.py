@@ -1,0 +1,1 @@
+"""Named tolerances and targets of the reconstruction modules, in one place."""

@@ -1,0 +1,43 @@
+"""Scene config: defaults, overrides and clear errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from simgi.config import SceneConfig, load_scene, scene_from_dict
+from simgi.errors import ConfigError
+
+
+def test_defaults_are_valid():
+    cfg = scene_from_dict({})
+    assert cfg == SceneConfig()
+    assert cfg.camera.preset == "naneye"
+
+
+def test_override_types_and_nesting(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text("seed = 1\n[anatomy]\nseed = 2\n")
+    cfg = load_scene(p, ["anatomy.seed=3", "camera.preset=voyager", "peristalsis.enabled=true"])
+    assert (cfg.seed, cfg.anatomy.seed, cfg.camera.preset, cfg.peristalsis.enabled) == (1, 3, "voyager", True)
+
+
+@pytest.mark.parametrize("text,key", [
+    ("[anatomy]\nsede = 1\n", "anatomy.sede"),
+    ("[anatomy]\nseed = 'x'\n", "anatomy.seed"),
+    ("[peristalsis]\namplitude = 1.5\n", "peristalsis.amplitude"),
+    ("[camera]\npreset = 'gopro'\n", "camera.preset"),
+    ("[trajectory]\nduration_s = 0\n", "trajectory.duration_s"),
+    ("anatomy = 3\n", "anatomy"),
+])
+def test_errors_name_file_key_value(tmp_path, text, key):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_scene(p)
+    assert e.value.key == key
+    assert str(p) in str(e.value) and "expected" in str(e.value)
+
+
+def test_hash_changes_with_content():
+    assert SceneConfig().hash() != scene_from_dict({"seed": 1}).hash()
+    assert SceneConfig().hash() == scene_from_dict({}).hash()
