@@ -1,0 +1,356 @@
+"""Run independent, retryable tasks (frames, sequences) serially, on local worker processes or on a cluster.
+
+One entry point, :func:`run_tasks`, hides which engine runs the work, so the dataset writer calls it the
+same way for ``--workers 1``, ``--workers 8`` and ``--scheduler tcp://host:8786``:
+
+- ``workers=1`` and no scheduler: serial, in this process (no extra dependency, easiest to debug);
+- ``workers=N > 1``: a private Dask ``LocalCluster`` of ``N`` single-threaded worker *processes* on
+  127.0.0.1, started for the call and shut down after it;
+- ``scheduler="tcp://host:port"`` (or a ``distributed.Client``): an existing Dask cluster.
+
+Why Dask distributed (and not Ray, nor a bare ``concurrent.futures`` pool):
+
+- it is pure Python and pip-installable (``dask[distributed]``), with no daemon, object store or
+  native runtime to manage; a ``LocalCluster`` on loopback starts in a few seconds, so the tests exercise
+  the very code path that a real cluster runs;
+- it gives per-task retries on exceptions (``submit(..., retries=n)``) and, separately, *reschedules the
+  tasks of a worker that dies* (``distributed.scheduler.allowed-failures``) while its nanny restarts the
+  worker process. ``concurrent.futures.ProcessPoolExecutor`` instead breaks the whole pool when one worker
+  dies (``BrokenProcessPool``) and cannot tell which task killed it;
+- the same ``Client`` API talks to a cluster started by ``dask scheduler`` / ``dask worker`` on many
+  machines (or by dask-jobqueue / dask-kubernetes), so nothing here changes between laptop and cluster.
+  Ray would serve as well but brings a large binary runtime for no gain on this workload (independent
+  tasks, tiny results, files written by the tasks themselves).
+
+Contract for task functions (``fn``):
+
+- ``fn(item)`` is a picklable *top-level* callable (``functools.partial`` of a module-level function is
+  fine); ``item`` is hashable (a frame index, or ``(sequence, frame)``);
+- it is deterministic per item and idempotent: it writes its outputs atomically
+  (:mod:`simgi.io`) to paths that depend only on ``item``, and returns something small (checksums), so a
+  task that runs twice (a worker died after writing but before reporting) overwrites the same files with
+  the same bytes. The parent, not the worker, records completion: ``on_result(item, result)`` is called
+  in the parent exactly once per finished item, as results arrive;
+- expensive per-process state (a Mitsuba scene) is built once per worker process with
+  :func:`process_cache`, keyed e.g. by the scene config's hash.
+
+Dask is imported only when a pool or a cluster is used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import logging
+import re
+import sys
+import threading
+import uuid
+from collections.abc import Callable, Hashable, Iterable, Iterator
+from typing import Any
+
+from simgi.errors import UserError
+
+#: Seconds to wait for a local cluster's workers, or for a connection to an existing scheduler.
+START_TIMEOUT_S = 60.0
+#: Default number of retries of a failed task (exception raised, or its worker died).
+DEFAULT_RETRIES = 2
+
+_ADDRESS_RE = re.compile(r"^(tcp|tls|inproc|ws|wss|ucx)://[^\s:/]+(:\d+)?/?$")
+
+
+class TasksFailed(RuntimeError):
+    """Some tasks failed even after their retries; the others completed and were reported.
+
+    Attributes
+    ----------
+    failed : dict
+        ``item -> exception`` of every task that did not complete.
+    results : dict
+        ``item -> result`` of every task that did complete (also passed to ``on_result``).
+    """
+
+    def __init__(self, failed: dict, results: dict):
+        self.failed, self.results = failed, results
+        first_item, first_exc = next(iter(failed.items()))
+        super().__init__(f"{len(failed)} of {len(failed) + len(results)} tasks failed after retries "
+                         f"(first: item {first_item!r}: {type(first_exc).__name__}: {first_exc})")
+
+
+# --------------------------------------------------------------------------------------------------------
+# per-process cache (one Mitsuba scene per worker process)
+
+_CACHE: collections.OrderedDict[Hashable, Any] = collections.OrderedDict()
+_CACHE_LOCK = threading.RLock()
+
+
+def process_cache(key: Hashable, factory: Callable[[], Any], *, maxsize: int = 2) -> Any:
+    """The object built by ``factory()`` for ``key``, built at most once per process while cached.
+
+    Worker processes are long-lived and run many tasks: a task that needs a Mitsuba scene calls
+    ``process_cache(("renderer", cfg.hash()), lambda: Renderer(Sequence(cfg)))`` and reuses it for every
+    frame it renders. The ``maxsize`` most recently used entries are kept (least recently used dropped),
+    so a worker that moves on to another sequence frees the previous scene.
+
+    Parameters
+    ----------
+    key : hashable
+        Identity of the object, e.g. ``("renderer", scene_config.hash())``.
+    factory : callable
+        ``factory() -> object``; called under a lock (one build at a time per process).
+    maxsize : int
+        Entries kept, >= 1.
+    """
+    with _CACHE_LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+        value = factory()
+        _CACHE[key] = value
+        while len(_CACHE) > max(1, int(maxsize)):
+            _CACHE.popitem(last=False)
+        return value
+
+
+def clear_process_cache() -> None:
+    """Drop every entry of this process's :func:`process_cache`."""
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
+# --------------------------------------------------------------------------------------------------------
+# command-line options (for commands that render many frames or sequences)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--workers``, ``--scheduler`` and ``--retries`` to a command's parser."""
+    g = parser.add_argument_group("parallel execution")
+    g.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="local worker processes (1 = serial in this process; default 1)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (overrides --workers)")
+    g.add_argument("--retries", type=int, default=DEFAULT_RETRIES, metavar="N",
+                   help=f"retries of a failed or lost task (default {DEFAULT_RETRIES})")
+
+
+def options_from_args(args: argparse.Namespace) -> dict:
+    """``{"workers", "scheduler", "retries"}`` from parsed :func:`add_arguments` options, validated.
+
+    Raises
+    ------
+    UserError
+        ``--workers`` < 1, ``--retries`` < 0, or a malformed ``--scheduler`` address.
+    """
+    opts = {"workers": args.workers, "scheduler": args.scheduler, "retries": args.retries}
+    _validate(opts["workers"], opts["scheduler"], opts["retries"])
+    return opts
+
+
+def _validate(workers: Any, scheduler: Any, retries: Any) -> None:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UserError(f"--workers: {workers!r}: expected an integer >= 1")
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise UserError(f"--retries: {retries!r}: expected an integer >= 0")
+    if isinstance(scheduler, str) and not _ADDRESS_RE.match(scheduler):
+        raise UserError(f"--scheduler: {scheduler!r}: expected a Dask scheduler address such as "
+                        "tcp://host:8786")
+
+
+# --------------------------------------------------------------------------------------------------------
+# engines
+
+
+def _dask_config(retries: int, start_timeout: float) -> dict:
+    return {
+        # a task whose worker dies is rescheduled up to `retries` times, then fails with KilledWorker
+        "distributed.scheduler.allowed-failures": int(retries),
+        # hand a single-threaded worker one task at a time, so a dying worker takes only its own task
+        "distributed.scheduler.worker-saturation": 1.0,
+        "distributed.comm.timeouts.connect": f"{start_timeout}s",
+        "distributed.worker.daemon": False,  # let tasks use multiprocessing themselves if they must
+    }
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int, *, retries: int = DEFAULT_RETRIES,
+                  start_timeout: float = START_TIMEOUT_S) -> Iterator[Any]:
+    """A private, quiet Dask ``LocalCluster`` on 127.0.0.1 and a ``Client`` to it; both closed on exit.
+
+    ``workers`` single-threaded worker processes, no dashboard, logs at ERROR only. Waits at most
+    ``start_timeout`` seconds for all workers, else raises ``TimeoutError`` (a broken environment fails
+    instead of hanging).
+
+    Yields
+    ------
+    distributed.Client
+        Connected to the new cluster (``client.scheduler.address`` is its ``tcp://127.0.0.1:port``).
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set(_dask_config(retries, start_timeout)):
+        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
+                               death_timeout=start_timeout)
+        try:
+            client = Client(cluster, timeout=start_timeout)
+            try:
+                client.wait_for_workers(int(workers), timeout=start_timeout)
+                yield client
+            finally:
+                client.close(timeout=10)
+        finally:
+            cluster.close(timeout=10)
+
+
+@contextlib.contextmanager
+def _connect(scheduler: Any, start_timeout: float) -> Iterator[Any]:
+    if not isinstance(scheduler, str):  # an existing distributed.Client: use it, leave it open
+        yield scheduler
+        return
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout=start_timeout)
+    except (OSError, TimeoutError) as e:
+        raise UserError(f"--scheduler: {scheduler!r}: cannot connect to a Dask scheduler there within "
+                        f"{start_timeout:g} s ({type(e).__name__}: {e})") from e
+    try:
+        yield client
+    finally:
+        client.close(timeout=10)
+
+
+def _progress_bar(total: int, progress: bool | None, desc: str):
+    from tqdm.auto import tqdm
+
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    return tqdm(total=total, desc=desc, unit="task", disable=not show, leave=False)
+
+
+def _run_serial(fn, items, retries, record, fail) -> None:
+    for item in items:
+        for attempt in range(retries + 1):
+            try:
+                result = fn(item)
+            except Exception as e:  # reported per item, like the distributed path
+                if attempt == retries:
+                    fail(item, e)
+            else:
+                record(item, result)
+                break
+
+
+def _run_dask(client, fn, items, retries, timeout, record, fail) -> None:
+    from distributed import as_completed
+
+    name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__", "task")
+    prefix = f"simgi-{name}-{uuid.uuid4().hex[:12]}"  # unique per call: never reuse a past run's result
+    futures = {}
+    for k, item in enumerate(items):
+        fut = client.submit(fn, item, key=f"{prefix}-{k}", retries=retries, pure=False)
+        futures[fut.key] = (item, fut)
+    try:
+        for fut, value in as_completed([f for _, f in futures.values()], with_results=True,
+                                       raise_errors=False, timeout=timeout):
+            item = futures[fut.key][0]
+            if fut.status == "finished":
+                record(item, value)
+            else:
+                # with raise_errors=False the value is (type, exception, traceback); KilledWorker
+                # (worker died more than allowed-failures times) or CancelledError arrive the same way
+                exc = value[1] if isinstance(value, tuple) and len(value) == 3 else value
+                fail(item, exc if isinstance(exc, BaseException) else RuntimeError(repr(exc)))
+            fut.release()
+    except BaseException:
+        client.cancel([f for _, f in futures.values()])
+        raise
+
+
+def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: int = 1,
+              scheduler: Any = None, retries: int = DEFAULT_RETRIES,
+              on_result: Callable[[Any, Any], None] | None = None, progress: bool | None = None,
+              timeout: float | None = None, start_timeout: float = START_TIMEOUT_S,
+              desc: str = "tasks") -> dict:
+    """Run ``fn(item)`` for every item (independent tasks), serially, on local processes or a cluster.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(item) -> result``; a picklable top-level callable (or ``functools.partial`` of one),
+        deterministic and idempotent per item (see the module docstring). Its result should be small.
+    items : iterable of hashable
+        Task inputs, e.g. frame indices; must be distinct.
+    workers : int
+        1 = serial in this process; > 1 = that many single-threaded local worker processes (Dask
+        ``LocalCluster`` on 127.0.0.1). Ignored when ``scheduler`` is given.
+    scheduler : str or distributed.Client or None
+        Address of an existing Dask scheduler (``"tcp://host:8786"``) or a connected ``Client``.
+        Its workers run the tasks; they must be able to import ``fn``'s module.
+    retries : int
+        How many times a task is re-run after it raised, or after its worker died (on a cluster the
+        scheduler's own ``distributed.scheduler.allowed-failures`` governs the latter).
+    on_result : callable or None
+        ``on_result(item, result)``, called in this process exactly once per completed item, in
+        completion order, as results arrive (e.g. to update a manifest for ``--resume``).
+    progress : bool or None
+        Show a tqdm bar: ``None`` = only when stderr is a terminal, ``False`` = quiet.
+    timeout : float or None
+        Seconds to wait for all tasks (distributed engines only); ``TimeoutError`` after that.
+    start_timeout : float
+        Seconds to wait for the local cluster's workers or for the connection to ``scheduler``.
+    desc : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    dict
+        ``item -> result`` for every item, in the order of ``items``.
+
+    Raises
+    ------
+    TasksFailed
+        Some tasks still failed after their retries; every other task completed and was reported.
+    UserError
+        Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached.
+    ValueError
+        Duplicate items.
+    """
+    items = list(items)
+    if len(set(items)) != len(items):
+        dup = next(x for x, n in collections.Counter(items).items() if n > 1)
+        raise ValueError(f"run_tasks: duplicate item {dup!r}; items must be distinct")
+    _validate(workers, scheduler, retries)
+
+    results: dict = {}
+    failed: dict = {}
+    with _progress_bar(len(items), progress, desc) as bar:
+
+        def record(item, result):
+            if item in results:  # a re-executed task reported twice: completion is recorded once
+                return
+            results[item] = result
+            failed.pop(item, None)
+            if on_result is not None:
+                on_result(item, result)
+            bar.update(1)
+
+        def fail(item, exc):
+            if item not in results:
+                failed[item] = exc
+
+        if scheduler is None and workers == 1:
+            _run_serial(fn, items, retries, record, fail)
+        elif scheduler is not None:
+            with _connect(scheduler, start_timeout) as client:
+                _run_dask(client, fn, items, retries, timeout, record, fail)
+        else:
+            with local_cluster(workers, retries=retries, start_timeout=start_timeout) as client:
+                _run_dask(client, fn, items, retries, timeout, record, fail)
+
+    ordered = {item: results[item] for item in items if item in results}
+    if failed:
+        raise TasksFailed({item: failed[item] for item in items if item in failed}, ordered)
+    return ordered
+

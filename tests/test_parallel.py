@@ -1,0 +1,293 @@
+"""simgi.parallel: serial, local-pool and cluster runs give the same files; lost tasks are retried.
+
+Everything runs on loopback (127.0.0.1). The task functions live at module level so that the Dask worker
+processes (spawned, with this process's ``sys.path``) can import them.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import signal
+import time
+import uuid
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from simgi.errors import UserError
+from simgi.io import atomic_write_bytes
+from simgi.parallel import TasksFailed, clear_process_cache, local_cluster, process_cache, run_tasks
+
+#: A broken cluster must fail a test, never hang it (seconds).
+RUN_TIMEOUT_S = 60
+N_ITEMS = 6
+SEED = 11
+
+
+# ---- deterministic fake frame task (stands in for "render frame i and write its files") ----------------
+
+
+def fake_image(seed: int, i: int) -> np.ndarray:
+    """(48, 64, 3) uint8: seeded noise plus a gradient, a known answer per (seed, i)."""
+    rng = np.random.default_rng([seed, i])
+    ramp = np.linspace(0, 128, 64)[None, :, None]
+    return np.clip(rng.integers(0, 128, (48, 64, 3)) + ramp, 0, 255).astype(np.uint8)
+
+
+def fake_frame(i: int, *, out: str, seed: int = SEED) -> str:
+    """Write rgb/NNNNNN.png (atomic) and depth/NNNNNN.png for frame ``i``; return the rgb file's sha256."""
+    img = fake_image(seed, i)
+    rgb = cv2.imencode(".png", img)[1].tobytes()
+    depth = cv2.imencode(".png", (img[..., 0].astype(np.uint16) * 100))[1].tobytes()
+    atomic_write_bytes(Path(out) / "rgb" / f"{i:06d}.png", rgb)
+    atomic_write_bytes(Path(out) / "depth" / f"{i:06d}.png", depth)
+    return hashlib.sha256(rgb).hexdigest()
+
+
+def _first_time(markers: str, i: int) -> bool:
+    """True exactly once per (markers, i) across processes (O_EXCL marker file)."""
+    try:
+        fd = os.open(Path(markers) / f"ran-{i}", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return False
+    os.close(fd)
+    return True
+
+
+def crash_once(i: int, *, out: str, markers: str, victim: int) -> str:
+    """Frame task whose process is SIGKILLed the first time it runs item ``victim``."""
+    if i == victim and _first_time(markers, i):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return fake_frame(i, out=out)
+
+
+def raise_once(i: int, *, out: str, markers: str, victim: int) -> str:
+    """Frame task that raises the first time it runs item ``victim``."""
+    if i == victim and _first_time(markers, i):
+        raise RuntimeError(f"transient failure of item {i}")
+    return fake_frame(i, out=out)
+
+
+def always_fail(i: int, *, out: str, attempts: str, bad: int) -> str:
+    """Frame task that always raises for item ``bad``, recording one file per attempt."""
+    if i == bad:
+        (Path(attempts) / f"attempt-{uuid.uuid4().hex}").touch()
+        raise ValueError(f"item {i} is broken")
+    return fake_frame(i, out=out)
+
+
+def whoami(i: int) -> int:
+    time.sleep(0.3)
+    return os.getpid()
+
+
+def cached_token(i: int) -> tuple[int, str]:
+    """(pid, token of this process's cached object): one token per process if the cache works."""
+    return os.getpid(), process_cache(("token",), lambda: uuid.uuid4().hex)
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    """relative path -> bytes of every file under ``root``."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def expected_tree(seed: int = SEED, n: int = N_ITEMS) -> set[str]:
+    return {f"{kind}/{i:06d}.png" for kind in ("rgb", "depth") for i in range(n)}
+
+
+# ---- fixtures -----------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    """Reference: the serial run's files and results."""
+    out = tmp_path_factory.mktemp("serial")
+    results = run_tasks(functools.partial(fake_frame, out=str(out)), range(N_ITEMS), progress=False)
+    return tree(out), results
+
+
+@pytest.fixture(scope="module")
+def cluster_address():
+    """An 'existing' 2-worker cluster on loopback, reached through its tcp:// address."""
+    with local_cluster(2, retries=2, start_timeout=RUN_TIMEOUT_S) as client:
+        yield client.scheduler.address
+
+
+class Recorder:
+    def __init__(self):
+        self.calls: list = []
+
+    def __call__(self, item, result):
+        self.calls.append((item, result))
+
+
+# ---- serial -------------------------------------------------------------------------------------------
+
+
+def test_serial_writes_the_known_images(serial_run):
+    files, results = serial_run
+    assert set(files) == expected_tree()
+    for i in range(N_ITEMS):
+        decoded = cv2.imdecode(np.frombuffer(files[f"rgb/{i:06d}.png"], np.uint8), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(decoded, fake_image(SEED, i))
+        assert results[i] == hashlib.sha256(files[f"rgb/{i:06d}.png"]).hexdigest()
+    assert list(results) == list(range(N_ITEMS))
+
+
+def test_serial_retries_an_exception(tmp_path, serial_run):
+    out, markers = tmp_path / "out", tmp_path / "m"
+    markers.mkdir()
+    rec = Recorder()
+    res = run_tasks(functools.partial(raise_once, out=str(out), markers=str(markers), victim=3),
+                    range(N_ITEMS), retries=1, on_result=rec, progress=False)
+    assert (markers / "ran-3").exists()  # the failure really happened
+    assert res == serial_run[1]
+    assert sorted(i for i, _ in rec.calls) == list(range(N_ITEMS))
+    assert tree(out) == serial_run[0]
+
+
+def test_serial_reports_a_permanent_failure_and_keeps_the_rest(tmp_path, serial_run):
+    out, attempts = tmp_path / "out", tmp_path / "a"
+    attempts.mkdir()
+    rec = Recorder()
+    with pytest.raises(TasksFailed) as ei:
+        run_tasks(functools.partial(always_fail, out=str(out), attempts=str(attempts), bad=4),
+                  range(N_ITEMS), retries=2, on_result=rec, progress=False)
+    assert list(ei.value.failed) == [4] and isinstance(ei.value.failed[4], ValueError)
+    assert len(list(attempts.iterdir())) == 3  # 1 run + 2 retries
+    assert sorted(ei.value.results) == [0, 1, 2, 3, 5]
+    assert sorted(i for i, _ in rec.calls) == [0, 1, 2, 3, 5]
+
+
+# ---- local pool ---------------------------------------------------------------------------------------
+
+
+def test_local_pool_is_byte_identical_to_serial(tmp_path, serial_run):
+    rec = Recorder()
+    res = run_tasks(functools.partial(fake_frame, out=str(tmp_path)), range(N_ITEMS), workers=2,
+                    on_result=rec, progress=False, timeout=RUN_TIMEOUT_S)
+    assert tree(tmp_path) == serial_run[0]
+    assert res == serial_run[1] and list(res) == list(range(N_ITEMS))
+    assert sorted(rec.calls) == sorted(serial_run[1].items())  # each item reported exactly once
+
+
+def test_local_pool_survives_a_killed_worker(tmp_path, serial_run):
+    out, markers = tmp_path / "out", tmp_path / "m"
+    markers.mkdir()
+    rec = Recorder()
+    res = run_tasks(functools.partial(crash_once, out=str(out), markers=str(markers), victim=2),
+                    range(N_ITEMS), workers=2, retries=2, on_result=rec, progress=False,
+                    timeout=RUN_TIMEOUT_S)
+    assert (markers / "ran-2").exists()  # a worker really died running item 2
+    assert res == serial_run[1]
+    assert sorted(i for i, _ in rec.calls) == list(range(N_ITEMS))  # none lost, none duplicated
+    files = tree(out)
+    assert files == serial_run[0]  # every frame exactly once, same bytes, no stray temp files
+
+
+def test_local_pool_reports_a_lost_task_when_retries_are_spent(tmp_path):
+    out, markers = tmp_path / "out", tmp_path / "m"
+    markers.mkdir()
+    rec = Recorder()
+    with pytest.raises(TasksFailed) as ei:
+        run_tasks(functools.partial(crash_once, out=str(out), markers=str(markers), victim=5),
+                  range(N_ITEMS), workers=2, retries=0, on_result=rec, progress=False, timeout=RUN_TIMEOUT_S)
+    failed, done = set(ei.value.failed), set(ei.value.results)
+    assert 5 in failed and not failed & done and failed | done == set(range(N_ITEMS))
+    assert sorted(i for i, _ in rec.calls) == sorted(done)
+    assert type(ei.value.failed[5]).__name__ == "KilledWorker"
+
+
+def test_local_pool_uses_separate_processes():
+    pids = run_tasks(whoami, range(4), workers=2, progress=False, timeout=RUN_TIMEOUT_S)
+    assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
+
+
+# ---- existing cluster (tcp address) -------------------------------------------------------------------
+
+
+def test_cluster_by_address_is_byte_identical_to_serial(tmp_path, serial_run, cluster_address):
+    assert cluster_address.startswith("tcp://127.0.0.1:")
+    res = run_tasks(functools.partial(fake_frame, out=str(tmp_path)), range(N_ITEMS),
+                    scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
+    assert tree(tmp_path) == serial_run[0] and res == serial_run[1]
+
+
+def test_cluster_retries_an_exception(tmp_path, serial_run, cluster_address):
+    out, markers = tmp_path / "out", tmp_path / "m"
+    markers.mkdir()
+    res = run_tasks(functools.partial(raise_once, out=str(out), markers=str(markers), victim=0),
+                    range(N_ITEMS), scheduler=cluster_address, retries=1, progress=False,
+                    timeout=RUN_TIMEOUT_S)
+    assert (markers / "ran-0").exists()
+    assert res == serial_run[1] and tree(out) == serial_run[0]
+
+
+def test_cluster_reports_a_permanent_failure_and_keeps_the_rest(tmp_path, cluster_address):
+    out, attempts = tmp_path / "out", tmp_path / "a"
+    attempts.mkdir()
+    rec = Recorder()
+    with pytest.raises(TasksFailed) as ei:
+        run_tasks(functools.partial(always_fail, out=str(out), attempts=str(attempts), bad=1),
+                  range(N_ITEMS), scheduler=cluster_address, retries=1, on_result=rec, progress=False,
+                  timeout=RUN_TIMEOUT_S)
+    assert list(ei.value.failed) == [1] and isinstance(ei.value.failed[1], ValueError)
+    assert len(list(attempts.iterdir())) == 2  # 1 run + 1 retry
+    assert sorted(i for i, _ in rec.calls) == [0, 2, 3, 4, 5]
+    assert set(tree(out)) == expected_tree() - {"rgb/000001.png", "depth/000001.png"}
+
+
+def test_process_cache_builds_once_per_worker(cluster_address):
+    res = run_tasks(cached_token, range(8), scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
+    tokens_by_pid: dict[int, set] = {}
+    for pid, token in res.values():
+        tokens_by_pid.setdefault(pid, set()).add(token)
+    assert all(len(t) == 1 for t in tokens_by_pid.values())
+    assert len({t for ts in tokens_by_pid.values() for t in ts}) == len(tokens_by_pid)
+
+
+# ---- process cache, validation ------------------------------------------------------------------------
+
+
+def test_process_cache_is_lru():
+    clear_process_cache()
+    builds = []
+
+    def make(k):
+        return lambda: builds.append(k) or f"obj-{k}"
+
+    assert process_cache("a", make("a"), maxsize=2) == "obj-a"
+    assert process_cache("b", make("b"), maxsize=2) == "obj-b"
+    assert process_cache("a", make("a"), maxsize=2) == "obj-a"  # hit; "a" now most recent
+    assert process_cache("c", make("c"), maxsize=2) == "obj-c"  # evicts "b"
+    assert process_cache("a", make("a"), maxsize=2) == "obj-a"
+    assert process_cache("b", make("b"), maxsize=2) == "obj-b"  # rebuilt
+    assert builds == ["a", "b", "c", "b"]
+    clear_process_cache()
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"workers": 0}, "--workers"),
+    ({"workers": 2.5}, "--workers"),
+    ({"retries": -1}, "--retries"),
+    ({"scheduler": "localhost:8786"}, "--scheduler"),
+])
+def test_bad_options_are_user_errors(kwargs, fragment):
+    with pytest.raises(UserError, match=fragment):
+        run_tasks(whoami, [0], progress=False, **kwargs)
+
+
+def test_unreachable_scheduler_is_a_user_error():
+    t0 = time.monotonic()
+    with pytest.raises(UserError, match="cannot connect"):
+        run_tasks(whoami, [0], scheduler="tcp://127.0.0.1:9", start_timeout=2, progress=False)
+    assert time.monotonic() - t0 < 20
+
+
+def test_duplicate_items_are_rejected():
+    with pytest.raises(ValueError, match="duplicate item 3"):
+        run_tasks(whoami, [1, 3, 3], progress=False)
