@@ -1,0 +1,294 @@
+"""Specular-highlight detection and inpainting for capsule images.
+
+Images are float arrays in [0, 1] as delivered by the camera (gamma-encoded display values), colour in
+OpenCV's BGR order, ``(h, w, 3)``; grey ``(h, w)`` is accepted by the detectors that need only brightness.
+
+Detectors
+---------
+``turan`` (the seed paper's, Turan et al.): the gradient-magnitude map of the brightness image is
+thresholded adaptively (``mean + k std`` of the map), closed morphologically and hole-filled, so regions
+enclosed by strong edges become solid; that is intersected with the intensity peaks above the paper's
+eq. 2 threshold ``T = mean(I) + std(I)`` (``intensity_k = 1``). Enclosed regions larger than
+``max_region_frac`` of the image are not filled (they are the lumen or the field stop, not highlights).
+
+``arnold`` (Arnold et al. 2010, "Automatic segmentation and inpainting of specular highlights for
+endoscopic imaging", EURASIP J. Image Video Process.): module 1 marks absolutely bright pixels of the
+colour-balanced image, ``E > T1`` or ``G > r_GE T1`` or ``B > r_BE T1`` with ``E`` the grey image and
+``r_GE = P95(G) / P95(E)``, ``r_BE = P95(B) / P95(E)`` the colour-balance ratios; module 2 marks
+relatively bright pixels: candidates at a lower threshold are dilated and filled with the mean colour of
+their surroundings, the filled image is median filtered into a specular-free reference, and a pixel is
+specular where its contrast ratio ``max_i tau_i c_i / ref_i`` over the channels i = E, G, B exceeds ``T3``,
+with the contrast coefficients ``tau_i = mean_i / (mean_i + std_i)`` (high-contrast channels count less);
+the union of both modules is dilated.
+
+Inpainting: ``cv2.inpaint`` (Telea or Navier-Stokes) per channel (Telea through a 16-bit copy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from simgi.errors import UserError
+
+#: Detector names understood by :func:`detect_specular`.
+DETECTORS = ("turan", "arnold")
+
+
+@dataclass(frozen=True)
+class TuranParams:
+    """Parameters of the seed paper's detector (defaults tuned on synthetic frames, see tests)."""
+
+    intensity_k: float = 1.0
+    """Intensity threshold ``T = mean(I) + intensity_k * std(I)`` (the paper's eq. 2 has 1)."""
+    gradient_sigma: float = 1.0
+    """Gaussian pre-smoothing of the brightness image before the Sobel gradient (px)."""
+    gradient_k: float = 2.5
+    """Adaptive gradient threshold ``mean(G) + gradient_k * std(G)`` of the gradient magnitude map."""
+    close_radius: int = 1
+    """Radius (px) of the disk used for the morphological closing of the edge map."""
+    max_region_frac: float = 0.02
+    """Enclosed regions larger than this fraction of the image are not hole-filled."""
+    min_area_px: int = 3
+    """Detected components smaller than this are dropped (px)."""
+    dilate_px: int = 0
+    """Final dilation of the mask (px); the inpainting step dilates separately (preprocess params)."""
+
+
+@dataclass(frozen=True)
+class ArnoldParams:
+    """Parameters of Arnold et al. (2010); thresholds are on the [0, 1] display scale."""
+
+    t1: float = 0.92
+    """Module 1 absolute brightness threshold (grey, and green/blue scaled by the colour-balance ratios)."""
+    t2_frac: float = 0.7
+    """Module 2 candidate threshold as a fraction of ``t1`` (pixels masked before building the reference)."""
+    t3: float = 1.2
+    """Module 2 contrast-ratio threshold: specular where ``max_i tau_i c_i / ref_i > t3``."""
+    candidate_dilate_px: int = 2
+    """Dilation of the module 2 candidates before filling (px)."""
+    median_frac: float = 0.08
+    """Median-filter size of the reference image as a fraction of the smaller image side."""
+    min_brightness: float = 0.3
+    """Module 2 only marks pixels at least this bright (grey), so dark texture never counts."""
+    dilate_px: int = 0
+    """Final dilation of the mask (px) (Arnold et al. dilate before inpainting; the preprocess chain does)."""
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image, np.float32)
+    if img.ndim == 2:
+        return img
+    b, g, r = img[..., 0], img[..., 1], img[..., 2]
+    return 0.2989 * r + 0.5870 * g + 0.1140 * b
+
+
+def _disk(radius: int) -> np.ndarray:
+    r = int(radius)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
+    if px <= 0:
+        return mask
+    return cv2.dilate(mask.astype(np.uint8), _disk(px)).astype(bool)
+
+
+def _drop_small(mask: np.ndarray, min_area: int) -> np.ndarray:
+    if min_area <= 1 or not mask.any():
+        return mask
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+    keep[0] = False
+    return keep[lab]
+
+
+def _valid(image: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    return np.ones(image.shape[:2], bool) if valid is None else np.asarray(valid, bool)
+
+
+def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
+                 valid: np.ndarray | None = None) -> np.ndarray:
+    """The seed paper's specular detector (gradient map + eq. 2 intensity threshold).
+
+    Parameters
+    ----------
+    image : (h, w, 3) BGR or (h, w) grey float in [0, 1], display values.
+    params : TuranParams.
+    valid : (h, w) bool, pixels that take part in the statistics (default all), e.g. inside the lens' field.
+
+    Returns
+    -------
+    (h, w) bool specular mask.
+    """
+    p = params
+    gray = _gray(image)
+    ok = _valid(image, valid)
+    t_int = gray[ok].mean() + p.intensity_k * gray[ok].std()
+    bright = (gray > t_int) & ok
+    sm = cv2.GaussianBlur(gray, (0, 0), p.gradient_sigma) if p.gradient_sigma > 0 else gray
+    gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)
+    gmag = np.hypot(gx, gy)
+    t_grad = gmag[ok].mean() + p.gradient_k * gmag[ok].std()
+    edges = (gmag > t_grad) & ok
+    closed = cv2.morphologyEx(edges.astype(np.uint8), cv2.MORPH_CLOSE, _disk(p.close_radius)).astype(bool)
+    holes = ndimage.binary_fill_holes(closed) & ~closed
+    if holes.any():
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
+        small = stats[:, cv2.CC_STAT_AREA] <= p.max_region_frac * gray.size
+        small[0] = False
+        holes = small[lab]
+    mask = (closed | holes) & bright
+    mask = _drop_small(mask, p.min_area_px)
+    return _dilate(mask, p.dilate_px) & ok
+
+
+def _balance_test(bgr: np.ndarray, gray: np.ndarray, t: float, r_ge: float, r_be: float) -> np.ndarray:
+    return (gray > t) | (bgr[..., 1] > r_ge * t) | (bgr[..., 0] > r_be * t)
+
+
+def _fill_with_surround(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 3) -> np.ndarray:
+    """Replace each masked component by the mean colour of a ring of pixels around it."""
+    out = bgr.copy()
+    if not mask.any():
+        return out
+    n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    ring = _dilate(mask, ring_px) & ~mask
+    ring_lab = cv2.dilate(lab.astype(np.float32), _disk(ring_px)).astype(np.int32) * ring
+    counts = np.bincount(ring_lab.ravel(), minlength=n).astype(np.float64)
+    for c in range(3):
+        sums = np.bincount(ring_lab.ravel(), weights=bgr[..., c].ravel(), minlength=n)
+        mean = np.where(counts > 0, sums / np.maximum(counts, 1), bgr[..., c][~mask].mean())
+        out[..., c][mask] = mean[lab[mask]]
+    return out
+
+
+def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
+                  valid: np.ndarray | None = None) -> np.ndarray:
+    """Arnold et al. (2010) two-module specular detector.
+
+    Parameters
+    ----------
+    image : (h, w, 3) BGR float in [0, 1], display values (grey input is treated as B = G = R).
+    params : ArnoldParams.
+    valid : (h, w) bool, pixels that take part in the statistics (default all).
+
+    Returns
+    -------
+    (h, w) bool specular mask.
+    """
+    p = params
+    img = np.asarray(image, np.float32)
+    bgr = np.repeat(img[..., None], 3, 2) if img.ndim == 2 else img[..., :3]
+    gray = _gray(bgr)
+    ok = _valid(bgr, valid)
+    p95e = max(float(np.percentile(gray[ok], 95)), 1e-6)
+    r_ge = float(np.percentile(bgr[..., 1][ok], 95)) / p95e
+    r_be = float(np.percentile(bgr[..., 0][ok], 95)) / p95e
+    m1 = _balance_test(bgr, gray, p.t1, r_ge, r_be) & ok
+    # module 2: specular-free reference from the candidates at a lower threshold
+    cand = _dilate(_balance_test(bgr, gray, p.t1 * p.t2_frac, r_ge, r_be) & ok, p.candidate_dilate_px)
+    filled = _fill_with_surround(bgr, cand)
+    k = max(3, int(round(p.median_frac * min(gray.shape))) | 1)
+    ref8 = cv2.medianBlur(np.clip(filled * 255 + 0.5, 0, 255).astype(np.uint8), k)
+    ref = ref8.astype(np.float32) / 255.0
+    ref_e = _gray(ref)
+    chans = [(gray, ref_e), (bgr[..., 1], ref[..., 1]), (bgr[..., 0], ref[..., 0])]  # E, G, B
+    ratios = []
+    for c, r in chans:
+        mu, sd = float(c[ok].mean()), float(c[ok].std())
+        ratios.append(mu / max(mu + sd, 1e-6) * c / np.maximum(r, 1.0 / 255.0))
+    ratio = np.max(np.stack(ratios, -1), -1)
+    m2 = (ratio > p.t3) & (gray > p.min_brightness) & ok
+    return _dilate(m1 | m2, p.dilate_px) & ok
+
+
+def detect_specular(image: np.ndarray, detector: str = "turan", params=None,
+                    valid: np.ndarray | None = None) -> np.ndarray:
+    """Detect specular highlights with the named detector.
+
+    Parameters
+    ----------
+    image : (h, w, 3) BGR float in [0, 1].
+    detector : ``"turan"`` (default, the seed paper's) or ``"arnold"``.
+    params : TuranParams or ArnoldParams (default: the detector's defaults).
+    valid : (h, w) bool or None.
+
+    Returns
+    -------
+    (h, w) bool.
+    """
+    if detector == "turan":
+        return detect_turan(image, params or TuranParams(), valid)
+    if detector == "arnold":
+        return detect_arnold(image, params or ArnoldParams(), valid)
+    raise UserError(f"specular detector '{detector}': expected one of {', '.join(DETECTORS)}")
+
+
+def inpaint(image: np.ndarray, mask: np.ndarray, method: str = "telea", radius_px: float = 3.0) -> np.ndarray:
+    """Fill masked pixels from their surroundings (``cv2.inpaint``, per channel, float32).
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, c) float image (any range).
+    mask : (h, w) bool, pixels to replace.
+    method : ``"telea"`` or ``"ns"`` (Navier-Stokes).
+    radius_px : neighbourhood radius of the inpainting (px).
+
+    Returns
+    -------
+    float32 array of ``image``'s shape; unmasked pixels unchanged.
+    """
+    flags = {"telea": cv2.INPAINT_TELEA, "ns": cv2.INPAINT_NS}
+    if method not in flags:
+        raise UserError(f"inpainting method '{method}': expected one of {', '.join(flags)}")
+    img = np.asarray(image, np.float32)
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return img.copy()
+    m8 = m.astype(np.uint8)
+    chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    out = [_inpaint_channel(np.ascontiguousarray(c), m8, float(radius_px), flags[method]) for c in chans]
+    res = out[0] if img.ndim == 2 else np.stack(out, -1)
+    res[~m] = img[~m]
+    return res
+
+
+def _inpaint_channel(chan: np.ndarray, m8: np.ndarray, radius: float, flag: int) -> np.ndarray:
+    """One channel. Telea runs on a 16-bit copy: OpenCV 5.1's float32 Telea returns garbage (values far
+    outside the neighbours' range on smooth input), its 16-bit and Navier-Stokes float paths are correct."""
+    if flag == cv2.INPAINT_NS:
+        return cv2.inpaint(chan, m8, radius, flag)
+    lo = float(chan[m8 == 0].min()) if (m8 == 0).any() else 0.0
+    hi = float(chan[m8 == 0].max()) if (m8 == 0).any() else 1.0
+    scale = 65535.0 / max(hi - lo, 1e-12)
+    c16 = np.clip(np.round((chan - lo) * scale), 0, 65535).astype(np.uint16)
+    return cv2.inpaint(c16, m8, radius, flag).astype(np.float32) / scale + lo
+
+
+def mask_scores(pred: np.ndarray, gt: np.ndarray) -> dict:
+    """Precision, recall and F1 of a predicted mask against a ground-truth mask.
+
+    Parameters
+    ----------
+    pred, gt : (h, w) bool (or arrays whose nonzero pixels count as set).
+
+    Returns
+    -------
+    dict with ``tp, fp, fn`` (pixel counts) and ``precision, recall, f1`` (1.0 where both masks are empty).
+    """
+    p, g = np.asarray(pred) > 0, np.asarray(gt) > 0
+    tp, fp, fn = int((p & g).sum()), int((p & ~g).sum()), int((~p & g).sum())
+    return scores_from_counts(tp, fp, fn)
+
+
+def scores_from_counts(tp: int, fp: int, fn: int) -> dict:
+    """Precision, recall and F1 from pixel counts (e.g. summed over frames)."""
+    prec = tp / (tp + fp) if tp + fp else (1.0 if fn == 0 else 0.0)
+    rec = tp / (tp + fn) if tp + fn else (1.0 if fp == 0 else 0.0)
+    f1 = 2 * prec * rec / (prec + rec) if prec + rec else 0.0
+    return {"tp": tp, "fp": fp, "fn": fn, "precision": prec, "recall": rec, "f1": f1}

@@ -1,0 +1,162 @@
+"""Specular detection and inpainting: known-answer tests on synthetic capsule-like frames.
+
+The frames are generated here (never the scoring scenes): reddish mucosa albedo with vessels under a smooth,
+off-centre illumination falloff, plus white highlights of known shape; the ground-truth mask is where the
+specular term exceeds ``SPEC_GT_LEVEL`` of linear signal. Display values are gamma 2.2, noisy, 10-bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recon import tolerances as tol
+from recon.specular import (
+    ArnoldParams,
+    TuranParams,
+    detect_specular,
+    inpaint,
+    mask_scores,
+    scores_from_counts,
+)
+from simgi.errors import UserError
+
+#: A pixel is specular in the synthetic ground truth where the specular term exceeds this (linear).
+SPEC_GT_LEVEL = 0.1
+
+
+def _smooth_noise(shape, scale_px, rng):
+    import cv2
+
+    n = rng.standard_normal(shape).astype(np.float32)
+    n = cv2.GaussianBlur(n, (0, 0), scale_px)
+    return (n - n.mean()) / (n.std() + 1e-9)
+
+
+def synthetic_frame(shape=(250, 250), n_blobs=12, rng=0, gamma=2.2, noise=0.004, shading=None):
+    """A capsule-like frame with known highlights.
+
+    Parameters
+    ----------
+    shape : (h, w).
+    n_blobs : number of highlights.
+    rng : seed or Generator.
+    gamma : display encoding ``y = L ** (1 / gamma)``.
+    noise : std of additive Gaussian noise on display values.
+    shading : optional (h, w) multiplicative field on the diffuse term (default: random falloff).
+
+    Returns
+    -------
+    display : (h, w, 3) float32 BGR in [0, 1], 10-bit quantised.
+    gt : (h, w) bool specular ground truth.
+    linear_diffuse : (h, w, 3) float32 linear signal without highlights (inpainting reference).
+    """
+    import cv2
+
+    rng = np.random.default_rng(rng)
+    h, w = shape
+    s = min(h, w) / 250.0
+    base = np.array([0.30, 0.38, 0.80], np.float32)  # BGR mucosa
+    alb = base[None, None, :] * (1 + 0.12 * _smooth_noise(shape, 12 * s, rng))[..., None]
+    alb *= (1 + 0.05 * _smooth_noise(shape, 1.5 * s, rng))[..., None]
+    vessels = np.zeros(shape, np.float32)
+    for _ in range(6):
+        pts = np.cumsum(rng.normal(0, 6 * s, (40, 2)), 0) + rng.uniform([0, 0], [w, h])
+        cv2.polylines(vessels, [pts.astype(np.int32)], False, 1.0, max(1, int(round(1.5 * s))))
+    vessels = cv2.GaussianBlur(vessels, (0, 0), 0.8 * s)
+    alb *= (1 - 0.45 * vessels[..., None] * np.array([0.4, 1.0, 0.7], np.float32))
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    if shading is None:
+        c = rng.uniform([0.3 * w, 0.3 * h], [0.7 * w, 0.7 * h])
+        d2 = ((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (0.45 * min(h, w)) ** 2
+        shading = 0.25 + 0.75 / (1 + d2)
+    diffuse = alb * shading[..., None].astype(np.float32)
+    spec = np.zeros(shape, np.float32)
+    for _ in range(n_blobs):
+        cx, cy = rng.uniform([0.08 * w, 0.08 * h], [0.92 * w, 0.92 * h])
+        a, b = rng.uniform(1.5, 7.0, 2) * s
+        th = rng.uniform(0, np.pi)
+        u = (xx - cx) * np.cos(th) + (yy - cy) * np.sin(th)
+        v = -(xx - cx) * np.sin(th) + (yy - cy) * np.cos(th)
+        d = np.sqrt((u / a) ** 2 + (v / b) ** 2)
+        amp = rng.uniform(0.6, 1.6)
+        spec = np.maximum(spec, amp * np.clip((1.0 - d) / 0.35, 0, 1) ** 1.5)
+    lin = diffuse + spec[..., None]
+    disp = np.clip(lin, 0, 1) ** (1 / gamma) + rng.normal(0, noise, lin.shape)
+    disp = np.round(np.clip(disp, 0, 1) * 1023) / 1023
+    return disp.astype(np.float32), spec > SPEC_GT_LEVEL, diffuse
+
+
+def _aggregate(detector, params=None, frames=6, shape=(250, 250), seed=100):
+    tp = fp = fn = 0
+    for i in range(frames):
+        img, gt, _ = synthetic_frame(shape, rng=seed + i)
+        s = mask_scores(detect_specular(img, detector, params), gt)
+        tp, fp, fn = tp + s["tp"], fp + s["fp"], fn + s["fn"]
+    return scores_from_counts(tp, fp, fn)
+
+
+def test_mask_scores_known_counts():
+    gt = np.zeros((10, 10), bool)
+    gt[2:6, 2:6] = True  # 16 px
+    pred = np.zeros_like(gt)
+    pred[4:8, 2:6] = True  # 16 px, 8 overlap
+    s = mask_scores(pred, gt)
+    assert (s["tp"], s["fp"], s["fn"]) == (8, 8, 8)
+    assert s["precision"] == pytest.approx(0.5) and s["recall"] == pytest.approx(0.5)
+    assert s["f1"] == pytest.approx(0.5)
+    assert mask_scores(np.zeros_like(gt), np.zeros_like(gt))["f1"] == 1.0
+
+
+@pytest.mark.parametrize("detector", ["turan", "arnold"])
+def test_detector_f1_on_synthetic(detector):
+    s = _aggregate(detector)
+    print(detector, s)
+    assert s["f1"] >= tol.SPECULAR_F1_MIN, s
+
+
+@pytest.mark.parametrize("detector", ["turan", "arnold"])
+def test_detector_finds_nothing_without_highlights(detector):
+    img, gt, _ = synthetic_frame(n_blobs=0, rng=7)
+    assert not gt.any()
+    m = detect_specular(img, detector)
+    assert m.mean() < tol.SPECULAR_FP_FRAC_MAX, m.mean()
+
+
+def test_detector_large_frame():
+    s = _aggregate("turan", frames=1, shape=(480, 720), seed=300)
+    assert s["f1"] >= tol.SPECULAR_F1_MIN, s
+
+
+def test_params_change_result():
+    img, gt, _ = synthetic_frame(rng=3)
+    strict = detect_specular(img, "turan", TuranParams(intensity_k=3.0))
+    loose = detect_specular(img, "turan", TuranParams(intensity_k=0.5))
+    assert strict.sum() < loose.sum()
+    a = detect_specular(img, "arnold", ArnoldParams(t1=0.99, t3=5.0))
+    b = detect_specular(img, "arnold", ArnoldParams(t1=0.8, t3=1.1))
+    assert a.sum() < b.sum()
+
+
+def test_unknown_detector_is_user_error():
+    with pytest.raises(UserError, match="detector 'bogus'"):
+        detect_specular(np.zeros((8, 8, 3), np.float32), "bogus")
+    with pytest.raises(UserError, match="inpainting method"):
+        inpaint(np.zeros((8, 8), np.float32), np.ones((8, 8), bool), "bogus")
+
+
+@pytest.mark.parametrize("method", ["telea", "ns"])
+def test_inpainting_recovers_diffuse_signal(method):
+    img, gt, diffuse = synthetic_frame(rng=11, noise=0.0)
+    lin = img.astype(np.float32) ** 2.2
+    mask = gt.copy()
+    import cv2
+
+    mask = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    out = inpaint(lin, mask, method)
+    assert np.array_equal(out[~mask], lin[~mask])
+    err_in = np.sqrt(np.mean((out[mask] - diffuse[mask]) ** 2))
+    err_raw = np.sqrt(np.mean((lin[mask] - diffuse[mask]) ** 2))
+    rel = err_in / diffuse[mask].mean()
+    assert rel < tol.INPAINT_REL_RMS_MAX, (rel, err_raw)
+    assert err_in < 0.2 * err_raw
