@@ -291,3 +291,41 @@ def test_unreachable_scheduler_is_a_user_error():
 def test_duplicate_items_are_rejected():
     with pytest.raises(ValueError, match="duplicate item 3"):
         run_tasks(whoami, [1, 3, 3], progress=False)
+
+
+# ---- bench runner (bench/run.py) ----------------------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_bench_runner_collects_outputs_and_reports_failures(tmp_path):
+    import subprocess
+    import sys
+
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "bench_ok.py").write_text("print('| metric | value |\\n|---|---|\\n| answer | 42 |')\n")
+    (bench / "bench_bad.py").write_text(
+        "import sys\nprint('| partial | 1 |')\nprint('boom: the reason', file=sys.stderr)\nsys.exit(3)\n")
+    (bench / "bench_hang.py").write_text("import time\nprint('started', flush=True)\ntime.sleep(60)\n")
+    (bench / "helper.py").write_text("raise SystemExit('not a bench script; must not run')\n")
+    out = tmp_path / "results.md"
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, str(REPO / "bench" / "run.py"), "--bench-dir", str(bench), "-o", str(out),
+                        "--timeout", "3", "--no-variant-probe", "-q"], capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - t0 < 30  # the hanging script was stopped at its timeout
+    assert p.returncode == 1, p.stderr
+    text = out.read_text()
+    assert "| CPU cores |" in text and "| mitsuba |" in text and "| Python |" in text
+    assert "| bench_ok.py | ok |" in text and "| answer | 42 |" in text
+    assert "| bench_bad.py | FAILED (exit 3) |" in text and "boom: the reason" in text and "| partial | 1 |" in text
+    assert "| bench_hang.py | TIMEOUT |" in text and "started" in text
+    assert "helper.py" not in text
+    # sections in sorted order; a clean selection exits 0
+    assert text.index("## bench_bad.py") < text.index("## bench_hang.py") < text.index("## bench_ok.py")
+    p = subprocess.run([sys.executable, str(REPO / "bench" / "run.py"), "ok", "--bench-dir", str(bench), "-o",
+                        str(out), "--no-variant-probe", "-q"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "bench_bad.py" not in out.read_text()
+    p = subprocess.run([sys.executable, str(REPO / "bench" / "run.py"), "nosuch", "--bench-dir", str(bench),
+                        "--no-variant-probe"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "nosuch" in p.stderr
