@@ -1,0 +1,778 @@
+"""The Mitsuba 3 backend: variant choice, scene building and rendering (the only module importing mitsuba/drjit).
+
+Variant choice (:func:`choose_variant`)
+---------------------------------------
+``cuda_ad_rgb`` where a GPU is usable (``nvidia-smi`` or ``libcuda`` present and a probe render succeeds),
+``llvm_ad_rgb`` where a compatible libLLVM (>= 16) is found, else ``scalar_rgb``. Mitsuba's llvm variant
+*aborts the process* with LLVM 14/15 ("LLVM ERROR: Cannot select ... fminimum"), so this module
+
+* searches for a libLLVM >= 16 (Debian's libllvm19 works) and sets ``DRJIT_LIBLLVM_PATH`` before drjit is
+  imported, if the user has not set it;
+* probes a JIT variant in a *subprocess* (a tiny render) before loading it here, so an abort cannot kill the
+  user's process; probe results are cached in memory and in ``~/.cache/simgi/variant_probe.json`` (keyed by
+  mitsuba version and library path);
+* falls back to ``scalar_rgb`` with one message on stderr.
+
+An explicit ``render.variant`` that is not usable raises :class:`simgi.errors.UserError`.
+
+What is rendered (all exact, no resampling)
+-------------------------------------------
+* Camera: a Python sensor (``simgi_camera``) that generates rays through the Brown-Conrady lens model
+  itself. Mitsuba's film coordinate ``x`` (pixel ``i`` covers ``[i, i+1)``) maps to the OpenCV pixel
+  coordinate ``u = x - 0.5``. The ray of a film sample is the exact undistorted direction: the float64
+  pixel-centre ray (:meth:`simgi.camera.CameraModel.pixel_rays`) refined by 3 Newton steps to the sample's
+  sub-pixel position. Camera frame = OpenCV (x right, y down, z forward); the pose ``T_wc`` maps it to the
+  world directly (no axis flip is needed because the sensor builds its own rays).
+* Lights: the capsule LEDs are evaluated analytically by the integrator (``simgi_integrator``), not as
+  Mitsuba emitters: each LED at ``p_k`` (camera frame, axis +z) contributes irradiance
+  ``I * max(cos(theta_k), 0) ** mu / r_k ** 2`` with ``cos(theta_k) = <(x - p_k)/r_k, z_cam>``, times the BSDF
+  (``f * cos(theta_surface)``), if the shadow ray is unoccluded. For a diffuse wall of albedo ``rho`` this is
+  ``L = rho / pi * cos(theta_s) * I * cos(theta_led) ** mu / r ** 2`` per LED (the ``1/pi`` is Mitsuba's
+  Lambertian BSDF).
+* Surfaces: ``twosided`` wrapper around ``diffuse`` (film off), ``plastic`` (film on, roughness 0) or
+  ``roughplastic`` (GGX, film on), with the albedo texture as ``diffuse_reflectance`` (bilinear, repeat).
+  Shading uses the geometric (face) normals: meshes are loaded without vertex normals.
+* ``quality = "preview"``: direct light only (max_depth 1). ``production``: a path tracer (BSDF sampling,
+  next-event estimation of every LED at every vertex, no Russian roulette) with ``max_depth`` surface
+  interactions.
+* Ground truth (a second pass, 1 ray per pixel through the exact pixel centre): z-depth of the hit point in
+  the camera frame (mm), the geometric face normal in the camera frame flipped towards the camera, the
+  diffuse albedo (``bsdf.eval_diffuse_reflectance``).
+* Specular part: the radiance pass also records the *first-bounce direct glossy* radiance (the film's
+  specular lobe alone, ``BSDFContext.type_mask = GlossyReflection | DeltaReflection``), averaged like the
+  radiance. It is 0 everywhere when the film is off.
+* Emission mode (calibration targets): every hit returns ``L0 * albedo`` (a uniformly self-lit
+  Lambertian target, like a light box); no LEDs. Used by :mod:`simgi.calib`.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import dataclasses
+import glob
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simgi.errors import UserError
+
+VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
+_LLVM_MIN_MAJOR = 16
+_LLVM_GLOBS = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM-[0-9][0-9].so",
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.[0-9][0-9]*",
+    "/usr/lib/llvm-[0-9][0-9]/lib/libLLVM.so*",
+    "/usr/lib/llvm-[0-9][0-9]/lib/libLLVM-[0-9][0-9]*.so*",
+    "/usr/lib/*/libLLVM-[0-9][0-9]*.so*",
+    "/usr/lib64/libLLVM-[0-9][0-9]*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM.dylib",
+)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# libLLVM discovery and variant probing
+# ---------------------------------------------------------------------------------------------------------
+def llvm_major(path: str) -> int | None:
+    """LLVM major version encoded in a library path (``libLLVM-19.so``, ``llvm-19/``, ``libLLVM.so.19.1``)."""
+    name = os.path.basename(path)
+    for pat in (r"libLLVM-(\d+)", r"libLLVM\.so\.(\d+)", r"libLLVM\.(\d+)\.dylib"):
+        m = re.search(pat, name)
+        if m:
+            return int(m.group(1))
+    m = re.search(r"llvm-(\d+)", path)
+    return int(m.group(1)) if m else None
+
+
+def find_libllvm() -> str | None:
+    """The newest libLLVM >= 16 in the usual places, or None."""
+    found: dict[str, int] = {}
+    for g in _LLVM_GLOBS:
+        for p in glob.glob(g):
+            v = llvm_major(p)
+            if v is not None and v >= _LLVM_MIN_MAJOR and os.path.isfile(p):
+                found.setdefault(os.path.realpath(p), v)
+    if not found:
+        return None
+    return max(found.items(), key=lambda kv: (kv[1], kv[0]))[0]
+
+
+def _ensure_llvm_env() -> tuple[str | None, str]:
+    """Set ``DRJIT_LIBLLVM_PATH`` if unset (must happen before drjit is imported). Returns (path, origin)."""
+    cur = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if cur:
+        return cur, "DRJIT_LIBLLVM_PATH (set by the user)"
+    p = find_libllvm()
+    if p is not None and "drjit" not in sys.modules:
+        os.environ["DRJIT_LIBLLVM_PATH"] = p
+        return p, "found by simgi.backend.find_libllvm"
+    return p, ("found, but drjit was already imported" if p else "no libLLVM >= 16 found")
+
+
+_LIBLLVM, _LIBLLVM_ORIGIN = _ensure_llvm_env()
+
+_PROBE_SCRIPT = r"""
+import sys
+import mitsuba as mi
+mi.set_variant(sys.argv[1])
+import numpy as np
+scene = mi.load_dict({"type": "scene", "integrator": {"type": "direct"},
+    "s": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+          "sampler": {"type": "independent", "sample_count": 2}},
+    "l": {"type": "point", "position": [0, 0, 0], "intensity": {"type": "rgb", "value": 1.0}},
+    "r": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 3]),
+          "bsdf": {"type": "twosided", "bsdf": {"type": "roughplastic"}}}})
+a = np.array(mi.render(scene))
+assert np.isfinite(a).all() and a.max() > 0
+print("ok", mi.__version__)
+"""
+
+_probe_cache: dict[str, tuple[bool, str]] = {}
+
+
+def _cache_file() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "simgi" / "variant_probe.json"
+
+
+def _probe_key(variant: str) -> str:
+    try:
+        from importlib.metadata import version
+
+        mv = version("mitsuba")
+    except Exception:  # noqa: BLE001 - metadata may be missing in odd installs
+        mv = "?"
+    lib = os.environ.get("DRJIT_LIBLLVM_PATH", "")
+    mtime = os.path.getmtime(lib) if lib and os.path.exists(lib) else 0
+    import hashlib
+
+    script = hashlib.sha256(_PROBE_SCRIPT.encode()).hexdigest()[:12]
+    return f"{variant}|mitsuba {mv}|{lib}|{mtime}|{sys.executable}|{script}"
+
+
+def probe_variant(variant: str, use_cache: bool = True, timeout_s: float = 120.0) -> tuple[bool, str]:
+    """Try ``variant`` in a subprocess (a tiny render); returns ``(ok, detail)``. Never aborts this process."""
+    if variant == "scalar_rgb":
+        return True, "scalar_rgb needs no JIT backend"
+    key = _probe_key(variant)
+    if key in _probe_cache:
+        return _probe_cache[key]
+    cf = _cache_file()
+    disk: dict = {}
+    if use_cache:
+        try:
+            disk = json.loads(cf.read_text())
+            if key in disk:
+                res = (bool(disk[key][0]), str(disk[key][1]) + " (cached probe)")
+                _probe_cache[key] = res
+                return res
+        except (OSError, ValueError, KeyError, IndexError, TypeError):
+            disk = {}
+    try:
+        cp = subprocess.run([sys.executable, "-c", _PROBE_SCRIPT, variant], capture_output=True, text=True,
+                            timeout=timeout_s, env=dict(os.environ))
+        ok = cp.returncode == 0 and "ok" in cp.stdout
+        tail = (cp.stderr or cp.stdout).strip().splitlines()[-1:] or [""]
+        detail = "probe render succeeded" if ok else f"probe failed (exit {cp.returncode}): {tail[0][:200]}"
+    except subprocess.TimeoutExpired:
+        ok, detail = False, f"probe timed out after {timeout_s:.0f} s"
+    res = (ok, detail)
+    _probe_cache[key] = res
+    try:
+        disk[key] = [ok, detail]
+        cf.parent.mkdir(parents=True, exist_ok=True)
+        from simgi.io import atomic_write_text
+
+        atomic_write_text(cf, json.dumps(disk, indent=1))
+    except OSError:
+        pass
+    return res
+
+
+def _gpu_present() -> tuple[bool, str]:
+    if shutil.which("nvidia-smi"):
+        return True, "nvidia-smi found"
+    if ctypes.util.find_library("cuda"):
+        return True, "libcuda found"
+    return False, "no nvidia-smi / libcuda"
+
+
+@dataclass(frozen=True)
+class VariantReport:
+    """Which Mitsuba variant was chosen and why."""
+
+    variant: str
+    """The chosen variant (``cuda_ad_rgb``, ``llvm_ad_rgb`` or ``scalar_rgb``)."""
+    reason: str
+    """One line explaining the choice."""
+    requested: str
+    """What was asked for (``auto`` or a variant name)."""
+    libllvm: str | None
+    """The libLLVM used by drjit (``DRJIT_LIBLLVM_PATH``), or None."""
+    libllvm_origin: str
+    """Where that path came from."""
+    tried: tuple[tuple[str, bool, str], ...]
+    """``(variant, usable, detail)`` for every variant considered, in order."""
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _llvm_status() -> tuple[bool, str]:
+    lib = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if not lib:
+        return False, f"no libLLVM >= {_LLVM_MIN_MAJOR} found (install Debian's libllvm19)"
+    major = llvm_major(lib)
+    if major is not None and major < _LLVM_MIN_MAJOR:
+        return False, (f"DRJIT_LIBLLVM_PATH={lib} is LLVM {major}; Mitsuba's llvm variant aborts with "
+                       f"LLVM < {_LLVM_MIN_MAJOR} (install libllvm19)")
+    ok, detail = probe_variant("llvm_ad_rgb")
+    return ok, f"{lib}: {detail}"
+
+
+_choice_cache: dict[str, VariantReport] = {}
+_warned_fallback = False
+
+
+def choose_variant(requested: str = "auto") -> VariantReport:
+    """Decide the Mitsuba variant (does not load it). See the module docstring for the rules.
+
+    Raises
+    ------
+    UserError
+        ``requested`` is unknown, or an explicit variant is not usable here.
+    """
+    global _warned_fallback
+    if requested in _choice_cache:
+        return _choice_cache[requested]
+    if requested not in ("auto", *VARIANTS):
+        raise UserError(f"render.variant = {requested!r}: expected 'auto' or one of {', '.join(VARIANTS)}")
+    tried: list[tuple[str, bool, str]] = []
+
+    def check(v: str) -> tuple[bool, str]:
+        if v == "cuda_ad_rgb":
+            gpu, why = _gpu_present()
+            ok, detail = probe_variant(v) if gpu else (False, why)
+        elif v == "llvm_ad_rgb":
+            ok, detail = _llvm_status()
+        else:
+            ok, detail = True, "always available"
+        tried.append((v, ok, detail))
+        return ok, detail
+
+    if requested != "auto":
+        ok, detail = check(requested)
+        if not ok:
+            raise UserError(f"render.variant = {requested!r} is not usable here: {detail}; "
+                            "use render.variant = 'auto' to fall back automatically")
+        rep = VariantReport(requested, f"requested explicitly; {detail}", requested,
+                            os.environ.get("DRJIT_LIBLLVM_PATH"), _LIBLLVM_ORIGIN, tuple(tried))
+    else:
+        chosen, why = "scalar_rgb", ""
+        for v in VARIANTS:
+            ok, detail = check(v)
+            if ok:
+                chosen, why = v, detail
+                break
+        if chosen == "scalar_rgb":
+            reasons = "; ".join(f"{v}: {d}" for v, ok, d in tried if not ok)
+            why = f"fallback (slow): {reasons}"
+            if not _warned_fallback:
+                print(f"simgi: rendering with scalar_rgb (slow) because {reasons}", file=sys.stderr)
+                _warned_fallback = True
+        rep = VariantReport(chosen, why, requested, os.environ.get("DRJIT_LIBLLVM_PATH"), _LIBLLVM_ORIGIN,
+                            tuple(tried))
+    _choice_cache[requested] = rep
+    return rep
+
+
+def available_variants() -> list[str]:
+    """Variants usable on this machine (probed; scalar_rgb always)."""
+    out = []
+    for v in VARIANTS:
+        try:
+            choose_variant(v)
+            out.append(v)
+        except UserError:
+            pass
+    return out
+
+
+def set_variant(requested: str = "auto") -> VariantReport:
+    """Choose (see :func:`choose_variant`), load it in this process and register simgi's plugins."""
+    rep = choose_variant(requested)
+    mi = _mi()
+    if mi.variant() != rep.variant:
+        mi.set_variant(rep.variant)
+    _register_plugins()
+    return rep
+
+
+def versions() -> dict[str, str]:
+    """Versions of the libraries the renderer depends on (without loading a variant)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0]}
+    for name, dist in (("simgi", "simgi"), ("mitsuba", "mitsuba"), ("drjit", "drjit"), ("numpy", "numpy"),
+                       ("opencv", "opencv-python-headless"), ("trimesh", "trimesh"), ("pyvista", "pyvista")):
+        try:
+            out[name] = version(dist)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _mi():
+    import mitsuba as mi
+
+    return mi
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Python plugins: the lens sensor and the LED integrator
+# ---------------------------------------------------------------------------------------------------------
+_registered: set[str] = set()
+
+
+def _is_scalar() -> bool:
+    return _mi().variant().startswith("scalar")
+
+
+def _register_plugins() -> None:
+    mi = _mi()
+    v = mi.variant()
+    if v in _registered:
+        return
+    import drjit as dr
+
+    scalar = v.startswith("scalar")
+
+    class SimgiCamera(mi.Sensor):
+        """Brown-Conrady lens sensor: exact rays through any film position (see the module docstring)."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.w = int(props.get("width_px"))
+            self.h = int(props.get("height_px"))
+            self.center_only = bool(props.get("center_only", False))
+            self.fx = self.fy = self.cx = self.cy = 0.0
+            self.dist = (0.0,) * 5
+            self.table = None
+            self.set_pose(np.eye(4))
+
+        def set_lens(self, K: np.ndarray, dist: np.ndarray, rays: np.ndarray) -> None:
+            self.fx, self.fy, self.cx, self.cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+            self.skew = float(K[0, 1])
+            self.dist = tuple(float(c) for c in dist)
+            xy = np.ascontiguousarray(rays[..., :2].reshape(-1, 2))
+            if scalar:
+                self.table = xy.astype(np.float64)
+            else:
+                self.table = (mi.Float(xy[:, 0].astype(np.float32)), mi.Float(xy[:, 1].astype(np.float32)))
+
+        def set_pose(self, T_wc: np.ndarray) -> None:
+            T = np.asarray(T_wc, np.float64)
+            if scalar:
+                self.R = [[float(T[r, c]) for c in range(3)] for r in range(3)]
+                self.o = [float(T[r, 3]) for r in range(3)]
+            else:
+                self.R = [[dr.opaque(mi.Float, float(T[r, c])) for c in range(3)] for r in range(3)]
+                self.o = [dr.opaque(mi.Float, float(T[r, 3])) for r in range(3)]
+
+        def _lookup(self, idx):
+            if scalar:
+                x, y = self.table[int(idx)]
+                return float(x), float(y)
+            return dr.gather(mi.Float, self.table[0], idx), dr.gather(mi.Float, self.table[1], idx)
+
+        def _ray_cam(self, pos):
+            xf = pos.x * self.w
+            yf = pos.y * self.h
+            px = dr.clip(mi.Int32(dr.floor(xf)), 0, self.w - 1)
+            py = dr.clip(mi.Int32(dr.floor(yf)), 0, self.h - 1)
+            idx = mi.UInt32(py * self.w + px)
+            x, y = self._lookup(idx)
+            if self.center_only:
+                return x, y
+            # target distorted normalised coordinates of this sub-pixel film position (OpenCV u = x_film - 0.5)
+            yt = (yf - 0.5 - self.cy) / self.fy
+            xt = (xf - 0.5 - self.cx - self.skew * yt) / self.fx
+            k1, k2, p1, p2, k3 = self.dist
+            for _ in range(3):  # Newton from the exact pixel-centre solution (<= 0.5 px away)
+                r2 = x * x + y * y
+                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+                fx_ = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xt
+                fy_ = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yt
+                j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+                j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+                j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+                inv_det = 1 / (j11 * j22 - j12 * j12)
+                x = x - (j22 * fx_ - j12 * fy_) * inv_det
+                y = y - (-j12 * fx_ + j11 * fy_) * inv_det
+            return x, y
+
+        def sample_ray(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
+            x, y = self._ray_cam(position_sample)
+            inv = dr.rsqrt(x * x + y * y + 1)
+            dc = (x * inv, y * inv, inv)
+            R, o = self.R, self.o
+            d = mi.Vector3f(R[0][0] * dc[0] + R[0][1] * dc[1] + R[0][2] * dc[2],
+                            R[1][0] * dc[0] + R[1][1] * dc[1] + R[1][2] * dc[2],
+                            R[2][0] * dc[0] + R[2][1] * dc[1] + R[2][2] * dc[2])
+            ray = mi.Ray3f(mi.Point3f(o[0], o[1], o[2]), d, time, [])
+            return ray, mi.Color3f(1.0)
+
+        def sample_ray_differential(self, time, wavelength_sample, position_sample, aperture_sample,
+                                    active=True):
+            ray, w = self.sample_ray(time, wavelength_sample, position_sample, aperture_sample, active)
+            return mi.RayDifferential3f(ray), w
+
+        def bbox(self):
+            return mi.ScalarBoundingBox3f()
+
+        def to_string(self):
+            return f"SimgiCamera[{self.w}x{self.h}, center_only={self.center_only}]"
+
+    class SimgiIntegrator(mi.SamplingIntegrator):
+        """LED direct light / path tracing, ground-truth and emission modes (see the module docstring)."""
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.mode = str(props.get("mode", "radiance"))  # radiance | gt | emit
+            self.max_depth = int(props.get("max_depth", 1))
+            self.intensity = float(props.get("intensity", 1.0))
+            self.mu = float(props.get("mu", 0.0))
+            self.emit_radiance = float(props.get("emit_radiance", 1.0))
+            self.n_lights = int(props.get("n_lights", 0))
+            self.set_frame(np.eye(4), np.zeros((self.n_lights, 3)))
+
+        def set_frame(self, T_wc: np.ndarray, lights_cam: np.ndarray) -> None:
+            T = np.asarray(T_wc, np.float64)
+            lw = np.asarray(lights_cam, np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+            if scalar:
+                def f(v):
+                    return float(v)
+            else:
+                def f(v):
+                    return dr.opaque(mi.Float, float(v))
+            self.lights = [mi.Point3f(f(p[0]), f(p[1]), f(p[2])) for p in lw]
+            self.axis = mi.Vector3f(f(T[0, 2]), f(T[1, 2]), f(T[2, 2]))
+            self.cam_o = mi.Point3f(f(T[0, 3]), f(T[1, 3]), f(T[2, 3]))
+            self.cam_R = [mi.Vector3f(f(T[0, c]), f(T[1, c]), f(T[2, c])) for c in range(3)]  # columns
+
+        def aov_names(self):
+            if self.mode == "gt":
+                return ["depth", "nx", "ny", "nz", "ar", "ag", "ab"]
+            if self.mode == "radiance":
+                return ["sr", "sg", "sb"]
+            return []
+
+        def _nee(self, scene, si, bsdf, ctx, active):
+            """Direct radiance from all LEDs at ``si`` (the BSDF eval includes the surface cosine)."""
+            total = mi.Spectrum(0.0)
+            for lp in self.lights:
+                d = lp - si.p
+                r2 = dr.squared_norm(d)
+                inv_r = dr.rsqrt(r2)
+                wl = d * inv_r
+                cos_led = -dr.dot(wl, self.axis)
+                prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0) \
+                    if self.mu != 0 else dr.select(cos_led > 0, 1.0, 0.0)
+                act = active & (prof > 0)
+                shadow = si.spawn_ray_to(lp)
+                occ = scene.ray_test(shadow, act)
+                vis = act & ((not occ) if scalar else ~occ)
+                f = bsdf.eval(ctx, si, si.to_local(wl), vis)
+                total += dr.select(vis, f * (self.intensity * prof / r2), 0.0)
+            return total
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(ray, active)
+            valid = active & si.is_valid()
+            if scalar and not valid:
+                return mi.Spectrum(0.0), False, [0.0] * len(self.aov_names())
+            bsdf = si.bsdf(ray)
+            if self.mode == "gt":
+                rel = si.p - self.cam_o
+                pc = mi.Vector3f(dr.dot(rel, self.cam_R[0]), dr.dot(rel, self.cam_R[1]), dr.dot(rel, self.cam_R[2]))
+                nc = mi.Vector3f(dr.dot(si.n, self.cam_R[0]), dr.dot(si.n, self.cam_R[1]),
+                                 dr.dot(si.n, self.cam_R[2]))
+                nc = dr.select(dr.dot(nc, pc) > 0, -nc, nc)
+                alb = bsdf.eval_diffuse_reflectance(si, valid)
+                z = dr.select(valid, 1.0, 0.0)
+                aovs = [pc.z * z, nc.x * z, nc.y * z, nc.z * z, alb[0] * z, alb[1] * z, alb[2] * z]
+                return mi.Spectrum(0.0), valid, aovs
+            if self.mode == "emit":
+                alb = bsdf.eval_diffuse_reflectance(si, valid)
+                return dr.select(valid, alb * self.emit_radiance, 0.0), valid, []
+            ctx = mi.BSDFContext()
+            ctx_spec = mi.BSDFContext()
+            ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
+            L = self._nee(scene, si, bsdf, ctx, valid)
+            spec = self._nee(scene, si, bsdf, ctx_spec, valid)
+            throughput = mi.Spectrum(1.0)
+            act = mi.Bool(valid)
+            for _depth in range(1, self.max_depth):
+                bs, w = bsdf.sample(ctx, si, sampler.next_1d(act), sampler.next_2d(act), act)
+                throughput = throughput * w
+                act = act & (bs.pdf > 0) & (dr.max(throughput) > 0)
+                if scalar and not act:
+                    break
+                ray2 = si.spawn_ray(si.to_world(bs.wo))
+                si = scene.ray_intersect(ray2, act)
+                act = act & si.is_valid()
+                if scalar and not act:
+                    break
+                bsdf = si.bsdf(ray2)
+                L = L + dr.select(act, throughput * self._nee(scene, si, bsdf, ctx, act), 0.0)
+            return L, valid, [spec[0], spec[1], spec[2]]
+
+        def to_string(self):
+            return f"SimgiIntegrator[mode={self.mode}, max_depth={self.max_depth}]"
+
+    mi.register_sensor("simgi_camera", lambda props: SimgiCamera(props))
+    mi.register_integrator("simgi_integrator", lambda props: SimgiIntegrator(props))
+    _registered.add(v)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Scene description (numpy side) and the Mitsuba scene
+# ---------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Material:
+    """The mucosa: diffuse albedo texture under an optional dielectric film.
+
+    albedo : (h, w, 3) float32 linear RGB texture over uv in [0, 1]^2 (u along columns, v along rows),
+        or (3,) constant albedo.
+    """
+
+    albedo: np.ndarray
+    film: bool = True
+    film_ior: float = 1.47
+    film_roughness: float = 0.08
+    nearest: bool = False
+    """Nearest-texel lookup (sharp chessboards); else bilinear."""
+
+
+def _bsdf_dict(mat: Material) -> dict:
+    mi = _mi()
+    alb = np.asarray(mat.albedo, np.float32)
+    if alb.ndim == 1:
+        refl = {"type": "rgb", "value": [float(c) for c in alb[:3]]}
+    else:
+        refl = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(alb[..., :3])), "raw": True,
+                "filter_type": "nearest" if mat.nearest else "bilinear", "wrap_mode": "repeat"}
+    if not mat.film:
+        inner = {"type": "diffuse", "reflectance": refl}
+    elif mat.film_roughness <= 0:
+        inner = {"type": "plastic", "diffuse_reflectance": refl, "int_ior": float(mat.film_ior),
+                 "ext_ior": 1.0, "nonlinear": False}
+    else:
+        inner = {"type": "roughplastic", "diffuse_reflectance": refl, "int_ior": float(mat.film_ior),
+                 "ext_ior": 1.0, "alpha": float(mat.film_roughness), "distribution": "ggx",
+                 "nonlinear": False}
+    return {"type": "twosided", "bsdf": inner}
+
+
+def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf):
+    mi = _mi()
+    v = np.ascontiguousarray(np.asarray(vertices, np.float32).reshape(-1, 3))
+    f = np.ascontiguousarray(np.asarray(faces, np.uint32).reshape(-1, 3))
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    has_uv = uv is not None
+    m = mi.Mesh(name, len(v), len(f), props=props, has_vertex_normals=False, has_vertex_texcoords=has_uv)
+    params = mi.traverse(m)
+    params["vertex_positions"] = mi.Float(v.ravel()) if not _is_scalar() else v.ravel().tolist()
+    params["faces"] = mi.UInt32(f.ravel()) if not _is_scalar() else f.ravel().tolist()
+    if has_uv:
+        t = np.ascontiguousarray(np.asarray(uv, np.float32).reshape(-1, 2))
+        params["vertex_texcoords"] = mi.Float(t.ravel()) if not _is_scalar() else t.ravel().tolist()
+    params.update()
+    return m
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How to render: image size, lens, quality."""
+
+    width: int
+    height: int
+    K: np.ndarray
+    """(3, 3) float intrinsics (px)."""
+    dist: np.ndarray
+    """(5,) Brown-Conrady ``[k1, k2, p1, p2, k3]``."""
+    rays: np.ndarray
+    """(height, width, 3) float64 exact pixel-centre rays ``(x, y, 1)`` (CameraModel.pixel_rays())."""
+    lights_cam: np.ndarray
+    """(n, 3) float LED positions, mm, camera frame."""
+    intensity: float = 60.0
+    mu: float = 1.0
+    spp: int = 16
+    max_depth: int = 1
+    """1 = direct light only (preview); > 1 = path-traced interreflections (production)."""
+    mode: str = "radiance"
+    """``radiance`` (LEDs) or ``emit`` (self-lit target, radiance = emit_radiance * albedo)."""
+    emit_radiance: float = 1.0
+
+
+@dataclass
+class RenderOutput:
+    """One frame's raw backend output (numpy, float32)."""
+
+    radiance: np.ndarray
+    """(H, W, 3) linear radiance, box-filtered over each pixel."""
+    specular: np.ndarray
+    """(H, W, 3) first-bounce direct glossy part of ``radiance``."""
+    depth_mm: np.ndarray
+    """(H, W) camera-frame z of the surface seen through each pixel centre (0 = none)."""
+    normals: np.ndarray
+    """(H, W, 3) camera-frame face normals facing the camera (0 = none)."""
+    albedo: np.ndarray
+    """(H, W, 3) diffuse albedo at each pixel centre's hit (0 = none)."""
+
+
+class MitsubaScene:
+    """A Mitsuba scene of one or more meshes seen by the simgi lens camera under the capsule LEDs.
+
+    Built once; :meth:`render` moves the camera and LEDs (``T_wc``) per frame; :meth:`set_vertices`
+    updates a mesh's vertex positions (costs a BVH rebuild).
+
+    Parameters
+    ----------
+    meshes : list of (vertices (m, 3) float mm world, faces (k, 3) int, uv (m, 2) float or None, Material)
+    settings : RenderSettings
+    variant : str, ``auto`` or a variant name.
+    """
+
+    def __init__(self, meshes, settings: RenderSettings, variant: str = "auto"):
+        self.report = set_variant(variant)
+        self.variant = self.report.variant
+        mi = _mi()
+        self.settings = settings
+        s = settings
+        lvl = mi.log_level() if hasattr(mi, "log_level") else None
+        try:
+            mi.set_log_level(mi.LogLevel.Error)
+        except Exception:  # noqa: BLE001
+            lvl = None
+        d = {"type": "scene"}
+        self._meshes = []
+        for k, (verts, faces, uv, mat) in enumerate(meshes):
+            m = _mesh(f"mesh{k}", verts, faces, uv, mi.load_dict(_bsdf_dict(mat)))
+            d[f"mesh{k}"] = m
+            self._meshes.append(m)
+        film = {"type": "hdrfilm", "width": s.width, "height": s.height, "rfilter": {"type": "box"},
+                "pixel_format": "rgb", "component_format": "float32"}
+        d["sensor"] = {"type": "simgi_camera", "width_px": s.width, "height_px": s.height, "film": film,
+                       "sampler": {"type": "independent", "sample_count": int(s.spp)}}
+        self.scene = mi.load_dict(d)
+        self.sensor = self.scene.sensors()[0]
+        self.gt_sensor = mi.load_dict({"type": "simgi_camera", "width_px": s.width, "height_px": s.height,
+                                       "center_only": True, "film": dict(film),
+                                       "sampler": {"type": "stratified", "sample_count": 1, "jitter": False}})
+        n_l = len(np.asarray(s.lights_cam).reshape(-1, 3))
+        self.integrator = mi.load_dict({"type": "simgi_integrator", "mode": s.mode, "max_depth": int(s.max_depth),
+                                        "intensity": float(s.intensity), "mu": float(s.mu), "n_lights": n_l,
+                                        "emit_radiance": float(s.emit_radiance)})
+        self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": 0})
+        K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
+        for sen in (self.sensor, self.gt_sensor):
+            sen.set_lens(K, dist, rays)
+        if lvl is not None:
+            mi.set_log_level(lvl)
+
+    def set_vertices(self, vertices: np.ndarray, mesh_index: int = 0) -> None:
+        """Replace the vertex positions of mesh ``mesh_index``: (m, 3) float, mm, world (same count)."""
+        mi = _mi()
+        params = mi.traverse(self._meshes[mesh_index])
+        v = np.asarray(vertices, np.float32).ravel()
+        params["vertex_positions"] = v.tolist() if _is_scalar() else mi.Float(v)
+        params.update()
+        # the scene's acceleration structure must be rebuilt as well
+        sp = mi.traverse(self.scene)
+        key = f"mesh{mesh_index}.vertex_positions"
+        if key in sp:
+            sp[key] = params["vertex_positions"]
+            sp.update()
+
+    def _set_pose(self, T_wc: np.ndarray) -> None:
+        T = np.asarray(T_wc, np.float64)
+        self.sensor.set_pose(T)
+        self.gt_sensor.set_pose(T)
+        self.integrator.set_frame(T, np.asarray(self.settings.lights_cam, float).reshape(-1, 3))
+        self.gt_integrator.set_frame(T, np.zeros((0, 3)))
+
+    def render_radiance(self, T_wc: np.ndarray, seed: int, center: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(radiance (H, W, 3), specular (H, W, 3)) float32 for camera pose ``T_wc`` (4, 4).
+
+        ``center=True`` traces one ray through each exact pixel centre instead of ``spp`` box-filtered
+        samples (no antialiasing; for known-answer tests)."""
+        mi = _mi()
+        self._set_pose(T_wc)
+        sensor = self.gt_sensor if center else self.sensor
+        img = np.array(mi.render(self.scene, sensor=sensor, integrator=self.integrator,
+                                 seed=int(seed) & 0x7FFFFFFF, spp=1 if center else int(self.settings.spp)),
+                       dtype=np.float32)
+        rad = img[..., :3].copy()
+        spec = img[..., 3:6].copy() if img.shape[-1] >= 6 else np.zeros_like(rad)
+        return rad, spec
+
+    def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(depth (H, W), normals (H, W, 3), albedo (H, W, 3)) float32 at exact pixel centres."""
+        mi = _mi()
+        self._set_pose(T_wc)
+        img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
+                                 spp=1), dtype=np.float32)
+        depth = img[..., 3].copy()
+        normals = img[..., 4:7].copy()
+        albedo = img[..., 7:10].copy()
+        hit = depth > 0
+        nn = np.linalg.norm(normals, axis=-1, keepdims=True)
+        normals = np.where(hit[..., None], normals / np.maximum(nn, 1e-12), 0.0).astype(np.float32)
+        depth[~hit] = 0
+        albedo[~hit] = 0
+        return depth, normals, albedo
+
+    def render(self, T_wc: np.ndarray, seed: int) -> RenderOutput:
+        """Radiance and ground truth of one view."""
+        rad, spec = self.render_radiance(T_wc, seed)
+        depth, normals, albedo = self.render_gt(T_wc)
+        return RenderOutput(rad, spec, depth, normals, albedo)
+
+    def bare_render(self, T_wc: np.ndarray, seed: int = 0) -> np.ndarray:
+        """Mitsuba's own ``direct`` integrator on a pinhole ``perspective`` sensor with point lights at the
+        LED positions, same meshes, film and spp: the reference for the overhead benchmark."""
+        mi = _mi()
+        s = self.settings
+        T = np.asarray(T_wc, np.float64)
+        if not hasattr(self, "_bare"):
+            fov = float(np.degrees(2 * np.arctan((s.width / 2) / float(np.asarray(s.K)[0, 0]))))
+            d = {"type": "scene", "integrator": {"type": "direct"}}
+            for k, m in enumerate(self._meshes):
+                d[f"mesh{k}"] = m
+            for k in range(len(np.asarray(s.lights_cam).reshape(-1, 3))):
+                d[f"led{k}"] = {"type": "point", "position": [0.0, 0.0, 0.0],
+                                "intensity": {"type": "rgb", "value": float(s.intensity)}}
+            d["sensor"] = {"type": "perspective", "fov": fov, "fov_axis": "x",
+                           "film": {"type": "hdrfilm", "width": s.width, "height": s.height,
+                                    "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                           "sampler": {"type": "independent", "sample_count": int(s.spp)}}
+            self._bare = mi.load_dict(d)
+            self._bare_params = mi.traverse(self._bare)
+        p = self._bare_params
+        flip = np.diag([-1.0, -1.0, 1.0, 1.0])  # Mitsuba camera: +x left, +y up, +z forward
+        p["sensor.to_world"] = mi.ScalarTransform4f(T @ flip) if _is_scalar() else mi.Transform4f(T @ flip)
+        lw = np.asarray(s.lights_cam, float).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+        for k, q in enumerate(lw):
+            p[f"led{k}.position"] = mi.ScalarPoint3f(*q) if _is_scalar() else mi.Point3f(*q)
+        p.update()
+        return np.array(mi.render(self._bare, seed=int(seed)), dtype=np.float32)

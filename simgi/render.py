@@ -1,0 +1,210 @@
+"""Frames with exact ground truth: numpy-side orchestration of :mod:`simgi.backend` and :mod:`simgi.sensor`.
+
+:class:`Renderer` renders frame ``i`` of a :class:`simgi.sequence.Sequence` into a :class:`FrameTruth`:
+linear radiance, the sensor image and the clean image (10-bit codes), z-depth, camera-frame normals, the
+specular-highlight mask and the albedo. What the backend renders (lens rays, LED model, BSDFs, the
+ground-truth pass) is documented in :mod:`simgi.backend`.
+
+Specular-highlight mask (exact criterion)
+-----------------------------------------
+The radiance pass also returns ``S``, the first-bounce direct radiance of the film's glossy lobe alone.
+A pixel is specular where ``lum(S) > SPECULAR_MASK_FRACTION * lum(L)`` and ``lum(S) > SPECULAR_MIN_RADIANCE``
+(``lum`` = Rec. 709 luminance of linear RGB, ``L`` the full radiance): the highlight contributes more than
+that fraction of what the pixel shows. With the film off ``S = 0`` and the mask is empty.
+
+Determinism
+-----------
+Frame ``i`` uses Mitsuba seed ``stream(seed, "noise", i, 1)`` for its ray samples and
+``stream(seed, "noise", i)`` for sensor noise, so the arrays depend only on (scene, seed, i, variant), not
+on which frames were rendered before in the process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgi import backend, sensor
+from simgi.camera import CameraModel
+from simgi.rng import stream
+from simgi.texture import mucosa_albedo
+
+#: A pixel is specular where the glossy first-bounce radiance exceeds this fraction of the pixel's radiance.
+SPECULAR_MASK_FRACTION = 0.25
+#: ... and exceeds this absolute radiance (render units), so that black pixels are never "specular".
+SPECULAR_MIN_RADIANCE = 1e-4
+
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+@dataclass
+class FrameTruth:
+    """One rendered frame and its exact ground truth (camera frame: OpenCV)."""
+
+    radiance: np.ndarray
+    """(H, W, 3) float32 linear radiance (no vignetting, no noise), box-filtered over each pixel."""
+    rgb: np.ndarray
+    """(H, W, 3) uint16 sensor image, ``bit_depth``-bit codes (vignetted, noisy)."""
+    clean: np.ndarray
+    """(H, W, 3) uint16 clean image codes (V = 1, no noise)."""
+    depth_mm: np.ndarray
+    """(H, W) float32 z-depth at each pixel centre, mm (0 = no surface)."""
+    normals: np.ndarray
+    """(H, W, 3) float32 unit face normals, camera frame, facing the camera (0 = no surface)."""
+    specular: np.ndarray
+    """(H, W) bool specular-highlight mask (criterion in the module docstring)."""
+    albedo: np.ndarray
+    """(H, W, 3) float32 diffuse albedo at each pixel centre (0 = no surface)."""
+    specular_radiance: np.ndarray | None = None
+    """(H, W, 3) float32 first-bounce direct glossy radiance (the mask's source)."""
+
+
+def specular_mask(radiance: np.ndarray, specular_radiance: np.ndarray,
+                  fraction: float = SPECULAR_MASK_FRACTION, min_radiance: float = SPECULAR_MIN_RADIANCE
+                  ) -> np.ndarray:
+    """The specular-highlight mask: (H, W) bool from radiance and its glossy part, both (H, W, 3)."""
+    ls = np.asarray(specular_radiance, np.float64) @ _LUMA
+    lt = np.asarray(radiance, np.float64) @ _LUMA
+    return (ls > fraction * lt) & (ls > min_radiance)
+
+
+def settings_for(camera: CameraModel, *, spp: int = 16, quality: str = "preview", max_depth: int = 6,
+                 mode: str = "radiance", emit_radiance: float = 1.0) -> backend.RenderSettings:
+    """Backend settings of a camera model and render quality (``preview`` = direct only)."""
+    lt = camera.lights
+    return backend.RenderSettings(
+        width=camera.width, height=camera.height, K=camera.K_array, dist=camera.dist_array,
+        rays=camera.pixel_rays(), lights_cam=np.asarray(lt.positions_mm, float).reshape(-1, 3),
+        intensity=float(lt.intensity), mu=float(lt.mu), spp=int(spp),
+        max_depth=1 if quality == "preview" else int(max_depth), mode=mode, emit_radiance=float(emit_radiance))
+
+
+def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vignetting: np.ndarray | None = None
+                 ) -> FrameTruth:
+    """Apply the sensor model to a backend output: sensor and clean images, specular mask."""
+    rgb = sensor.sensor_image(out.radiance, camera, vignetting, rng=noise_rng)
+    clean = sensor.clean_image(out.radiance, camera)
+    spec = specular_mask(out.radiance, out.specular)
+    return FrameTruth(radiance=out.radiance.astype(np.float32), rgb=rgb, clean=clean,
+                      depth_mm=out.depth_mm.astype(np.float32), normals=out.normals.astype(np.float32),
+                      specular=spec, albedo=out.albedo.astype(np.float32),
+                      specular_radiance=out.specular.astype(np.float32))
+
+
+class ViewRenderer:
+    """Lower-level renderer for arbitrary test scenes: meshes + camera, any pose.
+
+    Parameters
+    ----------
+    meshes : list of (vertices (m, 3) float mm world, faces (k, 3) int, uv (m, 2) float or None,
+        :class:`simgi.backend.Material`).
+    camera : CameraModel (lens, sensor, LEDs).
+    spp, quality, max_depth : sampling and light transport (``preview`` = direct light only).
+    variant : ``auto`` or a Mitsuba variant name.
+    mode : ``radiance`` (LEDs) or ``emit`` (self-lit targets, radiance = ``emit_radiance * albedo``).
+    """
+
+    def __init__(self, meshes, camera: CameraModel, *, spp: int = 16, quality: str = "preview",
+                 max_depth: int = 6, variant: str = "auto", mode: str = "radiance", emit_radiance: float = 1.0):
+        self.camera = camera
+        self.settings = settings_for(camera, spp=spp, quality=quality, max_depth=max_depth, mode=mode,
+                                     emit_radiance=emit_radiance)
+        self.scene = backend.MitsubaScene(meshes, self.settings, variant=variant)
+        self.vignetting = camera.vignetting_field()
+
+    @property
+    def variant(self) -> str:
+        return self.scene.variant
+
+    def render_raw(self, T_wc: np.ndarray, seed: int = 0) -> backend.RenderOutput:
+        """Backend output (radiance, specular part, depth, normals, albedo) for pose ``T_wc`` (4, 4)."""
+        return self.scene.render(np.asarray(T_wc, float), seed)
+
+    def render(self, T_wc: np.ndarray, seed: int = 0, noise_rng=None) -> FrameTruth:
+        """A full :class:`FrameTruth` for pose ``T_wc``; ``noise_rng`` seeds the sensor noise."""
+        return finish_frame(self.render_raw(T_wc, seed), self.camera, noise_rng, self.vignetting)
+
+
+def render_view(meshes, camera: CameraModel, T_wc: np.ndarray, *, seed: int = 0, noise_rng=None,
+                **kwargs) -> FrameTruth:
+    """Render one view of test meshes (builds a :class:`ViewRenderer`; see it for the arguments)."""
+    return ViewRenderer(meshes, camera, **kwargs).render(T_wc, seed, noise_rng)
+
+
+def material_from_config(mat_cfg, extent_mm: tuple[float, float], seed: int) -> backend.Material:
+    """The mucosa :class:`simgi.backend.Material` of a :class:`simgi.config.MaterialConfig`."""
+    tex = mucosa_albedo(extent_mm, albedo_mean=mat_cfg.albedo_mean, albedo_variation=mat_cfg.albedo_variation,
+                        vessel_density=mat_cfg.vessel_density, px_per_mm=mat_cfg.texture_px_per_mm,
+                        rng=stream(seed, "texture"))
+    return backend.Material(albedo=tex, film=mat_cfg.film, film_ior=mat_cfg.film_ior,
+                            film_roughness=mat_cfg.film_roughness)
+
+
+def frame_seed(seed: int, i: int) -> int:
+    """Mitsuba sampler seed of frame ``i`` (independent of the other frames)."""
+    return int(stream(seed, "noise", i, 1).integers(0, 2**31 - 1))
+
+
+class Renderer:
+    """Renders frames of a :class:`simgi.sequence.Sequence` (the scene is built once).
+
+    The texture, BSDF and LEDs are set up in the constructor; :meth:`render` moves the camera and LEDs to
+    the frame's pose and updates the mesh's vertex positions only when peristalsis is on.
+
+    Parameters
+    ----------
+    seq : simgi.sequence.Sequence (config, camera, anatomy, poses, render_vertices_at, n_frames).
+    variant : override ``seq.config.render.variant``.
+    """
+
+    def __init__(self, seq, variant: str | None = None):
+        self.seq = seq
+        cfg = seq.config
+        rc = cfg.render
+        self.camera: CameraModel = seq.camera
+        anat = seq.anatomy
+        material = material_from_config(cfg.material, tuple(anat.uv_extent_mm), cfg.seed)
+        self.deforming = bool(cfg.peristalsis.enabled)
+        verts = seq.render_vertices_at(0) if self.deforming else anat.render_vertices
+        self._current_frame_vertices = 0 if self.deforming else None
+        self.view = ViewRenderer([(verts, anat.render_faces, anat.render_uv, material)], self.camera, spp=rc.spp,
+                                 quality=rc.quality, max_depth=rc.max_depth,
+                                 variant=variant if variant is not None else rc.variant)
+        self.quality = rc.quality
+
+    @property
+    def variant(self) -> str:
+        """The Mitsuba variant in use."""
+        return self.view.variant
+
+    @property
+    def variant_report(self) -> backend.VariantReport:
+        return self.view.scene.report
+
+    def render(self, i: int) -> FrameTruth:
+        """Frame ``i``: deterministic for (sequence, i, variant) whatever was rendered before."""
+        i = int(i)
+        if not 0 <= i < self.seq.n_frames:
+            raise IndexError(f"frame {i} out of range 0..{self.seq.n_frames - 1}")
+        if self.deforming and self._current_frame_vertices != i:
+            self.view.scene.set_vertices(self.seq.render_vertices_at(i))
+            self._current_frame_vertices = i
+        seed = self.seq.config.seed
+        raw = self.view.render_raw(np.asarray(self.seq.poses[i], float), frame_seed(seed, i))
+        return finish_frame(raw, self.camera, stream(seed, "noise", i), self.view.vignetting)
+
+    def describe(self) -> dict:
+        """What is rendered, for the manifest."""
+        s = self.view.settings
+        return {"variant": self.variant, "variant_reason": self.variant_report.reason, "quality": self.quality,
+                "light_transport": "direct light only" if s.max_depth == 1 else
+                f"path traced, max_depth {s.max_depth}", "spp": s.spp,
+                "specular_mask": {"criterion": "lum(S) > fraction * lum(L) and lum(S) > min_radiance",
+                                  "fraction": SPECULAR_MASK_FRACTION, "min_radiance": SPECULAR_MIN_RADIANCE,
+                                  "S": "first-bounce direct glossy (film) radiance"},
+                "lens": "Brown-Conrady applied to the rays (exact)", "gt": "exact pixel-centre rays"}
+
+
+__all__ = ["FrameTruth", "Renderer", "ViewRenderer", "render_view", "specular_mask", "settings_for",
+           "finish_frame", "material_from_config", "frame_seed"]
