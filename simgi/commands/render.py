@@ -1,0 +1,78 @@
+"""``simgi render SCENE.toml -o DIR``: render a scene into a dataset folder (format v1), resumable."""
+
+from __future__ import annotations
+
+import argparse
+
+from simgi.commands._common import add_scene_arguments
+from simgi.config import load_scene
+from simgi.dataset.writer import render_dataset
+
+NAME = "render"
+HELP = "render a scene into a dataset folder (format v1); --resume continues an interrupted render"
+
+#: Replacements for the sequence/renderer factories of :func:`render_dataset` (tests only; ``None`` = real).
+SEQUENCE_FACTORY = None
+RENDERER_FACTORY = None
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {v}")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_scene_arguments(p)
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output dataset folder")
+    p.add_argument("--camera", metavar="NAME", help="camera preset (shorthand for --set camera.preset=NAME)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--frames", type=_positive_int, metavar="N", help="number of frames (default: duration * fps)")
+    g.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="sequence length in seconds (shorthand for --set trajectory.duration_s=S)")
+    p.add_argument("--quality", metavar="Q", help="preview | production (shorthand for --set render.quality=Q)")
+    p.add_argument("--spp", metavar="N", help="samples per pixel (shorthand for --set render.spp=N)")
+    p.add_argument("--seed", metavar="S", help="scene seed (shorthand for --set seed=S)")
+    p.add_argument("--no-albedo", action="store_true", help="do not store albedo/ (linear diffuse albedo)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted render in DIR (same resolved config required); the result is "
+                        "byte-identical to an uninterrupted render")
+    p.add_argument("--force", action="store_true", help="delete the dataset in DIR first")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
+
+
+def overrides_from_args(args: argparse.Namespace) -> list[str]:
+    """``--set`` overrides plus the shorthands (applied after ``--set``, so a shorthand wins)."""
+    out = list(args.overrides)
+    for flag, key in (("camera", "camera.preset"), ("quality", "render.quality"), ("spp", "render.spp"),
+                      ("seed", "seed"), ("duration", "trajectory.duration_s")):
+        v = getattr(args, flag)
+        if v is not None:
+            out.append(f"{key}={v}")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_scene(args.scene, overrides_from_args(args))
+    s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
+                       quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
+                       renderer_factory=RENDERER_FACTORY)
+    if not args.quiet:
+        rate = f", {s.rendered / s.seconds:.2f} frames/s" if s.rendered and s.seconds > 0 else ""
+        print(f"wrote {s.out}: {s.n_frames} frames ({s.rendered} rendered, {s.reused} kept from before) in "
+              f"{s.seconds:.1f} s{rate}, variant {s.variant}")
+    return 0

@@ -1,0 +1,208 @@
+"""``simgi verify``: every check a dataset folder (format v1) must pass, each problem named with its file.
+
+:func:`verify` returns the list of problems (empty = valid). Checks: the manifest parses and has format
+version 1 and the v1 keys; camera.json parses and agrees with the manifest; every file listed in the manifest
+exists and (``checksums``) matches its sha256; every frame is done and has all its files; no file on disk is
+missing from the manifest; every PNG has the camera's size and its kind's bit depth and channels (read from
+the PNG header); poses.txt parses, has one pose per frame, at the frame times, with unit quaternions; with
+``decode``, the pixel values are checked too (rgb codes on the ``<< shift`` grid, specular only 0/255,
+normals unit length, normals present exactly where depth is).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from simgi.camera import CameraModel
+from simgi.dataset import format as fmt
+from simgi.errors import UserError
+
+#: |time in poses.txt - time in the manifest| allowed (s); both are written from the same float64.
+TIME_TOL_S = 1e-9
+#: Decoded normals must be unit length to within this (16-bit quantisation gives < 3e-5).
+NORMAL_NORM_TOL = 1e-3
+
+_STATIC = ("camera.json", "poses.txt", "vignetting.png", "mesh/rest.ply")
+_LAYOUT_NAMES = {0: "grey", 2: "RGB", 4: "grey+alpha", 6: "RGBA", 3: "palette"}
+
+
+def _kind_of(rel: str) -> str | None:
+    if rel == "vignetting.png":
+        return "vignetting"
+    head = rel.split("/", 1)[0]
+    return head if "/" in rel and head in fmt.PNG_LAYOUT else None
+
+
+def _layout(depth: int, ctype: int) -> str:
+    return f"{depth}-bit {_LAYOUT_NAMES.get(ctype, f'colour type {ctype}')}"
+
+
+def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
+           allow_incomplete: bool = False) -> list[str]:
+    """Check a dataset folder; return one message per problem (each names the file concerned).
+
+    Parameters
+    ----------
+    root : the dataset folder.
+    checksums : verify every file's sha256 (the slow part on large datasets).
+    decode : decode the frame images and check pixel values (see the module docstring).
+    allow_incomplete : do not report frames still ``pending`` (an interrupted render) nor their files.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: dataset folder not found"]
+    mpath = root / "manifest.json"
+    try:
+        m = json.loads(mpath.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return [f"manifest.json: missing (is {root} a simgi dataset?)"]
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        return [f"manifest.json: not valid JSON ({e})"]
+    problems = fmt.validate_manifest(m, "manifest.json")
+    if problems:
+        return problems
+
+    files: dict[str, str] = m["files"]
+    kinds = list(m["frame_kinds"])
+    for rel in _STATIC:
+        if rel not in files:
+            problems.append(f"{rel}: missing from manifest.json 'files'")
+
+    # camera
+    cam = None
+    try:
+        cam = CameraModel.from_json_dict(json.loads((root / "camera.json").read_text(encoding="utf-8")),
+                                         "camera.json")
+    except FileNotFoundError:
+        problems.append("camera.json: missing")
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        problems.append(f"camera.json: not valid JSON ({e})")
+    except UserError as e:
+        problems.append(str(e))
+    if cam is not None:
+        for key in ("width", "height"):
+            if m.get(key) is not None and m[key] != getattr(cam, key):
+                problems.append(f"camera.json: {key} = {getattr(cam, key)} but manifest.json says {m[key]}")
+
+    # frames and their files
+    pending = set()
+    for fr in m["frames"]:
+        i = fr["index"]
+        expected = [fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for k in kinds]
+        if fr["files"] != expected:
+            problems.append(f"manifest.json: frame {i} lists files {fr['files']}, expected {expected}")
+        if fr["status"] != "done":
+            pending.add(i)
+            if not allow_incomplete:
+                problems.append(f"frame {i:06d}: not rendered (status '{fr['status']}'; the render was "
+                                "interrupted: run `simgi render ... --resume`)")
+            continue
+        for rel in expected:
+            if rel not in files:
+                problems.append(f"{rel}: frame {i} is done but its file has no checksum in manifest.json")
+
+    pending_files = {fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for i in pending for k in kinds}
+
+    # files on disk vs manifest
+    on_disk = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() or p.is_symlink()}
+    on_disk.discard("manifest.json")
+    for rel in sorted(on_disk - set(files)):
+        if allow_incomplete and (rel in pending_files or Path(rel).name.endswith(".tmp")):
+            continue
+        problems.append(f"{rel}: extra file (not listed in manifest.json)")
+
+    data: dict[str, bytes] = {}
+    for rel in sorted(files):
+        p = root / rel
+        if not p.is_file():
+            problems.append(f"{rel}: missing (listed in manifest.json)")
+            continue
+        b = p.read_bytes()
+        if checksums and fmt.sha256(b) != files[rel]:
+            problems.append(f"{rel}: sha256 mismatch (corrupt or modified since it was written)")
+            continue
+        kind = _kind_of(rel)
+        if kind is not None:
+            hdr = fmt.png_header(b)
+            if hdr is None:
+                problems.append(f"{rel}: not a PNG file")
+                continue
+            w, h, depth, ctype = hdr
+            if cam is not None and (w, h) != (cam.width, cam.height):
+                problems.append(f"{rel}: size {w}x{h}, camera.json says {cam.width}x{cam.height}")
+            want = fmt.PNG_LAYOUT[kind]
+            if (depth, ctype) != want:
+                problems.append(f"{rel}: {_layout(depth, ctype)} PNG, {kind} must be {_layout(*want)}")
+                continue
+        elif rel.endswith(".ply") and not b.startswith(b"ply\n"):
+            problems.append(f"{rel}: not a PLY file")
+            continue
+        data[rel] = b
+
+    # poses
+    if "poses.txt" in data:
+        try:
+            times, _ = fmt.tum_to_poses(data["poses.txt"].decode("utf-8", "replace"), "poses.txt")
+        except UserError as e:
+            problems.append(str(e))
+        else:
+            if len(times) != m["n_frames"]:
+                problems.append(f"poses.txt: {len(times)} poses for {m['n_frames']} frames")
+            else:
+                ft = np.array([fr["time_s"] for fr in m["frames"]], np.float64)
+                bad = np.flatnonzero(np.abs(times - ft) > TIME_TOL_S)
+                if bad.size:
+                    problems.append(f"poses.txt: time of frame {bad[0]} is {times[bad[0]]!r} s, manifest.json "
+                                    f"says {ft[bad[0]]!r} s ({bad.size} frames differ)")
+            for k, line in enumerate(data["poses.txt"].decode("utf-8", "replace").splitlines(), 1):
+                vals = line.split()
+                if len(vals) == 8 and abs(np.linalg.norm(np.array(vals[4:], float)) - 1) > 1e-9:
+                    problems.append(f"poses.txt: line {k}: quaternion is not unit length")
+                    break
+
+    if decode and cam is not None:
+        problems += _check_pixels(data, m, cam)
+    return problems
+
+
+def _check_pixels(data: dict[str, bytes], m: dict, cam: CameraModel) -> list[str]:
+    """Pixel-value checks of the frames whose files passed the header checks."""
+    problems = []
+    shift = 16 - cam.bit_depth
+    for fr in m["frames"]:
+        i = fr["index"]
+        if fr["status"] != "done":
+            continue
+        try:
+            for kind in ("rgb", "clean"):
+                rel = fmt.frame_path(kind, i)
+                if rel in data:
+                    v = fmt.png_decode(data[rel], rel)
+                    if shift and np.any(v & np.uint16(2 ** shift - 1)):
+                        problems.append(f"{rel}: values are not {cam.bit_depth}-bit codes << {shift} "
+                                        "(low bits set)")
+            rel = fmt.frame_path("specular", i)
+            if rel in data:
+                s = fmt.png_decode(data[rel], rel)
+                if not np.all((s == 0) | (s == 255)):
+                    problems.append(f"{rel}: specular mask has values other than 0 and 255")
+            rd, rn = fmt.frame_path("depth", i), fmt.frame_path("normal", i)
+            if rd in data and rn in data:
+                d = fmt.png_decode(data[rd], rd)
+                nv = fmt.png_decode(data[rn], rn)
+                has_n = np.any(nv != 0, axis=2)
+                if np.any(has_n != (d > 0)):
+                    problems.append(f"{rn}: normals present at {int(np.sum(has_n & (d == 0)))} pixels without "
+                                    f"depth and missing at {int(np.sum(~has_n & (d > 0)))} pixels with depth "
+                                    f"({rd})")
+                n = nv.astype(np.float64) / fmt.NORMAL_SCALE - 1.0
+                norm = np.linalg.norm(n, axis=2)[has_n]
+                if norm.size and np.max(np.abs(norm - 1)) > NORMAL_NORM_TOL:
+                    problems.append(f"{rn}: normals are not unit vectors (|n| up to {norm.max():.4f}, down to "
+                                    f"{norm.min():.4f})")
+        except UserError as e:
+            problems.append(str(e))
+    return problems
