@@ -11,11 +11,6 @@ from simgi.errors import UserError
 from simgi.tolerances import POSE_ROUNDTRIP
 
 
-def _random_rotation(rng) -> np.ndarray:
-    q = rng.normal(size=4)
-    return fmt.quaternion_to_matrix(q / np.linalg.norm(q))
-
-
 def test_depth_png_stores_round_z_times_100_and_zero_for_no_surface():
     z = np.array([[0.0, 12.346, 12.3449], [np.nan, -3.0, 655.35], [0.001, 100.0, 0.004999]])
     png = fmt.encode_depth(z)
@@ -96,33 +91,22 @@ def test_mask_and_unit_encodings():
     np.testing.assert_allclose(fmt.decode_unit(fmt.encode_unit(x)), x, atol=1 / 65535)
 
 
-def test_quaternion_known_answer_and_roundtrip():
-    Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # +90 deg about z
-    np.testing.assert_allclose(fmt.matrix_to_quaternion(Rz), [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-15)
-    Rx180 = np.diag([1.0, -1, -1])
-    np.testing.assert_allclose(fmt.matrix_to_quaternion(Rx180), [1, 0, 0, 0], atol=1e-15)
-    rng = np.random.default_rng(5)
-    for _ in range(200):
-        R = _random_rotation(rng)
-        q = fmt.matrix_to_quaternion(R)
-        assert q[3] >= 0
-        np.testing.assert_allclose(fmt.quaternion_to_matrix(q), R, atol=1e-14)
+def test_poses_text_roundtrips_poses_exactly():
+    from simgi.poses import parse_tum, quaternion_to_matrix
 
-
-def test_tum_text_roundtrips_poses_exactly():
     rng = np.random.default_rng(6)
     poses = np.tile(np.eye(4), (20, 1, 1))
     for T in poses:
-        T[:3, :3] = _random_rotation(rng)
+        q = rng.normal(size=4)
+        T[:3, :3] = quaternion_to_matrix(q / np.linalg.norm(q))
         T[:3, 3] = rng.normal(0, 100, 3)
     times = np.arange(20) / 44.0
-    text = fmt.poses_to_tum(times, poses)
-    assert len(text.splitlines()) == 20 and len(text.splitlines()[0].split()) == 8
-    t2, p2 = fmt.tum_to_poses("# comment\n\n" + text)
+    text = fmt.poses_text(times, poses)
+    lines = text.splitlines()
+    assert lines[0].startswith("#") and len(lines) == 21 and len(lines[1].split()) == 8
+    t2, p2 = parse_tum(text)
     np.testing.assert_array_equal(t2, times)
     np.testing.assert_allclose(p2, poses, atol=POSE_ROUNDTRIP)
-    with pytest.raises(UserError, match=r"poses.txt: line 2"):
-        fmt.tum_to_poses("0 0 0 0 0 0 0 1\n0 1 2\n")
 
 
 def test_ply_roundtrip_is_exact_float64():

@@ -257,83 +257,21 @@ def ply_decode(data: bytes, name: str = "<ply>"):
 
 
 # ---- poses --------------------------------------------------------------------------------------------------
-def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion ``(qx, qy, qz, qw)`` with ``qw >= 0`` (Shepperd's method).
-
-    Parameters
-    ----------
-    R : (3, 3) float, a rotation matrix.
-
-    Returns
-    -------
-    (4,) float64, ``(qx, qy, qz, qw)``.
-    """
-    R = np.asarray(R, np.float64)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s])
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+#: First line of poses.txt (a TUM comment; readers skip it).
+POSES_HEADER = "# t tx ty tz qx qy qz qw  (T_wc, mm, OpenCV camera axes)\n"
 
 
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(qx, qy, qz, qw)`` -> (3, 3) float64 rotation matrix (normalised first)."""
-    x, y, z, w = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def poses_to_tum(times: np.ndarray, poses: np.ndarray) -> str:
-    """TUM text (``t tx ty tz qx qy qz qw`` per line) of camera-to-world poses; shortest exact floats.
+def poses_text(times: np.ndarray, poses: np.ndarray) -> str:
+    """poses.txt: :data:`POSES_HEADER` then TUM lines (:func:`simgi.poses.poses_to_tum`, exact floats).
 
     Parameters
     ----------
     times : (n,) float, s.
-    poses : (n, 4, 4) float, ``T_wc``, translation in mm.
+    poses : (n, 4, 4) float, ``T_wc``, mm.
     """
-    lines = []
-    for t, T in zip(np.asarray(times, np.float64), np.asarray(poses, np.float64), strict=True):
-        q = matrix_to_quaternion(T[:3, :3])
-        vals = [float(t), *(float(c) for c in T[:3, 3]), *(float(c) for c in q)]
-        lines.append(" ".join(repr(v) for v in vals))
-    return "\n".join(lines) + "\n"
+    from simgi.poses import poses_to_tum
 
-
-def tum_to_poses(text: str, name: str = "poses.txt") -> tuple[np.ndarray, np.ndarray]:
-    """Parse TUM text -> ``times`` (n,) float64 s and ``poses`` (n, 4, 4) float64 ``T_wc`` (mm).
-
-    Blank lines and lines starting with ``#`` are skipped. A malformed line raises :class:`UserError` naming
-    the file and line number.
-    """
-    times, poses = [], []
-    for k, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.split()
-        try:
-            vals = [float(p) for p in parts]
-        except ValueError:
-            raise UserError(f"{name}: line {k}: expected 8 numbers 't tx ty tz qx qy qz qw', got {s!r}") from None
-        if len(vals) != 8 or not np.all(np.isfinite(vals)) or np.linalg.norm(vals[4:]) == 0:
-            raise UserError(f"{name}: line {k}: expected 8 finite numbers 't tx ty tz qx qy qz qw', got {s!r}")
-        T = np.eye(4)
-        T[:3, :3] = quaternion_to_matrix(vals[4:])
-        T[:3, 3] = vals[1:4]
-        times.append(vals[0])
-        poses.append(T)
-    return np.array(times, np.float64), np.array(poses, np.float64).reshape(-1, 4, 4)
+    return POSES_HEADER + poses_to_tum(times, np.asarray(poses, np.float64).reshape(-1, 4, 4))
 
 
 # ---- manifest -----------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ import numpy as np
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
+from simgi.poses import read_tum
 
 
 class Frame:
@@ -132,7 +133,7 @@ class Dataset:
                             + "; run `simgi verify` for the full list")
         self.manifest: dict = json.loads((self.root / "manifest.json").read_text(encoding="utf-8"))
         self.camera: CameraModel = CameraModel.load(self.root / "camera.json")
-        self.times, self.poses = fmt.tum_to_poses((self.root / "poses.txt").read_text(), str(self.root / "poses.txt"))
+        self.times, self.poses = read_tum(self.root / "poses.txt")
         self.indices = [fr["index"] for fr in self.manifest["frames"] if fr["status"] == "done"]
         self._verified = verify_checksums
         self._rest = None

@@ -19,6 +19,7 @@ import numpy as np
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
+from simgi.poses import parse_tum
 
 #: |time in poses.txt - time in the manifest| allowed (s); both are written from the same float64.
 TIME_TOL_S = 1e-9
@@ -145,7 +146,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     # poses
     if "poses.txt" in data:
         try:
-            times, _ = fmt.tum_to_poses(data["poses.txt"].decode("utf-8", "replace"), "poses.txt")
+            times, _ = parse_tum(data["poses.txt"].decode("utf-8", "replace"), "poses.txt")
         except UserError as e:
             problems.append(str(e))
         else:
@@ -159,7 +160,9 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
                                     f"says {ft[bad[0]]!r} s ({bad.size} frames differ)")
             for k, line in enumerate(data["poses.txt"].decode("utf-8", "replace").splitlines(), 1):
                 vals = line.split()
-                if len(vals) == 8 and abs(np.linalg.norm(np.array(vals[4:], float)) - 1) > 1e-9:
+                if line.startswith("#") or len(vals) != 8:
+                    continue
+                if abs(np.linalg.norm(np.array(vals[4:], float)) - 1) > 1e-9:
                     problems.append(f"poses.txt: line {k}: quaternion is not unit length")
                     break
 

@@ -245,7 +245,7 @@ class DatasetWriter:
         rest_mesh : trimesh.Trimesh, world frame, mm.
         """
         self._write("camera.json", (json.dumps(camera.to_json_dict(), indent=2) + "\n").encode())
-        self._write("poses.txt", fmt.poses_to_tum(times, poses).encode())
+        self._write("poses.txt", fmt.poses_text(times, poses).encode())
         self._write("vignetting.png", fmt.png_bytes(fmt.encode_unit(camera.vignetting_field())))
         self._write("mesh/rest.ply", fmt.ply_bytes(rest_mesh.vertices, rest_mesh.faces))
         self.write_manifest()
