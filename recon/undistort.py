@@ -25,12 +25,12 @@ from simgi.camera import undistort_normalized
 from simgi.errors import UserError
 
 
-def _border_pixels(width: int, height: int, n: int = 64) -> dict[str, np.ndarray]:
-    """Pixel samples along each image edge, (n, 2) each, corners included."""
-    xs = np.linspace(0, width - 1, n)
-    ys = np.linspace(0, height - 1, n)
-    return {"left": np.stack([np.zeros(n), ys], 1), "right": np.stack([np.full(n, width - 1.0), ys], 1),
-            "top": np.stack([xs, np.zeros(n)], 1), "bottom": np.stack([xs, np.full(n, height - 1.0)], 1)}
+def _border_pixels(width: int, height: int) -> dict[str, np.ndarray]:
+    """Every pixel centre along each image edge (corners included), (n, 2) per edge."""
+    xs = np.arange(width, dtype=np.float64)
+    ys = np.arange(height, dtype=np.float64)
+    return {"left": np.stack([np.zeros(height), ys], 1), "right": np.stack([np.full(height, width - 1.0), ys], 1),
+            "top": np.stack([xs, np.zeros(width)], 1), "bottom": np.stack([xs, np.full(width, height - 1.0)], 1)}
 
 
 def _to_normalized(K: np.ndarray, dist: np.ndarray, uv: np.ndarray) -> np.ndarray:
