@@ -47,24 +47,24 @@ class WallQuery:
     Parameters
     ----------
     faces : (f, 3) int
-    n_vertices : int
+    rest_vertices : (n, 3) float, mm; later positions are bounded against these (same topology).
     """
 
-    def __init__(self, faces: np.ndarray, n_vertices: int):
+    def __init__(self, faces: np.ndarray, rest_vertices: np.ndarray):
         self.faces = np.asarray(faces, np.int64)
-        order = np.argsort(self.faces.ravel(), kind="stable")
-        self._vf = order // 3  # faces sorted by vertex
-        counts = np.bincount(self.faces.ravel(), minlength=n_vertices)
-        self._vf_start = np.concatenate([[0], np.cumsum(counts)])
-        e = np.sort(self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        self.edges = np.unique(e, axis=0)
-        self._last: tuple | None = None  # (vertices array, tree, max edge) of the last call
+        self.rest = np.asarray(rest_vertices, np.float64)
+        F, V = self.faces, self.rest
+        self.rest_edge_max = max(float(np.linalg.norm(V[F[:, a]] - V[F[:, b]], axis=1).max())
+                                 for a, b in ((0, 1), (1, 2), (2, 0)))
+        self._last: tuple | None = None  # (vertices array, tree, max edge bound) of the last call
 
     def _tree(self, V: np.ndarray) -> tuple[cKDTree, float]:
         if self._last is not None and self._last[0] is V:
             return self._last[1], self._last[2]
         tree = cKDTree(V)
-        e_max = float(np.linalg.norm(V[self.edges[:, 0]] - V[self.edges[:, 1]], axis=1).max())
+        # every edge is at most its rest length plus twice the largest vertex displacement
+        moved = 0.0 if V is self.rest else float(np.sqrt(np.max(np.sum((V - self.rest) ** 2, axis=1))))
+        e_max = self.rest_edge_max + 2 * moved
         self._last = (V, tree, e_max)
         return tree, e_max
 
@@ -86,8 +86,9 @@ class WallQuery:
         d_v, _ = tree.query(P)
         out = np.empty(len(P))
         for k, (p, dv) in enumerate(zip(P, d_v, strict=True)):
-            idx = np.asarray(tree.query_ball_point(p, dv + e_max + 1e-9), np.int64)
-            cand = np.unique(np.concatenate([self._vf[self._vf_start[i]:self._vf_start[i + 1]] for i in idx]))
+            mark = np.zeros(len(V), bool)
+            mark[np.asarray(tree.query_ball_point(p, dv + e_max + 1e-9), np.int64)] = True
+            cand = np.flatnonzero(mark[self.faces].any(1))  # faces with a vertex that could beat dv
             tri = V[self.faces[cand]]
             q = trimesh.triangles.closest_point(tri, np.repeat(p[None], len(cand), 0))
             diff = p[None] - q
@@ -227,8 +228,8 @@ def closed_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, times: np.ndarray
     n = len(times)
     C, cs, up = anatomy.centreline, anatomy.centreline_arclength, anatomy.centreline_up
     L = float(cs[-1])
-    wall = WallQuery(anatomy.mesh.faces, len(anatomy.mesh.vertices))
-    rest = np.asarray(anatomy.mesh.vertices)
+    wall = WallQuery(anatomy.mesh.faces, anatomy.mesh.vertices)
+    rest = wall.rest
     # Usable range: centreline points whose rest wall distance exceeds the clearance plus the wander.
     probe_s = np.linspace(0.0, L, 81)
     probe = _interp_rows(probe_s, cs, C)
@@ -362,7 +363,7 @@ def open_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, camera: CameraModel
     R = look_at_rotation(forward, upv)
     tumble = smooth_noise(times, 3, np.radians(cfg.tumble_deg_s) / np.sqrt(3), rng)
     R = R @ Rotation.from_rotvec(tumble).as_matrix()
-    wall = WallQuery(anatomy.mesh.faces, len(anatomy.mesh.vertices))
+    wall = WallQuery(anatomy.mesh.faces, anatomy.mesh.vertices)
     d = wall.signed_distance(anatomy.mesh.vertices, positions) if n else np.zeros(0)
     if n and d.min() < cfg.clearance_mm:
         i = int(np.argmin(d))

@@ -125,7 +125,7 @@ def tube_render_arrays(n_rings: int, n_around: int, u: np.ndarray, caps: bool = 
     i, j = np.meshgrid(np.arange(n_rings), np.arange(na), indexing="ij")
     r2m = (i * n_around + (j % n_around)).ravel()
     uv = np.stack([np.repeat(u, na), (j / n_around).ravel()], 1)
-    faces = _grid_faces(n_rings, na, n_around, wrap=False)
+    faces = grid_faces(n_rings, na, n_around, wrap=False)
     if caps:
         c0, c1 = n_rings * na, n_rings * na + 1
         r2m = np.concatenate([r2m, [n_rings * n_around, n_rings * n_around + 1]])
@@ -144,14 +144,19 @@ def tube_faces(n_rings: int, n_around: int, caps: bool = True) -> np.ndarray:
     -------
     (f, 3) int64; consistently wound (which way depends on the frame; callers check the volume's sign).
     """
-    faces = _grid_faces(n_rings, n_around, n_around, wrap=True)
+    faces = grid_faces(n_rings, n_around, n_around, wrap=True)
     if caps:
         c0, c1 = n_rings * n_around, n_rings * n_around + 1
         faces = np.concatenate([faces, _cap_faces(n_rings, n_around, n_around, c0, c1, wrap=True)])
     return faces.astype(np.int64)
 
 
-def _grid_faces(n_rings, stride, n_around, wrap):
+def grid_faces(n_rings: int, stride: int, n_around: int, wrap: bool) -> np.ndarray:
+    """Two triangles per grid cell: vertex ``(i, j)`` is ``i * stride + j``; ``(n_rings - 1) * n_around * 2`` faces.
+
+    With ``wrap`` column ``n_around - 1`` connects back to column 0 (a closed ring). For a height field
+    with i along x and j along y the normals point to +z.
+    """
     i, j = np.meshgrid(np.arange(n_rings - 1), np.arange(n_around), indexing="ij")
     jn = (j + 1) % n_around if wrap else j + 1
     a = i * stride + j
@@ -182,4 +187,4 @@ def check_closed_inward(mesh: trimesh.Trimesh) -> None:
         raise ValueError("mesh normals point outward (volume > 0)")
 
 
-__all__ = ["Anatomy", "build_anatomy", "tube_faces", "tube_render_arrays", "check_closed_inward"]
+__all__ = ["Anatomy", "build_anatomy", "grid_faces", "tube_faces", "tube_render_arrays", "check_closed_inward"]
