@@ -691,18 +691,18 @@ class MitsubaScene:
             mi.set_log_level(lvl)
 
     def set_vertices(self, vertices: np.ndarray, mesh_index: int = 0) -> None:
-        """Replace the vertex positions of mesh ``mesh_index``: (m, 3) float, mm, world (same count)."""
+        """Replace the vertex positions of mesh ``mesh_index``: (m, 3) float, mm, world (same count).
+
+        Rebuilds the acceleration structure (about 90 ms per 80k faces on 2 cores)."""
         mi = _mi()
-        params = mi.traverse(self._meshes[mesh_index])
-        v = np.asarray(vertices, np.float32).ravel()
-        params["vertex_positions"] = v.tolist() if _is_scalar() else mi.Float(v)
-        params.update()
-        # the scene's acceleration structure must be rebuilt as well
-        sp = mi.traverse(self.scene)
+        if not hasattr(self, "_scene_params"):
+            self._scene_params = mi.traverse(self.scene)
+        v = np.ascontiguousarray(np.asarray(vertices, np.float32).ravel())
         key = f"mesh{mesh_index}.vertex_positions"
-        if key in sp:
-            sp[key] = params["vertex_positions"]
-            sp.update()
+        if v.size != len(self._scene_params[key]):
+            raise ValueError(f"set_vertices: expected {len(self._scene_params[key]) // 3} vertices, got {v.size // 3}")
+        self._scene_params[key] = v.tolist() if _is_scalar() else mi.Float(v)
+        self._scene_params.update()
 
     def _set_pose(self, T_wc: np.ndarray) -> None:
         T = np.asarray(T_wc, np.float64)

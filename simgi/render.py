@@ -132,6 +132,56 @@ def render_view(meshes, camera: CameraModel, T_wc: np.ndarray, *, seed: int = 0,
     return ViewRenderer(meshes, camera, **kwargs).render(T_wc, seed, noise_rng)
 
 
+# ---- simple test scenes (world frame, mm) ------------------------------------------------------------------
+def plane_mesh(z_mm: float = 20.0, half_size_mm: float = 200.0, normal_tilt_deg: float = 0.0, uv_scale: float = 1.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A square plane through ``(0, 0, z_mm)``, tilted about the x axis by ``normal_tilt_deg``.
+
+    Returns
+    -------
+    vertices (4, 3) float64 mm, faces (2, 3) int, uv (4, 2) float in ``[0, uv_scale]``.
+    """
+    a = np.radians(normal_tilt_deg)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    h = half_size_mm
+    v = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], float) @ R.T + [0, 0, z_mm]
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) * uv_scale
+    return v, np.array([[0, 1, 2], [0, 2, 3]]), uv
+
+
+def box_cavity(extents_mm=(60.0, 60.0, 80.0), subdivisions: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A closed box centred at the origin (seen from inside), subdivided; uv from x, y (tiled).
+
+    Returns
+    -------
+    vertices (m, 3) float64 mm, faces (k, 3) int, uv (m, 2) float.
+    """
+    import trimesh
+
+    box = trimesh.creation.box(extents=extents_mm)
+    for _ in range(subdivisions):
+        box = box.subdivide()
+    v = np.asarray(box.vertices, float)
+    uv = (v[:, :2] - v[:, :2].min(0)) / max(extents_mm[0], extents_mm[1]) + v[:, 2:3] / (2 * extents_mm[2])
+    return v, np.asarray(box.faces), uv
+
+
+def sphere_cavity(radius_mm: float = 30.0, subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An icosphere of ``radius_mm`` centred at the origin (seen from inside); spherical uv.
+
+    Returns
+    -------
+    vertices (m, 3) float64 mm, faces (k, 3) int, uv (m, 2) float.
+    """
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius_mm)
+    v = np.asarray(s.vertices, float)
+    uv = np.stack([np.arctan2(v[:, 1], v[:, 0]) / (2 * np.pi) + 0.5, np.arccos(np.clip(v[:, 2] / radius_mm, -1, 1))
+                   / np.pi], 1)
+    return v, np.asarray(s.faces), uv
+
+
 def material_from_config(mat_cfg, extent_mm: tuple[float, float], seed: int) -> backend.Material:
     """The mucosa :class:`simgi.backend.Material` of a :class:`simgi.config.MaterialConfig`."""
     tex = mucosa_albedo(extent_mm, albedo_mean=mat_cfg.albedo_mean, albedo_variation=mat_cfg.albedo_variation,
