@@ -84,6 +84,11 @@ class PlaneSequence:
         T[:3, 3] = [v * t, 2.0 * np.sin(t), h]
         return T
 
+    @property
+    def deforming(self) -> bool:
+        """Whether the plane moves (then every frame has its own mesh)."""
+        return self.wave is not None
+
     def plane_z(self, i: int) -> float:
         """Height of the plane at frame ``i`` (mm, world z)."""
         return 0.05 * i if self.wave is not None else 0.0

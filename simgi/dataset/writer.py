@@ -371,7 +371,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     n = int(seq.n_frames)
     times = np.asarray(seq.times, np.float64)
     poses = np.asarray(seq.poses, np.float64)
-    peristalsis = getattr(seq, "wave", None) is not None
+    peristalsis = bool(getattr(seq, "deforming", getattr(seq, "wave", None) is not None))
     header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
                              peristalsis=peristalsis, albedo=albedo)
     writer = DatasetWriter(out, header, times, existing)
