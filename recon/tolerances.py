@@ -21,3 +21,16 @@ PILLCAM_MEAN_REPROJ_PX = 0.4442
 CALIB_INTRINSICS_RTOL = 0.005
 CALIB_DISTORTION_FIELD_PX = 0.5
 CALIB_RMS_PX = 0.3
+
+# ---- feature matching and stitching (recon.features, recon.stitch, recon.correspondence; issue 6) -----
+#: True correspondences from depth + poses vs the closed-form homography of a plane (px).
+CORR_PLANE_PX = 1e-6
+#: Our stitcher on synthetic planar sequences (textured plane, known poses): RMS true error of all
+#: overlapping frame pairs through the mosaic (px), pinhole frames / distorted frames undistorted first.
+STITCH_SYNTH_RMS_PX = 0.3
+STITCH_SYNTH_DISTORTED_RMS_PX = 0.5
+#: OpenCV Stitcher homographies recovered from its cameras vs registering frames to its panorama, on a
+#: similarity-only sequence where its affine model is exact (px, median over frames).
+PEER_RECOVERY_PX = 1.0
+#: Best feature method on a synthetic pair: RMS true error of its RANSAC inliers (px).
+FEATURES_BEST_TRUE_PX = 0.5

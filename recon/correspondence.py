@@ -1,0 +1,411 @@
+"""True pixel correspondences from ground-truth depth and poses, and errors of estimated ones.
+
+A pixel ``p`` of frame ``a`` with z-depth ``z`` is back-projected (undistorting it exactly, Newton
+iteration of :func:`simgi.camera.undistort_normalized`), moved into frame ``b`` with the relative pose
+``T_cb_ca = inv(T_wc_b) @ T_wc_a`` and projected with ``b``'s intrinsics (and distortion, when the pixel
+space is distorted). Depth images live on the *distorted* raster the renderer wrote; the output pixel
+space can be the distorted one (``dist_out = dist``) or the undistorted pinhole one (``dist_out = None``,
+what ``cv2.undistort(image, K, dist)`` produces with ``K_out = K``); the two spaces are never mixed.
+
+Occlusion: when frame ``b``'s depth is given, a correspondence counts only where ``b`` sees the same
+surface (its depth at the projected pixel agrees within :data:`recon.tolerances.CORR_OCCLUSION_REL`).
+
+Errors of homographies (the stitcher's output): frame ``a``'s pixels are mapped to frame ``b`` through the
+mosaic, ``H_b^-1 H_a``, and compared with the true correspondences: RMS in pixels and in mm on the wall
+(pixel error times the true depth in ``b`` divided by the focal length).
+
+The evaluation layer at the end (:func:`load_sequence`) is the only part that reads files.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from simgi.camera import distort_normalized, undistort_normalized
+from simgi.errors import UserError
+
+#: Depth images: a bilinear sample is rejected where its 4 neighbours differ by more than this fraction.
+DEPTH_JUMP_REL = 0.02
+#: Occlusion test: frame b's depth must agree with the transferred point's z to this fraction.
+OCCLUSION_REL = 0.03
+
+
+def pixels_to_normalized(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
+    """Pixels (distorted by ``dist``, or pinhole when ``dist`` is None/zero) to normalised ``(x/z, y/z)``.
+
+    Parameters
+    ----------
+    uv : (n, 2) float px; K : (3, 3); dist : (5,) or None.
+
+    Returns
+    -------
+    (n, 2) float64.
+    """
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    K = np.asarray(K, np.float64)
+    yn = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xn = (uv[:, 0] - K[0, 2] - K[0, 1] * yn) / K[0, 0]
+    xy = np.stack([xn, yn], 1)
+    if dist is not None and np.any(np.asarray(dist) != 0):
+        xy = undistort_normalized(xy, np.asarray(dist, np.float64))
+    return xy
+
+
+def project_points(X: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
+    """Camera-frame points to pixels (OpenCV model; pinhole when ``dist`` is None/zero).
+
+    Parameters
+    ----------
+    X : (n, 3) float, mm, camera frame.
+
+    Returns
+    -------
+    (n, 2) float64 px (nan where ``z <= 0``).
+    """
+    X = np.asarray(X, np.float64).reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = X[:, :2] / X[:, 2:3]
+    if dist is not None and np.any(np.asarray(dist) != 0):
+        xy = distort_normalized(np.nan_to_num(xy), np.asarray(dist, np.float64))
+    K = np.asarray(K, np.float64)
+    uv = np.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], 1)
+    uv[~(X[:, 2] > 0)] = np.nan
+    return uv
+
+
+def sample_depth(depth: np.ndarray, uv: np.ndarray, jump_rel: float = DEPTH_JUMP_REL) -> np.ndarray:
+    """Bilinear sample of a z-depth image, nan where any neighbour is missing or depth jumps.
+
+    Parameters
+    ----------
+    depth : (h, w) float, mm, 0 = no surface; uv : (n, 2) float px on the same raster.
+
+    Returns
+    -------
+    (n,) float64 mm (nan where invalid or outside).
+    """
+    d = np.asarray(depth, np.float64)
+    h, w = d.shape
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    out = np.full(len(uv), np.nan)
+    fin = np.isfinite(uv).all(1)
+    u, v = uv[:, 0], uv[:, 1]
+    ok = fin & (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
+    if not ok.any():
+        return out
+    u0 = np.minimum(np.floor(u[ok]).astype(int), w - 2)
+    v0 = np.minimum(np.floor(v[ok]).astype(int), h - 2)
+    fu, fv = u[ok] - u0, v[ok] - v0
+    n = np.stack([d[v0, u0], d[v0, u0 + 1], d[v0 + 1, u0], d[v0 + 1, u0 + 1]], 1)
+    z = (n[:, 0] * (1 - fu) * (1 - fv) + n[:, 1] * fu * (1 - fv) + n[:, 2] * (1 - fu) * fv + n[:, 3] * fu * fv)
+    bad = (n <= 0).any(1) | ((n.max(1) - n.min(1)) > jump_rel * n.max(1))
+    z[bad] = np.nan
+    out[ok] = z
+    return out
+
+
+def relative_pose(T_wc_a: np.ndarray, T_wc_b: np.ndarray) -> np.ndarray:
+    """``T_cb_ca``: frame-a camera coordinates to frame-b camera coordinates, (4, 4)."""
+    return np.linalg.inv(np.asarray(T_wc_b, np.float64)) @ np.asarray(T_wc_a, np.float64)
+
+
+@dataclass
+class Correspondences:
+    """True correspondences of pixels of frame a in frame b.
+
+    uv_a : (n, 2) float64 px in the output pixel space of frame a.
+    uv_b : (n, 2) float64 px in the output pixel space of frame b (nan where not visible in b).
+    z_a, z_b : (n,) float64 mm, z-depth of the surface point in a and in b.
+    """
+
+    uv_a: np.ndarray
+    uv_b: np.ndarray
+    z_a: np.ndarray
+    z_b: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(n,) bool: the point is seen in b (inside, in front, not occluded)."""
+        return np.isfinite(self.uv_b).all(1) & np.isfinite(self.z_b)
+
+    def subset(self, mask: np.ndarray) -> Correspondences:
+        return Correspondences(self.uv_a[mask], self.uv_b[mask], self.z_a[mask], self.z_b[mask])
+
+
+def true_correspondences(uv_a: np.ndarray, depth_a: np.ndarray, K: np.ndarray, dist: np.ndarray | None,
+                         T_wc_a: np.ndarray, T_wc_b: np.ndarray, size: tuple[int, int],
+                         depth_b: np.ndarray | None = None, K_out: np.ndarray | None = None,
+                         dist_out: np.ndarray | None | str = "same",
+                         occlusion_rel: float = OCCLUSION_REL) -> Correspondences:
+    """Where the surface seen at pixels ``uv_a`` of frame a appears in frame b.
+
+    Parameters
+    ----------
+    uv_a : (n, 2) float px on the depth raster of frame a (distorted by ``dist``).
+    depth_a : (h, w) float z-depth of frame a, mm (0 = none); depth_b likewise for frame b (optional,
+        enables the occlusion test).
+    K, dist : intrinsics and distortion of the raw (depth) raster; dist None = pinhole.
+    T_wc_a, T_wc_b : (4, 4) camera-to-world poses, mm.
+    size : (width, height) of the images (points projected outside are invalid).
+    K_out, dist_out : pixel space of the result: default the raw space (``K``, ``dist``); pass
+        ``dist_out=None`` (and ``K_out``, default ``K``) for undistorted pinhole pixels.
+
+    Returns
+    -------
+    :class:`Correspondences` (``uv_a`` converted to the output space too).
+    """
+    K = np.asarray(K, np.float64)
+    K_out = K if K_out is None else np.asarray(K_out, np.float64)
+    if isinstance(dist_out, str):
+        dist_out = dist
+    uv_a = np.asarray(uv_a, np.float64).reshape(-1, 2)
+    z_a = sample_depth(depth_a, uv_a)
+    X_a = np.column_stack([pixels_to_normalized(uv_a, K, dist), np.ones(len(uv_a))]) * z_a[:, None]
+    T = relative_pose(T_wc_a, T_wc_b)
+    X_b = X_a @ T[:3, :3].T + T[:3, 3]
+    w, h = size
+    uv_b = project_points(X_b, K_out, dist_out)
+    inside = np.isfinite(uv_b).all(1) & (uv_b[:, 0] >= 0) & (uv_b[:, 1] >= 0) & \
+        (uv_b[:, 0] <= w - 1) & (uv_b[:, 1] <= h - 1)
+    z_b = np.where(inside, X_b[:, 2], np.nan)
+    if depth_b is not None:
+        uv_b_raw = uv_b if (K_out is K and dist_out is dist) else project_points(X_b, K, dist)
+        zb_img = sample_depth(depth_b, uv_b_raw)
+        visible = np.abs(zb_img - X_b[:, 2]) <= occlusion_rel * X_b[:, 2]
+        z_b = np.where(visible, z_b, np.nan)
+    uv_b[~np.isfinite(z_b)] = np.nan
+    uv_a_out = uv_a if (K_out is K and dist_out is dist) else project_points(X_a, K_out, dist_out)
+    return Correspondences(uv_a_out, uv_b, z_a, z_b)
+
+
+def grid_pixels(size: tuple[int, int], step: int, margin: int = 2) -> np.ndarray:
+    """Pixel centres of a regular grid, ``(n, 2)`` float64, every ``step`` px inside ``margin``."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(margin, w - margin, step, dtype=np.float64),
+                       np.arange(margin, h - margin, step, dtype=np.float64))
+    return np.column_stack([u.ravel(), v.ravel()])
+
+
+def transfer(H: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Apply a homography to pixels: (3, 3) and (n, 2) -> (n, 2) float64."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    p = np.column_stack([uv, np.ones(len(uv))]) @ np.asarray(H, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return p[:, :2] / p[:, 2:3]
+
+
+def homography_errors(H_a: np.ndarray, H_b: np.ndarray, corr: Correspondences, f_px: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point error of the pair map ``H_b^-1 H_a`` (frame a -> mosaic -> frame b) against the truth.
+
+    Parameters
+    ----------
+    H_a, H_b : (3, 3) float, frame pixels -> mosaic pixels (same pixel space as ``corr``).
+    corr : valid true correspondences; f_px : focal length of the pixel space (px).
+
+    Returns
+    -------
+    err_px : (n,) float64 px; err_mm : (n,) float64 mm on the wall (``err_px * z_b / f_px``).
+    """
+    M = np.linalg.inv(np.asarray(H_b, np.float64)) @ np.asarray(H_a, np.float64)
+    pred = transfer(M, corr.uv_a)
+    e = np.linalg.norm(pred - corr.uv_b, axis=1)
+    return e, e * corr.z_b / f_px
+
+
+def rms(x: np.ndarray) -> float:
+    """Root mean square of the finite values (nan when there are none)."""
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
+
+
+def score_homographies(homographies: dict[int, np.ndarray], depths: list, poses: np.ndarray, K: np.ndarray,
+                       dist: np.ndarray | None, size: tuple[int, int], K_out: np.ndarray | None = None,
+                       step: int = 16, min_points: int = 20, max_pairs: int | None = None,
+                       rng: np.random.Generator | int | None = 0) -> dict:
+    """Score frame-to-mosaic homographies (from UNDISTORTED pixels) against depth + pose ground truth.
+
+    Every pair (a, b) of registered frames that truly overlap (at least ``min_points`` grid pixels of a
+    seen in b) is scored; optionally a random subset of ``max_pairs`` pairs.
+
+    Parameters
+    ----------
+    homographies : {frame index: (3, 3)} undistorted pixels of that frame -> mosaic pixels.
+    depths : list of (h, w) float z-depth, mm, on the distorted raster, indexed like ``poses``.
+    poses : (n, 4, 4) ``T_wc``; K, dist : the raw camera; K_out : the undistorted camera (default K).
+    size : (width, height); step : grid spacing (px) of the sampled pixels.
+
+    Returns
+    -------
+    dict with ``rms_px``, ``rms_mm``, ``median_px``, ``max_pair_rms_px``, ``pairs``, ``points``, and
+    ``pair_table`` (list of ``[a, b, n, rms_px, rms_mm]``).
+    """
+    rng = np.random.default_rng(rng)
+    K_out = np.asarray(K if K_out is None else K_out, np.float64)
+    idx = sorted(homographies)
+    pairs = [(a, b) for i, a in enumerate(idx) for b in idx[i + 1:]]
+    if max_pairs is not None and len(pairs) > max_pairs:
+        pairs = [pairs[i] for i in sorted(rng.choice(len(pairs), max_pairs, replace=False))]
+    grid = grid_pixels(size, step)
+    all_px, all_mm, table = [], [], []
+    for a, b in pairs:
+        c = true_correspondences(grid, depths[a], K, dist, poses[a], poses[b], size, depths[b], K_out, None)
+        c = c.subset(c.valid)
+        if len(c.uv_a) < min_points:
+            continue
+        ep, em = homography_errors(homographies[a], homographies[b], c, K_out[0, 0])
+        all_px.append(ep)
+        all_mm.append(em)
+        table.append([int(a), int(b), int(len(ep)), rms(ep), rms(em)])
+    if not table:
+        return {"rms_px": float("nan"), "rms_mm": float("nan"), "median_px": float("nan"),
+                "max_pair_rms_px": float("nan"), "pairs": 0, "points": 0, "pair_table": []}
+    ep, em = np.concatenate(all_px), np.concatenate(all_mm)
+    return {"rms_px": rms(ep), "rms_mm": rms(em), "median_px": float(np.median(ep)),
+            "max_pair_rms_px": float(max(t[3] for t in table)), "pairs": len(table), "points": int(len(ep)),
+            "pair_table": table}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# evaluation layer: reading a dataset (format v1)
+# ---------------------------------------------------------------------------------------------------------
+@dataclass
+class Sequence:
+    """Frames of a dataset, as arrays.
+
+    images : list of (h, w, 3) uint8 BGR (the 10-bit codes scaled to 8 bits); depths : list of (h, w)
+    float64 mm or None; poses : (n, 4, 4) ``T_wc``; K (3, 3); dist (5,); frames : dataset frame indices.
+    """
+
+    images: list
+    depths: list
+    poses: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    frames: list
+    name: str = ""
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.images[0].shape[1], self.images[0].shape[0]
+
+
+def _quat_to_rot(q: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(q).as_matrix()
+
+
+def read_tum(path: Path) -> np.ndarray:
+    """TUM ``t tx ty tz qx qy qz qw`` lines to (n, 4, 4) ``T_wc`` (translation mm)."""
+    try:
+        rows = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+        a = np.array(rows, np.float64)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: cannot read TUM poses ({e}); expected lines 't tx ty tz qx qy qz qw'") from None
+    if a.ndim != 2 or a.shape[1] != 8:
+        raise UserError(f"{path}: expected 8 columns 't tx ty tz qx qy qz qw', got shape {a.shape}")
+    T = np.tile(np.eye(4), (len(a), 1, 1))
+    T[:, :3, :3] = _quat_to_rot(a[:, 4:8])
+    T[:, :3, 3] = a[:, 1:4]
+    return T
+
+
+def parse_frames(spec: str | None, n: int) -> list[int]:
+    """``"A:B"`` (Python slice, end exclusive; either side may be empty) to a list of frame indices."""
+    if not spec:
+        return list(range(n))
+    try:
+        parts = spec.split(":")
+        if len(parts) == 1:
+            return [int(parts[0])]
+        a = int(parts[0]) if parts[0] else 0
+        b = int(parts[1]) if parts[1] else n
+        s = int(parts[2]) if len(parts) > 2 and parts[2] else 1
+    except ValueError:
+        raise UserError(f"--frames {spec!r}: expected A:B (integers, end exclusive)") from None
+    idx = list(range(n))[a:b:s]
+    if not idx:
+        raise UserError(f"--frames {spec!r}: selects no frame of the {n} in the dataset")
+    return idx
+
+
+def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_depth: bool = True) -> Sequence:
+    """Read frames of a dataset (format v1): camera.json, poses.txt, rgb/ and depth/ PNGs.
+
+    Uses ``simgi.dataset.open`` (which validates the manifest and checksums) when that module exists and
+    the folder has a manifest with checksums; otherwise reads the files directly.
+
+    Parameters
+    ----------
+    root : dataset folder; frames : ``"A:B"`` or list of indices (default all).
+
+    Returns
+    -------
+    :class:`Sequence`.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: dataset folder not found")
+    try:
+        cam = json.loads((root / "camera.json").read_text())
+        K = np.array(cam["K"], np.float64).reshape(3, 3)
+        dist = np.array(cam.get("dist", [0, 0, 0, 0, 0]), np.float64)
+        bit_depth = int(cam.get("bit_depth", 10))
+    except FileNotFoundError:
+        raise UserError(f"{root / 'camera.json'}: not found (is {root} a dataset folder?)") from None
+    except (KeyError, ValueError, json.JSONDecodeError) as e:
+        raise UserError(f"{root / 'camera.json'}: malformed ({e}); expected K (3x3) and dist (5)") from None
+    _validate_manifest(root)
+    poses = read_tum(root / "poses.txt")
+    rgb = sorted((root / "rgb").glob("*.png"))
+    if not rgb:
+        raise UserError(f"{root / 'rgb'}: no frames found")
+    idx = parse_frames(frames, len(rgb)) if not isinstance(frames, list) else frames
+    if len(poses) < len(rgb):
+        raise UserError(f"{root / 'poses.txt'}: {len(poses)} poses for {len(rgb)} frames")
+    images, depths = [], []
+    for i in idx:
+        p = rgb[i]
+        im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if im is None:
+            raise UserError(f"{p}: cannot read image")
+        if im.dtype == np.uint16:
+            code = im >> (16 - bit_depth)
+            im = np.round(code.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
+        if im.ndim == 2:
+            im = cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
+        images.append(im)
+        if with_depth:
+            dp = root / "depth" / p.name
+            d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
+            if d is None:
+                raise UserError(f"{dp}: depth image missing or unreadable")
+            depths.append(d.astype(np.float64) / 100.0)
+    return Sequence(images, depths, poses[idx], K, dist, list(idx), root.name)
+
+
+def _validate_manifest(root: Path) -> None:
+    """Use simgi's dataset reader (manifest + checksums) where it exists and the manifest has checksums."""
+    m = root / "manifest.json"
+    if not m.exists():
+        return
+    try:
+        man = json.loads(m.read_text())
+    except json.JSONDecodeError as e:
+        raise UserError(f"{m}: not valid JSON ({e})") from None
+    if not (man.get("sha256") or man.get("files")):
+        return
+    try:
+        from simgi import dataset as _ds  # type: ignore[attr-defined]
+    except ImportError:
+        return
+    opener = getattr(_ds, "open", None)
+    if opener is not None:
+        opener(root)
