@@ -91,7 +91,8 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
-def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
+def dilate_mask(mask: np.ndarray, px: int) -> np.ndarray:
+    """Dilate a bool mask (h, w) by a disk of radius ``px`` (0 = unchanged)."""
     if px <= 0:
         return mask
     return cv2.dilate(mask.astype(np.uint8), _disk(px)).astype(bool)
@@ -144,7 +145,7 @@ def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
         holes = small[lab]
     mask = (closed | holes) & bright
     mask = _drop_small(mask, p.min_area_px)
-    return _dilate(mask, p.dilate_px) & ok
+    return dilate_mask(mask, p.dilate_px) & ok
 
 
 def _balance_test(bgr: np.ndarray, gray: np.ndarray, t: float, r_ge: float, r_be: float) -> np.ndarray:
@@ -157,7 +158,7 @@ def _fill_with_surround(bgr: np.ndarray, mask: np.ndarray, ring_px: int = 3) -> 
     if not mask.any():
         return out
     n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    ring = _dilate(mask, ring_px) & ~mask
+    ring = dilate_mask(mask, ring_px) & ~mask
     ring_lab = cv2.dilate(lab.astype(np.float32), _disk(ring_px)).astype(np.int32) * ring
     counts = np.bincount(ring_lab.ravel(), minlength=n).astype(np.float64)
     for c in range(3):
@@ -191,7 +192,7 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
     r_be = float(np.percentile(bgr[..., 0][ok], 95)) / p95e
     m1 = _balance_test(bgr, gray, p.t1, r_ge, r_be) & ok
     # module 2: specular-free reference from the candidates at a lower threshold
-    cand = _dilate(_balance_test(bgr, gray, p.t1 * p.t2_frac, r_ge, r_be) & ok, p.candidate_dilate_px)
+    cand = dilate_mask(_balance_test(bgr, gray, p.t1 * p.t2_frac, r_ge, r_be) & ok, p.candidate_dilate_px)
     filled = _fill_with_surround(bgr, cand)
     k = max(3, int(round(p.median_frac * min(gray.shape))) | 1)
     ref8 = cv2.medianBlur(np.clip(filled * 255 + 0.5, 0, 255).astype(np.uint8), k)
@@ -204,7 +205,7 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
         ratios.append(mu / max(mu + sd, 1e-6) * c / np.maximum(r, 1.0 / 255.0))
     ratio = np.max(np.stack(ratios, -1), -1)
     m2 = (ratio > p.t3) & (gray > p.min_brightness) & ok
-    return _dilate(m1 | m2, p.dilate_px) & ok
+    return dilate_mask(m1 | m2, p.dilate_px) & ok
 
 
 def detect_specular(image: np.ndarray, detector: str = "turan", params=None,

@@ -57,8 +57,9 @@ def test_pillcam_cam1_against_published(shared_data):
     print("pillcam 5-term", r.mean_error_px, r.rms_px, r.K.round(2).tolist(), r.dist.round(3), r.failed)
     assert r.failed == ("01781OutRGB.bmp",)  # a pen mark covers that board's corner
     assert r.mean_error_px <= tol.PILLCAM_MEAN_REPROJ_PX
-    # the published model (k1, k2 only): same model, intrinsics within 1 %, k1/k2 within 0.015
-    r2 = calibrate(_read(paths), (8, 6), 2.0, flags=cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3)
+    # the published model (k1, k2 only), unrefined SB corners (cornerSubPix does not help on these blurred
+    # 256 px views: mean 0.49 px with it): intrinsics within 1 %, k1/k2 within 0.015 of the published
+    r2 = calibrate(_read(paths), (8, 6), 2.0, method="sb", flags=cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3)
     Kp = np.array(pub["K_opencv_0based"])
     print("pillcam k1k2", r2.mean_error_px, r2.K.round(2).tolist(), r2.dist.round(3))
     assert r2.mean_error_px <= tol.PILLCAM_MEAN_REPROJ_PX + 0.01

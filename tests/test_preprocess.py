@@ -1,0 +1,149 @@
+"""The preprocessing chain and ``recon preprocess``: invariants, known answers, outputs and scores."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from recon import preprocess as pp
+from recon import tolerances as tol
+from recon.cli import main as recon_main
+from recon.specular import mask_scores
+from recon.undistort import undistorted_camera
+from recon.vignetting import relative_rms
+from simgi.camera import CameraModel, preset
+from tests.test_specular import synthetic_frame
+
+REPO = Path(__file__).resolve().parents[1]
+OFF = pp.PreprocessParams(undistort=False, specular=False, vignetting=False, unsharp=False)
+
+
+def _vignetted(name="naneye", seed=5):
+    cam = preset(name)
+    shape = (cam.height, cam.width)
+    disp, gt, diffuse = synthetic_frame(shape, rng=seed, shading=np.full(shape, 0.8, np.float32), noise=0.0)
+    V = cam.vignetting_field().astype(np.float32)
+    lin = (disp.astype(np.float32) ** 2.2) * V[..., None]
+    return cam, (lin ** (1 / 2.2)).astype(np.float32), gt, diffuse, V
+
+
+def test_all_steps_off_is_identity():
+    cam, img, *_ = _vignetted()
+    r = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2, OFF)
+    np.testing.assert_allclose(r.frame, img, atol=2e-6)
+    np.testing.assert_array_equal(r.K, cam.K_array)
+    assert not r.specular_mask.any()
+
+
+def test_vignetting_and_specular_steps_recover_diffuse_signal():
+    cam, img, gt, diffuse, V = _vignetted()
+    p = pp.PreprocessParams(undistort=False, unsharp=False, channel_order="bgr")
+    r = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2, p, field=V)
+    s = mask_scores(r.specular_mask, gt)
+    assert s["f1"] >= tol.SPECULAR_F1_MIN, s
+    lin = r.frame.astype(np.float64) ** 2.2
+    # outside highlights: V removed exactly (up to the 10-bit quantisation of the synthetic frame)
+    far = ~cv2.dilate(gt.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    rel = np.abs(lin[far] / np.maximum(diffuse[far], 1e-6) - 1)
+    assert np.median(rel) < 0.01
+    # under highlights: inpainted close to the diffuse signal
+    inside = np.sqrt(np.mean((lin[gt] - diffuse[gt]) ** 2)) / diffuse[gt].mean()
+    assert inside < tol.INPAINT_REL_RMS_MAX
+
+
+def test_estimated_field_close_to_true_field():
+    cam, img, gt, _, V = _vignetted()
+    est = pp.estimate_vignetting([img], cam.K_array, 2.2, params=pp.PreprocessParams(channel_order="bgr"))
+    assert relative_rms(est.field, V) <= tol.VIGNETTING_REL_RMS_MAX
+
+
+def test_undistort_step_geometry():
+    cam, img, *_ = _vignetted("voyager")
+    p = pp.PreprocessParams(specular=False, vignetting=False, unsharp=False, alpha=0.0)
+    r = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2, p)
+    np.testing.assert_allclose(r.K, undistorted_camera(cam.K_array, cam.dist_array, (cam.width, cam.height), 0.0))
+    assert r.frame.shape == img.shape
+    assert (r.frame.max(-1) > 0).mean() > 0.99  # cropped: no black border
+
+
+# ---- the command on a dataset ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def naneye_ds(tmp_path_factory) -> Path:
+    """A 4-frame NanEye dataset of the exact analytic plane scene (simgi.dataset.analytic, no Mitsuba)."""
+    from simgi.config import load_scene
+    from simgi.dataset import analytic, render_dataset
+
+    out = tmp_path_factory.mktemp("pp") / "plane"
+    cfg = load_scene(None, ["seed=7", "name='plane'"])
+    sf, rf = analytic.factories(camera=preset("naneye"))
+    render_dataset(cfg, out, frames=4, sequence_factory=sf, renderer_factory=rf, quiet=True)
+    return out
+
+
+def test_preprocess_command_outputs(naneye_ds, tmp_path):
+    out = tmp_path / "out"
+    assert recon_main(["preprocess", str(naneye_ds), "-o", str(out), "-q"]) == 0
+    frames = sorted((out / "frames").glob("*.png"))
+    masks = sorted((out / "specular").glob("*.png"))
+    assert [f.name for f in frames] == [f"{i:06d}.png" for i in range(4)] == [m.name for m in masks]
+    f0 = cv2.imread(str(frames[0]), cv2.IMREAD_UNCHANGED)
+    assert f0.dtype == np.uint8 and f0.shape == (250, 250, 3)
+    m0 = cv2.imread(str(masks[0]), cv2.IMREAD_UNCHANGED)
+    assert set(np.unique(m0)) <= {0, 255}
+    v = cv2.imread(str(out / "vignetting.png"), cv2.IMREAD_UNCHANGED)
+    assert v.dtype == np.uint16 and v.max() == 65535
+    cam_in = CameraModel.load(naneye_ds / "camera.json")
+    cam = CameraModel.load(out / "camera.json")
+    assert cam.dist == (0.0,) * 5 and cam.vignetting == (0.0, 0.0, 0.0) and cam.gamma == cam_in.gamma
+    np.testing.assert_allclose(cam.K_array, undistorted_camera(cam_in.K_array, cam_in.dist_array, (250, 250), 1.0))
+    m = json.loads((out / "metrics.json").read_text())
+    agg = m["specular"]["aggregate"]
+    print("analytic naneye: specular", {d: round(agg[d]["f1"], 3) for d in agg}, "RGS rel RMS",
+          m["vignetting"]["rel_rms"])
+    assert agg["turan"]["f1"] >= tol.SPECULAR_F1_MIN and agg["arnold"]["f1"] >= tol.SPECULAR_F1_MIN
+    assert np.isfinite(m["vignetting"]["rel_rms"])
+    assert set(m["timing_s_per_frame"]) >= {"specular_detect", "vignetting", "undistort", "unsharp"}
+
+
+def test_preprocess_switches_off(naneye_ds, tmp_path):
+    import simgi.dataset as sds
+
+    out = tmp_path / "off"
+    assert recon_main(["preprocess", str(naneye_ds), "-o", str(out), "-q", "--no-undistort", "--no-specular",
+                       "--no-vignetting", "--no-unsharp", "--frames", "2"]) == 0
+    ds = sds.open(naneye_ds)
+    got = cv2.imread(str(out / "frames" / "000001.png"))[..., ::-1]
+    np.testing.assert_array_equal(got, pp.to_uint8(ds[1].image))
+    assert len(list((out / "frames").glob("*.png"))) == 2
+    assert not cv2.imread(str(out / "specular" / "000000.png"), cv2.IMREAD_UNCHANGED).any()
+    assert CameraModel.load(out / "camera.json").dist == CameraModel.load(naneye_ds / "camera.json").dist
+
+
+def test_preprocess_flat_field_rendered(naneye_ds, tmp_path):
+    """Flat-field correction from a rendered white target (simgi calib --flat) against the true field."""
+    try:
+        import simgi.commands.calib  # noqa: F401
+    except ImportError:
+        pytest.skip("simgi calib not available")
+    flat = tmp_path / "flat"
+    p = subprocess.run([sys.executable, "-m", "simgi.cli", "calib", "--camera", "naneye", "--flat", "--views", "2",
+                        "-o", str(flat), "-q"], capture_output=True, text=True, cwd=REPO)
+    if p.returncode != 0:
+        pytest.skip(f"simgi calib --flat failed here: {p.stderr[-300:]}")
+    out = tmp_path / "ff"
+    assert recon_main(["preprocess", str(naneye_ds), "-o", str(out), "-q", "--flat-field", str(flat)]) == 0
+    m = json.loads((out / "metrics.json").read_text())["vignetting"]
+    print("flat field rel RMS", m["rel_rms"], "uncorrected", m["rel_rms_no_correction"])
+    assert m["method"] == "flat_field" and m["rel_rms"] <= tol.VIGNETTING_REL_RMS_MAX
+
+
+def test_preprocess_user_errors(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "recon.cli", "preprocess", str(tmp_path / "nope"), "-o",
+                        str(tmp_path / "o")], capture_output=True, text=True, cwd=REPO)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "nope" in p.stderr
