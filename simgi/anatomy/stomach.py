@@ -1,38 +1,49 @@
 """A procedural adult stomach: a J-shaped tube around a 3D centreline, from a seed.
 
-Shape (world frame, mm; z up = cranial, x towards the patient's right, y anterior-posterior):
+Shape (world frame, mm; z up = cranial, x towards the patient's left-to-right as seen in the x-z plane,
+y anterior-posterior):
 
-- Centreline: a cubic spline through 9 control points in the x-z plane (cardia at the origin, heading
-  left/down into the fundus, down through the body, turning through the antral bend to the pylorus,
-  which sits about 120 mm below and 50 mm to the right of the cardia), each point jittered by the seed
-  (about 5 mm in-plane, 6 mm out of plane, so the curve is truly 3D). Default centreline length about
-  230 mm.
+- Centreline: the heading angle in the x-z plane turns monotonically by about 190 deg (jittered 6 %),
+  a little in the fundus, little along the body and most in the antral bend, so the curve is a J from the
+  cardia (at the origin, heading down and left) to the pylorus (heading up and right); a smooth
+  out-of-plane (y) wander of 2-6 mm makes it 3D. Length about 145 mm (jittered 6 %) times ``size_scale``.
 - Radius profile along the normalised arc length: cardia inlet 11 mm, a quick flare into the fundus dome
-  (about 44 mm, rising above the cardia), body 40-35 mm, antrum 28 mm narrowing to the pyloric canal and a
-  8 mm pylorus; jittered by the seed (about 6 %) and scaled by ``size_scale`` and mildly by
-  ``distension`` (0.8 + 0.2 * distension).
-- Non-circular cross-sections: about 12 % flattened antero-posteriorly, the greater-curvature side bulging
-  by up to 10 % in the body; where the inner (lesser-curvature) side would fold over itself at the antral
-  bend the radius is smoothly limited to 85 % of the local radius of curvature (so the tube never
-  self-intersects).
-- Rugae: 10-16 longitudinal folds, concentrated on the greater curvature (angular spread about 50 deg
-  around it, a few on the anterior and posterior walls), meandering slowly, Gaussian cross profile about
-  2.5 mm wide, protruding into the lumen by ``rugae_height_mm * (1 - 0.8 * distension)`` times a
-  per-fold factor 0.6-1, fading out towards the cardia and the pylorus.
+  (about 63-66 mm, rising above the cardia), body 61-49 mm, antrum 36 mm narrowing to the pyloric canal and an
+  8 mm pylorus; knots jittered 6 % by the seed; scaled by ``size_scale`` and mildly by ``distension``
+  (``0.8 + 0.2 * distension``).
+- Non-circular cross-sections: about 12 % flattened antero-posteriorly, the greater-curvature side
+  bulging by up to 10 % in the body.
+- No self-intersection, by construction: where the inner (lesser-curvature) side would fold over itself at
+  a bend, the radius is smoothly limited to 85 % of the local radius of curvature; where one part of the
+  J would reach into another (the body into the antrum, across the angular incisura) the radius is limited
+  so that every wall point stays at most 0.9 times as far from its own centreline point as from any other
+  part of the centreline (a Voronoi-cell bound, smoothed). Tested by the sign of the exact wall distance
+  seen from interior points (a fold would show its back face).
+- Rugae: 10-16 longitudinal folds, concentrated on the greater curvature (angular spread about 25 deg
+  around it, three more anywhere on the anterior and posterior walls), meandering slowly, Gaussian cross
+  profile about 2.5 mm wide, protruding into the lumen by up to ``rugae_height_mm * (1 - 0.8 *
+  distension)`` (per-fold factor 0.6-1, slow modulation 0.5-1, overlapping folds combine by their maximum),
+  fading out towards the cardia and the pylorus.
 - Mucosal relief (areae gastricae): a 3D Worley (cellular) field with cell size ``relief_scale_mm``,
-  sampled on the surface: raised polygonal areas separated by furrows ``relief_mm`` deep. With the default
-  1.5 mm edges a 2.5 mm cell is only just resolved by the mesh; finer relief belongs in a normal map.
+  sampled on the surface: raised polygonal areas separated by furrows, radial offsets within
+  ``+-relief_mm / 2``. With the default 1.5 mm edges a 2.5 mm cell is only just resolved by the mesh;
+  finer relief belongs in a normal map.
 - Ends: the cardia and pylorus rings are closed with triangle fans to a centre vertex on the centreline,
   so the cavity is closed and the mesh watertight.
 
 Why these sizes: anatomy texts give an adult stomach of about 25-30 cm along the greater curvature and a
-capacity of about 1-1.5 L when distended (up to 4 L maximal); the defaults (``size_scale = 1``,
-``distension = 0.7``) give about 260-290 mm along the greater curvature and 0.9-1.3 L, measured for seeds
-0-4 by ``tests/test_anatomy.py`` (accepted ranges: 250-300 mm, 0.8-1.5 L).
+capacity of about 1-1.5 L when distended. A tube cannot have both a short greater curvature and a large
+volume: for a J that turns by Theta, ``greater curvature ~ L + r Theta`` while ``volume ~ pi r^2 L``; 1 L
+at 280 mm needs a bag about 110 mm wide and only 90 mm long. We chose a slightly longer, realistic J-shape
+instead: the defaults (``size_scale = 1``, ``distension = 0.7``) give 320-370 mm along the greater
+curvature (measured on the gross shape, before rugae and relief) and 0.83-1.05 L, for seeds 0-9; the tests
+accept 310-370 mm and 0.8-1.5 L for seeds 0-4 (``tests/test_anatomy.py``). ``size_scale = 0.85`` gives
+about 280-310 mm and 0.5-0.65 L.
 
 Mesh: ``n_rings = ceil(length / resolution_mm) + 1`` rings of ``n_around = ceil(2 pi r_max /
 resolution_mm)`` (even) vertices, quads split into two triangles: about 36k vertices / 72k faces at the
 default 1.5 mm (rendering at ~80k faces was measured at NanEye frame rate, DESIGN.md).
+Measured for seeds 0-9 at 1.5 mm: 53-65k faces.
 
 Winding: faces are wound so that normals point into the lumen. Checked by the sign of the enclosed volume
 (``trimesh.Trimesh.volume < 0``) together with ``is_watertight`` and ``is_winding_consistent``; the
@@ -43,6 +54,7 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy import ndimage
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial import cKDTree
 
@@ -57,8 +69,8 @@ _TURN = np.radians(190.0)
 _LENGTH_MM = 145.0
 #: Radius profile knots: (normalised arc length, radius mm).
 _RADIUS_KNOTS = np.array([
-    [0, 11.0], [0.05, 40.0], [0.12, 60.0], [0.22, 63.0], [0.4, 58.0],
-    [0.58, 47.0], [0.74, 34.0], [0.87, 22.0], [0.95, 13.0], [1, 8.0],
+    [0, 11.0], [0.05, 42.0], [0.12, 63.0], [0.22, 66.0], [0.4, 61.0],
+    [0.58, 49.0], [0.74, 36.0], [0.87, 23.0], [0.95, 14.0], [1, 8.0],
 ])
 
 
@@ -133,6 +145,45 @@ def _worley_relief(points: np.ndarray, cell_mm: float, rng: np.random.Generator)
     return np.clip(f / 0.35, 0.0, 1.0) - 0.5
 
 
+def _arm_limit(C: np.ndarray, s: np.ndarray, U: np.ndarray, r0: np.ndarray, ratio: float = 0.9) -> np.ndarray:
+    """Largest radius per (ring, angle) that keeps the wall in its own part of the lumen.
+
+    A wall point ``p = c(s) + r u`` must stay at most ``ratio`` times as far from its own centreline point
+    as from any centreline point ``c(s')`` of another part of the tube (``|s' - s| > 0.8 r0(s) + 5 mm``;
+    nearer parts are handled by the local curvature limit). Per pair this is a quadratic in ``r``:
+    ``(1 - ratio^2) r^2 + 2 ratio^2 (u . w) r - ratio^2 |w|^2 <= 0`` with ``w = c(s') - c(s)``.
+
+    Parameters
+    ----------
+    C : (k, 3) float, mm, ring centres; s : (k,) float, mm; U : (k, m, 3) unit directions;
+    r0 : (k,) float, mm, the mean radius profile.
+
+    Returns
+    -------
+    (k, m) float, mm (``inf`` where nothing limits).
+    """
+    q2 = ratio * ratio
+    step = max(1, int(round(1.0 / max(s[1] - s[0], 1e-9))))
+    idx = np.arange(0, len(s), step)
+    Cs, ss = C[idx], s[idx]
+    out = np.full(U.shape[:2], np.inf)
+    for i in range(len(s)):
+        far = np.abs(ss - s[i]) > 0.8 * r0[i] + 5.0
+        if not far.any():
+            continue
+        w = Cs[far] - C[i]  # (p, 3)
+        b = U[i] @ w.T  # (m, p)
+        w2 = np.sum(w * w, 1)[None]
+        a2 = 1.0 - q2
+        root = (-q2 * b + np.sqrt(q2 * q2 * b * b + a2 * q2 * w2)) / a2
+        out[i] = root.min(1)
+    # smooth the limit along the surface (a softened minimum, never above the hard limit)
+    lim = np.minimum(out, 1e6)
+    sm = ndimage.gaussian_filter(ndimage.minimum_filter(lim, size=5, mode=("nearest", "wrap")), 1.5,
+                                 mode=("nearest", "wrap"))
+    return np.where(out < 1e6, np.minimum(out, sm), np.inf)
+
+
 def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
     """Build the procedural stomach of ``cfg`` (see the module docstring for the model).
 
@@ -184,12 +235,20 @@ def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
     cos_t, sin_t = np.cos(theta)[None], np.sin(theta)[None]
     ell = 0.12 * (1 + 0.2 * rng.standard_normal())
     bulge = 0.10 * smoothstep((sig - 0.05) / 0.2) * smoothstep((0.9 - sig) / 0.3)
-    r = r0[:, None] * (1 + ell * np.cos(2 * theta)[None] + bulge[:, None] * np.maximum(0.0, -cos_t) ** 2)
+    U = cos_t[..., None] * e1[:, None, :] + sin_t[..., None] * e2[:, None, :]  # (n_rings, n_around, 3)
+    r_gross = r0[:, None] * (1 + ell * np.cos(2 * theta)[None] + bulge[:, None] * np.maximum(0.0, -cos_t) ** 2)
+    # Limit the radius where the tube would fold over itself on the inside of a bend ...
+    a = r_gross * (cos_t * k1[:, None] + sin_t * k2[:, None])
+    lim = 0.85
+    r_gross = r_gross * np.where(a > 1e-9, lim * np.tanh(np.maximum(a, 1e-9) / lim) / np.maximum(a, 1e-9), 1.0)
+    # ... and where one arm of the J would reach into another (body into antrum).
+    r_gross = np.minimum(r_gross, _arm_limit(C, s, U, r0))
+    base = C[:, None, :] + r_gross[..., None] * U  # gross anatomy (before rugae and relief)
 
-    # Rugae: longitudinal folds near the greater curvature.
+    # Rugae: longitudinal folds near the greater curvature (they only protrude into the lumen).
     h_rugae = float(cfg.rugae_height_mm) * (1.0 - 0.8 * float(cfg.distension))
     n_folds = int(rng.integers(10, 17))
-    fold = np.zeros_like(r)
+    fold = np.zeros_like(r_gross)
     ends = smoothstep((sig - 0.08) / 0.12) * smoothstep((0.93 - sig) / 0.12)
     for k in range(n_folds):
         th0 = np.pi + (rng.normal(0.0, 0.45) if k < n_folds - 3 else rng.uniform(-1.6, 1.6))
@@ -200,20 +259,9 @@ def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
         amp = h_rugae * rng.uniform(0.6, 1.0)
         mod = 0.75 + 0.25 * np.sin(2 * np.pi * s / rng.uniform(30, 70) + rng.uniform(0, 2 * np.pi))
         dth = np.angle(np.exp(1j * (theta[None] - th_k[:, None])))
-        fold += (amp * ends * mod)[:, None] * np.exp(-0.5 * (dth * r0[:, None] / width) ** 2)
-    r = r - fold
+        fold = np.maximum(fold, (amp * ends * mod)[:, None] * np.exp(-0.5 * (dth * r0[:, None] / width) ** 2))
+    r = r_gross - fold
 
-    # Limit the radius where the tube would fold over itself on the inside of a bend.
-    a = r * (cos_t * k1[:, None] + sin_t * k2[:, None])
-    lim = 0.85
-    scale_r = np.where(a > 1e-9, lim * np.tanh(np.maximum(a, 1e-9) / lim) / np.maximum(a, 1e-9), 1.0)
-    r = r * scale_r
-
-    U = cos_t[..., None] * e1[:, None, :] + sin_t[..., None] * e2[:, None, :]  # (n_rings, n_around, 3)
-    r_gross = r0[:, None] * (1 + ell * np.cos(2 * theta)[None] + bulge[:, None] * np.maximum(0.0, -cos_t) ** 2)
-    a_g = r_gross * (cos_t * k1[:, None] + sin_t * k2[:, None])
-    r_gross *= np.where(a_g > 1e-9, lim * np.tanh(np.maximum(a_g, 1e-9) / lim) / np.maximum(a_g, 1e-9), 1.0)
-    base = C[:, None, :] + r_gross[..., None] * U
     if cfg.relief_mm > 0:
         surf = (C[:, None, :] + r[..., None] * U).reshape(-1, 3)
         relief = _worley_relief(surf, float(cfg.relief_scale_mm), rng).reshape(r.shape)
@@ -235,7 +283,7 @@ def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
     info = {
         "length_mm": length,
         "greater_curvature_mm": float(arclength(gc)[-1]),
-        "lesser_curvature_mm": float(arclength(ring[:, 0])[-1]),
+        "lesser_curvature_mm": float(arclength(base[:, 0])[-1]),
         "volume_ml": float(-mesh.volume) / 1000.0,
         "n_rings": n_rings,
         "n_around": n_around,
