@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from simgi.errors import UserError
 
@@ -137,7 +136,7 @@ def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
     t_grad = gmag[ok].mean() + p.gradient_k * gmag[ok].std()
     edges = (gmag > t_grad) & ok
     closed = cv2.morphologyEx(edges.astype(np.uint8), cv2.MORPH_CLOSE, _disk(p.close_radius)).astype(bool)
-    holes = ndimage.binary_fill_holes(closed) & ~closed
+    holes = _fill_holes(closed) & ~closed
     if holes.any():
         n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
         small = stats[:, cv2.CC_STAT_AREA] <= p.max_region_frac * gray.size
@@ -146,6 +145,17 @@ def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
     mask = (closed | holes) & bright
     mask = _drop_small(mask, p.min_area_px)
     return dilate_mask(mask, p.dilate_px) & ok
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """Binary hole filling (as ``scipy.ndimage.binary_fill_holes``, 4-connected background) by a flood fill of
+    the background from outside the image."""
+    h, w = mask.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = mask.astype(np.uint8)
+    ff = np.zeros((h + 4, w + 4), np.uint8)
+    cv2.floodFill(pad, ff, (0, 0), 2, flags=4)
+    return pad[1:-1, 1:-1] != 2
 
 
 def _balance_test(bgr: np.ndarray, gray: np.ndarray, t: float, r_ge: float, r_be: float) -> np.ndarray:
@@ -251,11 +261,21 @@ def inpaint(image: np.ndarray, mask: np.ndarray, method: str = "telea", radius_p
     m = np.asarray(mask, bool)
     if not m.any():
         return img.copy()
-    m8 = m.astype(np.uint8)
-    chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
-    out = [_inpaint_channel(np.ascontiguousarray(c), m8, float(radius_px), flags[method]) for c in chans]
-    res = out[0] if img.ndim == 2 else np.stack(out, -1)
-    res[~m] = img[~m]
+    r = int(np.ceil(radius_px)) + 2
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+    res = img.copy()
+    if n - 1 > 256 or stats[1:, cv2.CC_STAT_AREA].sum() > 0.05 * m.size:
+        boxes = [(0, 0, img.shape[1], img.shape[0])]
+    else:  # inpaint each highlight in its own small window (the cost is then that of the highlights)
+        boxes = [(max(x - r, 0), max(y - r, 0), min(x + bw + r, img.shape[1]), min(y + bh + r, img.shape[0]))
+                 for x, y, bw, bh, _ in stats[1:]]
+    for x0, y0, x1, y1 in boxes:
+        sub, sm = img[y0:y1, x0:x1], m[y0:y1, x0:x1]
+        m8 = sm.astype(np.uint8)
+        chans = [sub] if img.ndim == 2 else [sub[..., c] for c in range(img.shape[2])]
+        out = [_inpaint_channel(np.ascontiguousarray(c), m8, float(radius_px), flags[method]) for c in chans]
+        filled = out[0] if img.ndim == 2 else np.stack(out, -1)
+        res[y0:y1, x0:x1][sm] = filled[sm]
     return res
 
 

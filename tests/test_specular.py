@@ -160,3 +160,27 @@ def test_inpainting_recovers_diffuse_signal(method):
     rel = err_in / diffuse[mask].mean()
     assert rel < tol.INPAINT_REL_RMS_MAX, (rel, err_raw)
     assert err_in < 0.2 * err_raw
+
+
+def test_fill_holes_matches_scipy():
+    from scipy import ndimage
+
+    from recon.specular import _fill_holes
+
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        m = rng.random((60, 80)) < 0.45
+        np.testing.assert_array_equal(_fill_holes(m), ndimage.binary_fill_holes(m))
+
+
+def test_inpaint_per_highlight_windows_match_whole_image():
+    """Small highlights are inpainted in their own windows; the result must equal inpainting the whole image
+    (Telea only looks ``radius`` pixels around the hole)."""
+    img, gt, _ = synthetic_frame(rng=21, n_blobs=5)
+    lin = img ** 2.2
+    win = inpaint(lin, gt, "ns")
+    import cv2
+
+    whole = np.stack([cv2.inpaint(np.ascontiguousarray(lin[..., c]), gt.astype(np.uint8), 3.0, cv2.INPAINT_NS)
+                      for c in range(3)], -1)
+    np.testing.assert_allclose(win[gt], whole[gt], atol=2e-3)

@@ -1,0 +1,93 @@
+"""Time per frame of each preprocessing module at each camera preset's resolution, against its frame interval.
+
+    .venv/bin/python bench/bench_preprocess.py [--repeat N]
+
+Prints a markdown table: median milliseconds per frame and the ratio to the camera's frame interval
+(22.7 ms NanEye at 44 fps, 66.7 ms Potensic / Voyager at 15 fps); a ratio below 1 keeps up with the camera
+on this machine, one core. Frames are synthetic capsule-like images (tests/test_specular.py) with highlights,
+vignetted by the preset's field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recon import preprocess as pp  # noqa: E402
+from recon import specular as spec  # noqa: E402
+from recon import undistort as und  # noqa: E402
+from recon import unsharp as ush  # noqa: E402
+from recon import vignetting as vig  # noqa: E402
+from simgi.camera import preset  # noqa: E402
+from tests.test_specular import synthetic_frame  # noqa: E402
+
+
+def _time(fn, repeat: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def bench(name: str, repeat: int) -> dict[str, float]:
+    cam = preset(name)
+    shape = (cam.height, cam.width)
+    disp, gt, _ = synthetic_frame(shape, rng=1)
+    V = cam.vignetting_field().astype(np.float32)
+    img = (((disp ** 2.2) * V[..., None]) ** (1 / 2.2)).astype(np.float32)
+    K, dist = cam.K_array, cam.dist_array
+    lin = img ** 2.2
+    mask = spec.detect_turan(img)
+    u = pp.make_undistorter(K, dist, (cam.width, cam.height), 1.0)
+    p = pp.PreprocessParams(channel_order="bgr")
+    r = {
+        "specular: Turan detect": _time(lambda: spec.detect_turan(img), repeat),
+        "specular: Arnold detect": _time(lambda: spec.detect_arnold(img), repeat),
+        "specular: inpaint (Telea)": _time(lambda: spec.inpaint(lin, spec.dilate_mask(mask, 2)), repeat),
+        "vignetting: RGS estimate (1 frame)": _time(
+            lambda: vig.estimate_rgs(lin, center=cam.principal_point, exclude=mask), repeat),
+        "vignetting: correct": _time(lambda: vig.correct(lin, V), repeat),
+        "undistort: tables (once per camera)": _time(
+            lambda: und.undistort_maps(K, dist, u.K_new, u.size), repeat),
+        "undistort: remap": _time(lambda: und.remap(lin, u.maps), repeat),
+        "unsharp": _time(lambda: ush.unsharp_mask(img), repeat),
+        "chain per frame (field and tables given)": _time(
+            lambda: pp.preprocess_frame(img, K, dist, 2.2, p, field=V, undistorter=u), repeat),
+    }
+    return r
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5, help="timed repetitions per module (median)")
+    args = ap.parse_args(argv)
+    import cv2
+
+    cv2.setNumThreads(1)
+    names = ["naneye", "potensic", "voyager"]
+    res = {n: bench(n, args.repeat) for n in names}
+    head = " | ".join(f"{n} {preset(n).width}x{preset(n).height} ms (ratio to {1000 / preset(n).fps:.1f} ms)"
+                      for n in names)
+    print(f"| module | {head} |")
+    print("|---|" + "---|" * len(names))
+    for mod in res[names[0]]:
+        cells = []
+        for n in names:
+            ms = 1000 * res[n][mod]
+            cells.append(f"{ms:.1f} ({ms / (1000 / preset(n).fps):.2f})")
+        print(f"| {mod} | " + " | ".join(cells) + " |")
+    print("\nOne thread (cv2.setNumThreads(1)); synthetic frames; median of", args.repeat, "runs.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
