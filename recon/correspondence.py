@@ -337,14 +337,15 @@ def parse_frames(spec: str | None, n: int) -> list[int]:
 
 
 def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_depth: bool = True) -> Sequence:
-    """Read frames of a dataset (format v1): camera.json, poses.txt, rgb/ and depth/ PNGs.
+    """Read frames of a dataset (format v1): images (8-bit BGR), z-depth (mm), poses, K, dist.
 
-    Uses ``simgi.dataset.open`` (which validates the manifest and checksums) when that module exists and
-    the folder has a manifest with checksums; otherwise reads the files directly.
+    A simgi dataset (manifest with per-file checksums) is read through ``simgi.dataset.open``, which
+    validates the manifest and checksums; a folder without such a manifest (e.g. written by
+    :func:`recon.stitch_synth.write_dataset`) is read directly from camera.json, poses.txt, rgb/, depth/.
 
     Parameters
     ----------
-    root : dataset folder; frames : ``"A:B"`` or list of indices (default all).
+    root : dataset folder; frames : ``"A:B"`` or list of positions (default all).
 
     Returns
     -------
@@ -353,6 +354,41 @@ def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: dataset folder not found")
+    man = None
+    if (root / "manifest.json").exists():
+        try:
+            man = json.loads((root / "manifest.json").read_text())
+        except json.JSONDecodeError as e:
+            raise UserError(f"{root / 'manifest.json'}: not valid JSON ({e})") from None
+    if isinstance(man, dict) and isinstance(man.get("files"), dict):
+        return _load_simgi(root, frames, with_depth)
+    return _load_plain(root, frames, with_depth)
+
+
+def _codes_to_bgr8(codes: np.ndarray, bit_depth: int, order: str) -> np.ndarray:
+    im = np.round(codes.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
+    if im.ndim == 2:
+        return cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
+    return im[..., ::-1].copy() if order == "rgb" else im
+
+
+def _load_simgi(root: Path, frames, with_depth: bool) -> Sequence:
+    from simgi.dataset import open as open_dataset
+
+    ds = open_dataset(root)
+    idx = parse_frames(frames, len(ds)) if not isinstance(frames, list) else frames
+    images, depths, poses = [], [], []
+    for k in idx:
+        f = ds[k]
+        images.append(_codes_to_bgr8(f.rgb_codes, ds.bit_depth, "rgb"))
+        poses.append(f.pose)
+        if with_depth:
+            depths.append(np.asarray(f.depth, np.float64))
+    return Sequence(images, depths, np.array(poses), np.asarray(ds.K, np.float64),
+                    np.asarray(ds.dist, np.float64), [ds.indices[k] for k in idx], root.name)
+
+
+def _load_plain(root: Path, frames, with_depth: bool) -> Sequence:
     try:
         cam = json.loads((root / "camera.json").read_text())
         K = np.array(cam["K"], np.float64).reshape(3, 3)
@@ -362,7 +398,6 @@ def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_
         raise UserError(f"{root / 'camera.json'}: not found (is {root} a dataset folder?)") from None
     except (KeyError, ValueError, json.JSONDecodeError) as e:
         raise UserError(f"{root / 'camera.json'}: malformed ({e}); expected K (3x3) and dist (5)") from None
-    _validate_manifest(root)
     poses = read_tum(root / "poses.txt")
     rgb = sorted((root / "rgb").glob("*.png"))
     if not rgb:
@@ -377,9 +412,8 @@ def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_
         if im is None:
             raise UserError(f"{p}: cannot read image")
         if im.dtype == np.uint16:
-            code = im >> (16 - bit_depth)
-            im = np.round(code.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
-        if im.ndim == 2:
+            im = _codes_to_bgr8(im >> (16 - bit_depth), bit_depth, "bgr")
+        elif im.ndim == 2:
             im = cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
         images.append(im)
         if with_depth:
@@ -389,23 +423,3 @@ def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_
                 raise UserError(f"{dp}: depth image missing or unreadable")
             depths.append(d.astype(np.float64) / 100.0)
     return Sequence(images, depths, poses[idx], K, dist, list(idx), root.name)
-
-
-def _validate_manifest(root: Path) -> None:
-    """Use simgi's dataset reader (manifest + checksums) where it exists and the manifest has checksums."""
-    m = root / "manifest.json"
-    if not m.exists():
-        return
-    try:
-        man = json.loads(m.read_text())
-    except json.JSONDecodeError as e:
-        raise UserError(f"{m}: not valid JSON ({e})") from None
-    if not (man.get("sha256") or man.get("files")):
-        return
-    try:
-        from simgi import dataset as _ds  # type: ignore[attr-defined]
-    except ImportError:
-        return
-    opener = getattr(_ds, "open", None)
-    if opener is not None:
-        opener(root)
