@@ -452,6 +452,7 @@ def _register_plugins() -> None:
             self.mu = float(props.get("mu", 0.0))
             self.emit_radiance = float(props.get("emit_radiance", 1.0))
             self.n_lights = int(props.get("n_lights", 0))
+            self.all_lights = bool(props.get("all_lights", False))
             self.set_frame(np.eye(4), np.zeros((self.n_lights, 3)))
 
         def set_frame(self, T_wc: np.ndarray, lights_cam: np.ndarray) -> None:
@@ -475,24 +476,49 @@ def _register_plugins() -> None:
                 return ["sr", "sg", "sb"]
             return []
 
-        def _nee(self, scene, si, bsdf, ctx, active):
-            """Direct radiance from all LEDs at ``si`` (the BSDF eval includes the surface cosine)."""
+        def _nee(self, scene, sampler, si, bsdf, ctx, active, ctx_spec=None):
+            """Direct radiance from the LEDs at ``si`` (Mitsuba's BSDF eval includes the surface cosine).
+
+            ``all_lights``: every LED, one shadow ray each; else one LED chosen uniformly per sample and
+            weighted by the LED count (unbiased; the LEDs are millimetres apart, so the estimate is
+            nearly noise-free). With ``ctx_spec``, also returns the glossy-lobe part (same shadow rays).
+            """
             total = mi.Spectrum(0.0)
-            for lp in self.lights:
+            spec = mi.Spectrum(0.0)
+            n = len(self.lights)
+            if n == 0:
+                return total, spec
+            if self.all_lights or n == 1:
+                chosen = [(lp, 1.0) for lp in self.lights]
+            else:
+                u = sampler.next_1d(active)
+                if scalar:
+                    chosen = [(self.lights[min(int(u * n), n - 1)], float(n))]
+                else:
+                    k = mi.UInt32(dr.minimum(u * n, n - 1))
+                    lp = self.lights[0]
+                    for j in range(1, n):
+                        lp = dr.select(k == j, self.lights[j], lp)
+                    chosen = [(lp, float(n))]
+            for lp, weight in chosen:
                 d = lp - si.p
                 r2 = dr.squared_norm(d)
-                inv_r = dr.rsqrt(r2)
-                wl = d * inv_r
+                wl = d * dr.rsqrt(r2)
                 cos_led = -dr.dot(wl, self.axis)
-                prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0) \
-                    if self.mu != 0 else dr.select(cos_led > 0, 1.0, 0.0)
+                if self.mu != 0:
+                    prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0)
+                else:
+                    prof = dr.select(cos_led > 0, 1.0, 0.0)
                 act = active & (prof > 0)
                 shadow = si.spawn_ray_to(lp)
                 occ = scene.ray_test(shadow, act)
                 vis = act & ((not occ) if scalar else ~occ)
-                f = bsdf.eval(ctx, si, si.to_local(wl), vis)
-                total += dr.select(vis, f * (self.intensity * prof / r2), 0.0)
-            return total
+                e = self.intensity * weight * prof / r2
+                wo = si.to_local(wl)
+                total += dr.select(vis, bsdf.eval(ctx, si, wo, vis) * e, 0.0)
+                if ctx_spec is not None:
+                    spec += dr.select(vis, bsdf.eval(ctx_spec, si, wo, vis) * e, 0.0)
+            return total, spec
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             si = scene.ray_intersect(ray, active)
@@ -516,8 +542,7 @@ def _register_plugins() -> None:
             ctx = mi.BSDFContext()
             ctx_spec = mi.BSDFContext()
             ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
-            L = self._nee(scene, si, bsdf, ctx, valid)
-            spec = self._nee(scene, si, bsdf, ctx_spec, valid)
+            L, spec = self._nee(scene, sampler, si, bsdf, ctx, valid, ctx_spec)
             throughput = mi.Spectrum(1.0)
             act = mi.Bool(valid)
             for _depth in range(1, self.max_depth):
@@ -532,7 +557,7 @@ def _register_plugins() -> None:
                 if scalar and not act:
                     break
                 bsdf = si.bsdf(ray2)
-                L = L + dr.select(act, throughput * self._nee(scene, si, bsdf, ctx, act), 0.0)
+                L = L + dr.select(act, throughput * self._nee(scene, sampler, si, bsdf, ctx, act)[0], 0.0)
             return L, valid, [spec[0], spec[1], spec[2]]
 
         def to_string(self):
@@ -619,6 +644,8 @@ class RenderSettings:
     spp: int = 16
     max_depth: int = 1
     """1 = direct light only (preview); > 1 = path-traced interreflections (production)."""
+    all_lights: bool = False
+    """Trace a shadow ray to every LED per sample (else one LED per sample, chosen uniformly, weighted)."""
     mode: str = "radiance"
     """``radiance`` (LEDs) or ``emit`` (self-lit target, radiance = emit_radiance * albedo)."""
     emit_radiance: float = 1.0
@@ -682,7 +709,8 @@ class MitsubaScene:
         n_l = len(np.asarray(s.lights_cam).reshape(-1, 3))
         self.integrator = mi.load_dict({"type": "simgi_integrator", "mode": s.mode, "max_depth": int(s.max_depth),
                                         "intensity": float(s.intensity), "mu": float(s.mu), "n_lights": n_l,
-                                        "emit_radiance": float(s.emit_radiance)})
+                                        "emit_radiance": float(s.emit_radiance),
+                                        "all_lights": bool(s.all_lights)})
         self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": 0})
         K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
         for sen in (self.sensor, self.gt_sensor):
@@ -749,14 +777,16 @@ class MitsubaScene:
         return RenderOutput(rad, spec, depth, normals, albedo)
 
     def bare_render(self, T_wc: np.ndarray, seed: int = 0) -> np.ndarray:
-        """Mitsuba's own ``direct`` integrator on a pinhole ``perspective`` sensor with point lights at the
-        LED positions, same meshes, film and spp: the reference for the overhead benchmark."""
+        """Mitsuba's own integrator (``direct`` for preview, ``path`` with ``max_depth + 1`` for production) on
+        a pinhole ``perspective`` sensor with point lights at the LED positions, same meshes, film and spp,
+        no ground-truth pass: the reference for the overhead benchmark."""
         mi = _mi()
         s = self.settings
         T = np.asarray(T_wc, np.float64)
         if not hasattr(self, "_bare"):
             fov = float(np.degrees(2 * np.arctan((s.width / 2) / float(np.asarray(s.K)[0, 0]))))
-            d = {"type": "scene", "integrator": {"type": "direct"}}
+            integ = {"type": "direct"} if s.max_depth <= 1 else {"type": "path", "max_depth": int(s.max_depth) + 1}
+            d = {"type": "scene", "integrator": integ}
             for k, m in enumerate(self._meshes):
                 d[f"mesh{k}"] = m
             for k in range(len(np.asarray(s.lights_cam).reshape(-1, 3))):
@@ -773,6 +803,6 @@ class MitsubaScene:
         p["sensor.to_world"] = mi.ScalarTransform4f(T @ flip) if _is_scalar() else mi.Transform4f(T @ flip)
         lw = np.asarray(s.lights_cam, float).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
         for k, q in enumerate(lw):
-            p[f"led{k}.position"] = mi.ScalarPoint3f(*q) if _is_scalar() else mi.Point3f(*q)
+            p[f"led{k}.position"] = mi.ScalarPoint3f(*map(float, q)) if _is_scalar() else mi.Point3f(*map(float, q))
         p.update()
         return np.array(mi.render(self._bare, seed=int(seed)), dtype=np.float32)

@@ -70,14 +70,16 @@ def specular_mask(radiance: np.ndarray, specular_radiance: np.ndarray,
 
 
 def settings_for(camera: CameraModel, *, spp: int = 16, quality: str = "preview", max_depth: int = 6,
-                 mode: str = "radiance", emit_radiance: float = 1.0) -> backend.RenderSettings:
+                 mode: str = "radiance", emit_radiance: float = 1.0, all_lights: bool = False
+                 ) -> backend.RenderSettings:
     """Backend settings of a camera model and render quality (``preview`` = direct only)."""
     lt = camera.lights
     return backend.RenderSettings(
         width=camera.width, height=camera.height, K=camera.K_array, dist=camera.dist_array,
         rays=camera.pixel_rays(), lights_cam=np.asarray(lt.positions_mm, float).reshape(-1, 3),
         intensity=float(lt.intensity), mu=float(lt.mu), spp=int(spp),
-        max_depth=1 if quality == "preview" else int(max_depth), mode=mode, emit_radiance=float(emit_radiance))
+        max_depth=1 if quality == "preview" else int(max_depth), mode=mode, emit_radiance=float(emit_radiance),
+        all_lights=bool(all_lights))
 
 
 def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vignetting: np.ndarray | None = None
@@ -103,13 +105,15 @@ class ViewRenderer:
     spp, quality, max_depth : sampling and light transport (``preview`` = direct light only).
     variant : ``auto`` or a Mitsuba variant name.
     mode : ``radiance`` (LEDs) or ``emit`` (self-lit targets, radiance = ``emit_radiance * albedo``).
+    all_lights : one shadow ray to every LED per sample (default: one LED per sample, chosen uniformly).
     """
 
     def __init__(self, meshes, camera: CameraModel, *, spp: int = 16, quality: str = "preview",
-                 max_depth: int = 6, variant: str = "auto", mode: str = "radiance", emit_radiance: float = 1.0):
+                 max_depth: int = 6, variant: str = "auto", mode: str = "radiance", emit_radiance: float = 1.0,
+                 all_lights: bool = False):
         self.camera = camera
         self.settings = settings_for(camera, spp=spp, quality=quality, max_depth=max_depth, mode=mode,
-                                     emit_radiance=emit_radiance)
+                                     emit_radiance=emit_radiance, all_lights=all_lights)
         self.scene = backend.MitsubaScene(meshes, self.settings, variant=variant)
         self.vignetting = camera.vignetting_field()
 
@@ -215,7 +219,7 @@ class Renderer:
         self.camera: CameraModel = seq.camera
         anat = seq.anatomy
         material = material_from_config(cfg.material, tuple(anat.uv_extent_mm), cfg.seed)
-        self.deforming = bool(cfg.peristalsis.enabled)
+        self.deforming = bool(getattr(seq, "deforming", cfg.peristalsis.enabled))
         verts = seq.render_vertices_at(0) if self.deforming else anat.render_vertices
         self._current_frame_vertices = 0 if self.deforming else None
         self.view = ViewRenderer([(verts, anat.render_faces, anat.render_uv, material)], self.camera, spp=rc.spp,
