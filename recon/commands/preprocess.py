@@ -131,20 +131,10 @@ def run(args: argparse.Namespace) -> int:
                      "params": pp.params_dict(params), "steps_order": ["specular_detect", "linearise",
                      "specular_inpaint", "vignetting", "undistort", "encode", "unsharp"]}
 
-    # ---- detection on every frame (needed by the vignetting estimate and the output) ----------------------
-    masks: dict[int, np.ndarray] = {}
-    frames = [ds[k] for k in range(n)]
+    # ---- vignetting field (frames are read one at a time: a Frame caches its decoded images) ------------------
     has_gt_spec = "specular" in ds.frame_kinds
-    t_det = 0.0
-    if params.specular:
-        for fr in tqdm(frames, desc="specular", disable=args.quiet):
-            t0 = time.perf_counter()
-            masks[fr.index] = pp.detect(fr.image, params)
-            t_det += time.perf_counter() - t0
-
-    # ---- vignetting field -----------------------------------------------------------------------------------
+    masks: dict[int, np.ndarray] = {}
     field = np.ones(shape)
-    gt_field = None
     try:
         gt_field = np.asarray(ds.vignetting, np.float64)
     except UserError:
@@ -157,11 +147,15 @@ def run(args: argparse.Namespace) -> int:
             est = vig.estimate_flat_field(flat, center=cam.principal_point)
             vmet["method"] = "flat_field"
         else:
-            pick = np.unique(np.linspace(0, n - 1, min(args.vignetting_frames, n)).round().astype(int))
-            imgs = [frames[i].image for i in pick]
-            ms = [masks.get(frames[i].index, np.zeros(shape, bool)) for i in pick]
+            pick = [int(i) for i in np.unique(np.linspace(0, n - 1, min(args.vignetting_frames, n)).round())]
+            imgs = [ds[i].image for i in pick]
+            if params.specular:
+                for i, im in zip(pick, imgs, strict=True):
+                    masks[i] = pp.detect(im, params)
+            ms = [masks.get(i, np.zeros(shape, bool)) for i in pick]
             est = pp.estimate_vignetting(imgs, K, gamma, ms, params)
-            vmet.update(method="rgs", objective=params.rgs.objective, frames_used=[int(frames[i].index) for i in pick],
+            del imgs
+            vmet.update(method="rgs", objective=params.rgs.objective, frames_used=[ds[i].index for i in pick],
                         coeffs=list(est.coeffs))
         field = est.field
         vmet["time_s"] = time.perf_counter() - t0
@@ -177,9 +171,16 @@ def run(args: argparse.Namespace) -> int:
     totals: dict[str, float] = {}
     counts = {d: [0, 0, 0] for d in spec.DETECTORS}
     per_frame = []
-    for fr in tqdm(frames, desc="preprocess", disable=args.quiet):
-        res = pp.preprocess_frame(fr.image, K, dist, gamma, params, field=field, undistorter=und,
-                                  mask=masks.get(fr.index))
+    for k in tqdm(range(n), desc="preprocess", disable=args.quiet):
+        fr = ds[k]
+        image = fr.image
+        t0 = time.perf_counter()
+        mask = masks.pop(k, None)
+        if params.specular and mask is None:
+            mask = pp.detect(image, params)
+        t_det = time.perf_counter() - t0
+        res = pp.preprocess_frame(image, K, dist, gamma, params, field=field, undistorter=und, mask=mask)
+        res.timings_s["specular_detect"] = t_det
         for k, v in res.timings_s.items():
             totals[k] = totals.get(k, 0.0) + v
         atomic_write_bytes(out / "frames" / f"{fr.index:06d}.png", _png(pp.to_uint8(res.frame)[..., ::-1]))
@@ -189,12 +190,11 @@ def run(args: argparse.Namespace) -> int:
             row = {"frame": fr.index, "gt_fraction": float(gt.mean())}
             for d in spec.DETECTORS:
                 m = res.specular_mask if d == params.detector else pp.detect(
-                    fr.image, dataclasses.replace(params, detector=d))
+                    image, dataclasses.replace(params, detector=d))
                 s = spec.mask_scores(m, gt)
                 counts[d] = [counts[d][0] + s["tp"], counts[d][1] + s["fp"], counts[d][2] + s["fn"]]
                 row[d] = {k: s[k] for k in ("precision", "recall", "f1")}
             per_frame.append(row)
-    totals["specular_detect"] = t_det
     if params.specular and has_gt_spec:
         metrics["specular"] = {"detector": params.detector,
                                "aggregate": {d: spec.scores_from_counts(*counts[d]) for d in spec.DETECTORS},
