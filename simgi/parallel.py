@@ -43,6 +43,7 @@ import argparse
 import collections
 import contextlib
 import logging
+import os
 import re
 import sys
 import threading
@@ -189,10 +190,13 @@ def local_cluster(workers: int, *, retries: int = DEFAULT_RETRIES,
     import dask
     from distributed import Client, LocalCluster
 
+    environ = dict(os.environ)  # Dask's nanny exports its worker settings (OMP_NUM_THREADS...) here
     with dask.config.set(_dask_config(retries, start_timeout)):
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR,
-                               death_timeout=start_timeout)
+                               death_timeout=start_timeout,
+                               # its HTTP routes on a free port (not 8787, maybe taken by another cluster)
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         try:
             client = Client(cluster, timeout=start_timeout)
             try:
@@ -202,6 +206,8 @@ def local_cluster(workers: int, *, retries: int = DEFAULT_RETRIES,
                 client.close(timeout=10)
         finally:
             cluster.close(timeout=10)
+            os.environ.clear()
+            os.environ.update(environ)
 
 
 @contextlib.contextmanager

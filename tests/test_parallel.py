@@ -329,3 +329,24 @@ def test_bench_runner_collects_outputs_and_reports_failures(tmp_path):
     p = subprocess.run([sys.executable, str(REPO / "bench" / "run.py"), "nosuch", "--bench-dir", str(bench),
                         "--no-variant-probe"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "nosuch" in p.stderr
+
+
+# ---- real Mitsuba renders -----------------------------------------------------------------------------
+
+
+def test_mitsuba_frames_on_two_workers_are_byte_identical_to_serial(tmp_path):
+    """4 NanEye frames (preview, 1 spp) of a textured tube: serial and 2 workers give the same bytes."""
+    pytest.importorskip("simgi.render")  # (not "mitsuba": importing drjit first forces scalar_rgb)
+    from bench.bench_parallel import tube_frame
+
+    serial = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "serial")), range(4), progress=False)
+    pool = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "pool")), range(4), workers=2,
+                     progress=False, timeout=RUN_TIMEOUT_S * 3)
+    a, b = tree(tmp_path / "serial"), tree(tmp_path / "pool")
+    assert set(a) == {f"{k}/{i:06d}.png" for k in ("rgb", "depth") for i in range(4)}
+    assert a == b and serial == pool  # results include each process's Mitsuba variant
+    rgb = [cv2.imread(str(tmp_path / "serial" / "rgb" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) for i in range(4)]
+    assert all(im.shape == (250, 250, 3) and im.max() > 0 for im in rgb)  # lit, not blank
+    assert not np.array_equal(rgb[0], rgb[1])  # frames differ: the camera moved
+    clear_process_cache()
+

@@ -1,0 +1,210 @@
+"""Frames per second of :func:`simgi.parallel.run_tasks` with 1 (serial) and 2 local workers.
+
+Two workloads, each frame an independent task that writes its files atomically and returns their sha256:
+
+- ``fake``: a deterministic single-threaded numpy frame (seeded noise, FFT low-pass, 16-bit PNG), about
+  the CPU cost of a small rendered frame; it isolates the engine's own overhead and scaling;
+- ``mitsuba``: real renders of a textured tube (closed cavity) by :class:`simgi.render.ViewRenderer`
+  through the NanEye preset (250x250, preview, 1 spp); each worker process builds its scene once
+  (:func:`simgi.parallel.process_cache`) and reuses it for every frame it gets.
+
+Each parallel row is timed twice: ``incl. start`` is what ``run_tasks(workers=2)`` costs from nothing
+(it starts and stops a LocalCluster), ``warm`` reuses an already running 2-worker cluster (and, for
+Mitsuba, workers whose scenes are already built), i.e. the steady state of a long render. Every run's
+files are checked byte-identical to the serial run's. Mitsuba's LLVM backend already spreads one render
+over all cores, so on a small machine two processes mostly compete for the same cores; the gain from
+workers is expected on machines with many cores or nodes, and for the numpy parts of a frame.
+
+Run: ``python bench/bench_parallel.py [--frames N]`` (prints markdown on stdout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from simgi.io import atomic_write_bytes
+from simgi.parallel import local_cluster, process_cache, run_tasks
+
+
+def _png16(img: np.ndarray) -> bytes:
+    import cv2
+
+    cv2.setNumThreads(1)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def fake_frame(i: int, *, out: str, size: int = 512, seed: int = 5) -> str:
+    """Deterministic numpy 'frame' ``i``: writes out/fake/NNNNNN.png (16-bit), returns its sha256."""
+    rng = np.random.default_rng([seed, i])
+    img = rng.random((size, size, 3))
+    for _ in range(3):  # FFT low-pass per channel: single-threaded CPU work of a small frame's size
+        f = np.fft.rfft2(img, axes=(0, 1))
+        ky = np.fft.fftfreq(size)[:, None, None]
+        kx = np.fft.rfftfreq(size)[None, :, None]
+        img = np.fft.irfft2(f * np.exp(-(kx**2 + ky**2) * 400.0), s=(size, size), axes=(0, 1))
+    img = (img - img.min()) / max(float(np.ptp(img)), 1e-12)
+    data = _png16(np.round(img * 65535).astype(np.uint16))
+    atomic_write_bytes(Path(out) / "fake" / f"{i:06d}.png", data)
+    return hashlib.sha256(data).hexdigest()
+
+
+# ---- real renders: a textured tube seen by the NanEye camera ------------------------------------------
+
+TUBE_RADIUS_MM = 12.0
+TUBE_LENGTH_MM = 120.0
+STEP_MM = 1.5
+
+
+def tube_mesh(radius_mm: float = TUBE_RADIUS_MM, length_mm: float = TUBE_LENGTH_MM, n_around: int = 96,
+              n_along: int = 96):
+    """A closed tube along +z (open cylinder with end caps), mm.
+
+    Returns
+    -------
+    vertices : (m, 3) float, mm
+    faces : (k, 3) int
+    uv : (m, 2) float in [0, 1] (u along the axis, v around it; caps map to u = 0 or 1)
+    """
+    a = np.linspace(0.0, 2 * np.pi, n_around + 1)  # seam duplicated for the uv
+    z = np.linspace(0.0, length_mm, n_along + 1)
+    A, Z = np.meshgrid(a, z)
+    v = np.stack([radius_mm * np.cos(A).ravel(), radius_mm * np.sin(A).ravel(), Z.ravel()], 1)
+    uv = np.stack([(Z / length_mm).ravel(), (A / (2 * np.pi)).ravel()], 1)
+    idx = np.arange(v.shape[0]).reshape(n_along + 1, n_around + 1)
+    p, q, r, s = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = [np.stack([p, q, s], 1), np.stack([p, s, r], 1)]
+    verts, uvs = [v], [uv]
+    for end, zc in ((0, 0.0), (1, length_mm)):  # fan caps around a centre vertex
+        c = len(np.concatenate(verts))
+        verts.append(np.array([[0.0, 0.0, zc]]))
+        uvs.append(np.array([[float(end), 0.5]]))
+        ring = idx[-1 if end else 0, :-1]
+        nxt = np.roll(ring, -1)
+        faces.append(np.stack([np.full_like(ring, c), ring, nxt], 1))
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(uvs)
+
+
+def _tube_renderer(spp: int):
+    from simgi.backend import Material
+    from simgi.camera import preset
+    from simgi.render import ViewRenderer
+    from simgi.texture import mucosa_albedo
+
+    v, f, uv = tube_mesh()
+    tex = mucosa_albedo((TUBE_LENGTH_MM, 2 * np.pi * TUBE_RADIUS_MM), px_per_mm=4.0, rng=3)
+    return ViewRenderer([(v, f, uv, Material(albedo=tex))], preset("naneye"), spp=spp, quality="preview")
+
+
+def tube_frame(i: int, *, out: str, spp: int = 1, seed: int = 9) -> dict[str, str]:
+    """Render frame ``i`` of the tube fly-through; write rgb/ and depth/ PNGs; return variant and sha256s.
+
+    The camera sits on the tube's axis at z = 10 + ``STEP_MM * i`` mm, looking down the tube (+z), with a
+    small roll per frame. The sampler seed and the noise stream depend on ``i`` only.
+    """
+    from simgi.rng import stream
+
+    view = process_cache(("bench-tube", spp), lambda: _tube_renderer(spp))
+    roll = 0.05 * i
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(roll), -np.sin(roll), 0.0], [np.sin(roll), np.cos(roll), 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [0.0, 0.0, 10.0 + STEP_MM * i]
+    truth = view.render(T, seed=int(stream(seed, "noise", i, 1).integers(0, 2**31 - 1)),
+                        noise_rng=stream(seed, "noise", i))
+    files = {f"rgb/{i:06d}.png": _png16(truth.rgb[..., ::-1].astype(np.uint16)),
+             f"depth/{i:06d}.png": _png16(np.round(truth.depth_mm * 100).astype(np.uint16))}
+    for rel, data in files.items():
+        atomic_write_bytes(Path(out) / rel, data)
+    # the variant goes into the result: a worker that fell back to another variant than the parent's
+    # renders different bytes, and this makes the comparison with the serial run say so
+    return {"variant": view.variant, **{rel: hashlib.sha256(data).hexdigest() for rel, data in files.items()}}
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def measure(task, frames: int, tmp: Path, label: str) -> list[dict]:
+    """Rows of the table for one workload: serial, 2 workers incl. start-up, 2 workers warm."""
+    items = list(range(frames))
+    rows = []
+
+    serial_out = tmp / f"{label}-serial"
+    task(0, out=str(tmp / f"{label}-warmup"))  # build this process's scene and JIT kernels first
+    t0 = time.perf_counter()
+    ref = run_tasks(functools.partial(task, out=str(serial_out)), items, progress=False)
+    rows.append({"engine": "serial (in process)", "workers": 1, "wall": time.perf_counter() - t0,
+                 "identical": "reference"})
+    ref_tree = _tree(serial_out)
+
+    cold_out = tmp / f"{label}-cold"
+    t0 = time.perf_counter()
+    res = run_tasks(functools.partial(task, out=str(cold_out)), items, workers=2, progress=False,
+                    timeout=1800)
+    rows.append({"engine": "LocalCluster, incl. start", "workers": 2, "wall": time.perf_counter() - t0,
+                 "identical": "yes" if res == ref and _tree(cold_out) == ref_tree else "NO"})
+
+    with local_cluster(2) as client:
+        run_tasks(functools.partial(task, out=str(tmp / f"{label}-warmup2")), range(2), scheduler=client,
+                  progress=False, timeout=1800)  # each worker builds its scene / JITs once
+        warm_out = tmp / f"{label}-warm"
+        t0 = time.perf_counter()
+        res = run_tasks(functools.partial(task, out=str(warm_out)), items, scheduler=client, progress=False,
+                        timeout=1800)
+        rows.append({"engine": "LocalCluster, warm", "workers": 2, "wall": time.perf_counter() - t0,
+                     "identical": "yes" if res == ref and _tree(warm_out) == ref_tree else "NO"})
+    base = rows[0]["wall"]
+    for r in rows:
+        r.update(workload=label, frames=frames, fps=frames / r["wall"], speedup=base / r["wall"])
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=16, help="frames per run (default 16)")
+    ap.add_argument("--skip-mitsuba", action="store_true", help="fake workload only")
+    args = ap.parse_args(argv)
+
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory(prefix="bench_parallel_") as d:
+        tmp = Path(d)
+        rows += measure(fake_frame, args.frames, tmp, "fake (numpy 512x512, FFT, PNG)")
+        if not args.skip_mitsuba:
+            try:
+                from simgi.backend import choose_variant
+
+                variant = choose_variant("auto").variant
+                rows += measure(tube_frame, args.frames, tmp, f"mitsuba tube, NanEye 250x250, 1 spp, {variant}")
+            except ImportError as e:
+                notes.append(f"mitsuba workload skipped: {e}")
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"### Parallel frame rendering (`simgi.parallel.run_tasks`), {cores} usable cores\n")
+    print("| workload | engine | workers | frames | wall (s) | frames/s | speed-up vs serial | files identical |")
+    print("|---|---|---:|---:|---:|---:|---:|---|")
+    for r in rows:
+        print(f"| {r['workload']} | {r['engine']} | {r['workers']} | {r['frames']} | {r['wall']:.2f} | "
+              f"{r['fps']:.2f} | {r['speedup']:.2f}x | {r['identical']} |")
+    print()
+    print("`incl. start` starts and stops a 2-process Dask LocalCluster inside the call; `warm` reuses a running")
+    print("cluster whose workers have already built their scene (the steady state of a long render).")
+    print("The serial row runs after a warm-up frame in the same process. Speed-ups are limited by the")
+    print(f"{cores} cores (shared with whatever else runs) and, for Mitsuba, by its own multi-threading.")
+    for n in notes:
+        print(f"\n_{n}_")
+    return 0 if all(r["identical"] in ("reference", "yes") for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
