@@ -66,7 +66,7 @@ class PlaneSequence:
         self.camera = camera
         self.n_frames = int(n_frames)
         self.seed = int(seed)
-        self.size_mm = 400.0
+        self.size_mm = 120.0
         self.anatomy = PlaneAnatomy("open", _plane_mesh(self.size_mm))
         self.wave = "rising plane" if moving_plane else None
         self.times = np.arange(self.n_frames) / camera.fps

@@ -1,0 +1,143 @@
+"""``simgi preview``: a 3D look at a dataset: the mesh, the capsule's trajectory and camera frustums.
+
+Rendered off screen with pyvista (VTK); the mesh is drawn semi-transparent (both sides, low opacity), so the
+trajectory inside a closed stomach shows through. Frustums are
+drawn every ``every`` frames, their far rectangle at ``frustum_mm`` along the optical axis, through the four
+distorted image corners (so their shape is the true field of view). If VTK cannot render on this machine,
+the same content is drawn with matplotlib's 3D axes instead (``backend`` reports which).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from simgi.dataset import format as fmt
+from simgi.dataset.reader import Dataset, open_dataset
+from simgi.errors import UserError
+from simgi.io import atomic_write_bytes
+
+
+def frustum_lines(camera, T_wc: np.ndarray, length_mm: float) -> np.ndarray:
+    """Line segments of a camera frustum in world coordinates.
+
+    Parameters
+    ----------
+    camera : simgi.camera.CameraModel
+    T_wc : (4, 4) float, camera-to-world, mm.
+    length_mm : depth of the far rectangle along the optical axis (mm).
+
+    Returns
+    -------
+    (8, 2, 3) float64: 4 edges apex -> corner, then the 4 sides of the far rectangle (mm, world).
+    """
+    w, h = camera.width - 1, camera.height - 1
+    corners_px = np.array([[0, 0], [w, 0], [w, h], [0, h]], float)
+    xy = camera.undistort_pixels(corners_px)
+    corners = np.concatenate([xy, np.ones((4, 1))], 1) * length_mm
+    world = corners @ T_wc[:3, :3].T + T_wc[:3, 3]
+    apex = T_wc[:3, 3]
+    segs = [(apex, c) for c in world] + [(world[k], world[(k + 1) % 4]) for k in range(4)]
+    return np.array(segs)
+
+
+def _scene_data(ds: Dataset, every: int, frustum_mm: float | None):
+    mesh = ds.mesh()
+    centres = ds.poses[ds.indices, :3, 3] if len(ds) else ds.poses[:, :3, 3]
+    size = float(np.linalg.norm(mesh.extents)) if len(mesh.vertices) else 100.0
+    length = frustum_mm if frustum_mm is not None else max(2.0, 0.04 * size)
+    step = max(1, int(every))
+    frusta = [frustum_lines(ds.camera, ds.poses[i], length) for i in ds.indices[::step]]
+    return mesh, centres, frusta
+
+
+def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
+    poly = pv.PolyData(np.asarray(mesh.vertices, float), faces)
+    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p.set_background("white")
+    p.add_mesh(poly, color=(0.85, 0.55, 0.5), opacity=0.25, smooth_shading=True, show_edges=False)
+    for segs in frusta:
+        pts = segs.reshape(-1, 3)
+        lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+        p.add_mesh(pv.PolyData(pts, lines=lines), color="blue", line_width=2)
+    if len(centres) > 1:
+        p.add_mesh(pv.lines_from_points(np.asarray(centres, float)), color="red", line_width=6,
+                   render_lines_as_tubes=True)
+    if len(centres):
+        p.add_mesh(pv.PolyData(np.asarray(centres[:1], float)), color="green", point_size=12,
+                   render_points_as_spheres=True)
+    p.camera_position = "iso"
+    p.reset_camera()
+    p.camera.zoom(1.2)
+    img = p.screenshot(return_img=True)
+    p.close()
+    return np.asarray(img)[..., :3].astype(np.uint8)
+
+
+def _render_matplotlib(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(size[0] / 100, size[1] / 100), dpi=100)
+    ax = fig.add_subplot(projection="3d")
+    f = mesh.faces[:: max(1, len(mesh.faces) // 4000)]
+    ax.plot_trisurf(mesh.vertices[:, 0], mesh.vertices[:, 1], mesh.vertices[:, 2], triangles=f,
+                    color=(0.85, 0.55, 0.5), alpha=0.2, linewidth=0)
+    for segs in frusta:
+        for a, b in segs:
+            ax.plot(*np.stack([a, b]).T, color="blue", lw=1)
+    if len(centres):
+        ax.plot(*np.asarray(centres).T, color="red", lw=3)
+    ax.set_xlabel("x mm")
+    ax.set_ylabel("y mm")
+    ax.set_zlabel("z mm")
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return img
+
+
+def preview_image(ds: Dataset, every: int = 10, frustum_mm: float | None = None,
+                  size: tuple[int, int] = (1000, 800), backend: str = "auto") -> tuple[np.ndarray, str]:
+    """Render the preview.
+
+    Parameters
+    ----------
+    ds : the dataset.
+    every : draw a frustum every ``every`` frames.
+    frustum_mm : frustum depth (mm); default 4 % of the mesh's bounding-box diagonal (at least 2 mm).
+    size : (width, height) px.
+    backend : ``auto`` (pyvista, falling back to matplotlib), ``pyvista`` or ``matplotlib``.
+
+    Returns
+    -------
+    (image (H, W, 3) uint8 RGB, the backend that drew it).
+    """
+    mesh, centres, frusta = _scene_data(ds, every, frustum_mm)
+    if backend in ("auto", "pyvista"):
+        try:
+            return _render_pyvista(mesh, centres, frusta, size), "pyvista"
+        except Exception:
+            if backend == "pyvista":
+                raise
+    return _render_matplotlib(mesh, centres, frusta, size), "matplotlib"
+
+
+def write_preview(root: str | Path, out: str | Path, every: int = 10, frustum_mm: float | None = None,
+                  size: tuple[int, int] = (1000, 800), backend: str = "auto") -> tuple[Path, str]:
+    """Open the dataset in ``root``, render its preview and write it to ``out`` (PNG, atomically)."""
+    ds = open_dataset(root, allow_incomplete=True)
+    img, used = preview_image(ds, every, frustum_mm, size, backend)
+    out = Path(out)
+    try:
+        atomic_write_bytes(out, fmt.png_bytes(np.ascontiguousarray(img[..., ::-1])))
+    except OSError as e:
+        raise UserError(f"{out}: cannot write ({e.strerror or e})") from None
+    return out, used

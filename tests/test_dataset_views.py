@@ -1,0 +1,101 @@
+"""Contact sheet and 3D preview of a dataset: geometry of the frusta, tile contents, images written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import simgi.dataset
+from simgi.cli import main
+from simgi.config import load_scene
+from simgi.dataset import analytic, render_dataset
+from simgi.dataset.preview import frustum_lines, preview_image
+from simgi.dataset.sheet import contact_sheet, depth_colormap, normals_rgb, pick_frames
+
+
+@pytest.fixture(scope="module")
+def ds_root(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("views") / "plane"
+    sf, rf = analytic.factories()
+    render_dataset(load_scene(None, ["seed=3"]), out, frames=9, quiet=True, sequence_factory=sf,
+                   renderer_factory=rf)
+    return out
+
+
+def test_pick_frames_spreads_first_to_last():
+    assert pick_frames(10, 4) == [0, 3, 6, 9]
+    assert pick_frames(3, 8) == [0, 1, 2]
+    assert pick_frames(5, 1) == [0]
+    assert pick_frames(0, 4) == []
+
+
+def test_colour_maps_keep_no_surface_black_and_order_depth():
+    d = np.array([[0.0, 10.0, 20.0, 30.0]])
+    rgb = depth_colormap(d, 10.0, 30.0)
+    assert tuple(rgb[0, 0]) == (0, 0, 0)
+    assert rgb[0, 1, 0] > rgb[0, 1, 2] and rgb[0, 3, 2] > rgb[0, 3, 0]  # near red, far blue
+    n = np.array([[[0.0, 0, 0], [0, 0, -1.0], [1.0, 0, 0]]])
+    np.testing.assert_array_equal(normals_rgb(n), [[[0, 0, 0], [128, 128, 0], [255, 128, 128]]])
+
+
+def test_frustum_corners_project_to_the_image_corners():
+    cam = analytic.small_camera()
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.array([0.3, -0.2, 0.1]))[0]
+    T[:3, 3] = [5.0, -2.0, 7.0]
+    segs = frustum_lines(cam, T, 6.0)
+    assert segs.shape == (8, 2, 3)
+    np.testing.assert_allclose(segs[:4, 0], np.broadcast_to(T[:3, 3], (4, 3)), atol=1e-12)
+    far = segs[:4, 1]
+    cam_pts = (far - T[:3, 3]) @ T[:3, :3]
+    np.testing.assert_allclose(cam_pts[:, 2], 6.0, atol=1e-9)
+    w, h = cam.width - 1, cam.height - 1
+    np.testing.assert_allclose(cam.project(cam_pts), [[0, 0], [w, 0], [w, h], [0, h]], atol=1e-6)
+    np.testing.assert_allclose(segs[4:, 0], far, atol=1e-12)  # the far rectangle closes
+    np.testing.assert_allclose(segs[4:, 1], np.roll(far, -1, axis=0), atol=1e-12)
+
+
+def test_contact_sheet_tiles_hold_the_frame_data(ds_root):
+    ds = simgi.dataset.open(ds_root)
+    sheet = contact_sheet(ds, count=3, min_tile=80, gap=4)
+    scale = 2  # ceil(80 / 40)
+    th, tw = 30 * scale, 40 * scale
+    assert sheet.shape == (28 + 3 * (4 + th), 4 * tw + 3 * 4, 3) and sheet.dtype == np.uint8
+    for r, k in enumerate(pick_frames(len(ds), 3)):
+        f = ds[k]
+        y0 = 28 + 4 + r * (th + 4)
+
+        def tile(c, y0=y0):
+            return sheet[y0:y0 + th, c * (tw + 4): c * (tw + 4) + tw]
+
+        def up(a):
+            return np.kron(a, np.ones((scale, scale, 1), a.dtype))
+
+        spec = tile(3)[25:, :]  # below the label
+        np.testing.assert_array_equal(spec[..., 0], up(f.specular[..., None].astype(np.uint8) * 255)[25:, :, 0])
+        np.testing.assert_array_equal(tile(2)[25:], up(normals_rgb(f.normals))[25:])
+        no_surface = up((~f.valid)[..., None].astype(np.uint8))[25:, :, 0].astype(bool)
+        assert np.all(tile(1)[25:][no_surface] == 0)
+
+
+def test_preview_draws_mesh_trajectory_and_frusta(ds_root):
+    ds = simgi.dataset.open(ds_root)
+    for backend in ("pyvista", "matplotlib"):
+        img, used = preview_image(ds, every=3, size=(400, 300), backend=backend)
+        assert used == backend and img.shape == (300, 400, 3) and img.dtype == np.uint8
+        r, g, b = (img[..., c].astype(int) for c in range(3))
+        assert np.sum((r > 180) & (g < 90) & (b < 90)) > 20, backend  # the red trajectory
+        assert np.sum((b > 150) & (r < 100) & (g < 100)) > 20, backend  # blue frusta
+
+
+def test_sheet_and_preview_commands_write_pngs(ds_root, tmp_path, capsys):
+    assert main(["sheet", str(ds_root), "-o", str(tmp_path / "s.png"), "--frames", "2", "--min-tile", "40"]) == 0
+    s = cv2.imread(str(tmp_path / "s.png"))
+    assert s.shape == (28 + 2 * (4 + 30), 4 * 40 + 12, 3)
+    assert main(["preview", str(ds_root), "-o", str(tmp_path / "p.png"), "--size", "320", "240"]) == 0
+    assert cv2.imread(str(tmp_path / "p.png")).shape == (240, 320, 3)
+    assert "wrote" in capsys.readouterr().out
+    assert main(["sheet", str(tmp_path / "nothing"), "-o", str(tmp_path / "x.png")]) == 2
