@@ -1,0 +1,151 @@
+"""Capsule trajectories: clearance at every frame (rest and deformed mesh), speed, orientation, serpentine."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from simgi.camera import camera_from_config
+from simgi.config import load_scene
+from simgi.errors import UserError
+from simgi.sequence import Sequence
+from simgi.trajectory import WallQuery, camera_footprint, path_parameter, serpentine_path
+
+COARSE = ["anatomy.resolution_mm=3.0"]
+
+
+def seq_of(*overrides, scene="scenes/stomach.toml", frames=None):
+    return Sequence.from_config(load_scene(scene, [*COARSE, *overrides]), frames=frames)
+
+
+@pytest.fixture(scope="module")
+def rest_seq():
+    return seq_of("peristalsis.enabled=false")
+
+
+def test_clearance_rest_mesh_trimesh_reference(rest_seq):
+    """Checked with trimesh's own closest-point query and ray-parity containment (independent of ours)."""
+    seq = rest_seq
+    pos = seq.poses[:, :3, 3]
+    assert seq.n_frames == 44
+    _, d, _ = trimesh.proximity.closest_point(seq.anatomy.mesh, pos)
+    assert d.min() >= seq.config.trajectory.clearance_mm
+    assert np.all(seq.anatomy.mesh.contains(pos))
+    ours = WallQuery(seq.anatomy.mesh.faces, seq.anatomy.mesh.vertices).signed_distance(seq.anatomy.mesh.vertices, pos)
+    assert np.allclose(ours, d, atol=1e-9)  # same distances, and positive = inside
+
+
+def test_clearance_with_strong_peristalsis_and_wander():
+    """Large wander in a strongly contracting antrum: the path is pulled in and every frame keeps clearance."""
+    seq = seq_of("peristalsis.enabled=true", "peristalsis.amplitude=0.5", "peristalsis.jitter=0",
+                 "trajectory.start=0.75", "trajectory.jitter_mm=12", "trajectory.clearance_mm=4",
+                 "trajectory.duration_s=1.0")
+    assert seq.deforming
+    pos = seq.poses[:, :3, 3]
+    wall = WallQuery(seq.anatomy.mesh.faces, seq.anatomy.mesh.vertices)
+    d = np.array([wall.signed_distance(seq.vertices_at(i), pos[i:i + 1])[0] for i in range(seq.n_frames)])
+    assert d.min() >= 4.0
+    for i in (0, seq.n_frames // 2, seq.n_frames - 1):  # trimesh reference on the deformed mesh
+        m = seq.mesh_at(i)
+        _, dt, _ = trimesh.proximity.closest_point(m, pos[i:i + 1])
+        assert dt[0] >= 4.0 and m.contains(pos[i:i + 1])[0]
+        assert dt[0] == pytest.approx(d[i], abs=1e-9)
+    # the wall really moved near the camera, and the wander was not simply switched off
+    assert np.abs(seq.displacement_at(seq.n_frames - 1)).max() > 5.0
+    foot = cKDTree(seq.anatomy.centreline).query(pos)[0]
+    assert foot.max() > 1.0
+
+
+def test_impossible_clearance_is_a_user_error():
+    with pytest.raises(UserError, match="clearance_mm"):
+        seq_of("peristalsis.enabled=false", "trajectory.clearance_mm=49", "trajectory.jitter_mm=5", frames=3)
+
+
+def test_speed_and_lumen_orientation():
+    seq = seq_of("peristalsis.enabled=false", "trajectory.jitter_mm=0", "trajectory.tumble_deg_s=0",
+                 "trajectory.speed_mm_s=8")
+    pos = seq.poses[:, :3, 3]
+    v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * seq.fps
+    assert np.allclose(v, 8.0, rtol=0.02)
+    C = seq.anatomy.centreline
+    _, k = cKDTree(C).query(pos)
+    tang = np.gradient(C, axis=0)[k]
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    R = seq.poses[:, :3, :3]
+    assert np.einsum("ij,ij->i", R[:, :, 2], tang).min() > 0.999
+    assert np.allclose(np.linalg.det(R), 1.0) and np.allclose(R.transpose(0, 2, 1) @ R, np.eye(3), atol=1e-12)
+
+
+def test_wall_look_and_tumble_rate():
+    seq = seq_of("peristalsis.enabled=false", "trajectory.look=wall", "trajectory.tumble_deg_s=0",
+                 "trajectory.jitter_mm=0", frames=20)
+    C = seq.anatomy.centreline
+    _, k = cKDTree(C).query(seq.poses[:, :3, 3])
+    tang = np.gradient(C, axis=0)[k]
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    assert np.abs(np.einsum("ij,ij->i", seq.poses[:, :3, 2], tang)).max() < 0.02
+    tum = seq_of("peristalsis.enabled=false", "trajectory.tumble_deg_s=30", "trajectory.jitter_mm=0")
+    R = tum.poses[:, :3, :3]
+    rel = Rotation.from_matrix(np.einsum("nji,njk->nik", R[:-1], R[1:]))  # R_i^T R_{i+1}
+    rate = np.degrees(rel.magnitude()) * tum.fps
+    base = seq_of("peristalsis.enabled=false", "trajectory.tumble_deg_s=0", "trajectory.jitter_mm=0")
+    base_rate = np.degrees(Rotation.from_matrix(np.einsum("nji,njk->nik", base.poses[:-1, :3, :3],
+                                                          base.poses[1:, :3, :3])).magnitude()) * base.fps
+    assert rate.max() <= 30.0 + base_rate.max() + 1e-6  # tumbling adds at most its peak rate
+    assert rate.max() > 5.0
+
+
+def test_positions_are_smooth(rest_seq):
+    """C2 in practice: acceleration small and changing slowly between frames (finite differences)."""
+    p = rest_seq.poses[:, :3, 3]
+    fps = rest_seq.fps
+    acc = np.diff(p, 2, axis=0) * fps ** 2
+    jerk = np.diff(p, 3, axis=0) * fps ** 3
+    assert np.linalg.norm(acc, axis=1).max() < 20.0  # mm/s^2
+    assert np.linalg.norm(jerk, axis=1).max() < 50.0  # mm/s^3
+
+
+def test_path_parameter_ping_pong():
+    t = np.linspace(0, 10, 1001)
+    s = path_parameter(t, 5.0, 0.0, 10.0, 4.0)
+    assert s.min() >= 0.0 - 1e-12 and s.max() <= 10.0 + 1e-12 and s[0] == pytest.approx(5.0)
+    assert np.abs(np.diff(s)).max() / (t[1] - t[0]) <= 4.0 * np.pi / 2 + 1e-6
+    lin = path_parameter(t, 1.0, 0.0, 100.0, 4.0)
+    assert np.allclose(lin, 1.0 + 4.0 * t)
+
+
+# ---- open patch --------------------------------------------------------------------------------------
+
+def test_serpentine_geometry():
+    fp = (40.0, 40.0)
+    poly = serpentine_path((120.0, 80.0), fp, 0.6)
+    ys = np.unique(np.round(poly[:, 1], 6))
+    rows = [y for y in ys if np.sum(np.isclose(poly[:, 1], y)) > 20]
+    spacing = np.diff(rows)
+    assert len(rows) >= 3 and spacing.max() <= (1 - 0.6) * fp[1] + 1e-9
+    assert np.abs(poly[:, 0]).max() <= 60.0 and np.abs(poly[:, 1]).max() <= 40.0
+    step = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    assert step.max() < 1.0  # continuous
+
+
+def test_open_trajectory():
+    seq = seq_of("trajectory.jitter_mm=0", "trajectory.speed_mm_s=60", scene="scenes/open_stomach.toml")
+    cfg = seq.config
+    assert seq.anatomy.kind == "open" and seq.n_frames == round(cfg.trajectory.duration_s * seq.fps)
+    pos = seq.poses[:, :3, 3]
+    assert np.allclose(pos[:, 2], cfg.trajectory.working_distance_mm)
+    assert np.allclose(seq.poses[:, :3, 2], [0, 0, -1])  # looking down at the wall
+    _, d, _ = trimesh.proximity.closest_point(seq.anatomy.mesh, pos)
+    assert d.min() >= cfg.trajectory.clearance_mm
+    cam = camera_from_config(cfg)
+    poly = serpentine_path(cfg.anatomy.patch_size_mm, camera_footprint(cam, cfg.trajectory.working_distance_mm),
+                           cfg.trajectory.overlap)
+    off, _ = cKDTree(poly).query(pos[:, :2])
+    assert off.max() < 0.5  # on the serpentine
+    v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * seq.fps
+    assert np.median(v) == pytest.approx(60.0, rel=0.03)
+    # it crosses from one row to the next within the sequence (2 s at 60 mm/s covers more than a row)
+    assert np.ptp(pos[:, 1]) > 5.0
