@@ -141,6 +141,7 @@ def test_preprocess_flat_field_rendered(naneye_ds, tmp_path):
     m = json.loads((out / "metrics.json").read_text())["vignetting"]
     print("flat field rel RMS", m["rel_rms"], "uncorrected", m["rel_rms_no_correction"])
     assert m["method"] == "flat_field" and m["rel_rms"] <= tol.VIGNETTING_REL_RMS_MAX
+    assert m["flat_field"]["rel_rms"] == m["rel_rms"] and np.isfinite(m["rgs"]["rel_rms"])
 
 
 def test_preprocess_user_errors(tmp_path):

@@ -141,26 +141,30 @@ def run(args: argparse.Namespace) -> int:
         gt_field = None
     vmet: dict = {"enabled": params.vignetting}
     if params.vignetting:
+        # the RGS estimate is always made (and scored), the flat field too when given: side by side
         t0 = time.perf_counter()
+        pick = [int(i) for i in np.unique(np.linspace(0, n - 1, min(args.vignetting_frames, n)).round())]
+        imgs = [ds[i].image for i in pick]
+        if params.specular:
+            for i, im in zip(pick, imgs, strict=True):
+                masks[i] = pp.detect(im, params)
+        ms = [masks.get(i, np.zeros(shape, bool)) for i in pick]
+        est = pp.estimate_vignetting(imgs, K, gamma, ms, params)
+        del imgs
+        ests = {"rgs": est}
+        vmet["rgs"] = {"objective": params.rgs.objective, "frames_used": [ds[i].index for i in pick],
+                       "coeffs": list(est.coeffs), "time_s": time.perf_counter() - t0}
         if args.flat_field:
+            t0 = time.perf_counter()
             flat = _read_flat(args.flat_field, gamma, shape)
-            est = vig.estimate_flat_field(flat, center=cam.principal_point)
-            vmet["method"] = "flat_field"
-        else:
-            pick = [int(i) for i in np.unique(np.linspace(0, n - 1, min(args.vignetting_frames, n)).round())]
-            imgs = [ds[i].image for i in pick]
-            if params.specular:
-                for i, im in zip(pick, imgs, strict=True):
-                    masks[i] = pp.detect(im, params)
-            ms = [masks.get(i, np.zeros(shape, bool)) for i in pick]
-            est = pp.estimate_vignetting(imgs, K, gamma, ms, params)
-            del imgs
-            vmet.update(method="rgs", objective=params.rgs.objective, frames_used=[ds[i].index for i in pick],
-                        coeffs=list(est.coeffs))
-        field = est.field
-        vmet["time_s"] = time.perf_counter() - t0
+            ests["flat_field"] = vig.estimate_flat_field(flat, center=cam.principal_point)
+            vmet["flat_field"] = {"source": str(args.flat_field), "time_s": time.perf_counter() - t0}
+        vmet["method"] = "flat_field" if args.flat_field else "rgs"
+        field = ests[vmet["method"]].field
         if gt_field is not None:
-            vmet["rel_rms"] = vig.relative_rms(field, gt_field)
+            for k, e in ests.items():
+                vmet[k]["rel_rms"] = vig.relative_rms(e.field, gt_field)
+            vmet["rel_rms"] = vmet[vmet["method"]]["rel_rms"]
             vmet["rel_rms_no_correction"] = vig.relative_rms(np.ones(shape), gt_field)
     metrics["vignetting"] = vmet
     atomic_write_bytes(out / "vignetting.png", _png(pp.field_to_uint16(field)))
@@ -209,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
             a = metrics["specular"]["aggregate"]
             print("specular F1: " + ", ".join(f"{d} {a[d]['f1']:.3f}" for d in spec.DETECTORS))
         if "rel_rms" in vmet:
-            print(f"vignetting rel. RMS {vmet['rel_rms']:.4f} ({vmet['method']}; uncorrected "
+            side = ", ".join(f"{k} {vmet[k]['rel_rms']:.4f}" for k in ("rgs", "flat_field") if k in vmet)
+            print(f"vignetting rel. RMS: {side} (used: {vmet['method']}; uncorrected "
                   f"{vmet['rel_rms_no_correction']:.4f})")
     return 0
