@@ -270,6 +270,7 @@ def test_real_scene_render_verify_resume_and_depth_on_mesh(real, tmp_path):
 
     class Failing:
         variant = renderer.variant
+        describe = staticmethod(renderer.describe)
 
         def render(self, i):
             if i == 1:

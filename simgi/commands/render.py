@@ -72,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
                        quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
                        renderer_factory=RENDERER_FACTORY)
     if not args.quiet:
-        rate = f", {s.rendered / s.seconds:.2f} frames/s" if s.rendered and s.seconds > 0 else ""
+        rate = (f" ({s.rendered / s.render_seconds:.2f} frames/s after {s.seconds - s.render_seconds:.1f} s "
+                "of set-up)" if s.rendered and s.render_seconds > 0 else "")
         print(f"wrote {s.out}: {s.n_frames} frames ({s.rendered} rendered, {s.reused} kept from before) in "
               f"{s.seconds:.1f} s{rate}, variant {s.variant}")
     return 0

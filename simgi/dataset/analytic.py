@@ -125,6 +125,11 @@ class PlaneRenderer:
         self.delay_s = float(delay_s)
         self._rays = seq.camera.pixel_rays()
 
+    def describe(self) -> dict:
+        """What is rendered, for the manifest."""
+        return {"variant": self.variant, "light_transport": "closed-form: one co-located point light, no "
+                "interreflections", "scene": "textured plane", "gt": "exact ray-plane intersection"}
+
     def render(self, i: int) -> Truth:
         seq, cam = self.seq, self.seq.camera
         T = seq.poses[i]

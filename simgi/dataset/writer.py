@@ -52,6 +52,9 @@ class RenderSummary:
     reused: int
     """Frames already done (``--resume``) whose checksums were verified and kept."""
     seconds: float
+    """Wall time of the whole call (scene set-up included)."""
+    render_seconds: float
+    """Wall time of the frame loop alone (rendering, encoding, writing)."""
     variant: str
 
 
@@ -331,6 +334,17 @@ def manifest_header(cfg, *, n_frames: int, variant: str, camera, peristalsis: bo
     }
 
 
+#: Keys of ``Renderer.describe()`` left out of the manifest: they vary between runs of the same render (the
+#: variant probe says whether its result was cached), which would break byte-identical resume.
+VOLATILE_RENDERER_KEYS = ("variant_reason",)
+
+
+def describe_renderer(renderer) -> dict:
+    """What the renderer says it renders (``describe()``), without :data:`VOLATILE_RENDERER_KEYS`."""
+    d = renderer.describe() if hasattr(renderer, "describe") else {"variant": str(renderer.variant)}
+    return {k: v for k, v in json.loads(json.dumps(d)).items() if k not in VOLATILE_RENDERER_KEYS}
+
+
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
                    force: bool = False, quiet: bool = False, albedo: bool = True,
                    sequence_factory: Callable | None = None,
@@ -374,6 +388,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     peristalsis = bool(getattr(seq, "deforming", getattr(seq, "wave", None) is not None))
     header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
                              peristalsis=peristalsis, albedo=albedo)
+    header["renderer"] = describe_renderer(renderer)
     writer = DatasetWriter(out, header, times, existing)
     for p in _tmp_files(out):
         p.unlink()
@@ -381,6 +396,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     writer.write_static(camera, times, poses, seq.anatomy.mesh)
     done = set(writer.done)
     todo = [i for i in range(n) if i not in done]
+    t_loop = time.perf_counter()
     bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
                dynamic_ncols=True, smoothing=0.1)
     try:
@@ -394,5 +410,6 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     if not todo:  # nothing to render: still make sure the manifest says complete
         writer.manifest["complete"] = True
         writer.write_manifest()
-    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done),
-                         seconds=time.perf_counter() - t0, variant=str(renderer.variant))
+    t1 = time.perf_counter()
+    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
+                         render_seconds=t1 - t_loop, variant=str(renderer.variant))
