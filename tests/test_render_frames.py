@@ -1,0 +1,177 @@
+"""Frames: specular mask, determinism, interreflections, the Renderer on sequences, features for matching."""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from simgi import backend
+from simgi.camera import Lights, preset
+from simgi.config import SceneConfig
+from simgi.render import Renderer, ViewRenderer, box_cavity, plane_mesh
+from simgi.tolerances import DEPTH_ON_MESH_MM
+
+VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
+FAST = VARIANTS[-1]
+
+
+def small(cam, width: int):
+    s = width / cam.width
+    K = cam.K_array.copy()
+    K[:2] *= s
+    h = int(round(cam.height * s))
+    K[0, 2], K[1, 2] = (width - 1) / 2, (h - 1) / 2
+    return dataclasses.replace(cam, width=width, height=h, K=tuple(map(tuple, K)))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_specular_mask_film_on_off(variant):
+    cam = small(preset("naneye"), 48 if variant == "scalar_rgb" else 128)
+    v, f, uv = plane_mesh(15.0, 300.0, 10.0)
+    out = {}
+    for film in (False, True):
+        mat = backend.Material(np.array([0.5, 0.25, 0.2]), film=film, film_roughness=0.08)
+        r = ViewRenderer([(v, f, uv, mat)], cam, spp=4, variant=variant)
+        out[film] = r.render(np.eye(4), seed=1, noise_rng=0)
+    assert not out[False].specular.any()
+    assert out[False].specular_radiance.max() == 0
+    m = out[True].specular
+    assert 0 < m.sum() < 0.2 * m.size
+    # the highlight is where the LEDs' mirror reflection is: the plane is tilted 10 deg about x, so the
+    # mirror point of the optical centre is at y = -z tan(20 deg) (above the centre in the image)
+    ys, xs = np.nonzero(m)
+    p_mirror = np.array([[0.0, -15.0 * np.tan(np.radians(20.0)) * np.cos(np.radians(10)) / np.cos(np.radians(20)),
+                          15.0]])
+    p_mirror[0, 2] = 15.0 + p_mirror[0, 1] * np.tan(np.radians(10))  # on the plane
+    uv_m = cam.project(p_mirror)[0]
+    d = np.hypot(xs - uv_m[0], ys - uv_m[1])
+    assert d.min() < 0.05 * cam.width
+    # specular pixels are brighter than the film-off render at the same place
+    assert (out[True].radiance[m].sum(-1) > out[False].radiance[m].sum(-1)).all()
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_same_seed_same_bytes(variant):
+    cam = small(preset("naneye"), 40 if variant == "scalar_rgb" else 100)
+    v, f, uv = box_cavity((40.0, 40.0, 60.0), 1)
+    mat = backend.Material(np.array([0.6, 0.3, 0.3]), film=True)
+    T = np.eye(4)
+    T[:3, 3] = [2.0, 1.0, -10.0]
+    r1 = ViewRenderer([(v, f, uv, mat)], cam, spp=2, variant=variant)
+    a = r1.render(T, seed=5, noise_rng=np.random.default_rng(9))
+    T_other = T.copy()
+    T_other[:3, 3] = [-3.0, 2.0, 5.0]
+    r1.render(T_other, seed=6, noise_rng=1)  # another view in between
+    b = r1.render(T, seed=5, noise_rng=np.random.default_rng(9))
+    r2 = ViewRenderer([(v, f, uv, mat)], cam, spp=2, variant=variant)
+    c = r2.render(T, seed=5, noise_rng=np.random.default_rng(9))
+    for x in (b, c):
+        for name in ("radiance", "rgb", "clean", "depth_mm", "normals", "specular", "albedo"):
+            assert getattr(a, name).tobytes() == getattr(x, name).tobytes(), name
+    d = r2.render(T, seed=6, noise_rng=np.random.default_rng(10))
+    assert a.rgb.tobytes() != d.rgb.tobytes()
+
+
+def test_production_adds_interreflections():
+    """Closed cavity: path-traced radiance exceeds direct light; both agree where nothing bounces (open plane)."""
+    cam = small(preset("naneye"), 64)
+    v, f, uv = box_cavity((30.0, 30.0, 40.0), 1)
+    mat = backend.Material(np.array([0.7, 0.7, 0.7]), film=False)
+    T = np.eye(4)
+    T[2, 3] = -10.0
+    pre = ViewRenderer([(v, f, uv, mat)], cam, spp=16, variant=FAST).render_raw(T, 1)
+    pro = ViewRenderer([(v, f, uv, mat)], cam, spp=16, quality="production", max_depth=6,
+                       variant=FAST).render_raw(T, 1)
+    ratio = pro.radiance.mean() / pre.radiance.mean()
+    assert ratio > 1.5, ratio  # albedo 0.7 closed box: indirect light is comparable to direct
+    pv, pf, _ = plane_mesh(20.0, 300.0)
+    a = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, variant=FAST).render_raw(np.eye(4), 1)
+    b = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, quality="production", variant=FAST).render_raw(np.eye(4), 1)
+    np.testing.assert_allclose(b.radiance.mean(), a.radiance.mean(), rtol=0.01)
+
+
+def _fake_sequence(deforming: bool, n: int = 3):
+    """A Sequence look-alike: a box cavity, camera moving forward, optional rigid 'deformation' in z."""
+    v, f, uv = box_cavity((50.0, 50.0, 120.0), 2)
+    cfg = SceneConfig()
+    cfg = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, spp=2, variant=FAST),
+                              material=dataclasses.replace(cfg.material, texture_px_per_mm=4.0))
+    poses = np.repeat(np.eye(4)[None], n, 0)
+    poses[:, 2, 3] = np.linspace(-30.0, -20.0, n)
+    anat = SimpleNamespace(render_vertices=v, render_faces=f, render_uv=uv, uv_extent_mm=(60.0, 60.0), kind="box")
+    seq = SimpleNamespace(config=cfg, camera=small(preset("naneye"), 100), anatomy=anat, poses=poses,
+                          times=np.arange(n) / 44.0, n_frames=n, deforming=deforming,
+                          render_vertices_at=lambda i: v + np.array([0.0, 0.0, 2.0 * i]))
+    return seq, trimesh.Trimesh(v, f, process=False)
+
+
+def test_renderer_frame_order_does_not_matter():
+    seq, _ = _fake_sequence(False)
+    r = Renderer(seq)
+    assert r.variant == FAST
+    f2 = r.render(2)
+    r.render(0)
+    f2b = r.render(2)
+    f2c = Renderer(seq).render(2)
+    for x in (f2b, f2c):
+        assert x.rgb.tobytes() == f2.rgb.tobytes() and x.depth_mm.tobytes() == f2.depth_mm.tobytes()
+    assert f2.rgb.dtype == np.uint16 and f2.rgb.max() <= 1023 and f2.rgb.shape == (100, 100, 3)
+    with pytest.raises(IndexError):
+        r.render(3)
+
+
+def test_renderer_updates_vertices_when_deforming():
+    seq, mesh = _fake_sequence(True)
+    r = Renderer(seq)
+    for i in (2, 0, 1):
+        fr = r.render(i)
+        c = fr.depth_mm[50, 50]  # far wall at z = 60 + 2 i, camera at z = poses[i]
+        assert c == pytest.approx(60.0 + 2.0 * i - seq.poses[i][2, 3], abs=1e-3)
+        P = seq.camera.backproject(fr.depth_mm)[fr.depth_mm > 0] + seq.poses[i][:3, 3]
+        moved = trimesh.Trimesh(seq.render_vertices_at(i), mesh.faces, process=False)
+        _, dist, _ = trimesh.proximity.closest_point(moved, P[::7])
+        assert dist.max() < DEPTH_ON_MESH_MM
+
+
+def test_stomach_scene_frame():
+    """The default stomach: GT depth on the mesh; enough SIFT features on the sensor image for matching."""
+    from simgi.config import load_scene
+    from simgi.sequence import Sequence
+
+    cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "material.texture_px_per_mm=6.0",
+                                             f"render.variant={FAST}"])
+    seq = Sequence.from_config(cfg, frames=2)
+    r = Renderer(seq)
+    fr = r.render(1)
+    hit = fr.depth_mm > 0
+    assert hit.mean() > 0.99
+    P = seq.camera.backproject(fr.depth_mm)[hit]
+    T = seq.poses[1]
+    Pw = (P @ T[:3, :3].T + T[:3, 3])[:: max(1, hit.sum() // 4000)]
+    _, dist, _ = trimesh.proximity.closest_point(seq.mesh_at(1), Pw)
+    assert dist.max() < DEPTH_ON_MESH_MM, dist.max()
+    # feature matching needs texture: SIFT on the (contrast-normalised) 8-bit sensor image
+    g = cv2.cvtColor((fr.rgb >> 2).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    g = cv2.normalize(g, None, 0, 255, cv2.NORM_MINMAX)
+    kp = cv2.SIFT_create().detect(g, None)
+    assert len(kp) >= 100, len(kp)
+
+
+def test_lights_follow_the_camera():
+    """Moving camera and LEDs together towards a wall by d changes the centre radiance as 1/z^2 (mu = 0)."""
+    cam = dataclasses.replace(small(preset("naneye"), 32), lights=Lights(((0.0, 0.0, 0.0),), 10.0, 0.0))
+    v, f, _ = plane_mesh(30.0, 300.0)
+    r = ViewRenderer([(v, f, None, backend.Material(np.array([0.5] * 3), film=False))], cam, spp=1, variant=FAST)
+    vals = []
+    for z in (0.0, 10.0):
+        T = np.eye(4)
+        T[2, 3] = z
+        rad, _ = r.scene.render_radiance(T, 0, center=True)
+        c = (cam.height - 1) // 2
+        vals.append(rad[c, c, 0])
+    np.testing.assert_allclose(vals[1] / vals[0], (30.0 / 20.0) ** 2, rtol=1e-3)
