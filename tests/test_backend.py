@@ -1,0 +1,87 @@
+"""Variant choice: libLLVM discovery, subprocess probing, explicit variants, the doctor command."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from simgi import backend
+from simgi.cli import main
+from simgi.errors import UserError
+
+
+def test_llvm_major_parsing():
+    assert backend.llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM-19.so") == 19
+    assert backend.llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert backend.llvm_major("/usr/lib/llvm-15/lib/libLLVM.so") == 15
+    assert backend.llvm_major("/usr/lib/llvm-14/lib/libLLVM-14.0.6.so") == 14
+    assert backend.llvm_major("/opt/x/libfoo.so") is None
+
+
+def test_find_libllvm_is_new_enough():
+    p = backend.find_libllvm()
+    if p is None:
+        pytest.skip("no libLLVM >= 16 on this machine")
+    assert os.path.isfile(p) and backend.llvm_major(p) >= 16
+
+
+def test_old_llvm_is_refused_without_loading_it(monkeypatch):
+    """LLVM 14/15 abort Mitsuba's llvm variant: they are rejected by version, never loaded."""
+    old = "/usr/lib/llvm-14/lib/libLLVM-14.so"
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", old)
+    called = []
+    monkeypatch.setattr(backend, "probe_variant", lambda v, **k: called.append(v) or (True, "x"))
+    ok, detail = backend._llvm_status()
+    assert not ok and "LLVM 14" in detail and not called
+
+
+def test_probe_survives_an_aborting_variant(monkeypatch, tmp_path):
+    """A probe that aborts (here: a bogus LLVM library) is reported as unusable; this process survives."""
+    bogus = tmp_path / "libLLVM-19.so"
+    bogus.write_bytes(b"not a library")
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(bogus))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(backend, "_probe_cache", {})
+    ok, detail = backend.probe_variant("llvm_ad_rgb", timeout_s=120)
+    assert not ok and "probe failed" in detail
+
+
+def test_auto_and_explicit_choices():
+    rep = backend.choose_variant("auto")
+    assert rep.variant in backend.VARIANTS and rep.reason
+    assert backend.choose_variant("scalar_rgb").variant == "scalar_rgb"
+    with pytest.raises(UserError, match="expected 'auto' or one of"):
+        backend.choose_variant("foo_rgb")
+    if not backend._gpu_present()[0]:
+        with pytest.raises(UserError, match="cuda_ad_rgb.*not usable"):
+            backend.choose_variant("cuda_ad_rgb")
+        assert rep.variant != "cuda_ad_rgb"
+    if backend.find_libllvm() and "llvm_ad_rgb" in backend.available_variants():
+        assert rep.variant in ("llvm_ad_rgb", "cuda_ad_rgb")
+
+
+def test_doctor_prints_versions_and_variant(capsys):
+    assert main(["doctor"]) == 0
+    out = capsys.readouterr().out
+    for key in ("python", "simgi", "mitsuba", "drjit", "numpy", "opencv", "trimesh", "pyvista", "variant",
+                "libLLVM"):
+        assert key in out
+    assert backend.choose_variant("auto").variant in out
+
+
+def test_doctor_rejects_unknown_variant(capsys):
+    assert main(["doctor", "--variant", "nope"]) == 2
+    assert "expected 'auto'" in capsys.readouterr().err
+
+
+def test_probe_of_llvm15_aborts_in_the_child_only(monkeypatch, tmp_path):
+    """The real failure: Mitsuba's llvm variant on LLVM 15 aborts ("Cannot select ... fminimum")."""
+    old = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so"
+    if not os.path.exists(old):
+        pytest.skip("libLLVM-15 not installed")
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", old)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(backend, "_probe_cache", {})
+    ok, detail = backend.probe_variant("llvm_ad_rgb", timeout_s=120)
+    assert not ok, detail
