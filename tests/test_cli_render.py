@@ -313,3 +313,26 @@ def test_real_scene_sigkill_and_resume_in_new_processes(tmp_path):
     r = subprocess.run([*base, "-o", str(b), "--resume"], cwd=REPO, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     assert tree_bytes(b) == tree_bytes(a)
+
+
+def test_real_peristalsis_writes_per_frame_meshes_that_the_depth_lies_on(real, tmp_path):
+    import trimesh
+
+    import simgi.dataset
+    from simgi.tolerances import DEPTH_ON_MESH_MM
+
+    scene = real[0]
+    out = tmp_path / "peri"
+    assert main(["render", str(scene), "-o", str(out), "--frames", "2", "--quiet", "--no-albedo",
+                 "--set", "peristalsis.enabled=true", "--set", "peristalsis.amplitude=0.5"]) == 0
+    assert verify(out) == []
+    ds = simgi.dataset.open(out)
+    assert ds.frame_kinds[-1] == "mesh" and (out / "mesh" / "000001.ply").is_file()
+    rest = ds.mesh()
+    for f in ds:
+        mesh = f.mesh()
+        assert np.abs(mesh.vertices - rest.vertices).max() > 1.0  # the wave moved the wall
+        sample = f.points_world()[::40]
+        _, d, _ = trimesh.proximity.closest_point(mesh, sample)
+        _, d_rest, _ = trimesh.proximity.closest_point(rest, sample)
+        assert np.percentile(d, 99) < DEPTH_ON_MESH_MM < np.percentile(d_rest, 99)
