@@ -3,20 +3,22 @@
 ``cv2.Stitcher`` does not expose frame-to-panorama maps. In SCANS mode it estimates an affine transform
 per frame (``AffineBasedEstimator`` + ``BundleAdjusterAffinePartial``, a similarity) and composes with
 the ``affine`` warper. After ``stitch()`` the cameras (``stitcher.cameras()``, rescaled by the compositor
-to the compositing resolution) hold that transform in ``R`` (panorama plane -> work-resolution pixels)
-and the work-to-input scaling in ``K()``. The map of input pixels to panorama pixels is therefore
+to the compositing resolution) hold that transform in ``R = [[A, t], [0, 1]]`` (panorama plane -> work
+pixels) and the work-to-input scaling in ``K()``; ``s`` is the warped-image scale (the median focal).
 
-    ``H_i = T(-o) diag(s, s, 1) R_i^-1 K_i^-1``,
+Two maps per frame are recovered, both as 3x3 homographies from input pixels to panorama pixels:
 
-with ``s`` the stitcher's warped-image scale (the median camera focal) and ``o`` the panorama's origin.
-Measured here: this ``R^-1`` form matches where each frame's content lies in the returned panorama (the
-transposed form that ``PyRotationWarper("affine").warpPoint`` computes does not, when the transform is
-not a pure translation: it assumes an orthonormal ``R``). The origin ``o`` cannot be read back reliably
-(the compositor's ROI uses the transposed form), so it is estimated by registering up to
-:data:`ORIGIN_FRAMES` frames to the panorama (SIFT + RANSAC) and taking the median offset. The origin
-cancels in every pairwise map ``H_b^-1 H_a``, so the scores do not depend on it; only the absolute
-placement in transforms.json does. Checked in ``tests/test_stitch.py`` on a similarity sequence (where
-the affine model is exact): recovered maps agree with registration to the panorama within 1 px.
+- ``homographies`` (the stitcher's registration, what we score): ``H = T(-o) diag(s, s, 1) R^-1 K^-1``;
+- ``composed`` (where the compositor actually puts the frame's pixels): OpenCV's ``AffineWarper`` turns
+  ``R`` into a rotation ``A^T`` and a translation ``-A^T t`` for the plane warper, whose backward map
+  uses the transpose as the inverse, so the pixels land at ``u = s (A^-1 p' - A^T t)``
+  (``p' = K^-1 p``): the registration plus a per-frame shift ``(A^-1 - A^T) t`` that vanishes only
+  when ``A`` is a rotation. Measured here by warping single frames with
+  ``cv2.PyRotationWarper("affine", s).warp`` (the compositor's own call): agreement < 0.3 px (see
+  ``tests/test_stitch.py``).
+
+The panorama origin ``o`` is the top-left of the union of the frames' ``warpRoi`` (the blender's ROI).
+It cancels in every pairwise map ``H_b^-1 H_a``, so scores do not depend on it.
 """
 
 from __future__ import annotations
@@ -27,9 +29,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-#: Frames registered to the panorama to find its origin.
-ORIGIN_FRAMES = 5
-
 _STATUS = {0: "OK", 1: "ERR_NEED_MORE_IMGS", 2: "ERR_HOMOGRAPHY_EST_FAIL", 3: "ERR_CAMERA_PARAMS_ADJUST_FAIL"}
 
 
@@ -38,13 +37,15 @@ class PeerResult:
     """Result of :func:`opencv_stitch`.
 
     ok : the stitcher returned a panorama; status : its status name (or the OpenCV error text).
-    homographies : {frame index: (3, 3)} input pixels -> panorama pixels (frames it kept).
+    homographies : {frame index: (3, 3)} input pixels -> panorama pixels, the stitcher's registration.
+    composed : {frame index: (3, 3)} where the compositor actually put the frame's pixels.
     panorama : (H, W, 3) uint8 or None; time_s : wall time of ``stitch()``.
     """
 
     ok: bool
     status: str
     homographies: dict[int, np.ndarray] = field(default_factory=dict)
+    composed: dict[int, np.ndarray] = field(default_factory=dict)
     panorama: np.ndarray | None = None
     time_s: float = 0.0
     notes: list[str] = field(default_factory=list)
@@ -84,42 +85,27 @@ def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: floa
     k = len(focals)
     scale = focals[k // 2] if k % 2 else 0.5 * (focals[k // 2 - 1] + focals[k // 2])
     S = np.diag([scale, scale, 1.0])
+    warper = cv2.PyRotationWarper("affine", scale)
+    tls = []
     for c, idx in zip(cams, comp, strict=True):
-        H = S @ np.linalg.inv(np.asarray(c.R, np.float64)) @ np.linalg.inv(np.asarray(c.K(), np.float64))
+        h, w = images[idx].shape[:2]
+        tls.append(warper.warpRoi((w, h), c.K().astype(np.float32), c.R.astype(np.float32))[:2])
+        R = np.asarray(c.R, np.float64)
+        Kinv = np.linalg.inv(np.asarray(c.K(), np.float64))
+        H = S @ np.linalg.inv(R) @ Kinv
         res.homographies[idx] = H / H[2, 2]
-    o = _panorama_origin(pano, images, res.homographies)
-    if o is None:
-        res.notes.append("panorama origin not found by registration; transforms are up to a translation")
-    else:
-        T = np.array([[1, 0, -o[0]], [0, 1, -o[1]], [0, 0, 1]], np.float64)
-        res.homographies = {i: T @ H for i, H in res.homographies.items()}
+        A, t = R[:2, :2], R[:2, 2]
+        N = np.eye(3)
+        N[:2, :2] = np.linalg.inv(A)
+        N[:2, 2] = -A.T @ t
+        Hc = S @ N @ Kinv
+        res.composed[idx] = Hc / Hc[2, 2]
+    o = np.min(np.array(tls, np.float64), axis=0)
+    T = np.array([[1, 0, -o[0]], [0, 1, -o[1]], [0, 0, 1]], np.float64)
+    res.homographies = {i: T @ H for i, H in res.homographies.items()}
+    res.composed = {i: T @ H for i, H in res.composed.items()}
     dropped = sorted(set(range(len(images))) - set(comp))
     if dropped:
         res.notes.append(f"stitcher left out frames {dropped}")
     return res
 
-
-def _panorama_origin(pano: np.ndarray, images: list, homographies: dict[int, np.ndarray]) -> np.ndarray | None:
-    """Median offset (2,) between frame centres registered to the panorama and mapped by ``homographies``."""
-    from recon.features import detect_and_describe, match_descriptors, ransac_homography
-
-    pp, dp = detect_and_describe(pano, "SIFT")
-    if dp is None:
-        return None
-    idx = sorted(homographies)
-    pick = [idx[int(round(k))] for k in np.linspace(0, len(idx) - 1, min(ORIGIN_FRAMES, len(idx)))]
-    offs = []
-    for i in pick:
-        pi, di = detect_and_describe(images[i], "SIFT")
-        m = match_descriptors(di, dp, cv2.NORM_L2, 0.7)
-        if len(m) < 10:
-            continue
-        H, inl = ransac_homography(pi[m[:, 0]], pp[m[:, 1]], 2.0)
-        if H is None or inl.sum() < 10:
-            continue
-        h, w = images[i].shape[:2]
-        g = np.array([[w / 2, h / 2, 1.0], [w / 4, h / 4, 1.0], [3 * w / 4, 3 * h / 4, 1.0]])
-        a = g @ H.T
-        b = g @ homographies[i].T
-        offs.extend(b[:, :2] / b[:, 2:3] - a[:, :2] / a[:, 2:3])
-    return np.median(np.array(offs), axis=0) if offs else None

@@ -130,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
             sc = score_homographies(pr.homographies, seq.depths, seq.poses, seq.K, seq.dist, seq.size, K_new)
             sc.pop("pair_table")
             pm["truth"] = sc
+            sc = score_homographies(pr.composed, seq.depths, seq.poses, seq.K, seq.dist, seq.size, K_new)
+            sc.pop("pair_table")
+            pm["truth_as_composed"] = sc
         if pr.panorama is not None:
             ok, buf = cv2.imencode(".png", pr.panorama)
             atomic_write_bytes(out / "peer_panorama.png", buf.tobytes())

@@ -1,0 +1,103 @@
+"""Algorithm 1 (feature-matching benchmark): true errors against depth + poses on a synthetic plane."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from recon import tolerances as tol
+from recon.cli import main as recon_main
+from recon.commands.features import choose_pairs
+from recon.correspondence import true_correspondences
+from recon.features import (
+    available_methods,
+    benchmark,
+    best_method,
+    detect_and_describe,
+    evaluate_pair,
+    summarize,
+)
+from recon.stitch_synth import serpentine_sequence, write_dataset
+
+DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return serpentine_sequence(8, size=(200, 200), f_px=100.0, dist=DIST, step_mm=2.0, rng=11)
+
+
+def test_methods_available():
+    m = available_methods()
+    for name in ("SIFT", "ORB", "DenseSIFT"):
+        assert name in m
+    assert "SURF" not in m  # non-free: DenseSIFT stands in (documented)
+    assert "dense SURF" in m["DenseSIFT"].note
+
+
+def test_blank_image_has_no_features():
+    pts, des = detect_and_describe(np.zeros((100, 100, 3), np.uint8), "SIFT")
+    assert len(pts) == 0 and des is None
+
+
+def test_true_error_sees_what_reprojection_error_cannot(seq):
+    """Shift frame b by 4 px (content moves, ground truth doesn't): the homography still fits the
+    matches (small reprojection error) but the true error reports the 4 px."""
+    a, b = 0, 1
+
+    def truth(uv):
+        return true_correspondences(uv, seq.depths[a], seq.K, seq.dist, seq.poses[a], seq.poses[b], seq.size,
+                                    seq.depths[b])
+
+    good = evaluate_pair(seq.images[a], seq.images[b], "SIFT", truth)
+    assert good["inliers"] > 50
+    assert good["true_inlier_px"] < 1.5  # raw distorted frames: the homography cannot model the lens
+    shifted = np.roll(seq.images[b], 4, axis=1)
+    bad = evaluate_pair(seq.images[a], shifted, "SIFT", truth)
+    assert bad["reproj_px"] < 1.5
+    assert abs(bad["true_median_px"] - 4.0) < 0.5
+
+
+def test_benchmark_table_names_best_by_true_error(seq):
+    rows = benchmark(seq.images, [(0, 1), (2, 4)], seq.depths, seq.poses, seq.K, seq.dist,
+                     methods=["SIFT", "ORB", "DenseSIFT"], undistort=True)
+    assert len(rows) == 6
+    summ = summarize(rows)
+    best = best_method(summ)
+    assert best == summ[0]["method"]
+    ranked = [s for s in summ if s["failed_pairs"] == 0]
+    assert [s["true_inlier_px"] for s in ranked] == sorted(s["true_inlier_px"] for s in ranked)
+    sift = next(s for s in summ if s["method"] == "SIFT")
+    assert sift["true_inlier_px"] < tol.FEATURES_BEST_TRUE_PX
+    # undistorted frames: the homography model is exact on a plane, reprojection ~ true error
+    assert sift["reproj_px"] < tol.FEATURES_BEST_TRUE_PX
+
+
+def test_choose_pairs():
+    assert choose_pairs(10, [1, 3, 20], 3) == [(0, 1), (4, 5), (8, 9), (0, 3), (3, 6), (6, 9)]
+
+
+def test_features_command(tmp_path, seq):
+    root = write_dataset(seq, tmp_path / "ds")
+    out = tmp_path / "out"
+    rc = recon_main(["features", str(root), "-o", str(out), "--gaps", "1,3", "--pairs-per-gap", "2",
+                     "--methods", "SIFT,ORB", "-q"])
+    assert rc == 0
+    md = (out / "features.md").read_text()
+    assert "Best method by true error" in md and "dense SURF" in md
+    with open(out / "features.csv") as f:
+        table = list(csv.DictReader(f))
+    assert {r["method"] for r in table} == {"SIFT", "ORB"}
+    best = md.split("Best method by true error: ")[1].split("**")[0]
+    assert best == table[0]["method"]
+    assert (out / "features.png").stat().st_size > 1000
+
+
+def test_features_command_user_errors(tmp_path, seq, capsys):
+    root = write_dataset(seq, tmp_path / "ds")
+    assert recon_main(["features", str(root), "-o", str(tmp_path / "o"), "--methods", "SURF", "-q"]) == 2
+    assert "unknown feature method 'SURF'" in capsys.readouterr().err
+    assert recon_main(["features", str(root), "-o", str(tmp_path / "o"), "--gaps", "x", "-q"]) == 2
+    assert recon_main(["features", str(tmp_path / "missing"), "-o", str(tmp_path / "o"), "-q"]) == 2

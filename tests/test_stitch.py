@@ -1,0 +1,188 @@
+"""Algorithm 2 (the stitcher), its ground-truth scoring, and the OpenCV Stitcher peer, on synthetic planes.
+
+The synthetic wall is the plane z = 0 seen from 18-22 mm by a camera with known poses, so every
+homography between undistorted frames is known in closed form (recon.stitch_synth).
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from recon import tolerances as tol
+from recon.cli import main as recon_main
+from recon.commands.stitch import prepare_frames
+from recon.correspondence import grid_pixels, score_homographies, transfer
+from recon.features import detect_and_describe, match_descriptors, ransac_homography
+from recon.stitch import StitchParams, stitch
+from recon.stitch_peer import opencv_stitch
+from recon.stitch_synth import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
+
+DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
+
+
+@pytest.fixture(scope="module")
+def pinhole():
+    """Two serpentine rows of 10 frames, pinhole camera, tilts and height wobble."""
+    return serpentine_sequence(20, size=(200, 200), f_px=100.0, row_len=10, step_mm=2.0, rng=21)
+
+
+@pytest.fixture(scope="module")
+def stitched(pinhole):
+    return stitch(pinhole.images, pinhole.K, StitchParams(mosaic_max_px=1500))
+
+
+def test_pinhole_sequence_known_answer(pinhole, stitched):
+    r = stitched
+    assert r.registered == list(range(20)) and not r.unregistered
+    sc = score_homographies(r.homographies, pinhole.depths, pinhole.poses, pinhole.K, None, pinhole.size)
+    assert sc["pairs"] > 100
+    assert sc["rms_px"] < tol.STITCH_SYNTH_RMS_PX
+    # the pair maps through the mosaic agree with the closed-form homographies
+    g = grid_pixels(pinhole.size, 25)
+    for a, b in [(0, 1), (0, 19), (5, 14)]:
+        M = np.linalg.inv(r.homographies[b]) @ r.homographies[a]
+        H = pinhole.true_homography(a, b)
+        inside = np.all((transfer(H, g) >= 0) & (transfer(H, g) < 200), axis=1)
+        assert np.sqrt(np.mean(np.sum((transfer(M, g[inside]) - transfer(H, g[inside])) ** 2, 1))) < 0.5
+    # the bundle adjustment improved on the chained initialisation
+    m = r.metrics
+    assert m["transfer_rms_px_final"] < m["transfer_rms_px_initial"]
+    assert r.mosaic is not None and r.mosaic.shape[:2] == tuple(m["mosaic_size"][::-1])
+    assert (r.mosaic_mask > 0).mean() > 0.5
+
+
+def test_plane_poses_recover_relative_geometry(pinhole, stitched):
+    """Plane model: relative camera rotations between frames equal the true ones (K is exact)."""
+    P = stitched.plane_poses
+    for a, b in [(0, 7), (3, 16)]:
+        R_true = (np.linalg.inv(pinhole.poses[b]) @ pinhole.poses[a])[:3, :3]
+        R_est = P[b][:3, :3] @ P[a][:3, :3].T
+        ang = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ R_est) - 1) / 2, -1, 1)))
+        assert ang < 0.5
+
+
+def test_homography_model_also_works(pinhole):
+    r = stitch(pinhole.images[:10], pinhole.K, StitchParams(model="homography", blend=False))
+    sc = score_homographies(r.homographies, pinhole.depths, pinhole.poses, pinhole.K, None, pinhole.size)
+    assert len(r.registered) == 10 and sc["rms_px"] < tol.STITCH_SYNTH_RMS_PX
+
+
+def test_distorted_frames_undistorted_first():
+    s = serpentine_sequence(12, size=(200, 200), f_px=100.0, dist=DIST, row_len=12, step_mm=2.0, rng=22)
+    frames, masks, K_new = prepare_frames(s.images, s.K, s.dist, alpha=0.5)
+    r = stitch(frames, K_new, StitchParams(blend=False), masks)
+    assert len(r.registered) == 12
+    sc = score_homographies(r.homographies, s.depths, s.poses, s.K, s.dist, s.size, K_new)
+    assert sc["rms_px"] < tol.STITCH_SYNTH_DISTORTED_RMS_PX
+    # scoring in the wrong pixel space (ignoring the distortion) must be visibly worse
+    wrong = score_homographies(r.homographies, s.depths, s.poses, s.K, None, s.size, K_new)
+    assert wrong["rms_px"] > 3 * sc["rms_px"]
+
+
+def test_blank_and_blurred_frames_are_reported_not_fatal(pinhole):
+    imgs = list(pinhole.images[:10])
+    imgs.insert(3, np.zeros_like(imgs[0]))  # no texture
+    imgs.insert(7, cv2.GaussianBlur(imgs[6], (0, 0), 12))  # heavy blur
+    r = stitch(imgs, pinhole.K, StitchParams(blend=True))
+    assert 3 in r.unregistered and "features" in r.unregistered[3]
+    assert 7 in r.unregistered
+    assert set(r.registered) == set(range(12)) - {3, 7}
+    assert r.mosaic is not None
+
+
+def test_all_blank_frames_register_nothing():
+    r = stitch([np.zeros((120, 120, 3), np.uint8)] * 3, np.eye(3))
+    assert r.registered == [] and len(r.unregistered) == 3
+
+
+def test_largest_component_is_kept():
+    a = serpentine_sequence(8, size=(160, 160), f_px=80.0, row_len=8, step_mm=2.0, rng=31)
+    b = serpentine_sequence(4, size=(160, 160), f_px=80.0, row_len=4, step_mm=2.0, rng=32)  # another wall
+    r = stitch(a.images + b.images, a.K, StitchParams(blend=False))
+    assert r.registered == list(range(8))
+    assert [sorted(c) for c in r.components] == [[8, 9, 10, 11]]
+    assert all("component" in r.unregistered[i] for i in range(8, 12))
+
+
+def _similarity_sequence():
+    """Translation, yaw and height changes only: cv2.Stitcher's SCANS (similarity) model is exact here."""
+    tex = wall_texture((1100, 1100), 3)
+    K = np.array([[110.0, 0, 99.5], [0, 110.0, 99.5], [0, 0, 1]])
+    imgs, deps, poses = [], [], []
+    for i in range(7):
+        T = look_down_pose(28 + 1.5 * i, 33, 18 + 0.4 * i, yaw=0.04 * i)
+        im, d = render_plane_view(tex, 0.06, (0, 0), K, None, T, (200, 200))
+        imgs.append(im)
+        deps.append(d)
+        poses.append(T)
+    return imgs, deps, np.array(poses), K
+
+
+def test_peer_homographies_recovered_exactly():
+    """The stitcher's registration (R^-1) is accurate where its similarity model is exact, and the
+    'composed' maps are where OpenCV's own affine warper puts each frame's pixels."""
+    imgs, deps, poses, K = _similarity_sequence()
+    pr = opencv_stitch(imgs)
+    assert pr.ok and sorted(pr.homographies) == list(range(7))
+    sc = score_homographies(pr.homographies, deps, poses, K, None, (200, 200))
+    assert sc["rms_px"] < tol.PEER_RECOVERY_PX  # its model is exact here, so it must be accurate
+    st = cv2.Stitcher_create(cv2.Stitcher_SCANS)
+    assert st.stitch(imgs)[0] == cv2.Stitcher_OK
+    cams = st.cameras()
+    warper = cv2.PyRotationWarper("affine", float(np.median([c.focal for c in cams])))
+    tls = [warper.warpRoi((200, 200), c.K().astype(np.float32), c.R.astype(np.float32))[:2] for c in cams]
+    o = np.min(np.array(tls), axis=0)
+    g = grid_pixels((200, 200), 40, margin=20)
+    for i in (0, 3, 6):
+        tl, warped = warper.warp(imgs[i], cams[i].K().astype(np.float32), cams[i].R.astype(np.float32),
+                                 cv2.INTER_LINEAR, cv2.BORDER_CONSTANT)
+        pi, di = detect_and_describe(imgs[i], "SIFT")
+        pw, dw = detect_and_describe(warped, "SIFT")
+        m = match_descriptors(di, dw, cv2.NORM_L2, 0.7)
+        H, inl = ransac_homography(pi[m[:, 0]], pw[m[:, 1]], 1.0)
+        placed = transfer(H, g) + np.array(tl) - o
+        assert np.abs(placed - transfer(pr.composed[i], g)).max() < 0.3
+
+
+def test_ours_not_worse_than_peer(pinhole, stitched):
+    pr = opencv_stitch(pinhole.images[:10])
+    assert pr.ok
+    peer = score_homographies(pr.homographies, pinhole.depths[:10], pinhole.poses[:10], pinhole.K, None,
+                              pinhole.size)
+    ours = score_homographies({i: stitched.homographies[i] for i in range(10)}, pinhole.depths[:10],
+                              pinhole.poses[:10], pinhole.K, None, pinhole.size)
+    assert ours["rms_px"] <= peer["rms_px"]
+
+
+def test_stitch_command(tmp_path):
+    s = serpentine_sequence(8, size=(160, 160), f_px=80.0, dist=DIST, row_len=8, step_mm=2.0, rng=41)
+    s.images[4] = np.zeros_like(s.images[4])  # a frame that cannot be registered
+    root = write_dataset(s, tmp_path / "ds")
+    out = tmp_path / "out"
+    assert recon_main(["stitch", str(root), "-o", str(out), "--frames", "1:8", "-q"]) == 0
+    tr = json.loads((out / "transforms.json").read_text())
+    met = json.loads((out / "metrics.json").read_text())
+    assert set(tr["frames"]) == {f"{i:06d}" for i in (1, 2, 3, 5, 6, 7)}
+    assert "000004" in tr["unregistered"] and "000004" in met["unregistered"]
+    assert met["truth"]["rms_px"] < tol.STITCH_SYNTH_DISTORTED_RMS_PX
+    mosaic = cv2.imread(str(out / "mosaic.png"))
+    assert mosaic.shape[1::-1] == tuple(tr["mosaic_size"])
+    # transforms.json reproduces the score: undistorted pixels of frame 1 -> mosaic -> frame 2
+    K_new = np.array(tr["K_undistorted"])
+    H1, H2 = (np.array(tr["frames"][f"{i:06d}"]["H"]) for i in (1, 2))
+    hs = {1: H1, 2: H2}
+    sc = score_homographies(hs, [None, s.depths[1], s.depths[2]], s.poses, s.K, s.dist, s.size, K_new)
+    assert sc["pairs"] == 1 and sc["rms_px"] < tol.STITCH_SYNTH_DISTORTED_RMS_PX
+
+
+def test_stitch_command_user_errors(tmp_path, capsys):
+    s = serpentine_sequence(3, size=(120, 120), f_px=60.0, rng=42)
+    root = write_dataset(s, tmp_path / "ds")
+    assert recon_main(["stitch", str(root), "-o", str(tmp_path / "o"), "--frames", "9:12", "-q"]) == 2
+    assert "selects no frame" in capsys.readouterr().err
+    assert recon_main(["stitch", str(root), "-o", str(tmp_path / "o"), "--alpha", "2", "-q"]) == 2
+    assert recon_main(["stitch", str(root), "-o", str(tmp_path / "o"), "--method", "SURF", "-q"]) == 2
