@@ -73,6 +73,9 @@ class ArnoldParams:
     """Median-filter size of the reference image as a fraction of the smaller image side."""
     min_brightness: float = 0.3
     """Module 2 only marks pixels at least this bright (grey), so dark texture never counts."""
+    max_candidate_frac: float = 0.01
+    """Module 2 candidate regions larger than this fraction of the field are bright tissue, not highlights:
+    they are not replaced in the reference image (so they are not detected as relatively bright)."""
     dilate_px: int = 0
     """Final dilation of the mask (px) (Arnold et al. dilate before inpainting; the preprocess chain does)."""
 
@@ -106,8 +109,37 @@ def _drop_small(mask: np.ndarray, min_area: int) -> np.ndarray:
     return keep[lab]
 
 
+def field_of_view(image: np.ndarray, level: float = 0.04, erode_px: int = 7) -> np.ndarray:
+    """The lens' field of view: pixels inside the (possibly circular) field stop.
+
+    Real capsule images are black outside a circular aperture; statistics and gradients there (the stop's
+    edge) must not count. The field is the hole-filled largest connected region brighter than ``level``
+    (after a 2 px blur), eroded by ``erode_px``; an image with no dark surround gives all pixels.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, 3) float display values in [0, 1].
+    level : float, brightness below which a pixel may be outside the stop.
+    erode_px : int, px removed along the stop's edge.
+
+    Returns
+    -------
+    (h, w) bool.
+    """
+    gray = cv2.GaussianBlur(_gray(image), (0, 0), 2.0)
+    bright = gray > level
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(bright.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.ones(gray.shape, bool)
+    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    fov = _fill_holes(lab == big)
+    if fov.mean() > 0.98:  # no field stop: keep every pixel (dark scene content is not outside the lens)
+        return np.ones(gray.shape, bool)
+    return ~dilate_mask(~fov, erode_px)
+
+
 def _valid(image: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
-    return np.ones(image.shape[:2], bool) if valid is None else np.asarray(valid, bool)
+    return field_of_view(image) if valid is None else np.asarray(valid, bool)
 
 
 def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
@@ -118,7 +150,7 @@ def detect_turan(image: np.ndarray, params: TuranParams = TuranParams(),
     ----------
     image : (h, w, 3) BGR or (h, w) grey float in [0, 1], display values.
     params : TuranParams.
-    valid : (h, w) bool, pixels that take part in the statistics (default all), e.g. inside the lens' field.
+    valid : (h, w) bool, pixels that take part in the statistics (default :func:`field_of_view`).
 
     Returns
     -------
@@ -186,7 +218,7 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
     ----------
     image : (h, w, 3) BGR float in [0, 1], display values (grey input is treated as B = G = R).
     params : ArnoldParams.
-    valid : (h, w) bool, pixels that take part in the statistics (default all).
+    valid : (h, w) bool, pixels that take part in the statistics (default :func:`field_of_view`).
 
     Returns
     -------
@@ -203,7 +235,13 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
     m1 = _balance_test(bgr, gray, p.t1, r_ge, r_be) & ok
     # module 2: specular-free reference from the candidates at a lower threshold
     cand = dilate_mask(_balance_test(bgr, gray, p.t1 * p.t2_frac, r_ge, r_be) & ok, p.candidate_dilate_px)
+    if cand.any():
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=8)
+        small = stats[:, cv2.CC_STAT_AREA] <= p.max_candidate_frac * ok.sum()
+        small[0] = False
+        cand = small[lab]
     filled = _fill_with_surround(bgr, cand)
+    filled[~ok] = np.median(bgr[ok], axis=0)  # outside the field stop: neutral, not black
     k = max(3, int(round(p.median_frac * min(gray.shape))) | 1)
     ref8 = cv2.medianBlur(np.clip(filled * 255 + 0.5, 0, 255).astype(np.uint8), k)
     ref = ref8.astype(np.float32) / 255.0

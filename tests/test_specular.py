@@ -184,3 +184,23 @@ def test_inpaint_per_highlight_windows_match_whole_image():
     whole = np.stack([cv2.inpaint(np.ascontiguousarray(lin[..., c]), gt.astype(np.uint8), 3.0, cv2.INPAINT_NS)
                       for c in range(3)], -1)
     np.testing.assert_allclose(win[gt], whole[gt], atol=2e-3)
+
+
+@pytest.mark.parametrize("detector", ["turan", "arnold"])
+def test_circular_field_stop(detector):
+    """Real capsule images are black outside a circular aperture: its edge must not be detected."""
+    from recon.specular import field_of_view
+
+    tp = fp = fn = 0
+    for seed in (40, 41, 42):
+        img, gt, _ = synthetic_frame(rng=seed)
+        yy, xx = np.mgrid[0:250, 0:250]
+        inside = (xx - 124.5) ** 2 + (yy - 124.5) ** 2 < 118 ** 2
+        img = img * inside[..., None]
+        gt = gt & inside
+        fov = field_of_view(img)
+        assert fov[inside].mean() > 0.9 and not fov[~inside].any()
+        s = mask_scores(detect_specular(img, detector), gt)
+        tp, fp, fn = tp + s["tp"], fp + s["fp"], fn + s["fn"]
+    s = scores_from_counts(tp, fp, fn)
+    assert s["f1"] >= tol.SPECULAR_F1_MIN, s
