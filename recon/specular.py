@@ -302,7 +302,7 @@ def inpaint(image: np.ndarray, mask: np.ndarray, method: str = "telea", radius_p
     r = int(np.ceil(radius_px)) + 2
     n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
     res = img.copy()
-    if n - 1 > 256 or stats[1:, cv2.CC_STAT_AREA].sum() > 0.05 * m.size:
+    if n - 1 > 4000 or stats[1:, cv2.CC_STAT_AREA].sum() > 0.1 * m.size:
         boxes = [(0, 0, img.shape[1], img.shape[0])]
     else:  # inpaint each highlight in its own small window (the cost is then that of the highlights)
         boxes = [(max(x - r, 0), max(y - r, 0), min(x + bw + r, img.shape[1]), min(y + bh + r, img.shape[0]))

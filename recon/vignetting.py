@@ -148,10 +148,12 @@ def _dlogv(a: np.ndarray, r: np.ndarray, R: float) -> np.ndarray:
 
 
 def _penalty(a: np.ndarray) -> np.ndarray:
-    """Keep V in (0.02, 1.5] on [0, 1] (a field outside that is not a lens' vignetting)."""
-    rr = np.linspace(0, 1, 21) ** 2
+    """Keep V a lens' vignetting on r in [0, 1]: V >= 0.02 and non-increasing (dV/dr <= 0)."""
+    r = np.linspace(0, 1, 21)
+    rr = r * r
     V = 1 + a[0] * rr + a[1] * rr ** 2 + a[2] * rr ** 3
-    return 10.0 * (np.maximum(0.02 - V, 0) + np.maximum(V - 1.5, 0))
+    dV = 2 * a[0] * r + 4 * a[1] * r * rr + 6 * a[2] * r * rr ** 2
+    return 10.0 * np.concatenate([np.maximum(0.02 - V, 0), np.maximum(dV, 0)])
 
 
 def estimate_rgs(images, center: tuple[float, float] | None = None, norm_radius: float | None = None,

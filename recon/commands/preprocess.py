@@ -134,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
     # ---- vignetting field (frames are read one at a time: a Frame caches its decoded images) ------------------
     has_gt_spec = "specular" in ds.frame_kinds
     masks: dict[int, np.ndarray] = {}
+    det_time: dict[int, float] = {}
     field = np.ones(shape)
     try:
         gt_field = np.asarray(ds.vignetting, np.float64)
@@ -147,7 +148,9 @@ def run(args: argparse.Namespace) -> int:
         imgs = [ds[i].image for i in pick]
         if params.specular:
             for i, im in zip(pick, imgs, strict=True):
+                t1 = time.perf_counter()
                 masks[i] = pp.detect(im, params)
+                det_time[i] = time.perf_counter() - t1
         ms = [masks.get(i, np.zeros(shape, bool)) for i in pick]
         est = pp.estimate_vignetting(imgs, K, gamma, ms, params)
         del imgs
@@ -182,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         mask = masks.pop(k, None)
         if params.specular and mask is None:
             mask = pp.detect(image, params)
-        t_det = time.perf_counter() - t0
+        t_det = det_time.pop(k, time.perf_counter() - t0)
         res = pp.preprocess_frame(image, K, dist, gamma, params, field=field, undistorter=und, mask=mask)
         res.timings_s["specular_detect"] = t_det
         for k, v in res.timings_s.items():
