@@ -114,8 +114,11 @@ def test_stomach_render_arrays(stomachs):
     span = uv[a.render_faces].max(1) - uv[a.render_faces].min(1)
     caps = np.any(a.render_to_mesh[a.render_faces] >= n - 2, axis=1)  # fans to the two cap centres
     assert span[~caps, 1].max() < 0.05  # no face jumps across the seam in v
-    # u is the normalised arc length
+    # u is the normalised arc length; v agrees with the watertight vertex UV except on the seam copies
     assert np.allclose(uv[:, 0] * a.length_mm, a.vertex_arclength[a.render_to_mesh])
+    seam = uv[:, 1] == 1.0
+    assert np.allclose(uv[~seam], a.vertex_uv[a.render_to_mesh][~seam])
+    assert np.allclose(a.vertex_uv[a.render_to_mesh][seam, 1], 0.0)
     assert a.uv_extent_mm[0] == pytest.approx(a.length_mm)
     assert 2 * np.pi * 40 < a.uv_extent_mm[1] < 2 * np.pi * 90
 

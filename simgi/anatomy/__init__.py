@@ -49,6 +49,8 @@ class Anatomy:
     uv_extent_mm : (length_mm, circumference_mm): mm spanned by u = 0..1 and by v = 0..1 (for the tube,
         the largest ring circumference), so a texture of ``extent * texels_per_mm`` is fine enough everywhere.
     closed : bool, whether the mesh is a closed cavity (watertight, inward normals).
+    vertex_uv : (n, 2) float, UV of the watertight vertices themselves: (arc length / length, angle / 2 pi)
+        (``open``: x, y normalised). Discontinuous across the seam; render with ``render_uv`` instead.
     info : dict, measured figures (``length_mm``, ``greater_curvature_mm``, ``volume_ml``, ...).
     """
 
@@ -65,6 +67,7 @@ class Anatomy:
     render_to_mesh: np.ndarray
     uv_extent_mm: tuple[float, float]
     closed: bool = True
+    vertex_uv: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
     @property

@@ -73,4 +73,5 @@ def build_patch(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
         kind="open", mesh=mesh, centreline=centreline, centreline_arclength=cl_s,
         centreline_up=np.tile([0.0, 1.0, 0.0], (nx, 1)), vertex_arclength=X.ravel() + Lx / 2,
         vertex_axis_point=axis_pts, render_vertices=vertices.copy(), render_faces=faces.copy(), render_uv=uv,
-        render_to_mesh=np.arange(len(vertices), dtype=np.int64), uv_extent_mm=(Lx, Ly), closed=False, info=info)
+        render_to_mesh=np.arange(len(vertices), dtype=np.int64), uv_extent_mm=(Lx, Ly), closed=False,
+        vertex_uv=uv.copy(), info=info)

@@ -294,4 +294,6 @@ def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
     return Anatomy(
         kind="stomach", mesh=mesh, centreline=C, centreline_arclength=s, centreline_up=e2,
         vertex_arclength=v_s, vertex_axis_point=v_axis, render_vertices=vertices[r2m], render_faces=r_faces,
-        render_uv=r_uv, render_to_mesh=r2m, uv_extent_mm=(length, float(circ.max())), closed=True, info=info)
+        render_uv=r_uv, render_to_mesh=r2m, uv_extent_mm=(length, float(circ.max())), closed=True,
+        vertex_uv=np.concatenate([np.stack([np.repeat(sig, n_around), np.tile(theta / (2 * np.pi), n_rings)], 1),
+                                  [[0.0, 0.5], [1.0, 0.5]]]), info=info)

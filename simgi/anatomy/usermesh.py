@@ -191,4 +191,5 @@ def load_user_mesh(cfg: AnatomyConfig) -> Anatomy:
     return Anatomy(
         kind="mesh", mesh=mesh, centreline=C, centreline_arclength=cs, centreline_up=up, vertex_arclength=s,
         vertex_axis_point=foot, render_vertices=V[r2m], render_faces=r_faces, render_uv=r_uv, render_to_mesh=r2m,
-        uv_extent_mm=(float(cs[-1]), float(2 * np.pi * radius.max())), closed=True, info=info)
+        uv_extent_mm=(float(cs[-1]), float(2 * np.pi * radius.max())), closed=True,
+        vertex_uv=np.stack([u, v], 1), info=info)
