@@ -34,3 +34,25 @@ STITCH_SYNTH_DISTORTED_RMS_PX = 0.5
 PEER_RECOVERY_PX = 1.0
 #: Best feature method on a synthetic pair: RMS true error of its RANSAC inliers (px).
 FEATURES_BEST_TRUE_PX = 0.5
+
+# ---- shape-from-shading, map, evaluation (room E) ----------------------------------------------------
+#: Near-light SfS on an exactly rendered sphere / tilted plane (co-located or ring LEDs, known photometry):
+#: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit (brief: 2 %).
+SFS_NEAR_LIGHT_REL = 0.02
+#: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset
+#: fit, as a fraction of the radius (brief: 3 %; NOT met, see tests/test_sfs_tsai_shah.py).
+SFS_TSAI_SHAH_SPHERE_REL = 0.03
+#: Tsai-Shah on a shallow bump (slopes <= 0.15) under an oblique distant light: RMS height error, no fit,
+#: as a fraction of the bump's amplitude.
+SFS_TSAI_SHAH_BUMP_REL = 0.10
+#: Zheng-Chellappa tilt estimate on a sphere (radians).
+ILLUMINANT_TILT_RAD = 0.02
+#: Zheng-Chellappa albedo estimate on a sphere (relative).
+ILLUMINANT_ALBEDO_REL = 0.10
+#: Zheng-Chellappa slant estimate on a sphere at slants >= 0.8 rad (radians); its moment model is biased
+#: at small slants (0.22 rad too high at slant 0.3).
+ILLUMINANT_SLANT_RAD = 0.10
+#: Fusing exact depth with exact poses: RMS distance of the map to the true surface (mm).
+FUSION_EXACT_RMS_MM = 0.05
+#: ICP must recover a known rigid offset of a sampled surface to this RMS residual (mm).
+ICP_RMS_MM = 0.05

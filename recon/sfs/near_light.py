@@ -1,0 +1,358 @@
+"""Near-light perspective shape-from-shading: metric depth from one image and known photometry.
+
+Method. The light sources are the capsule's LEDs, point lights at known positions ``P_k`` in the camera
+frame, with radiant intensity ``I0 cos^mu(theta_k)`` (theta from the LED axis +z) and inverse-square
+falloff; the surface is Lambertian with albedo ``rho``; the camera is a (calibrated, undistorted) pinhole.
+A pixel with ray ``v = (x, y, 1)`` sees the point ``X = z v`` and the radiance
+
+    L = rho / pi * sum_k I0 cos^mu(theta_k) max(0, n . l_k) / r_k^2,   l_k = (P_k - X) / r_k,
+
+with ``n`` the surface normal from the depth map's finite differences. The ``1/r^2`` term is what makes
+the perspective, near-light problem well-posed and gives *metric* depth (Prados & Faugeras, "Shape from
+shading: a well-posed problem?", CVPR 2005; Visentini-Scarzanella, Stoyanov & Yang, "Metric depth recovery
+from monocular images using shape-from-shading and specularities", ICIP 2012, apply it to endoscopy).
+Instead of their PDE/viscosity solvers this module solves the same image-irradiance equation as a
+regularised non-linear least-squares problem (the route of variational near-light SfS, e.g. Queau et al.,
+"A variational approach to shape-from-shading under natural illumination / near point lights", 2017-18):
+
+    min_u  sum_i rho_robust( log L_i(u) - log L_obs,i )  +  lambda^2 sum_i |Delta_h (1/z)_i|^2 * z_ref^2
+
+over ``u = log z`` per pixel, with ``Delta_h`` the second differences along rows and columns of inverse depth
+(exactly zero on any plane, since ``1/z`` of a plane is affine in ``x, y``). Solved by
+Levenberg-Marquardt (finite-difference Jacobian from 5 grouped evaluations, sparse direct solves of the
+normal equations) coarse to fine over an image pyramid, initialised at the coarsest level with the
+fronto-parallel closed form
+
+    z0 = sqrt(rho * n_leds * I0 * |v|^-(mu + 2) / (pi L))
+
+(all LEDs at the optical centre, surface facing the camera). The log residual makes the error relative,
+and an optional soft-L1 refinement limits the pull of specular highlights and albedo texture.
+
+Albedo: a single known mean albedo (from the scene description; in vivo from a colour chart or literature
+values) or a per-pixel map. Where the true albedo varies around the mean, depth errs locally by about half
+the relative albedo deviation (z ~ sqrt(rho)); interreflections, which add light the model does not have,
+make the surface look nearer than it is. Both are reported by the evaluation, not hidden.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as splinalg
+
+#: Default weight of the inverse-depth curvature term.
+DEFAULT_SMOOTHNESS = 0.05
+#: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
+#: noisy, or shadowed pixels).
+DARK_FRACTION = 0.02
+
+
+def radiance_from_codes(png: np.ndarray, bit_depth: int, gain: float, gamma: float, exposure: float = 1.0,
+                        vignetting: np.ndarray | None = None) -> np.ndarray:
+    """Invert the sensor response: 16-bit PNG values of ``bit_depth``-bit codes to linear radiance.
+
+    ``y = code / (2^bit_depth - 1)``, ``L = y^gamma / gain / exposure / V`` (dataset format v1, camera.json
+    ``response`` and ``vignetting``).
+
+    Parameters
+    ----------
+    png : (h, w) or (h, w, c) uint16, codes shifted left by ``16 - bit_depth``.
+    bit_depth : int.
+    gain, gamma, exposure : float, response parameters.
+    vignetting : (h, w) float in (0, 1] or None.
+
+    Returns
+    -------
+    float64 array like ``png``, radiance in render units.
+    """
+    code = np.asarray(png).astype(np.float64) / 2 ** (16 - bit_depth)
+    y = code / (2 ** bit_depth - 1)
+    L = y ** gamma / gain / exposure
+    if vignetting is not None:
+        V = np.asarray(vignetting, np.float64)
+        L = L / (V[..., None] if L.ndim == 3 else V)
+    return L
+
+
+def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int) -> np.ndarray:
+    """Derivative of ``X`` along ``axis`` from neighbours inside ``m`` only (central, else one-sided)."""
+    Xa = np.moveaxis(X, axis, 0)
+    ma = np.moveaxis(m, axis, 0)
+    fwd = np.zeros_like(Xa)
+    bwd = np.zeros_like(Xa)
+    vf = np.zeros(ma.shape, bool)
+    vb = np.zeros(ma.shape, bool)
+    fwd[:-1] = Xa[1:] - Xa[:-1]
+    vf[:-1] = ma[1:] & ma[:-1]
+    bwd[1:] = Xa[1:] - Xa[:-1]
+    vb[1:] = ma[1:] & ma[:-1]
+    both = vf & vb
+    d = np.where(both[..., None], 0.5 * (fwd + bwd), np.where(vf[..., None], fwd, np.where(vb[..., None], bwd, 0)))
+    return np.moveaxis(d, 0, axis)
+
+
+def surface_normals(points: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals of a depth map's points, oriented towards the camera (``n . X < 0``).
+
+    Parameters
+    ----------
+    points : (h, w, 3) float, mm, camera frame.
+    mask : (h, w) bool or None; differences use only neighbours inside it (central where both are,
+        one-sided at its border and at the image border), so a silhouette does not bend the normals.
+
+    Returns
+    -------
+    (h, w, 3) float64 unit normals; where no tangent exists (isolated pixel) the normal faces the camera.
+    """
+    m = np.ones(points.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    du = _masked_diff(points, m, 1)
+    dv = _masked_diff(points, m, 0)
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=2, keepdims=True)
+    bad = norm[..., 0] <= 1e-300
+    n = n / np.where(norm > 1e-300, norm, 1.0)
+    n[bad] = -points[bad] / (np.linalg.norm(points[bad], axis=1, keepdims=True) + 1e-300)
+    flip = np.sum(n * points, axis=2) > 0
+    n[flip] *= -1
+    return n
+
+
+def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
+                    mu: float, albedo: float | np.ndarray, normals: np.ndarray | None = None,
+                    mask: np.ndarray | None = None) -> np.ndarray:
+    """Radiance the near-light model predicts for a depth map (the forward model of this module).
+
+    Parameters
+    ----------
+    depth : (h, w) float, mm, z-depth.
+    rays : (h, w, 3) float, per-pixel rays with z = 1 (``CameraModel.pixel_rays()``).
+    light_positions : (k, 3) float, mm, camera frame.
+    intensity : float, on-axis radiant intensity of each LED.
+    mu : float, angular profile exponent ``cos^mu``.
+    albedo : float or (h, w) float.
+    normals : (h, w, 3) float or None, unit normals towards the camera; None = from ``depth``.
+    mask : (h, w) bool or None, the surface's pixels (see :func:`surface_normals`).
+
+    Returns
+    -------
+    (h, w) float64 radiance.
+    """
+    X = rays * np.asarray(depth, np.float64)[..., None]
+    n = surface_normals(X, mask) if normals is None else normals
+    L = np.zeros(X.shape[:2])
+    for P in np.asarray(light_positions, np.float64).reshape(-1, 3):
+        d = P - X
+        r2 = np.sum(d * d, axis=2)
+        r = np.sqrt(r2)
+        cos_inc = np.maximum(np.sum(n * d, axis=2) / r, 0.0)
+        cos_led = np.maximum(-d[..., 2] / r, 0.0)
+        L += intensity * cos_led ** mu * cos_inc / r2
+    return np.asarray(albedo) / np.pi * L
+
+
+def fronto_parallel_depth(radiance: np.ndarray, rays: np.ndarray, n_lights: int, intensity: float, mu: float,
+                          albedo: float | np.ndarray) -> np.ndarray:
+    """Closed-form depth of each pixel as if it were a patch facing the camera, all LEDs at the centre.
+
+    Parameters
+    ----------
+    radiance : (h, w) float.
+    rays : (h, w, 3) float, z = 1.
+    n_lights : int; intensity, mu : LED photometry; albedo : float or (h, w).
+
+    Returns
+    -------
+    (h, w) float64 depth, mm (nan where radiance <= 0).
+    """
+    vn = np.linalg.norm(rays, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.sqrt(np.asarray(albedo) * n_lights * intensity * vn ** (-(mu + 2)) / (np.pi * radiance))
+    z[~(radiance > 0)] = np.nan
+    return z
+
+
+def _colours(h: int, w: int) -> np.ndarray:
+    """Colouring of the pixel grid such that no residual depends on two pixels of one colour.
+
+    Every residual depends on pixels at most 2 apart in the L1 sense (5-point normals, 3-point second
+    differences); ``(x + 2 y) mod 5`` differs between any two such pixels, so 5 residual evaluations give
+    the whole Jacobian by finite differences.
+    """
+    y, x = np.mgrid[0:h, 0:w]
+    return ((x + 2 * y) % 5).ravel()
+
+
+def _stencil(h: int, w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the Jacobian's non-zeros, each row listed with the columns it may depend on."""
+    n = h * w
+    idx = np.arange(n).reshape(h, w)
+    rows, cols = [], []
+    pad = np.pad(idx, 1, constant_values=-1)
+    for dy, dx in ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)):
+        c = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+        ok = c >= 0
+        rows.append(idx[ok])
+        cols.append(c[ok])
+    sx = n + np.arange(h * (w - 2)).reshape(h, w - 2)
+    for o in range(3):
+        rows.append(sx.ravel())
+        cols.append(idx[:, o:o + w - 2].ravel())
+    sy = n + h * (w - 2) + np.arange((h - 2) * w).reshape(h - 2, w)
+    for o in range(3):
+        rows.append(sy.ravel())
+        cols.append(idx[o:o + h - 2, :].ravel())
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
+                 f_scale):
+    """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse direct solves."""
+    h, w = L_obs.shape
+    n = h * w
+    logL = np.log(np.where(valid, L_obs, 1.0))
+    z_ref = float(np.nanmedian(z_init))
+
+    def residuals(u):
+        z = np.exp(u.reshape(h, w))
+        pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid)
+        rd = np.where(valid, np.log(np.maximum(pred, 1e-300)) - logL, 0.0)
+        inv = z_ref / z
+        sx = smoothness * (inv[:, 2:] - 2 * inv[:, 1:-1] + inv[:, :-2])
+        sy = smoothness * (inv[2:, :] - 2 * inv[1:-1, :] + inv[:-2, :])
+        return np.concatenate([rd.ravel(), sx.ravel(), sy.ravel()])
+
+    colours = _colours(h, w)
+    u = np.log(z_init).ravel().astype(np.float64)
+    r = residuals(u)
+    rows, cols = _stencil(h, w, r.size)
+    col_colour = colours[cols]
+
+    def weights(r):
+        wt = np.ones_like(r)
+        if robust:
+            wt[:n] = 1.0 / np.sqrt(np.sqrt(1.0 + (r[:n] / f_scale) ** 2))  # sqrt of the soft-L1 IRLS weight
+        return wt
+
+    def cost(r, wt):
+        return 0.5 * float(np.sum((wt * r) ** 2))
+
+    lam = 1e-3
+    eps = 1e-6
+    for _ in range(int(max_iter)):
+        wt = weights(r)
+        vals = np.empty(rows.size)
+        for c in range(5):
+            du = np.where(colours == c, eps, 0.0)
+            dr = (residuals(u + du) - r) / eps
+            sel = col_colour == c
+            vals[sel] = dr[rows[sel]]
+        J = sparse.csr_matrix((vals * wt[rows], (rows, cols)), shape=(r.size, n))
+        rw = wt * r
+        JtJ = (J.T @ J).tocsc()
+        g = J.T @ rw
+        c0 = cost(r, wt)
+        diag = JtJ.diagonal() + 1e-12
+        improved = False
+        for _ in range(10):
+            A = JtJ + sparse.diags(lam * diag)
+            step = -splinalg.spsolve(A.tocsc(), g, permc_spec="MMD_AT_PLUS_A")
+            u_new = u + step
+            with np.errstate(all="ignore"):
+                r_new = residuals(u_new)
+            c_new = cost(r_new, wt)
+            if np.isfinite(c_new) and c_new < c0:
+                improved = True
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 4
+        if not improved:
+            break
+        rel = (c0 - c_new) / max(c0, 1e-300)
+        u, r = u_new, r_new
+        if rel < 1e-7 or np.abs(step).max() < 1e-7:
+            break
+    return np.exp(u.reshape(h, w))
+
+
+def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
+                   mu: float, albedo: float | np.ndarray, mask: np.ndarray | None = None,
+                   smoothness: float = DEFAULT_SMOOTHNESS, levels: int = 4, max_iter: int = 30, refine_iter: int = 6,
+                   max_side: int | None = None,
+                   robust: bool = False, f_scale: float = 0.1, min_size: int = 16) -> np.ndarray:
+    """Metric z-depth from one image under the capsule's near point lights (module docstring).
+
+    Parameters
+    ----------
+    radiance : (h, w) float, linear radiance (response and vignetting removed, see
+        :func:`radiance_from_codes`), in the units of ``intensity``.
+    rays : (h, w, 3) float, per-pixel rays with z = 1, of the *undistorted* geometry
+        (``CameraModel.pixel_rays()`` for a distorted image, or ``K^-1 (u, v, 1)`` for an undistorted one).
+    light_positions : (k, 3) float, mm, camera frame.
+    intensity : float, on-axis radiant intensity of each LED.
+    mu : float, LED angular profile exponent.
+    albedo : float or (h, w) float, diffuse albedo (mean albedo of the tissue when unknown per pixel).
+    mask : (h, w) bool or None, pixels to use in the data term (e.g. not specular, inside the image
+        circle); depth is filled in elsewhere by the smoothness term.
+    smoothness : float >= 0, weight ``lambda`` of the inverse-depth curvature term.
+    levels : int >= 1, pyramid levels (each halves the resolution; stops at ``min_size`` pixels).
+    max_iter : int, Levenberg-Marquardt iterations at the coarsest pyramid level.
+    refine_iter : int, iterations at each finer level (started from the upsampled coarser solution).
+    robust : bool, after the least-squares solve at full resolution, refine with a soft-L1 loss on the
+        log-radiance residual (limits the pull of specular highlights and albedo texture).
+    f_scale : float, soft-L1 scale of the log-radiance residual (0.1 = 10 %).
+    min_size : int, smallest pyramid level side (pixels).
+    max_side : int or None, solve only on pyramid levels whose longer side is at most this and resize
+        the result to full resolution bilinearly (None: solve at full resolution). Trades detail for time.
+
+    Returns
+    -------
+    (h, w) float64 z-depth, mm.
+    """
+    L = np.asarray(radiance, np.float64)
+    rays = np.asarray(rays, np.float64)
+    lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
+    h, w = L.shape
+    valid = np.isfinite(L) & (L > 0)
+    if mask is not None:
+        valid &= np.asarray(mask, bool)
+    if valid.sum() < 4:
+        raise ValueError("near_light_sfs: fewer than 4 usable pixels")
+    valid &= L > DARK_FRACTION * np.median(L[valid])
+    alb = np.broadcast_to(np.asarray(albedo, np.float64), (h, w)) if np.ndim(albedo) else float(albedo)
+
+    # pyramid (area averages; rays averaged and renormalised to z = 1)
+    pyr = [(L, rays, valid, alb)]
+    for _ in range(levels - 1):
+        Lc, rc, vc, ac = pyr[-1]
+        hh, ww = Lc.shape
+        if min(hh, ww) // 2 < min_size:
+            break
+        size = (ww // 2, hh // 2)
+        vf = vc.astype(np.float64)
+        wsum = cv2.resize(vf, size, interpolation=cv2.INTER_AREA)
+        Ln = cv2.resize(np.where(vc, Lc, 0.0), size, interpolation=cv2.INTER_AREA) / np.maximum(wsum, 1e-12)
+        rn = cv2.resize(rc, size, interpolation=cv2.INTER_AREA)
+        rn = rn / rn[..., 2:3]
+        an = cv2.resize(ac, size, interpolation=cv2.INTER_AREA) if np.ndim(ac) else ac
+        pyr.append((Ln, rn, wsum > 0.5, an))
+
+    if max_side is not None:
+        pyr = [lv for lv in pyr if max(lv[0].shape) <= max_side] or pyr[-1:]
+    z = None
+    for level, (Lc, rc, vc, ac) in enumerate(reversed(pyr)):
+        hh, ww = Lc.shape
+        if z is None:
+            z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac)
+            fill = np.nanmedian(z0)
+            z0 = np.where(np.isfinite(z0), z0, fill)
+        else:
+            z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
+        iters = max_iter if level == 0 else refine_iter
+        z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale)
+    if robust:
+        Lc, rc, vc, ac = pyr[0]
+        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale)
+    if z.shape != (h, w):
+        z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
+    return z

@@ -1,0 +1,111 @@
+"""Near-light SfS known answers: exact ray-traced sphere and tilted plane under point LEDs, no fit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recon import tolerances as tol
+from recon.sfs.near_light import (
+    fronto_parallel_depth,
+    near_light_sfs,
+    radiance_from_codes,
+    render_radiance,
+    surface_normals,
+)
+
+RING = np.array([[1.414, 1.414, 0.0], [-1.414, 1.414, 0.0], [-1.414, -1.414, 0.0], [1.414, -1.414, 0.0]])
+CENTRE = np.zeros((1, 3))
+I0, MU, RHO = 60.0, 1.0, 0.7
+
+
+def pinhole_rays(n: int, f: float) -> np.ndarray:
+    u, v = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    c = (n - 1) / 2
+    return np.dstack([(u - c) / f, (v - c) / f, np.ones((n, n))])
+
+
+def sphere(rays, centre, radius):
+    """Exact ray-sphere intersection: z-depth, outward unit normal, hit mask."""
+    d = rays / np.linalg.norm(rays, axis=2, keepdims=True)
+    b = d @ centre
+    disc = b * b - (centre @ centre - radius ** 2)
+    hit = disc > 0
+    t = b - np.sqrt(np.maximum(disc, 0))
+    X = d * t[..., None]
+    return np.where(hit, X[..., 2], np.nan), (X - centre) / radius, hit
+
+
+def plane(rays, normal, point):
+    t = (normal @ point) / (rays @ normal)
+    X = rays * t[..., None]
+    return X[..., 2], np.broadcast_to(normal, X.shape).copy()
+
+
+def exact_radiance(depth, normals, rays, lights):
+    """Radiance of the exact geometry: I = rho/pi sum_k I0 cos^mu(theta_k) cos(inc_k) / r_k^2."""
+    X = rays * depth[..., None]
+    L = np.zeros(depth.shape)
+    for P in lights:
+        d = P - X
+        r = np.linalg.norm(d, axis=2)
+        cos_inc = np.maximum(np.sum(normals * d, 2) / r, 0)
+        cos_led = np.maximum(-d[..., 2] / r, 0)
+        L += I0 * cos_led ** MU * cos_inc / r ** 2
+    return RHO / np.pi * L
+
+
+@pytest.mark.parametrize("lights", [CENTRE, RING], ids=["colocated", "ring4"])
+def test_sphere_metric_depth_no_fit(lights):
+    rays = pinhole_rays(64, 40.0)
+    z, n, hit = sphere(rays, np.array([1.0, -0.5, 30.0]), 12.0)
+    L = exact_radiance(np.where(hit, z, 30.0), n, rays, lights)
+    facing = np.sum(-n * rays, 2) / np.linalg.norm(rays, axis=2)
+    mask = hit & (facing > 0.2)  # leave out the grazing rim (< 0.2 = beyond 78 deg incidence)
+    L[~hit] = 0.0
+    ze = near_light_sfs(L, rays, lights, I0, MU, RHO, mask=mask)
+    err = (ze - z)[mask]
+    rel = np.sqrt(np.mean(err ** 2)) / z[mask].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+
+
+@pytest.mark.parametrize("lights", [CENTRE, RING], ids=["colocated", "ring4"])
+def test_tilted_plane_metric_depth_no_fit(lights):
+    rays = pinhole_rays(64, 40.0)
+    nrm = np.array([np.sin(np.radians(35)), np.sin(np.radians(10)), -1.0])
+    nrm /= np.linalg.norm(nrm)
+    z, n = plane(rays, nrm, np.array([0.0, 0.0, 25.0]))
+    L = exact_radiance(z, n, rays, lights)
+    ze = near_light_sfs(L, rays, lights, I0, MU, RHO)
+    rel = np.sqrt(np.mean((ze - z) ** 2)) / z.mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+
+
+def test_forward_model_matches_exact_normals_on_plane():
+    rays = pinhole_rays(32, 30.0)
+    nrm = np.array([0.3, 0.0, -1.0]) / np.hypot(0.3, 1.0)
+    z, n = plane(rays, nrm, np.array([0.0, 0.0, 20.0]))
+    np.testing.assert_allclose(surface_normals(rays * z[..., None]), n, atol=1e-12)
+    np.testing.assert_allclose(render_radiance(z, rays, RING, I0, MU, RHO), exact_radiance(z, n, rays, RING),
+                               rtol=1e-10)
+
+
+def test_fronto_parallel_closed_form_is_exact_on_axis():
+    """A wall facing the camera, one LED at the centre: z = sqrt(rho I0 / (pi L)) on the optical axis."""
+    rays = pinhole_rays(33, 30.0)
+    z = np.full((33, 33), 18.0)
+    L = exact_radiance(z, np.broadcast_to([0.0, 0.0, -1.0], rays.shape), rays, CENTRE)
+    z0 = fronto_parallel_depth(L, rays, 1, I0, MU, RHO)
+    assert z0[16, 16] == pytest.approx(18.0, rel=1e-12)
+
+
+def test_radiance_from_codes_inverts_the_sensor_response():
+    rng = np.random.default_rng(0)
+    L = rng.uniform(0.01, 0.5, (20, 20))
+    V = rng.uniform(0.5, 1.0, (20, 20))
+    gain, gamma, exposure = 1.3, 2.2, 0.9
+    y = np.clip(gain * exposure * V * L, 0, 1) ** (1 / gamma)
+    png = (np.round(y * 1023).astype(np.uint16) << 6)
+    back = radiance_from_codes(png, 10, gain, gamma, exposure, V)
+    # quantisation: |dy| <= 0.5/1023, dL/L = gamma dy / y
+    assert np.all(np.abs(back / L - 1) <= gamma * 0.5 / 1023 / y + 1e-12)
