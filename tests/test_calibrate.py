@@ -201,4 +201,11 @@ def test_calibration_recovers_rendered_camera(tmp_path, name):
     print(name, "rms", r.rms_px, "field max", field.max())
     assert field.max() <= tol.CALIB_DISTORTION_FIELD_PX
     assert r.rms_px <= tol.CALIB_RMS_PX
+    # the command on simgi calib's folder (pattern and square from board.json) writes the same camera
+    from recon.cli import main as recon_main
+
+    assert recon_main(["calibrate", str(out), "-o", str(tmp_path / "est.json"), "-q"]) == 0
+    est = CameraModel.load(tmp_path / "est.json")
+    np.testing.assert_allclose(est.K_array, r.K, rtol=1e-9)
+    assert (est.width, est.height) == (true.width, true.height)
     shutil.rmtree(out, ignore_errors=True)
