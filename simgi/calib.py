@@ -9,11 +9,14 @@ so the inner corner ``(i, j)`` is at ``(i * square_mm, j * square_mm, 0)`` - exa
 ``board_points`` order (row by row). Squares are black (albedo 0.05) and white (0.9); square edges lie on
 texel edges of a nearest-filtered texture, so the rendered edges are exact.
 
-Views are sampled from ``simgi.rng.stream(seed, "calib")``: the board centre is aimed at a cycle of image
-targets (the four corners, the four edge midpoints, the centre, then random points) at a random depth
-in ``[depth_min, depth_max]`` and tilted up to ``max_tilt_deg``; a view is kept only if the whole board
-including its margin lies inside the image (within the lens's monotonic field) and squares are at least
-``MIN_SQUARE_PX`` wide. The corner views make the strongly distorted image corners covered.
+Views are sampled from ``simgi.rng.stream(seed, "calib")``. The first 8 views are coverage views: the
+board's outline corner (or edge) is put as close to each image corner (or edge midpoint) as a pose allows,
+board edges near the image axes, choosing over random tilts the pose whose nearest inner corner is closest
+to the image corner; view 9 is centred; views 10-18 aim at the same targets with the board centre at the
+closest depth that fits (large boards); later views are random. A view is kept only if the whole board,
+margin included, lies inside the image (within the lens's monotonic field) and every square is at least
+``MIN_SQUARE_PX`` wide. (NanEye's lens stretches the image corners so much that inner corners reach only
+about 55-65 % of the centre-to-corner distance; voyager and potensic reach 70-80 %.)
 
 Illumination: calibration targets are *self-lit Lambertian emitters* (a light-box target): every surface
 point has radiance ``L0 * albedo`` whatever the viewing direction, no LEDs, no shadows. ``L0`` is chosen
@@ -139,7 +142,7 @@ def view_fits(camera: CameraModel, board: Board, T_cb: np.ndarray, r_field: floa
 
 
 def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, depth_range=(8.0, 25.0),
-                 max_tilt_deg: float = 40.0, tries: int = 60) -> list[np.ndarray]:
+                 max_tilt_deg: float = 40.0, tries: int = 12) -> list[np.ndarray]:
     """Board poses ``T_cb`` (board to camera, (4, 4) float64, mm) covering the whole field of view.
 
     Parameters
@@ -157,44 +160,58 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
     """
     rng = np.random.default_rng(rng)
     w, h = camera.width, camera.height
-    fixed = [(0.08, 0.08), (0.92, 0.08), (0.08, 0.92), (0.92, 0.92), (0.5, 0.08), (0.5, 0.92), (0.08, 0.5),
-             (0.92, 0.5), (0.5, 0.5)]
+    fixed = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (0.5, 0.0), (0.5, 1.0), (0.0, 0.5),
+             (1.0, 0.5), (0.5, 0.5)]
     r_field = _max_field_radius(camera)
     centre_b = np.array([(board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0.0])
     poses = []
     for k in range(n_views):
         fu, fv = fixed[k % len(fixed)] if k < 2 * len(fixed) else tuple(rng.uniform(0.1, 0.9, 2))
+        coverage = k < len(fixed) and (fu, fv) != (0.5, 0.5)
+        extreme = np.array([fu * (w - 1), fv * (h - 1)])
+        best, best_d = None, np.inf
         for _attempt in range(tries):
             # a random board orientation: normal (+z of the board, away from the camera) near the viewing
-            # ray, tilted; then the closest depth (even views) or a random depth (odd views), and the target
-            # moved from the extreme position towards the centre until the whole board fits
+            # ray, tilted; the target is moved from its extreme position towards the centre until the
+            # whole board fits. Coverage views (first pass over the corner/edge targets) keep the board's
+            # edges near the image axes, put the board's outline corner/edge on the target (the board
+            # extends inwards from it) and keep, over all attempts, the pose whose nearest inner corner
+            # is closest to the image corner/edge; the other views take the first pose that fits, at the
+            # closest depth (large boards, even views) or a random depth (odd views).
             tilt_axis, tilt = rng.normal(size=3), np.radians(rng.uniform(0, max_tilt_deg))
-            spin = rng.uniform(-np.pi, np.pi)
-            zs = np.linspace(*depth_range, 12) if k % 2 == 0 else [rng.uniform(*depth_range)]
-            found = None
-            for z in zs:
-                for shrink in np.linspace(0, 1, 11):
-                    tu = (fu + (0.5 - fu) * shrink) * (w - 1)
-                    tv = (fv + (0.5 - fv) * shrink) * (h - 1)
-                    ray = np.append(camera.undistort_pixels(np.array([[tu, tv]]))[0], 1.0)
-                    dirn = ray / np.linalg.norm(ray)
-                    R = _rot(tilt_axis, tilt) @ _align(np.array([0, 0, 1.0]), dirn) @ _rot([0, 0, 1], spin)
-                    if np.dot(R[:, 2], dirn) <= 0.2:
-                        continue
-                    T = np.eye(4)
-                    T[:3, :3] = R
-                    T[:3, 3] = ray * z - R @ centre_b
-                    if view_fits(camera, board, T, r_field):
-                        found = T
-                        break
-                if found is not None:
+            spin = rng.uniform(-0.15, 0.15) if coverage else rng.uniform(-np.pi, np.pi)
+            anchor = centre_b.copy()
+            if coverage:
+                o = board.outline()
+                anchor[0] = o[0, 0] if fu < 0.3 else (o[1, 0] if fu > 0.7 else centre_b[0])
+                anchor[1] = o[0, 1] if fv < 0.3 else (o[2, 1] if fv > 0.7 else centre_b[1])
+            zs = np.linspace(*depth_range, 8) if k % 2 == 0 or coverage else [rng.uniform(*depth_range)]
+            shrinks = np.linspace(0, 1, 21)
+            order = [(sh, z) for sh in shrinks for z in zs] if coverage else [(sh, z) for z in zs for sh in shrinks]
+            for shrink, z in order:
+                tu = (fu + (0.5 - fu) * shrink) * (w - 1)
+                tv = (fv + (0.5 - fv) * shrink) * (h - 1)
+                ray = np.append(camera.undistort_pixels(np.array([[tu, tv]]))[0], 1.0)
+                dirn = ray / np.linalg.norm(ray)
+                R = _rot(tilt_axis, tilt) @ _align(np.array([0, 0, 1.0]), dirn) @ _rot([0, 0, 1], spin)
+                if np.dot(R[:, 2], dirn) <= 0.2:
+                    continue
+                T = np.eye(4)
+                T[:3, :3] = R
+                T[:3, 3] = ray * z - R @ anchor
+                if view_fits(camera, board, T, r_field):
+                    uv = camera.project(board.corners() @ R.T + T[:3, 3])
+                    axes = [a for a, f_ in ((0, fu), (1, fv)) if f_ != 0.5]
+                    d = np.abs(uv[:, axes] - extreme[axes]).max(1).min() if coverage else 0.0
+                    if d < best_d:
+                        best, best_d = T, d
                     break
-            if found is not None:
-                poses.append(found)
+            if best is not None and not coverage:
                 break
-        else:
+        if best is None:
             raise UserError(f"calib: no board pose fits camera '{camera.name}' for view {k} "
                             f"(board {board.cols}x{board.rows}, square {board.square_mm} mm); use a smaller --square")
+        poses.append(best)
     return poses
 
 
