@@ -16,3 +16,7 @@ RADIOMETRY_RTOL = 0.02
 CALIB_CORNER_PX = 0.3
 #: Iterative undistortion criteria (DESIGN.md): OpenCV's default 5 iterations are not enough.
 UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100 iters, 1e-12
+#: Peristalsis: measured peak contraction vs the documented amplitude profile (fraction of the radius).
+WAVE_AMPLITUDE_ATOL = 2e-3
+#: Capsule speed measured from consecutive poses (no wander) vs trajectory.speed_mm_s, relative.
+TRAJECTORY_SPEED_RTOL = 0.02

@@ -6,12 +6,14 @@ wander of amplitude ``jitter_mm`` and a smooth random tumbling whose angular rat
 ``tumble_deg_s``. Orientation ``look = "lumen"``: the optical axis along the centreline tangent (towards
 the pylorus); ``look = "wall"``: perpendicular to it, slowly sweeping around the lumen (15 deg/s).
 If the path would run past the usable part of the centreline (where the lumen is wide enough for the
-clearance) it turns back with a smooth cosine ping-pong (speed then varies, peaking at pi/2 * speed).
+clearance) it turns back with a smooth cosine ping-pong (speed then varies, peaking at pi/2 * speed); the
+optical axis keeps pointing towards the pylorus on the way back. Tumbling is a bounded oscillation (three
+sinusoids per axis of the rotation vector, 0.1-0.5 Hz), not a free spin.
 
 Open patch: a serpentine (boustrophedon) over the patch at height ``working_distance_mm`` above z = 0,
 rows along x, row spacing ``(1 - overlap)`` times the camera's pinhole footprint in y, U-turns as
 semicircles; the polyline is interpolated by a cubic spline (C2). The camera looks down (-z), image-up
-towards +y.
+towards +y (``look`` does not apply; ``tumble_deg_s`` and ``jitter_mm`` do, the wander also in height).
 
 Every position is a C2 function of time (splines and sums of sinusoids). Clearance: every pose's camera
 centre is checked against the wall at that frame's time (the deformed mesh when peristalsis is on) with

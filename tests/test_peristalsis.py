@@ -13,7 +13,7 @@ from simgi.config import AnatomyConfig, PeristalsisConfig
 from simgi.errors import ConfigError
 from simgi.peristalsis import PEAK_FRACTION, WaveParams, deform, displacement, sample_wave
 from simgi.rng import stream
-from simgi.tolerances import WAVE_SPEED_RTOL
+from simgi.tolerances import WAVE_AMPLITUDE_ATOL, WAVE_SPEED_RTOL
 
 
 @pytest.fixture(scope="module")
@@ -81,11 +81,11 @@ def test_amplitude_profile(anatomy):
     s_on, s_pk = cfg.onset * anatomy.length_mm, PEAK_FRACTION * anatomy.length_mm
     for s, a in peak:
         x = np.clip((s - s_on) / (s_pk - s_on), 0, 1)
-        assert a == pytest.approx(cfg.amplitude * x * x * (3 - 2 * x), abs=2e-3)
+        assert a == pytest.approx(cfg.amplitude * x * x * (3 - 2 * x), abs=WAVE_AMPLITUDE_ATOL)
     assert peak[0][1] == 0.0 and peak[1][1] == 0.0  # before the onset: no contraction at all
     a_vals = [a for _, a in peak]
     assert np.all(np.diff(a_vals) >= -1e-4)  # grows towards the antrum (1e-4: sampling of the period)
-    assert a_vals[-1] == pytest.approx(cfg.amplitude, abs=2e-3)
+    assert a_vals[-1] == pytest.approx(cfg.amplitude, abs=WAVE_AMPLITUDE_ATOL)
 
 
 def test_amplitude_zero_is_identity_bit_for_bit(anatomy):

@@ -12,6 +12,7 @@ from simgi.camera import camera_from_config
 from simgi.config import load_scene
 from simgi.errors import UserError
 from simgi.sequence import Sequence
+from simgi.tolerances import TRAJECTORY_SPEED_RTOL
 from simgi.trajectory import WallQuery, camera_footprint, path_parameter, serpentine_path
 
 COARSE = ["anatomy.resolution_mm=3.0"]
@@ -69,7 +70,7 @@ def test_speed_and_lumen_orientation():
                  "trajectory.speed_mm_s=8")
     pos = seq.poses[:, :3, 3]
     v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * seq.fps
-    assert np.allclose(v, 8.0, rtol=0.02)
+    assert np.allclose(v, 8.0, rtol=TRAJECTORY_SPEED_RTOL)
     C = seq.anatomy.centreline
     _, k = cKDTree(C).query(pos)
     tang = np.gradient(C, axis=0)[k]
