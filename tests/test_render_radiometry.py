@@ -76,8 +76,13 @@ def test_ring_of_leds_box_filtered_pixels(variant):
     rho, z0, tilt = 0.5, 15.0, 20.0
     v, f, _ = plane_mesh(z0, 500.0, tilt)
     r = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
-                     spp=16 if variant == "scalar_rgb" else 64, variant=variant)
+                     spp=16 if variant == "scalar_rgb" else 64, variant=variant, all_lights=True)
     rad, _ = r.scene.render_radiance(np.eye(4), seed=3)
+    # the default estimator (one LED chosen per sample, weighted by the LED count) is unbiased
+    r1 = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
+                      spp=16 if variant == "scalar_rgb" else 64, variant=variant)
+    rad1, _ = r1.scene.render_radiance(np.eye(4), seed=3)
+    assert abs(rad1.mean() / rad.mean() - 1) < 0.1 * RADIOMETRY_RTOL
     # the pixel's mean of the analytic radiance over a 6x6 sub-pixel grid
     o = (np.arange(6) + 0.5) / 6 - 0.5
     ou, ov = np.meshgrid(o, o)
