@@ -34,6 +34,20 @@ Contract for task functions (``fn``):
 - expensive per-process state (a Mitsuba scene) is built once per worker process with
   :func:`process_cache`, keyed e.g. by the scene config's hash.
 
+Two ways for a frame task to hand over its output, both safe against re-execution:
+
+- the task writes its files atomically itself and returns their sha256 (needs a filesystem shared by
+  the workers and the parent, as on one machine or a cluster with NFS);
+- the task returns the encoded files (``{relative path: bytes}``, a few MB per frame) and the parent
+  writes them in ``on_result`` (no shared filesystem needed; keep frames under Dask's 50 MB message
+  limit).
+
+Sketch for many sequences: ``items = [(s, i) for s, cfg in enumerate(configs) for i in range(n[s])]`` and
+``fn = functools.partial(render_one, configs=[c.to_dict() for c in configs], out=...)`` where
+``render_one((s, i), ...)`` gets its renderer from ``process_cache(("renderer", hash_of_config_s), ...)``.
+Workers must choose the same Mitsuba variant as the parent (compare ``Renderer.variant`` with the
+manifest's), else their bytes differ; import :mod:`simgi.backend` before anything imports ``mitsuba``.
+
 Dask is imported only when a pool or a cluster is used.
 """
 
@@ -47,6 +61,7 @@ import os
 import re
 import sys
 import threading
+import time
 import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
@@ -57,6 +72,14 @@ from simgi.errors import UserError
 START_TIMEOUT_S = 60.0
 #: Default number of retries of a failed task (exception raised, or its worker died).
 DEFAULT_RETRIES = 2
+#: Seconds to fetch one finished task's result from its worker.
+FETCH_TIMEOUT_S = 30.0
+#: Fetch attempts of one result (lost with its worker, then recomputed) before the task counts as failed.
+MAX_FETCH_FAILURES = 20
+#: Pause (seconds) before waiting again on a task whose result was lost.
+FETCH_RETRY_DELAY_S = 0.2
+
+log = logging.getLogger(__name__)
 
 _ADDRESS_RE = re.compile(r"^(tcp|tls|inproc|ws|wss|ucx)://[^\s:/]+(:\d+)?/?$")
 
@@ -249,6 +272,14 @@ def _run_serial(fn, items, retries, record, fail) -> None:
 
 
 def _run_dask(client, fn, items, retries, timeout, record, fail) -> None:
+    """Submit every item, then fetch each result as its task finishes (robust to lost workers).
+
+    Results live in the memory of the worker that computed them until the parent fetches them. If that
+    worker dies first (killed by another task, out of memory, node lost), the scheduler recomputes the
+    task elsewhere; Dask's own ``as_completed(with_results=True)`` then loses track of such a future and
+    waits forever, so here completion is awaited without results and each result is fetched explicitly;
+    a failed fetch puts the future back into the wait set until it completes again.
+    """
     from distributed import as_completed
 
     name = getattr(fn, "__name__", None) or getattr(getattr(fn, "func", None), "__name__", "task")
@@ -257,18 +288,41 @@ def _run_dask(client, fn, items, retries, timeout, record, fail) -> None:
     for k, item in enumerate(items):
         fut = client.submit(fn, item, key=f"{prefix}-{k}", retries=retries, pure=False)
         futures[fut.key] = (item, fut)
+    fetch_failures: collections.Counter = collections.Counter()
     try:
-        for fut, value in as_completed([f for _, f in futures.values()], with_results=True,
-                                       raise_errors=False, timeout=timeout):
+        waiting = as_completed([f for _, f in futures.values()], timeout=timeout)
+        for fut in waiting:
             item = futures[fut.key][0]
             if fut.status == "finished":
+                try:
+                    value = fut.result(timeout=FETCH_TIMEOUT_S)
+                except Exception as e:  # the result was lost with its worker before we fetched it
+                    if fut.status == "error":
+                        fail(item, fut.exception())
+                        continue
+                    fetch_failures[item] += 1
+                    if fetch_failures[item] > MAX_FETCH_FAILURES:
+                        fail(item, e)
+                        continue
+                    log.info("result of item %r lost with its worker (%s); waiting for its recomputation",
+                             item, type(e).__name__)
+                    time.sleep(FETCH_RETRY_DELAY_S)  # let the scheduler notice the loss and recompute
+                    waiting.add(fut)
+                    continue
                 record(item, value)
-            else:
-                # with raise_errors=False the value is (type, exception, traceback); KilledWorker
-                # (worker died more than allowed-failures times) or CancelledError arrive the same way
-                exc = value[1] if isinstance(value, tuple) and len(value) == 3 else value
+                fut.release()
+            elif fut.status in ("error", "cancelled"):
+                # KilledWorker (its worker died more than allowed-failures times) arrives as an error too
+                try:
+                    exc = fut.exception(timeout=FETCH_TIMEOUT_S)
+                except Exception as e:  # CancelledError
+                    exc = e
                 fail(item, exc if isinstance(exc, BaseException) else RuntimeError(repr(exc)))
-            fut.release()
+                fut.release()
+            else:  # "lost" / "pending": being recomputed, wait for it again
+                log.info("item %r is being recomputed (%s)", item, fut.status)
+                time.sleep(FETCH_RETRY_DELAY_S)
+                waiting.add(fut)
     except BaseException:
         client.cancel([f for _, f in futures.values()])
         raise

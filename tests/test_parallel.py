@@ -111,10 +111,17 @@ def serial_run(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster_address():
-    """An 'existing' 2-worker cluster on loopback, reached through its tcp:// address."""
+def cluster():
+    """An 'existing' 2-worker cluster on loopback (tests reach it through its tcp:// address)."""
     with local_cluster(2, retries=2, start_timeout=RUN_TIMEOUT_S) as client:
-        yield client.scheduler.address
+        yield client
+
+
+@pytest.fixture
+def cluster_address(cluster):
+    """The cluster's address, once both workers are up (a test before may have killed one)."""
+    cluster.wait_for_workers(2, timeout=RUN_TIMEOUT_S)
+    return cluster.scheduler.address
 
 
 class Recorder:
@@ -175,18 +182,41 @@ def test_local_pool_is_byte_identical_to_serial(tmp_path, serial_run):
     assert sorted(rec.calls) == sorted(serial_run[1].items())  # each item reported exactly once
 
 
-def test_local_pool_survives_a_killed_worker(tmp_path, serial_run):
+def test_cluster_survives_a_killed_worker(tmp_path, serial_run, cluster_address):
     out, markers = tmp_path / "out", tmp_path / "m"
     markers.mkdir()
     rec = Recorder()
     res = run_tasks(functools.partial(crash_once, out=str(out), markers=str(markers), victim=2),
-                    range(N_ITEMS), workers=2, retries=2, on_result=rec, progress=False,
+                    range(N_ITEMS), scheduler=cluster_address, retries=2, on_result=rec, progress=False,
                     timeout=RUN_TIMEOUT_S)
     assert (markers / "ran-2").exists()  # a worker really died running item 2
     assert res == serial_run[1]
     assert sorted(i for i, _ in rec.calls) == list(range(N_ITEMS))  # none lost, none duplicated
     files = tree(out)
     assert files == serial_run[0]  # every frame exactly once, same bytes, no stray temp files
+
+
+def test_results_lost_with_a_dead_worker_are_recomputed(tmp_path, serial_run, cluster_address):
+    """Tasks finished on a worker that dies before the parent fetched their results are not lost.
+
+    The parent is held up in its first ``on_result`` call while the other tasks finish on the workers
+    and item 5 then kills its worker, taking the results held there with it.
+    """
+    out, markers = tmp_path / "out", tmp_path / "m"
+    markers.mkdir()
+    calls = []
+
+    def slow_first(item, result):
+        if not calls:
+            time.sleep(2.0)
+        calls.append(item)
+
+    res = run_tasks(functools.partial(crash_once, out=str(out), markers=str(markers), victim=5),
+                    range(N_ITEMS), scheduler=cluster_address, retries=2, on_result=slow_first, progress=False,
+                    timeout=RUN_TIMEOUT_S)
+    assert (markers / "ran-5").exists()
+    assert res == serial_run[1] and sorted(calls) == list(range(N_ITEMS))
+    assert tree(out) == serial_run[0]
 
 
 def test_local_pool_reports_a_lost_task_when_retries_are_spent(tmp_path):
@@ -202,8 +232,8 @@ def test_local_pool_reports_a_lost_task_when_retries_are_spent(tmp_path):
     assert type(ei.value.failed[5]).__name__ == "KilledWorker"
 
 
-def test_local_pool_uses_separate_processes():
-    pids = run_tasks(whoami, range(4), workers=2, progress=False, timeout=RUN_TIMEOUT_S)
+def test_cluster_uses_separate_processes(cluster_address):
+    pids = run_tasks(whoami, range(4), scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
     assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
 
 
@@ -334,13 +364,13 @@ def test_bench_runner_collects_outputs_and_reports_failures(tmp_path):
 # ---- real Mitsuba renders -----------------------------------------------------------------------------
 
 
-def test_mitsuba_frames_on_two_workers_are_byte_identical_to_serial(tmp_path):
+def test_mitsuba_frames_on_two_workers_are_byte_identical_to_serial(tmp_path, cluster_address):
     """4 NanEye frames (preview, 1 spp) of a textured tube: serial and 2 workers give the same bytes."""
     pytest.importorskip("simgi.render")  # (not "mitsuba": importing drjit first forces scalar_rgb)
     from bench.bench_parallel import tube_frame
 
     serial = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "serial")), range(4), progress=False)
-    pool = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "pool")), range(4), workers=2,
+    pool = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "pool")), range(4), scheduler=cluster_address,
                      progress=False, timeout=RUN_TIMEOUT_S * 3)
     a, b = tree(tmp_path / "serial"), tree(tmp_path / "pool")
     assert set(a) == {f"{k}/{i:06d}.png" for k in ("rgb", "depth") for i in range(4)}
@@ -350,3 +380,19 @@ def test_mitsuba_frames_on_two_workers_are_byte_identical_to_serial(tmp_path):
     assert not np.array_equal(rgb[0], rgb[1])  # frames differ: the camera moved
     clear_process_cache()
 
+
+
+def test_command_line_options_are_validated():
+    import argparse
+
+    from simgi.parallel import add_arguments, options_from_args
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert options_from_args(p.parse_args(["--workers", "3", "--retries", "0"])) == {
+        "workers": 3, "scheduler": None, "retries": 0}
+    assert options_from_args(p.parse_args(["--scheduler", "tcp://10.0.0.5:8786"]))["scheduler"] == "tcp://10.0.0.5:8786"
+    with pytest.raises(UserError, match="--workers: 0"):
+        options_from_args(p.parse_args(["--workers", "0"]))
+    with pytest.raises(UserError, match="--scheduler: 'http://x:1/a'"):
+        options_from_args(p.parse_args(["--scheduler", "http://x:1/a"]))
