@@ -42,8 +42,10 @@ DEPTH_SCALE_MM = 0.01
 DEPTH_MAX_MM = 65535 * DEPTH_SCALE_MM
 #: Normal PNG scale: ``n = png / NORMAL_SCALE - 1``.
 NORMAL_SCALE = 32767.5
-#: zlib level of every PNG (fixed: part of the byte-for-byte reproducibility).
-PNG_COMPRESSION = 3
+#: zlib level of every PNG, used with the PNG ``Sub`` row filter (both fixed: part of the byte-for-byte
+#: reproducibility). Measured on rendered NanEye frames: about half the encoding time of OpenCV's default
+#: filter choice at level 3, for files of about the same size.
+PNG_COMPRESSION = 1
 #: Frame file kinds in the order they are written, with their folder names.
 FRAME_KINDS = ("rgb", "clean", "depth", "normal", "specular", "albedo")
 
@@ -65,7 +67,8 @@ def png_bytes(img: np.ndarray) -> bytes:
     img = np.ascontiguousarray(img)
     if img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG arrays must be uint8 or uint16, got {img.dtype}")
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION,
+                                         cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB])
     if not ok:  # pragma: no cover - OpenCV fails only on unsupported shapes
         raise ValueError(f"OpenCV could not encode an array of shape {img.shape} as PNG")
     return bytes(buf)

@@ -25,6 +25,7 @@ import re
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -161,7 +162,12 @@ def _diff_keys(a: object, b: object, prefix: str = "") -> list[str]:
         for k in sorted(set(a) | set(b)):
             out += _diff_keys(a.get(k), b.get(k), f"{prefix}{k}.")
         return out
-    return [] if a == b else [f"{prefix.rstrip('.')} ({a!r} -> {b!r})"]
+    return [] if a == b else [f"{prefix.rstrip('.')} ({_short(a)} -> {_short(b)})"]
+
+
+def _short(v: object, n: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[: n - 3] + "..."
 
 
 # ---- the writer ---------------------------------------------------------------------------------------------
@@ -346,7 +352,7 @@ def describe_renderer(renderer) -> dict:
 
 
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
-                   force: bool = False, quiet: bool = False, albedo: bool = True,
+                   force: bool = False, quiet: bool = False, albedo: bool = True, overlap: bool = True,
                    sequence_factory: Callable | None = None,
                    renderer_factory: Callable | None = None) -> RenderSummary:
     """Render a scene into a dataset folder (``simgi render``).
@@ -363,6 +369,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     force : delete ``out``'s dataset first.
     quiet : no progress bar.
     albedo : also store ``albedo/`` (linear diffuse albedo, 16-bit).
+    overlap : encode and write frame ``i`` in a worker thread while frame ``i + 1`` renders.
     sequence_factory : ``(cfg, frames) -> sequence``; default :func:`open_sequence`.
     renderer_factory : ``sequence -> renderer``; default :func:`make_renderer`.
 
@@ -399,12 +406,30 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     t_loop = time.perf_counter()
     bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
                dynamic_ncols=True, smoothing=0.1)
+
+    def store(i: int, truth, mesh) -> None:
+        writer.write_frame(i, writer.encode_frame(i, truth, mesh, camera.bit_depth))
+
+    # Frame i is encoded and written by one worker thread while frame i + 1 renders (OpenCV's PNG encoder
+    # releases the GIL). At most one frame waits; leaving the ``with`` (also on an error or Ctrl-C) waits for
+    # the frame being written, so finished work is kept. Only the worker touches the manifest in the loop.
     try:
-        for i in todo:
-            truth = renderer.render(i)
-            mesh = seq.mesh_at(i) if peristalsis else None
-            writer.write_frame(i, writer.encode_frame(i, truth, mesh, camera.bit_depth))
-            bar.update(1)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="simgi-writer") as pool:
+            in_flight = None
+            for i in todo:
+                truth = renderer.render(i)
+                mesh = seq.mesh_at(i) if peristalsis else None
+                if not overlap:
+                    store(i, truth, mesh)
+                    bar.update(1)
+                    continue
+                if in_flight is not None:
+                    in_flight.result()
+                    bar.update(1)
+                in_flight = pool.submit(store, i, truth, mesh)
+            if in_flight is not None:
+                in_flight.result()
+                bar.update(1)
     finally:
         bar.close()
     if not todo:  # nothing to render: still make sure the manifest says complete
