@@ -11,7 +11,9 @@ optical axis keeps pointing towards the pylorus on the way back. Tumbling is a b
 sinusoids per axis of the rotation vector, 0.1-0.5 Hz), not a free spin.
 
 Open patch: a serpentine (boustrophedon) over the patch at height ``working_distance_mm`` above z = 0,
-rows along x, row spacing ``(1 - overlap)`` times the camera's pinhole footprint in y, U-turns as
+rows along x, row spacing ``(1 - overlap)`` times the camera's footprint in y (through the distorting
+lens, :func:`camera_footprint`), rows and turns kept so that the footprint stays on the patch where the
+patch is large enough, U-turns as
 semicircles; the polyline is interpolated by a cubic spline (C2). The camera looks down (-z), image-up
 towards +y (``look`` does not apply; ``tumble_deg_s`` and ``jitter_mm`` do, the wander also in height).
 
@@ -329,9 +331,16 @@ def serpentine_path(size_mm: tuple[float, float], footprint_mm: tuple[float, flo
 
 
 def camera_footprint(camera: CameraModel, height_mm: float) -> tuple[float, float]:
-    """Pinhole footprint (mm) in x and y of ``camera`` looking straight at a plane ``height_mm`` away."""
-    K = camera.K_array
-    return (height_mm * camera.width / K[0, 0], height_mm * camera.height / K[1, 1])
+    """Footprint (mm) in x and y of ``camera`` looking straight at a plane ``height_mm`` away.
+
+    Measured through the lens: the image's edge midpoints are undistorted to normalised rays, so a
+    barrel-distorted wide-angle capsule sees (and the serpentine rows are spaced for) its true extent.
+    """
+    w, h = camera.width, camera.height
+    cx, cy = camera.principal_point
+    edges = np.array([[0.0, cy], [w - 1.0, cy], [cx, 0.0], [cx, h - 1.0]])
+    xy = camera.undistort_pixels(edges)
+    return (float(height_mm * (abs(xy[0, 0]) + abs(xy[1, 0]))), float(height_mm * (abs(xy[2, 1]) + abs(xy[3, 1]))))
 
 
 def open_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, camera: CameraModel, times: np.ndarray,

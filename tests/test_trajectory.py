@@ -133,7 +133,7 @@ def test_serpentine_geometry():
 
 
 def test_open_trajectory():
-    seq = seq_of("trajectory.jitter_mm=0", "trajectory.speed_mm_s=60", scene="scenes/open_stomach.toml")
+    seq = seq_of("trajectory.jitter_mm=0", "trajectory.speed_mm_s=30", scene="scenes/open_stomach.toml")
     cfg = seq.config
     assert seq.anatomy.kind == "open" and seq.n_frames == round(cfg.trajectory.duration_s * seq.fps)
     pos = seq.poses[:, :3, 3]
@@ -147,6 +147,6 @@ def test_open_trajectory():
     off, _ = cKDTree(poly).query(pos[:, :2])
     assert off.max() < 0.5  # on the serpentine
     v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * seq.fps
-    assert np.median(v) == pytest.approx(60.0, rel=0.03)
-    # it crosses from one row to the next within the sequence (2 s at 60 mm/s covers more than a row)
+    assert np.median(v) == pytest.approx(30.0, rel=0.03)
+    # it leaves the first row within the sequence (2 s at 30 mm/s is longer than a row)
     assert np.ptp(pos[:, 1]) > 5.0
