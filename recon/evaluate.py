@@ -1,0 +1,344 @@
+"""Scoring reconstructions against ground truth: per-frame depth error and map-to-mesh error (DESIGN.md).
+
+Depth error per frame: RMS of ``z_est - z_gt`` (mm) over pixels where both exist, after the alignment the
+method needs, always named: ``"none"`` (metric methods) or ``"scale-per-frame"`` (one least-squares scale
+``s = sum(z_est z_gt) / sum(z_est^2)`` per frame, for up-to-scale methods). The percentage is the RMS over
+the mean true depth of the same pixels.
+
+Map error: the reconstructed points are aligned to the true mesh by ICP (rigid, or similarity for up-to-scale
+maps; nearest neighbours on a dense sample of the mesh surface, trimmed, closed-form Umeyama steps), then
+
+- ``rms_mm``: RMS point-to-surface distance (exact closest points, ``trimesh.proximity``);
+- ``accuracy@t``: fraction of reconstructed points within ``t`` mm of the surface;
+- ``completeness@t``: fraction of the *reference* points within ``t`` mm of a reconstructed point; the
+  reference is the surface the evaluated frames saw (their ground-truth depth back-projected with the true
+  poses, voxel-merged), not the whole organ;
+- ``chamfer_mm``: mean reconstruction-to-surface distance + mean reference-to-reconstruction distance;
+- ``rms_pct``: ``rms_mm`` over the stated reference depth (the mean ground-truth depth of the evaluated
+  pixels).
+
+The only I/O here is :func:`evaluate_run` (reads a dataset through :func:`simgi.dataset.open` and a
+``recon run`` output folder).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from simgi.errors import UserError
+
+#: Thresholds (mm) of accuracy and completeness.
+THRESHOLDS_MM = (1.0, 2.0, 5.0)
+ALIGNMENTS = ("none", "scale-per-frame")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# depth
+# ---------------------------------------------------------------------------------------------------------
+def fit_scale(est: np.ndarray, gt: np.ndarray) -> float:
+    """Least-squares scale ``s`` minimising ``|s est - gt|``.
+
+    Parameters
+    ----------
+    est, gt : (n,) float.
+
+    Returns
+    -------
+    float scale.
+    """
+    est = np.asarray(est, np.float64)
+    den = float(np.sum(est * est))
+    return float(np.sum(est * np.asarray(gt, np.float64)) / den) if den > 0 else 1.0
+
+
+def fit_scale_offset(est: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """Least-squares ``(a, b)`` minimising ``|a est + b - gt|`` (heights known up to scale and offset)."""
+    A = np.stack([np.asarray(est, np.float64).ravel(), np.ones(np.size(est))], 1)
+    (a, b), *_ = np.linalg.lstsq(A, np.asarray(gt, np.float64).ravel(), rcond=None)
+    return float(a), float(b)
+
+
+def depth_error(est: np.ndarray, gt: np.ndarray, alignment: str = "none",
+                mask: np.ndarray | None = None) -> dict:
+    """Depth error of one frame.
+
+    Parameters
+    ----------
+    est : (h, w) float, mm, estimated z-depth (0 / nan = none).
+    gt : (h, w) float, mm, true z-depth (0 / nan = none).
+    alignment : ``"none"`` or ``"scale-per-frame"``.
+    mask : (h, w) bool or None, further restriction of the scored pixels.
+
+    Returns
+    -------
+    dict: ``rms_mm``, ``rms_pct`` (of ``mean_gt_mm``), ``mean_abs_mm``, ``bias_mm``, ``mean_gt_mm``,
+    ``n_px``, ``coverage`` (scored / true pixels), ``alignment``, ``scale``.
+    """
+    if alignment not in ALIGNMENTS:
+        raise UserError(f"alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
+    e = np.asarray(est, np.float64)
+    g = np.asarray(gt, np.float64)
+    have_gt = np.isfinite(g) & (g > 0)
+    ok = have_gt & np.isfinite(e) & (e > 0)
+    if mask is not None:
+        ok &= np.asarray(mask, bool)
+    n = int(ok.sum())
+    if n == 0:
+        return {"rms_mm": float("nan"), "rms_pct": float("nan"), "mean_abs_mm": float("nan"),
+                "bias_mm": float("nan"), "mean_gt_mm": float("nan"), "n_px": 0, "coverage": 0.0,
+                "alignment": alignment, "scale": float("nan")}
+    s = fit_scale(e[ok], g[ok]) if alignment == "scale-per-frame" else 1.0
+    d = s * e[ok] - g[ok]
+    rms = float(np.sqrt(np.mean(d * d)))
+    mg = float(g[ok].mean())
+    return {"rms_mm": rms, "rms_pct": 100.0 * rms / mg, "mean_abs_mm": float(np.abs(d).mean()),
+            "bias_mm": float(d.mean()), "mean_gt_mm": mg, "n_px": n,
+            "coverage": n / max(int(have_gt.sum()), 1), "alignment": alignment, "scale": s}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# alignment
+# ---------------------------------------------------------------------------------------------------------
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> np.ndarray:
+    """Least-squares rigid or similarity transform ``T`` with ``T @ src ~ dst`` (Umeyama 1991).
+
+    Parameters
+    ----------
+    src, dst : (n, 3) float, corresponding points.
+    with_scale : bool, estimate a uniform scale too.
+
+    Returns
+    -------
+    (4, 4) float64 homogeneous transform (scale folded into the rotation block).
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    ms, md = src.mean(0), dst.mean(0)
+    a, b = src - ms, dst - md
+    C = b.T @ a / len(src)
+    U, S, Vt = np.linalg.svd(C)
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1
+    R = U @ D @ Vt
+    s = float(np.trace(np.diag(S) @ D) / np.mean(np.sum(a * a, 1))) if with_scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = s * R
+    T[:3, 3] = md - s * R @ ms
+    return T
+
+
+def transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (n, 3) points."""
+    return np.asarray(points, np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_points: int = 2_000_000
+                   ) -> np.ndarray:
+    """Points sampled uniformly on a mesh surface at about ``spacing_mm`` apart.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, mm. spacing_mm : float. rng : seed or generator.
+
+    Returns
+    -------
+    (n, 3) float64 points (the mesh vertices included).
+    """
+    rng = np.random.default_rng(rng)
+    n = int(min(max_points, max(1000, mesh.area / spacing_mm ** 2)))
+    face = rng.choice(len(mesh.faces), n, p=mesh.area_faces / mesh.area)
+    tri = mesh.triangles[face]
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    P = tri[:, 0] + u[:, None] * (tri[:, 1] - tri[:, 0]) + v[:, None] * (tri[:, 2] - tri[:, 0])
+    return np.concatenate([P, mesh.vertices])
+
+
+def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, with_scale: bool = False,
+        iterations: int = 50, trim: float = 0.9, tol_mm: float = 1e-5) -> tuple[np.ndarray, float]:
+    """Align ``points`` to a dense ``target`` cloud (e.g. :func:`surface_sample` of the true mesh).
+
+    Point-to-point ICP with nearest neighbours (KD-tree), trimmed (the ``trim`` fraction of closest pairs
+    is used each iteration), closed-form :func:`umeyama` steps, rigid or similarity.
+
+    Parameters
+    ----------
+    points : (n, 3) float, mm. target : (m, 3) float, mm.
+    init : (4, 4) float initial transform or None (identity).
+    with_scale : bool, similarity (up-to-scale maps) instead of rigid.
+    iterations : int. trim : float in (0, 1]. tol_mm : stop when the RMS of the used pairs changes less.
+
+    Returns
+    -------
+    T : (4, 4) float64, ``T @ points`` ~ target; rms : float, RMS distance of the used pairs (mm).
+    """
+    tree = cKDTree(np.asarray(target, np.float64))
+    P = np.asarray(points, np.float64)
+    T = np.eye(4) if init is None else np.asarray(init, np.float64).copy()
+    prev = np.inf
+    rms = np.inf
+    for _ in range(int(iterations)):
+        Q = transform(P, T)
+        d, j = tree.query(Q)
+        keep = d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
+        rms = float(np.sqrt(np.mean(d[keep] ** 2)))
+        T = umeyama(P[keep], tree.data[j[keep]], with_scale)
+        if abs(prev - rms) < tol_mm:
+            break
+        prev = rms
+    d, _ = tree.query(transform(P, T))
+    keep = d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
+    return T, float(np.sqrt(np.mean(d[keep] ** 2)))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# map
+# ---------------------------------------------------------------------------------------------------------
+def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, ref_depth_mm: float,
+              with_scale: bool = False, init: np.ndarray | None = None, align: bool = True,
+              max_points: int = 20000, rng=0) -> dict:
+    """Map-to-mesh error after ICP (module docstring).
+
+    Parameters
+    ----------
+    points : (n, 3) float, mm, the reconstructed map.
+    mesh : trimesh.Trimesh, the true surface (world frame, mm).
+    reference : (k, 3) float, mm, the true surface the frames saw (for completeness).
+    ref_depth_mm : float, reference depth of the percentage (mean true depth of the evaluated pixels).
+    with_scale : bool, similarity ICP (up-to-scale maps). init : (4, 4) initial alignment or None.
+    align : bool, run ICP (False: score the map where it is).
+    max_points : int, random subset of the map used for ICP and exact distances.
+    rng : seed or generator of that subset.
+
+    Returns
+    -------
+    dict with ``rms_mm``, ``rms_pct``, ``mean_mm``, ``median_mm``, ``chamfer_mm``, ``accuracy`` and
+    ``completeness`` ({threshold: fraction}), ``alignment`` ({"method", "scale", "T"}), ``n_points``.
+    """
+    rng = np.random.default_rng(rng)
+    P = np.asarray(points, np.float64)
+    P = P[np.all(np.isfinite(P), 1)]
+    if len(P) == 0:
+        raise UserError("map_error: the map has no points")
+    sub = P if len(P) <= max_points else P[rng.choice(len(P), max_points, replace=False)]
+    T = np.eye(4) if init is None else np.asarray(init, np.float64)
+    method = "none"
+    if align:
+        target = surface_sample(mesh, 0.25, rng)
+        T, _ = icp(sub, target, T, with_scale=with_scale)
+        method = "icp-similarity" if with_scale else "icp-rigid"
+    Q = transform(sub, T)
+    _, dist, _ = trimesh.proximity.closest_point(mesh, Q)
+    ref = np.asarray(reference, np.float64)
+    refsub = ref if len(ref) <= max_points else ref[rng.choice(len(ref), max_points, replace=False)]
+    d_ref, _ = cKDTree(transform(P, T)).query(refsub)
+    rms = float(np.sqrt(np.mean(dist ** 2)))
+    scale = float(np.cbrt(np.linalg.det(T[:3, :3])))
+    return {
+        "rms_mm": rms, "rms_pct": 100.0 * rms / ref_depth_mm, "ref_depth_mm": float(ref_depth_mm),
+        "mean_mm": float(dist.mean()), "median_mm": float(np.median(dist)),
+        "chamfer_mm": float(dist.mean() + d_ref.mean()),
+        "accuracy": {f"{t:g}mm": float(np.mean(dist <= t)) for t in THRESHOLDS_MM},
+        "completeness": {f"{t:g}mm": float(np.mean(d_ref <= t)) for t in THRESHOLDS_MM},
+        "alignment": {"method": method, "scale": scale, "T": T.tolist()},
+        "n_points": int(len(P)), "n_scored": int(len(sub)), "n_reference": int(len(ref)),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------
+# I/O edge: a dataset and a `recon run` folder
+# ---------------------------------------------------------------------------------------------------------
+def read_depth_png(path: Path) -> np.ndarray:
+    """z-depth (mm) from a dataset-encoded 16-bit PNG (``round(z * 100)``, 0 = none)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise UserError(f"{path}: not a 16-bit single-channel depth PNG")
+    return img.astype(np.float64) / 100.0
+
+
+def read_ply_points(path: Path) -> np.ndarray:
+    """(n, 3) vertices of a PLY file (points or mesh)."""
+    try:
+        obj = trimesh.load(str(path), process=False)
+    except Exception as e:  # trimesh raises many kinds
+        raise UserError(f"{path}: cannot read PLY ({e})") from None
+    return np.asarray(obj.vertices, np.float64)
+
+
+def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: int = 20000,
+                 progress: bool = False) -> dict:
+    """Score a ``recon run`` output folder against its dataset.
+
+    Reads ``run.json`` (method, alignment the method needs, frames), ``depth/NNNNNN.png`` and ``map.ply``.
+    Returns the metrics dict written by ``recon evaluate``.
+    """
+    import json
+
+    from tqdm import tqdm
+
+    import simgi.dataset
+
+    run_dir = Path(run_dir)
+    meta_path = run_dir / "run.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{meta_path}: not found; expected the output folder of `recon run`") from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"{meta_path}: not valid JSON ({e})") from None
+    ds = simgi.dataset.open(dataset_dir, verify_checksums=False)
+    alignment = meta.get("depth_alignment", "none")
+    frames = meta.get("frames", [])
+    per_frame = []
+    gts = []
+    for i in tqdm(frames, disable=not progress, desc="depth"):
+        p = run_dir / "depth" / f"{int(i):06d}.png"
+        if not p.exists():
+            continue
+        fr = ds[int(i)] if int(i) < len(ds) else None
+        if fr is None:
+            raise UserError(f"{p}: frame {i} is not in {dataset_dir}")
+        gt = fr.depth.astype(np.float64)
+        e = depth_error(read_depth_png(p), gt, alignment)
+        e["frame"] = int(i)
+        per_frame.append(e)
+        gts.append(gt[gt > 0])
+    out: dict = {"dataset": str(dataset_dir), "run": str(run_dir), "method": meta.get("sfs"),
+                 "map_method": meta.get("map"), "depth_alignment": alignment}
+    if per_frame:
+        rms = np.array([f["rms_mm"] for f in per_frame])
+        pct = np.array([f["rms_pct"] for f in per_frame])
+        out["depth"] = {"alignment": alignment, "frames": per_frame,
+                        "mean_rms_mm": float(np.nanmean(rms)), "mean_rms_pct": float(np.nanmean(pct)),
+                        "median_rms_pct": float(np.nanmedian(pct))}
+    mp = run_dir / "map.ply"
+    if mp.exists():
+        from recon.fusion import VoxelMap
+
+        rays = ds.camera.pixel_rays()
+        ref = VoxelMap(0.5)
+        depths = []
+        for i in frames:
+            fr = ds[int(i)]
+            d = fr.depth.astype(np.float64)
+            depths.append(d[d > 0])
+            from recon.fusion import backproject
+
+            ref.add(backproject(d, rays, fr.pose, stride=2))
+        ref_pts, _, _ = ref.points()
+        ref_depth = float(np.concatenate(depths).mean()) if depths else float("nan")
+        up_to_scale = bool(meta.get("map_up_to_scale", False))
+        init = np.asarray(meta["map_init"], np.float64) if meta.get("map_init") is not None else None
+        out["map"] = map_error(read_ply_points(mp), ds.mesh(frames[0] if ds.manifest.get("frame_kinds") and
+                                                             "mesh" in ds.frame_kinds else None),
+                               ref_pts, ref_depth, with_scale=up_to_scale, init=init, max_points=max_points)
+        out["map"]["up_to_scale"] = up_to_scale
+    return out
