@@ -240,7 +240,9 @@ def test_failure_mid_render_counts_only_finished_frames_and_resume_gives_same_by
     m = json.loads((out / "manifest.json").read_text())
     assert [fr["status"] for fr in m["frames"]] == ["done", "done", "pending", "pending"]
     assert m["complete"] is False
-    assert any("frame 000002: not rendered" in p for p in verify(out))
+    assert [p for p in verify(out) if "not rendered" in p] == [
+        "frames 000002-000003 (2 frames): not rendered (status 'pending': the render was interrupted; run "
+        "`simgi render ... --resume`)"]
     assert verify(out, allow_incomplete=True) == []
     assert len(simgi.dataset.open(out, allow_incomplete=True)) == 2
     with pytest.raises(UserError, match="not rendered"):

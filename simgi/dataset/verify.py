@@ -97,14 +97,13 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
             problems.append(f"manifest.json: frame {i} lists files {fr['files']}, expected {expected}")
         if fr["status"] != "done":
             pending.add(i)
-            if not allow_incomplete:
-                problems.append(f"frame {i:06d}: not rendered (status '{fr['status']}'; the render was "
-                                "interrupted: run `simgi render ... --resume`)")
             continue
         for rel in expected:
             if rel not in files:
                 problems.append(f"{rel}: frame {i} is done but its file has no checksum in manifest.json")
 
+    if pending and not allow_incomplete:
+        problems += _pending_messages(sorted(pending))
     pending_files = {fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for i in pending for k in kinds}
 
     # files on disk vs manifest
@@ -169,6 +168,18 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     if decode and cam is not None:
         problems += _check_pixels(data, m, cam)
     return problems
+
+
+def _pending_messages(pending: list[int]) -> list[str]:
+    """One message per run of consecutive unfinished frames."""
+    runs, start = [], pending[0]
+    for a, b in zip(pending, pending[1:] + [None], strict=True):
+        if b != a + 1:
+            runs.append((start, a))
+            start = b
+    why = "not rendered (status 'pending': the render was interrupted; run `simgi render ... --resume`)"
+    return [f"frame {a:06d}: {why}" if a == b else f"frames {a:06d}-{b:06d} ({b - a + 1} frames): {why}"
+            for a, b in runs]
 
 
 def _check_pixels(data: dict[str, bytes], m: dict, cam: CameraModel) -> list[str]:
