@@ -364,22 +364,51 @@ def test_bench_runner_collects_outputs_and_reports_failures(tmp_path):
 # ---- real Mitsuba renders -----------------------------------------------------------------------------
 
 
-def test_mitsuba_frames_on_two_workers_are_byte_identical_to_serial(tmp_path, cluster_address):
-    """4 NanEye frames (preview, 1 spp) of a textured tube: serial and 2 workers give the same bytes."""
-    pytest.importorskip("simgi.render")  # (not "mitsuba": importing drjit first forces scalar_rgb)
-    from bench.bench_parallel import tube_frame
+#: The scene of the real-renderer test: default stomach with peristalsis, NanEye, preview, 1 spp, coarse.
+TINY_SCENE = ("render.spp=1", "render.quality=preview", "camera.preset=naneye", "anatomy.resolution_mm=4.0",
+              "material.texture_px_per_mm=2.0")
 
-    serial = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "serial")), range(4), progress=False)
-    pool = run_tasks(functools.partial(tube_frame, out=str(tmp_path / "pool")), range(4), scheduler=cluster_address,
-                     progress=False, timeout=RUN_TIMEOUT_S * 3)
-    a, b = tree(tmp_path / "serial"), tree(tmp_path / "pool")
-    assert set(a) == {f"{k}/{i:06d}.png" for k in ("rgb", "depth") for i in range(4)}
-    assert a == b and serial == pool  # results include each process's Mitsuba variant
-    rgb = [cv2.imread(str(tmp_path / "serial" / "rgb" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED) for i in range(4)]
-    assert all(im.shape == (250, 250, 3) and im.max() > 0 for im in rgb)  # lit, not blank
-    assert not np.array_equal(rgb[0], rgb[1])  # frames differ: the camera moved
+
+def _sequence_renderer(cfg_dict: dict, frames: int):
+    from simgi.config import scene_from_dict
+    from simgi.render import Renderer
+    from simgi.sequence import Sequence
+
+    return Renderer(Sequence.from_config(scene_from_dict(cfg_dict), frames=frames))
+
+
+def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
+    """Render frame ``i`` of the scene ``cfg`` (one Renderer per process); write rgb/depth/normal/specular."""
+    from simgi.config import scene_from_dict
+    from simgi.dataset import format as fmt
+
+    key = ("test-renderer", scene_from_dict(cfg).hash(), frames)
+    renderer = process_cache(key, lambda: _sequence_renderer(cfg, frames))
+    t = renderer.render(i)
+    files = {f"rgb/{i:06d}.png": fmt.png_bytes(fmt.encode_rgb(t.rgb, renderer.camera.bit_depth)),
+             f"depth/{i:06d}.png": fmt.png_bytes(fmt.encode_depth(t.depth_mm)),
+             f"normal/{i:06d}.png": fmt.png_bytes(fmt.encode_normals(t.normals)),
+             f"specular/{i:06d}.png": fmt.png_bytes(fmt.encode_mask(t.specular))}
+    for rel, data in files.items():
+        atomic_write_bytes(Path(out) / rel, data)
+    return {"variant": renderer.variant, **{rel: fmt.sha256(data) for rel, data in files.items()}}
+
+
+def test_renderer_frames_on_two_workers_are_byte_identical_to_serial(tmp_path, cluster_address):
+    """simgi.render.Renderer on a simgi.sequence.Sequence (stomach, peristalsis on): 4 frames, same bytes."""
+    pytest.importorskip("simgi.sequence")
+    from simgi.config import load_scene
+
+    cfg = load_scene(REPO / "scenes" / "stomach.toml", TINY_SCENE)
+    assert cfg.peristalsis.enabled  # every frame moves the mesh's vertices (BVH rebuild) on each worker
+    task = functools.partial(scene_frame, cfg=cfg.to_dict(), frames=4)
+    serial = run_tasks(functools.partial(task, out=str(tmp_path / "serial")), range(4), progress=False)
     clear_process_cache()
-
+    pool = run_tasks(functools.partial(task, out=str(tmp_path / "pool")), [3, 1, 2, 0],
+                     scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S * 3)
+    a, b = tree(tmp_path / "serial"), tree(tmp_path / "pool")
+    assert len(a) == 16 and a == b and serial == pool
+    assert len({serial[i][f"rgb/{i:06d}.png"] for i in range(4)}) == 4  # four different frames
 
 
 def test_command_line_options_are_validated():
