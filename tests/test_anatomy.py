@@ -237,3 +237,31 @@ def test_user_mesh_errors(ct_path, tmp_path):
         load_mesh_file(str(flat))
     with pytest.raises(UserError, match="anatomy.path"):
         build_anatomy(AnatomyConfig(kind="mesh", path=""))
+
+
+def test_estimated_centreline_of_a_bent_tube(tmp_path):
+    """Known answer: a closed quarter-torus tube (STL, so vertices must be merged) has its centreline on the
+    torus' core circle (radius 60 mm); the estimate lies on it within a voxel or two away from the caps."""
+    from simgi.anatomy import tube_faces
+
+    R, r, n_rings, n_around = 60.0, 12.0, 60, 48
+    phi = np.linspace(0, np.pi / 2, n_rings)
+    th = 2 * np.pi * np.arange(n_around) / n_around
+    core = np.stack([R * np.cos(phi), R * np.sin(phi), np.zeros_like(phi)], 1)
+    radial = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], 1)
+    ring = (core[:, None] + r * (np.cos(th)[None, :, None] * radial[:, None] + np.sin(th)[None, :, None]
+                                 * np.array([0.0, 0.0, 1.0])))
+    v = np.concatenate([ring.reshape(-1, 3), core[:1], core[-1:]])
+    mesh = trimesh.Trimesh(v, tube_faces(n_rings, n_around), process=False)
+    p = tmp_path / "tube.stl"
+    mesh.export(p)
+    a = build_anatomy(AnatomyConfig(kind="mesh", path=str(p), resolution_mm=1.0))
+    assert a.mesh.is_watertight and a.mesh.volume < 0
+    assert a.mesh.volume == pytest.approx(-np.pi * r * r * R * np.pi / 2, rel=0.02)
+    c = a.centreline
+    rad = np.hypot(c[:, 0], c[:, 1])
+    ang = np.arctan2(c[:, 1], c[:, 0])
+    mid = (ang > 0.25) & (ang < np.pi / 2 - 0.25)
+    assert np.abs(rad[mid] - R).max() < 1.2 and np.abs(c[mid, 2]).max() < 1.2  # measured 0.63, 0.16 mm
+    # it spans the tube from end to end (short of the caps by about the tube radius)
+    assert a.length_mm == pytest.approx(R * np.pi / 2, abs=2.5 * r)
