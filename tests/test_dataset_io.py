@@ -306,3 +306,27 @@ def test_force_replaces_a_dataset(plane_ds, tmp_path):
     render(out, n=2, force=True)
     assert verify(out) == []
     assert json.loads((out / "manifest.json").read_text())["n_frames"] == 2
+
+
+def test_ctrl_c_keeps_the_frame_being_written(tmp_path):
+    """KeyboardInterrupt while frame 2 renders: frame 1 (written in the worker thread) is still completed."""
+    _, rf = analytic.factories()
+
+    def make(seq):
+        r = rf(seq)
+        real = r.render
+
+        def render_frame(i):
+            if i == 2:
+                raise KeyboardInterrupt
+            return real(i)
+
+        r.render = render_frame
+        return r
+
+    out = tmp_path / "ctrl_c"
+    with pytest.raises(KeyboardInterrupt):
+        render(out, rf=make)
+    m = json.loads((out / "manifest.json").read_text())
+    assert [fr["status"] for fr in m["frames"]] == ["done", "done", "pending", "pending"]
+    assert verify(out, allow_incomplete=True) == []
