@@ -181,7 +181,10 @@ def _cap_faces(n_rings, stride, n_around, c0, c1, wrap=False):
 
 
 def check_closed_inward(mesh: trimesh.Trimesh) -> None:
-    """Raise AssertionError-free ``ValueError`` unless ``mesh`` is watertight, consistently wound, inward."""
+    """Raise ``ValueError`` unless ``mesh`` is watertight, consistently wound and has inward normals.
+
+    Inward normals are recognised by the sign of the divergence-theorem volume (``mesh.volume < 0``).
+    """
     if not mesh.is_watertight:
         raise ValueError("mesh is not watertight")
     if not mesh.is_winding_consistent:

@@ -1,7 +1,6 @@
 """A procedural adult stomach: a J-shaped tube around a 3D centreline, from a seed.
 
-Shape (world frame, mm; z up = cranial, x towards the patient's left-to-right as seen in the x-z plane,
-y anterior-posterior):
+Shape (world frame, mm): the J lies in the x-z plane (z up = cranial), y is anterior-posterior.
 
 - Centreline: the heading angle in the x-z plane turns monotonically by about 190 deg (jittered 6 %),
   a little in the fundus, little along the body and most in the antral bend, so the curve is a J from the
