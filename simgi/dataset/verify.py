@@ -114,7 +114,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
             continue
         problems.append(f"{rel}: extra file (not listed in manifest.json)")
 
-    data: dict[str, bytes] = {}
+    data = _GoodFiles(root)  # files that passed the checks so far; read again on use (bounded memory)
     for rel in sorted(files):
         p = root / rel
         if not p.is_file():
@@ -140,12 +140,13 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
         elif rel.endswith(".ply") and not b.startswith(b"ply\n"):
             problems.append(f"{rel}: not a PLY file")
             continue
-        data[rel] = b
+        data.good.add(rel)
 
     # poses
     if "poses.txt" in data:
+        poses_text = data["poses.txt"].decode("utf-8", "replace")
         try:
-            times, _ = parse_tum(data["poses.txt"].decode("utf-8", "replace"), "poses.txt")
+            times, _ = parse_tum(poses_text, "poses.txt")
         except UserError as e:
             problems.append(str(e))
         else:
@@ -157,7 +158,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
                 if bad.size:
                     problems.append(f"poses.txt: time of frame {bad[0]} is {times[bad[0]]!r} s, manifest.json "
                                     f"says {ft[bad[0]]!r} s ({bad.size} frames differ)")
-            for k, line in enumerate(data["poses.txt"].decode("utf-8", "replace").splitlines(), 1):
+            for k, line in enumerate(poses_text.splitlines(), 1):
                 vals = line.split()
                 if line.startswith("#") or len(vals) != 8:
                     continue
@@ -182,7 +183,22 @@ def _pending_messages(pending: list[int]) -> list[str]:
             for a, b in runs]
 
 
-def _check_pixels(data: dict[str, bytes], m: dict, cam: CameraModel) -> list[str]:
+class _GoodFiles:
+    """The dataset files that passed the byte-level checks; ``[rel]`` reads one from disk again (a dataset can
+    be far larger than memory, so no file's bytes are kept)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.good: set[str] = set()
+
+    def __contains__(self, rel: str) -> bool:
+        return rel in self.good
+
+    def __getitem__(self, rel: str) -> bytes:
+        return (self.root / rel).read_bytes()
+
+
+def _check_pixels(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
     """Pixel-value checks of the frames whose files passed the header checks."""
     problems = []
     shift = 16 - cam.bit_depth
