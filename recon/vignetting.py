@@ -101,7 +101,7 @@ class RGSParams:
     """Pixels darker than this (linear) are ignored: their log gradient is mostly noise."""
     max_intensity: float = 0.98
     """Pixels brighter than this (linear, saturated or specular) are ignored."""
-    max_pixels: int = 400_000
+    max_pixels: int = 100_000
     """Gradients kept (evenly subsampled) across all frames, to bound the cost."""
 
 
