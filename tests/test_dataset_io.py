@@ -244,7 +244,10 @@ def test_failure_mid_render_counts_only_finished_frames_and_resume_gives_same_by
         "frames 000002-000003 (2 frames): not rendered (status 'pending': the render was interrupted; run "
         "`simgi render ... --resume`)"]
     assert verify(out, allow_incomplete=True) == []
-    assert len(simgi.dataset.open(out, allow_incomplete=True)) == 2
+    part = simgi.dataset.open(out, allow_incomplete=True)
+    assert len(part) == 2 and part.indices == [0, 1] and part.frame(1).index == 1
+    with pytest.raises(IndexError, match="no finished frame 2"):
+        part.frame(2)
     with pytest.raises(UserError, match="not rendered"):
         simgi.dataset.open(out)
     s = render(out, resume=True)

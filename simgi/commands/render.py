@@ -51,7 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted render in DIR (same resolved config required); the result is "
                         "byte-identical to an uninterrupted render")
-    p.add_argument("--force", action="store_true", help="delete the dataset in DIR first")
+    p.add_argument("--force", action="store_true",
+                   help="delete the dataset in DIR first (refused if DIR holds anything that is not part of a "
+                        "simgi dataset, so a mistyped -o never deletes other files)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
 
 

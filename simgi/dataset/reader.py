@@ -110,9 +110,13 @@ class Frame:
         """The mesh seen in this frame (``trimesh.Trimesh``, world frame, mm)."""
         return self.ds.mesh(self.index)
 
+    def points_camera(self) -> np.ndarray:
+        """(k, 3) float64 camera-frame points (mm) of the valid depth pixels, row-major pixel order."""
+        return self.ds.camera.backproject(self.depth)[self.valid]
+
     def points_world(self) -> np.ndarray:
         """(k, 3) float64 world points (mm) of the valid depth pixels, row-major pixel order."""
-        pts = self.ds.camera.backproject(self.depth)[self.valid]
+        pts = self.points_camera()
         T = self.pose
         return pts @ T[:3, :3].T + T[:3, 3]
 
@@ -135,6 +139,8 @@ class Dataset:
         self.camera: CameraModel = CameraModel.load(self.root / "camera.json")
         self.times, self.poses = read_tum(self.root / "poses.txt")
         self.indices = [fr["index"] for fr in self.manifest["frames"] if fr["status"] == "done"]
+        """Frame numbers of the finished frames, in order (all frames unless ``allow_incomplete``)."""
+        self._index_set = set(self.indices)
         self._verified = verify_checksums
         self._rest = None
 
@@ -155,6 +161,12 @@ class Dataset:
     def __iter__(self) -> Iterator[Frame]:
         for i in self.indices:
             yield Frame(self, i)
+
+    def frame(self, index: int) -> Frame:
+        """The frame with frame number ``index`` (the ``NNNNNN`` of its files), (IndexError if it is not finished)."""
+        if int(index) not in self._index_set:
+            raise IndexError(f"{self.root}: no finished frame {index}")
+        return Frame(self, int(index))
 
     @property
     def K(self) -> np.ndarray:
