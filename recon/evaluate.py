@@ -6,7 +6,8 @@ method needs, always named: ``"none"`` (metric methods) or ``"scale-per-frame"``
 the mean true depth of the same pixels.
 
 Map error: the reconstructed points are aligned to the true mesh by ICP (rigid, or similarity for up-to-scale
-maps; nearest neighbours on a dense sample of the mesh surface, trimmed, closed-form Umeyama steps), then
+maps; nearest neighbours on a dense sample of the mesh surface and from the seen surface back to the map,
+trimmed, closed-form Umeyama steps), then
 
 - ``rms_mm``: RMS point-to-surface distance (exact closest points, ``trimesh.proximity``);
 - ``accuracy@t``: fraction of reconstructed points within ``t`` mm of the surface;
@@ -161,11 +162,15 @@ def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_p
 
 
 def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, with_scale: bool = False,
-        iterations: int = 50, trim: float = 0.9, tol_mm: float = 1e-5) -> tuple[np.ndarray, float]:
+        iterations: int = 50, trim: float = 0.9, tol_mm: float = 1e-5,
+        reference: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Align ``points`` to a dense ``target`` cloud (e.g. :func:`surface_sample` of the true mesh).
 
     Point-to-point ICP with nearest neighbours (KD-tree), trimmed (the ``trim`` fraction of closest pairs
-    is used each iteration), closed-form :func:`umeyama` steps, rigid or similarity.
+    is used each iteration), closed-form :func:`umeyama` steps, rigid or similarity. With a ``reference``
+    (the part of the target the map should cover) the pairs go both ways: map -> target and
+    reference -> map. A similarity fitted to one-way pairs can shrink the map onto a patch of the target
+    (every point then has a near neighbour); the reference -> map pairs forbid that.
 
     Parameters
     ----------
@@ -173,28 +178,37 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     init : (4, 4) float initial transform or None (identity).
     with_scale : bool, similarity (up-to-scale maps) instead of rigid.
     iterations : int. trim : float in (0, 1]. tol_mm : stop when the RMS of the used pairs changes less.
+    reference : (k, 3) float or None, see above.
 
     Returns
     -------
-    T : (4, 4) float64, ``T @ points`` ~ target; rms : float, RMS distance of the used pairs (mm).
+    T : (4, 4) float64, ``T @ points`` ~ target; rms : float, RMS distance of the used map -> target pairs (mm).
     """
     tree = cKDTree(np.asarray(target, np.float64))
     P = np.asarray(points, np.float64)
+    ref = None if reference is None else np.asarray(reference, np.float64)
     T = np.eye(4) if init is None else np.asarray(init, np.float64).copy()
     prev = np.inf
-    rms = np.inf
+
+    def trimmed(d):
+        return d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
+
     for _ in range(int(iterations)):
         Q = transform(P, T)
         d, j = tree.query(Q)
-        keep = d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
+        keep = trimmed(d)
         rms = float(np.sqrt(np.mean(d[keep] ** 2)))
-        T = umeyama(P[keep], tree.data[j[keep]], with_scale)
+        src, dst = P[keep], tree.data[j[keep]]
+        if ref is not None:
+            d2, j2 = cKDTree(Q).query(ref)
+            k2 = trimmed(d2)
+            src, dst = np.concatenate([src, P[j2[k2]]]), np.concatenate([dst, ref[k2]])
+        T = umeyama(src, dst, with_scale)
         if abs(prev - rms) < tol_mm:
             break
         prev = rms
     d, _ = tree.query(transform(P, T))
-    keep = d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
-    return T, float(np.sqrt(np.mean(d[keep] ** 2)))
+    return T, float(np.sqrt(np.mean(d[trimmed(d)] ** 2)))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -228,15 +242,15 @@ def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, 
         raise UserError("map_error: the map has no points")
     sub = P if len(P) <= max_points else P[rng.choice(len(P), max_points, replace=False)]
     T = np.eye(4) if init is None else np.asarray(init, np.float64)
+    ref = np.asarray(reference, np.float64)
+    refsub = ref if len(ref) <= max_points else ref[rng.choice(len(ref), max_points, replace=False)]
     method = "none"
     if align:
         target = surface_sample(mesh, 0.25, rng)
-        T, _ = icp(sub, target, T, with_scale=with_scale)
+        T, _ = icp(sub, target, T, with_scale=with_scale, reference=refsub)
         method = "icp-similarity" if with_scale else "icp-rigid"
     Q = transform(sub, T)
     _, dist, _ = trimesh.proximity.closest_point(mesh, Q)
-    ref = np.asarray(reference, np.float64)
-    refsub = ref if len(ref) <= max_points else ref[rng.choice(len(ref), max_points, replace=False)]
     d_ref, _ = cKDTree(transform(P, T)).query(refsub)
     rms = float(np.sqrt(np.mean(dist ** 2)))
     scale = float(np.cbrt(np.linalg.det(T[:3, :3])))
@@ -321,7 +335,7 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
                         "median_rms_pct": float(np.nanmedian(pct))}
     mp = run_dir / "map.ply"
     if mp.exists():
-        from recon.fusion import VoxelMap
+        from recon.fusion import VoxelMap, backproject
 
         rays = ds.camera.pixel_rays()
         ref = VoxelMap(0.5)
@@ -330,15 +344,22 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
             fr = ds[int(i)]
             d = fr.depth.astype(np.float64)
             depths.append(d[d > 0])
-            from recon.fusion import backproject
-
             ref.add(backproject(d, rays, fr.pose, stride=2))
         ref_pts, _, _ = ref.points()
         ref_depth = float(np.concatenate(depths).mean()) if depths else float("nan")
         up_to_scale = bool(meta.get("map_up_to_scale", False))
-        init = np.asarray(meta["map_init"], np.float64) if meta.get("map_init") is not None else None
-        out["map"] = map_error(read_ply_points(mp), ds.mesh(frames[0] if ds.manifest.get("frame_kinds") and
-                                                             "mesh" in ds.frame_kinds else None),
-                               ref_pts, ref_depth, with_scale=up_to_scale, init=init, max_points=max_points)
+        init = None
+        if meta.get("map_reference_frame") is not None:
+            # mosaic map: reference camera frame in plane units (that camera's height = 1): start ICP from
+            # the reference frame's true pose and its true depth on the optical axis
+            fr = ds[int(meta["map_reference_frame"])]
+            cx, cy = ds.camera.principal_point
+            d = fr.depth.astype(np.float64)
+            win = d[int(round(cy)) - 2:int(round(cy)) + 3, int(round(cx)) - 2:int(round(cx)) + 3]
+            s = float(np.median(win[win > 0])) if (win > 0).any() else float(np.median(d[d > 0]))
+            init = fr.pose @ np.diag([s, s, s, 1.0])
+        mesh = ds.mesh(int(frames[0]) if frames else None)
+        out["map"] = map_error(read_ply_points(mp), mesh, ref_pts, ref_depth, with_scale=up_to_scale, init=init,
+                               max_points=max_points)
         out["map"]["up_to_scale"] = up_to_scale
     return out

@@ -80,3 +80,49 @@ def test_map_error_of_a_known_offset():
     assert m["accuracy"]["1mm"] == 1.0
     assert m["completeness"]["1mm"] == 1.0
     assert m["chamfer_mm"] == pytest.approx(0.6, abs=1e-9)
+
+
+# ---- the commands, end to end on the exact analytic plane dataset (no Mitsuba) ----------------------------
+@pytest.fixture(scope="module")
+def plane_dataset(tmp_path_factory):
+    from simgi.config import load_scene
+    from simgi.dataset import analytic, render_dataset
+
+    out = tmp_path_factory.mktemp("ds") / "plane"
+    cfg = load_scene(None, ["seed=7", "name='plane'"])
+    sf, rf = analytic.factories()
+    render_dataset(cfg, out, frames=4, sequence_factory=sf, renderer_factory=rf, quiet=True)
+    return out
+
+
+def test_run_gt_depth_fusion_then_evaluate(plane_dataset, tmp_path):
+    import json
+
+    import cv2
+
+    from recon.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", str(plane_dataset), "-o", str(out), "--sfs", "gt", "--map", "fusion", "-q"]) == 0
+    d = cv2.imread(str(out / "depth" / "000002.png"), cv2.IMREAD_UNCHANGED)
+    assert d.dtype == np.uint16 and (d > 0).any()
+    assert main(["evaluate", str(plane_dataset), str(out), "-o", str(tmp_path / "m.json"), "-q"]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["depth"]["alignment"] == "none" and m["depth"]["mean_rms_mm"] < 0.01  # 0.01 mm depth quantum
+    assert m["map"]["rms_mm"] < tol.FUSION_EXACT_RMS_MM
+    assert m["map"]["completeness"]["1mm"] > 0.99
+
+
+def test_run_rejects_near_light_on_a_mosaic(plane_dataset, tmp_path, capsys):
+    from recon.cli import main
+
+    assert main(["run", str(plane_dataset), "-o", str(tmp_path / "x"), "--sfs", "near-light", "--map", "mosaic",
+                 "-q"]) == 2
+    assert "mosaic" in capsys.readouterr().err
+
+
+def test_evaluate_names_a_missing_run(plane_dataset, tmp_path, capsys):
+    from recon.cli import main
+
+    assert main(["evaluate", str(plane_dataset), str(tmp_path / "nothing"), "-q"]) == 2
+    assert "run.json" in capsys.readouterr().err
