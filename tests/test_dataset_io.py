@@ -174,6 +174,18 @@ def test_verify_checks_pixel_encodings(ds_copy):
     assert verify(ds_copy, decode=False) == []
 
 
+def test_verify_checks_vignetting_against_camera_and_mesh_topology(ds_copy, tmp_path):
+    v = fmt.decode_unit(fmt.png_decode((ds_copy / "vignetting.png").read_bytes()))
+    replace_file(ds_copy, "vignetting.png", fmt.png_bytes(fmt.encode_unit(v * 0.9)))
+    (problem,) = verify(ds_copy)
+    assert problem.startswith("vignetting.png: differs from the vignetting model in camera.json by up to 0.1")
+    moving = tmp_path / "moving"
+    render(moving, n=2, moving=True)
+    replace_file(moving, "mesh/000001.ply", fmt.ply_bytes(np.zeros((3, 3)), [[0, 1, 2]]))
+    assert verify(moving) == ["mesh/000001.ply: (3, 1) (vertices, faces) but mesh/rest.ply has (25, 32): "
+                              "per-frame meshes must be the rest mesh deformed"]
+
+
 def test_verify_poses_and_manifest(ds_copy):
     lines = (ds_copy / "poses.txt").read_text().splitlines()
     replace_file(ds_copy, "poses.txt", ("\n".join(lines[:-1]) + "\n").encode())

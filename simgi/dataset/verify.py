@@ -25,6 +25,8 @@ from simgi.poses import parse_tum
 TIME_TOL_S = 1e-9
 #: Decoded normals must be unit length to within this (16-bit quantisation gives < 3e-5).
 NORMAL_NORM_TOL = 1e-3
+#: vignetting.png must match camera.json's model to within its 16-bit quantisation (plus float slack).
+VIGNETTING_TOL = 1.0 / 65535
 
 _STATIC = ("camera.json", "poses.txt", "vignetting.png", "mesh/rest.ply")
 _LAYOUT_NAMES = {0: "grey", 2: "RGB", 4: "grey+alpha", 6: "RGBA", 3: "palette"}
@@ -168,6 +170,47 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
 
     if decode and cam is not None:
         problems += _check_pixels(data, m, cam)
+        problems += _check_static(data, m, cam)
+    return problems
+
+
+def _ply_counts(b: bytes) -> tuple[int, int] | None:
+    """(vertices, faces) from a PLY header, or None when it has no proper header."""
+    end = b.find(b"end_header\n")
+    if end < 0:
+        return None
+    counts = {}
+    for line in b[:end].decode("ascii", "replace").splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == "element" and parts[2].isdigit():
+            counts[parts[1]] = int(parts[2])
+    return counts.get("vertex", 0), counts.get("face", 0)
+
+
+def _check_static(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
+    """vignetting.png against camera.json's model; per-frame meshes against the rest mesh's topology."""
+    problems = []
+    if "vignetting.png" in data:
+        try:
+            v = fmt.decode_unit(fmt.png_decode(data["vignetting.png"], "vignetting.png")).astype(np.float64)
+        except UserError as e:
+            problems.append(str(e))
+        else:
+            err = np.abs(v - np.clip(cam.vignetting_field(), 0, 1)).max()
+            if err > VIGNETTING_TOL:
+                problems.append(f"vignetting.png: differs from the vignetting model in camera.json by up to "
+                                f"{err:.4f}")
+    if "mesh/rest.ply" in data:
+        rest = _ply_counts(data["mesh/rest.ply"])
+        if rest is None:
+            problems.append("mesh/rest.ply: PLY header without end_header")
+        for fr in m["frames"]:
+            rel = fmt.frame_path("mesh", fr["index"], "ply")
+            if rest is not None and rel in data:
+                c = _ply_counts(data[rel])
+                if c != rest:
+                    problems.append(f"{rel}: {c} (vertices, faces) but mesh/rest.ply has {rest}: per-frame meshes "
+                                    "must be the rest mesh deformed")
     return problems
 
 
