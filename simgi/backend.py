@@ -30,7 +30,10 @@ What is rendered (all exact, no resampling)
   ``L = rho / pi * cos(theta_s) * I * cos(theta_led) ** mu / r ** 2`` per LED (the ``1/pi`` is Mitsuba's
   Lambertian BSDF).
 * Surfaces: ``twosided`` wrapper around ``diffuse`` (film off), ``plastic`` (film on, roughness 0) or
-  ``roughplastic`` (GGX, film on), with the albedo texture as ``diffuse_reflectance`` (bilinear, repeat).
+  ``roughplastic`` (GGX, film on), with the albedo texture as ``diffuse_reflectance`` (bilinear, repeat),
+  looked up either through the mesh uv or (``Material.triplanar_tile_mm > 0``, used for anatomies) by a
+  triplanar projection of the periodic tile onto the mesh's rest positions (``simgi_triplanar``: blend
+  weights ``|n_rest|^4``, normalised; the three projections offset so they show different patches).
   Shading uses the geometric (face) normals: meshes are loaded without vertex normals.
 * ``quality = "preview"``: direct light only (max_depth 1). ``production``: a path tracer (BSDF sampling,
   next-event estimation of every LED at every vertex, no Russian roulette) with ``max_depth`` surface
@@ -453,6 +456,7 @@ def _register_plugins() -> None:
             self.emit_radiance = float(props.get("emit_radiance", 1.0))
             self.n_lights = int(props.get("n_lights", 0))
             self.all_lights = bool(props.get("all_lights", False))
+            self.has_glossy = bool(props.get("has_glossy", True))
             self.set_frame(np.eye(4), np.zeros((self.n_lights, 3)))
 
         def set_frame(self, T_wc: np.ndarray, lights_cam: np.ndarray) -> None:
@@ -540,8 +544,10 @@ def _register_plugins() -> None:
                 alb = bsdf.eval_diffuse_reflectance(si, valid)
                 return dr.select(valid, alb * self.emit_radiance, 0.0), valid, []
             ctx = mi.BSDFContext()
-            ctx_spec = mi.BSDFContext()
-            ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
+            ctx_spec = None
+            if self.has_glossy:
+                ctx_spec = mi.BSDFContext()
+                ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
             L, spec = self._nee(scene, sampler, si, bsdf, ctx, valid, ctx_spec)
             throughput = mi.Spectrum(1.0)
             act = mi.Bool(valid)
@@ -563,6 +569,44 @@ def _register_plugins() -> None:
         def to_string(self):
             return f"SimgiIntegrator[mode={self.mode}, max_depth={self.max_depth}]"
 
+    class SimgiTriplanar(mi.Texture):
+        """Triplanar projection of a periodic tile onto the mesh's rest positions (see Material)."""
+
+        #: offsets (in tiles) of the three projections, so the planes do not show the same patch
+        _OFFSETS = ((0.0, 0.0), (0.37, 0.61), (0.71, 0.23))
+
+        def __init__(self, props):
+            super().__init__(props)
+            self.inner = props["inner"]
+            self.inv_tile = 1.0 / float(props.get("tile_mm", 100.0))
+            self.mean_value = float(props.get("mean_value", 0.5))
+            self.mesh = None
+
+        def eval(self, si, active=True):
+            p = self.mesh.eval_attribute_3("vertex_rest", si, active)
+            n = self.mesh.eval_attribute_3("vertex_restn", si, active)
+            w = dr.abs(n)
+            w = w * w
+            w = w * w  # |n|^4: narrow blend zones
+            w = w / dr.maximum(w.x + w.y + w.z, 1e-20)
+            s2 = mi.SurfaceInteraction3f(si)
+            out = mi.Color3f(0.0)
+            for k, (a, b) in enumerate(((1, 2), (0, 2), (0, 1))):
+                ou, ov = self._OFFSETS[k]
+                s2.uv = mi.Point2f(p[a] * self.inv_tile + ou, p[b] * self.inv_tile + ov)
+                out += self.inner.eval(s2, active) * w[k]
+            return out
+
+        def mean(self):
+            return self.mean_value
+
+        def is_spatially_varying(self):
+            return True
+
+        def to_string(self):
+            return f"SimgiTriplanar[tile={1 / self.inv_tile} mm]"
+
+    mi.register_texture("simgi_triplanar", lambda props: SimgiTriplanar(props))
     mi.register_sensor("simgi_camera", lambda props: SimgiCamera(props))
     mi.register_integrator("simgi_integrator", lambda props: SimgiIntegrator(props))
     _registered.add(v)
@@ -585,9 +629,13 @@ class Material:
     film_roughness: float = 0.08
     nearest: bool = False
     """Nearest-texel lookup (sharp chessboards); else bilinear."""
+    triplanar_tile_mm: float = 0.0
+    """> 0: ignore the mesh uv and map the (periodic) albedo tile, ``triplanar_tile_mm`` mm wide, by
+    triplanar projection of the mesh's *rest* positions (the texture sticks to the tissue when it deforms,
+    is isotropic in mm whatever the uv parametrisation, and has no seams)."""
 
 
-def _bsdf_dict(mat: Material) -> dict:
+def _bsdf_dict(mat: Material, triplanar=None) -> dict:
     mi = _mi()
     alb = np.asarray(mat.albedo, np.float32)
     if alb.ndim == 1:
@@ -595,6 +643,8 @@ def _bsdf_dict(mat: Material) -> dict:
     else:
         refl = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(alb[..., :3])), "raw": True,
                 "filter_type": "nearest" if mat.nearest else "bilinear", "wrap_mode": "repeat"}
+        if triplanar is not None:
+            refl = triplanar
     if not mat.film:
         inner = {"type": "diffuse", "reflectance": refl}
     elif mat.film_roughness <= 0:
@@ -607,7 +657,23 @@ def _bsdf_dict(mat: Material) -> dict:
     return {"type": "twosided", "bsdf": inner}
 
 
-def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf):
+def rest_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, (m, 3) float32; coincident (seam-duplicated) vertices share one."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    key = np.round(v / 1e-4).astype(np.int64)
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.ravel()
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    acc = np.zeros((group.max() + 1, 3))
+    for c in range(3):
+        np.add.at(acc, group[f[:, c]], fn)
+    n = acc[group]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    return n.astype(np.float32)
+
+
+def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf, rest: bool = False):
     mi = _mi()
     v = np.ascontiguousarray(np.asarray(vertices, np.float32).reshape(-1, 3))
     f = np.ascontiguousarray(np.asarray(faces, np.uint32).reshape(-1, 3))
@@ -622,6 +688,10 @@ def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | N
         t = np.ascontiguousarray(np.asarray(uv, np.float32).reshape(-1, 2))
         params["vertex_texcoords"] = mi.Float(t.ravel()) if not _is_scalar() else t.ravel().tolist()
     params.update()
+    if rest:
+        n = rest_normals(v, f)
+        for attr, arr in (("vertex_rest", v), ("vertex_restn", n)):
+            m.add_attribute(attr, 3, arr.ravel().tolist() if _is_scalar() else mi.Float(arr.ravel()))
     return m
 
 
@@ -693,8 +763,20 @@ class MitsubaScene:
             lvl = None
         d = {"type": "scene"}
         self._meshes = []
+        self._textures = []
         for k, (verts, faces, uv, mat) in enumerate(meshes):
-            m = _mesh(f"mesh{k}", verts, faces, uv, mi.load_dict(_bsdf_dict(mat)))
+            tri = None
+            if mat.triplanar_tile_mm > 0 and np.asarray(mat.albedo).ndim == 3:
+                inner = mi.load_dict({"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(
+                    np.asarray(mat.albedo, np.float32)[..., :3])), "raw": True, "filter_type": "bilinear",
+                    "wrap_mode": "repeat"})
+                tri = mi.load_dict({"type": "simgi_triplanar", "inner": inner,
+                                    "tile_mm": float(mat.triplanar_tile_mm),
+                                    "mean_value": float(np.mean(mat.albedo))})
+            m = _mesh(f"mesh{k}", verts, faces, uv, mi.load_dict(_bsdf_dict(mat, tri)), rest=tri is not None)
+            if tri is not None:
+                tri.mesh = m
+                self._textures.append(tri)
             d[f"mesh{k}"] = m
             self._meshes.append(m)
         film = {"type": "hdrfilm", "width": s.width, "height": s.height, "rfilter": {"type": "box"},
@@ -710,7 +792,8 @@ class MitsubaScene:
         self.integrator = mi.load_dict({"type": "simgi_integrator", "mode": s.mode, "max_depth": int(s.max_depth),
                                         "intensity": float(s.intensity), "mu": float(s.mu), "n_lights": n_l,
                                         "emit_radiance": float(s.emit_radiance),
-                                        "all_lights": bool(s.all_lights)})
+                                        "all_lights": bool(s.all_lights),
+                                        "has_glossy": any(m[3].film for m in meshes)})
         self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": 0})
         K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
         for sen in (self.sensor, self.gt_sensor):

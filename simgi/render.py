@@ -186,13 +186,23 @@ def sphere_cavity(radius_mm: float = 30.0, subdivisions: int = 4) -> tuple[np.nd
     return v, np.asarray(s.faces), uv
 
 
-def material_from_config(mat_cfg, extent_mm: tuple[float, float], seed: int) -> backend.Material:
-    """The mucosa :class:`simgi.backend.Material` of a :class:`simgi.config.MaterialConfig`."""
-    tex = mucosa_albedo(extent_mm, albedo_mean=mat_cfg.albedo_mean, albedo_variation=mat_cfg.albedo_variation,
-                        vessel_density=mat_cfg.vessel_density, px_per_mm=mat_cfg.texture_px_per_mm,
-                        rng=stream(seed, "texture"))
+#: Side of the periodic albedo tile mapped onto anatomies by triplanar projection (mm).
+TEXTURE_TILE_MM = 128.0
+
+
+def material_from_config(mat_cfg, seed: int, tile_mm: float = TEXTURE_TILE_MM) -> backend.Material:
+    """The mucosa :class:`simgi.backend.Material` of a :class:`simgi.config.MaterialConfig`.
+
+    The albedo is a periodic ``tile_mm`` x ``tile_mm`` tile (:func:`simgi.texture.mucosa_albedo`, stream
+    ``stream(seed, "texture")``) mapped by triplanar projection of the rest mesh, so texel size in mm is
+    the same everywhere, whatever the anatomy's uv parametrisation (the procedural stomach's uv is up to 8x
+    anisotropic), with no seams, and the texture moves with the tissue under peristalsis.
+    """
+    tex = mucosa_albedo((tile_mm, tile_mm), albedo_mean=mat_cfg.albedo_mean,
+                        albedo_variation=mat_cfg.albedo_variation, vessel_density=mat_cfg.vessel_density,
+                        px_per_mm=mat_cfg.texture_px_per_mm, rng=stream(seed, "texture"))
     return backend.Material(albedo=tex, film=mat_cfg.film, film_ior=mat_cfg.film_ior,
-                            film_roughness=mat_cfg.film_roughness)
+                            film_roughness=mat_cfg.film_roughness, triplanar_tile_mm=tile_mm)
 
 
 def frame_seed(seed: int, i: int) -> int:
@@ -218,10 +228,10 @@ class Renderer:
         rc = cfg.render
         self.camera: CameraModel = seq.camera
         anat = seq.anatomy
-        material = material_from_config(cfg.material, tuple(anat.uv_extent_mm), cfg.seed)
+        material = material_from_config(cfg.material, cfg.seed)
         self.deforming = bool(getattr(seq, "deforming", cfg.peristalsis.enabled))
-        verts = seq.render_vertices_at(0) if self.deforming else anat.render_vertices
-        self._current_frame_vertices = 0 if self.deforming else None
+        verts = anat.render_vertices  # rest positions: the triplanar texture is attached to them
+        self._current_frame_vertices = None
         self.view = ViewRenderer([(verts, anat.render_faces, anat.render_uv, material)], self.camera, spp=rc.spp,
                                  quality=rc.quality, max_depth=rc.max_depth,
                                  variant=variant if variant is not None else rc.variant)

@@ -175,3 +175,38 @@ def test_lights_follow_the_camera():
         c = (cam.height - 1) // 2
         vals.append(rad[c, c, 0])
     np.testing.assert_allclose(vals[1] / vals[0], (30.0 / 20.0) ** 2, rtol=1e-3)
+
+
+def _bilinear_repeat(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Mitsuba's bilinear bitmap lookup with repeat wrapping: u along columns, v along rows."""
+    h, w = tex.shape[:2]
+    x = uv[:, 0] * w - 0.5
+    y = uv[:, 1] * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    g = lambda yy, xx: tex[yy % h, xx % w]  # noqa: E731
+    return ((1 - fy) * ((1 - fx) * g(y0, x0) + fx * g(y0, x0 + 1)) + fy * ((1 - fx) * g(y0 + 1, x0)
+                                                                         + fx * g(y0 + 1, x0 + 1)))
+
+
+def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
+    """A z-facing plane: albedo = the tile at (x, y) / tile + offset; moving mesh and camera together
+    (a deformation that is a translation) leaves the albedo image unchanged."""
+    from simgi.texture import mucosa_albedo
+
+    tile = 16.0
+    tex = mucosa_albedo((tile, tile), px_per_mm=8.0, rng=0)
+    mat = backend.Material(tex, film=False, triplanar_tile_mm=tile)
+    cam = small(preset("naneye"), 64)
+    v, f, uv = plane_mesh(12.0, 40.0)
+    r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=FAST)
+    depth, _, alb = r.scene.render_gt(np.eye(4))
+    P = cam.backproject(depth).reshape(-1, 3)
+    expect = _bilinear_repeat(tex, np.stack([P[:, 0] / tile + 0.71, P[:, 1] / tile + 0.23], 1))
+    np.testing.assert_allclose(alb.reshape(-1, 3), expect, atol=2e-3)
+    shift = np.array([3.0, -2.0, 1.0])
+    r.scene.set_vertices(v + shift)
+    T = np.eye(4)
+    T[:3, 3] = shift
+    _, _, alb2 = r.scene.render_gt(T)
+    np.testing.assert_allclose(alb2, alb, atol=2e-4)  # float32 barycentrics of the moved triangles
