@@ -20,3 +20,9 @@ UNDISTORT_CRITERIA = (3, 100, 1e-12)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITE
 WAVE_AMPLITUDE_ATOL = 2e-3
 #: Capsule speed measured from consecutive poses (no wander) vs trajectory.speed_mm_s, relative.
 TRAJECTORY_SPEED_RTOL = 0.02
+#: Dataset verify: |time in poses.txt - time in manifest.json| (s); both are written from the same float64.
+DATASET_TIME_S = 1e-9
+#: Dataset verify: decoded 16-bit normals must be unit length to within this (quantisation gives < 3e-5).
+DATASET_NORMAL_NORM = 1e-3
+#: Dataset verify: vignetting.png vs camera.json's model, max abs difference (one 16-bit count).
+DATASET_VIGNETTING = 1.0 / 65535

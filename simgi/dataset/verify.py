@@ -16,17 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
+from simgi import tolerances as tol
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
 from simgi.poses import parse_tum
 
-#: |time in poses.txt - time in the manifest| allowed (s); both are written from the same float64.
-TIME_TOL_S = 1e-9
-#: Decoded normals must be unit length to within this (16-bit quantisation gives < 3e-5).
-NORMAL_NORM_TOL = 1e-3
-#: vignetting.png must match camera.json's model to within its 16-bit quantisation (plus float slack).
-VIGNETTING_TOL = 1.0 / 65535
+#: Tolerances (named in :mod:`simgi.tolerances`).
+TIME_TOL_S = tol.DATASET_TIME_S
+NORMAL_NORM_TOL = tol.DATASET_NORMAL_NORM
+VIGNETTING_TOL = tol.DATASET_VIGNETTING
 
 _STATIC = ("camera.json", "poses.txt", "vignetting.png", "mesh/rest.ply")
 _LAYOUT_NAMES = {0: "grey", 2: "RGB", 4: "grey+alpha", 6: "RGBA", 3: "palette"}
