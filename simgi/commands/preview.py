@@ -15,7 +15,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, metavar="PNG", help="output image")
     p.add_argument("--every", type=int, default=10, metavar="K", help="a frustum every K frames (default 10)")
     p.add_argument("--frustum-mm", type=float, default=None, metavar="MM", help="frustum depth (mm)")
-    p.add_argument("--size", type=int, nargs=2, default=(1000, 800), metavar=("W", "H"), help="image size")
+    p.add_argument("--size", type=int, nargs=2, default=(1400, 700), metavar=("W", "H"), help="image size")
     p.add_argument("--backend", choices=("auto", "pyvista", "matplotlib"), default="auto",
                    help="renderer (auto: pyvista off screen, matplotlib if VTK cannot render)")
 

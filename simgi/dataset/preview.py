@@ -1,7 +1,8 @@
 """``simgi preview``: a 3D look at a dataset: the mesh, the capsule's trajectory and camera frustums.
 
-Rendered off screen with pyvista (VTK); the mesh is drawn semi-transparent (both sides, low opacity), so the
-trajectory inside a closed stomach shows through. Frustums are
+Rendered off screen with pyvista (VTK) as two views side by side: the whole mesh drawn semi-transparent (so
+the trajectory inside a closed stomach shows through), and a close-up with the mesh clipped to a box around
+the trajectory (the wall next to the capsule, seen from inside). Frustums are
 drawn every ``every`` frames, their far rectangle at ``frustum_mm`` along the optical axis, through the four
 distorted image corners (so their shape is the true field of view). If VTK cannot render on this machine,
 the same content is drawn with matplotlib's 3D axes instead (``backend`` reports which).
@@ -53,27 +54,49 @@ def _scene_data(ds: Dataset, every: int, frustum_mm: float | None):
 
 
 def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
+    """Two views side by side: the whole mesh (semi-transparent), and a close-up of the trajectory with the
+    mesh clipped to a box around it (so the wall next to the capsule shows from inside)."""
     import pyvista as pv
 
     pv.OFF_SCREEN = True
     faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(np.asarray(mesh.vertices, float), faces)
-    p = pv.Plotter(off_screen=True, window_size=list(size))
+    centres = np.asarray(centres, float).reshape(-1, 3)
+    segs_all = np.concatenate(frusta, 0) if frusta else np.zeros((0, 2, 3))
+    p = pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
+
+    def overlay() -> None:
+        for segs in frusta:
+            pts = segs.reshape(-1, 3)
+            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+            p.add_mesh(pv.PolyData(pts, lines=lines), color="blue", line_width=2)
+        if len(centres) > 1:
+            p.add_mesh(pv.lines_from_points(centres), color="red", line_width=6, render_lines_as_tubes=True)
+        if len(centres):
+            p.add_mesh(pv.PolyData(centres[:1]), color="green", point_size=12, render_points_as_spheres=True)
+
+    p.subplot(0, 0)
     p.set_background("white")
-    p.add_mesh(poly, color=(0.85, 0.55, 0.5), opacity=0.25, smooth_shading=True, show_edges=False)
-    for segs in frusta:
-        pts = segs.reshape(-1, 3)
-        lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
-        p.add_mesh(pv.PolyData(pts, lines=lines), color="blue", line_width=2)
-    if len(centres) > 1:
-        p.add_mesh(pv.lines_from_points(np.asarray(centres, float)), color="red", line_width=6,
-                   render_lines_as_tubes=True)
-    if len(centres):
-        p.add_mesh(pv.PolyData(np.asarray(centres[:1], float)), color="green", point_size=12,
-                   render_points_as_spheres=True)
+    p.add_mesh(poly, color=(0.85, 0.55, 0.5), opacity=0.25, smooth_shading=True)
+    overlay()
+    p.add_text("whole mesh (semi-transparent)", font_size=10, color="black")
     p.camera_position = "iso"
     p.reset_camera()
     p.camera.zoom(1.2)
+
+    p.subplot(0, 1)
+    p.set_background("white")
+    pts = np.concatenate([centres, segs_all.reshape(-1, 3)], 0) if len(centres) else np.asarray(mesh.vertices)
+    lo, hi = pts.min(0), pts.max(0)
+    margin = max(5.0, 0.5 * float(np.max(hi - lo)))
+    box = (lo[0] - margin, hi[0] + margin, lo[1] - margin, hi[1] + margin, lo[2] - margin, hi[2] + margin)
+    near = poly.clip_box(box, invert=False)
+    if near.n_points:
+        p.add_mesh(near, color=(0.85, 0.55, 0.5), opacity=0.6, smooth_shading=True)
+    overlay()
+    p.add_text("close-up: mesh within the trajectory's box", font_size=10, color="black")
+    p.camera_position = "iso"
+    p.reset_camera(bounds=box)
     img = p.screenshot(return_img=True)
     p.close()
     return np.asarray(img)[..., :3].astype(np.uint8)
@@ -105,7 +128,7 @@ def _render_matplotlib(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarr
 
 
 def preview_image(ds: Dataset, every: int = 10, frustum_mm: float | None = None,
-                  size: tuple[int, int] = (1000, 800), backend: str = "auto") -> tuple[np.ndarray, str]:
+                  size: tuple[int, int] = (1400, 700), backend: str = "auto") -> tuple[np.ndarray, str]:
     """Render the preview.
 
     Parameters
@@ -131,7 +154,7 @@ def preview_image(ds: Dataset, every: int = 10, frustum_mm: float | None = None,
 
 
 def write_preview(root: str | Path, out: str | Path, every: int = 10, frustum_mm: float | None = None,
-                  size: tuple[int, int] = (1000, 800), backend: str = "auto") -> tuple[Path, str]:
+                  size: tuple[int, int] = (1400, 700), backend: str = "auto") -> tuple[Path, str]:
     """Open the dataset in ``root``, render its preview and write it to ``out`` (PNG, atomically)."""
     ds = open_dataset(root, allow_incomplete=True)
     img, used = preview_image(ds, every, frustum_mm, size, backend)
