@@ -173,6 +173,12 @@ class CalibrationResult:
     """Board-to-camera rotation (Rodrigues, (3,) float64) of each used view."""
     tvecs: list[np.ndarray] = field(repr=False)
     """Board-to-camera translation ((3,) float64, mm) of each used view."""
+    intrinsics_std: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    """(4,) float64 standard deviations of fx, fy, cx, cy (px) estimated by ``cv2.calibrateCameraExtended``:
+    large values (a few % of fx) mean the views do not constrain the camera (too few tilted views, board
+    never near the image corners) and the coefficients trade off against the focal length."""
+    dist_std: np.ndarray = field(default_factory=lambda: np.full(5, np.nan))
+    """(5,) float64 standard deviations of k1, k2, p1, p2, k3 (0 for fixed coefficients)."""
     used: tuple[str, ...] = ()
     """Names of the views that were used (a board was found)."""
     failed: tuple[str, ...] = ()
@@ -247,7 +253,9 @@ def calibrate(images: list[np.ndarray], pattern: tuple[int, int], square_mm: flo
         raise UserError(f"chessboard {pattern[0]}x{pattern[1]} found in {len(ips)} of {len(images)} images "
                         f"(need at least 3); not found in: {', '.join(failed)}. Check --pattern (inner corners, "
                         "COLSxROWS) and the images")
-    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([obj] * len(ips), ips, size, None, None, flags=flags)
+    rms, K, dist, rvecs, tvecs, std_in, _std_ex, _ = cv2.calibrateCameraExtended(
+        [obj] * len(ips), ips, size, None, None, flags=flags)
+    std_in = np.asarray(std_in, np.float64).ravel()
     dist = np.zeros(5) if dist is None else np.asarray(dist, np.float64).ravel()
     dist = np.concatenate([dist, np.zeros(5)])[:5]
     rvecs = [np.asarray(r, np.float64).ravel() for r in rvecs]
@@ -257,7 +265,8 @@ def calibrate(images: list[np.ndarray], pattern: tuple[int, int], square_mm: flo
         K=np.asarray(K, np.float64), dist=dist, image_size=size, rms_px=float(rms),
         mean_error_px=float(np.concatenate(errs).mean()),
         per_view_rms_px=np.array([np.sqrt(np.mean(e ** 2)) for e in errs]), image_points=ips,
-        object_points=obj, rvecs=rvecs, tvecs=tvecs, used=tuple(used), failed=tuple(failed))
+        object_points=obj, rvecs=rvecs, tvecs=tvecs, intrinsics_std=std_in[:4].copy(),
+        dist_std=np.concatenate([std_in[4:9], np.zeros(5)])[:5], used=tuple(used), failed=tuple(failed))
 
 
 def distortion_displacement(K: np.ndarray, dist: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -209,3 +209,23 @@ def test_calibration_recovers_rendered_camera(tmp_path, name):
     np.testing.assert_allclose(est.K_array, r.K, rtol=1e-9)
     assert (est.width, est.height) == (true.width, true.height)
     shutil.rmtree(out, ignore_errors=True)
+
+
+def test_mirocam_poorly_constrained_views_are_flagged(shared_data):
+    """MiroCam's 10 published views barely constrain the focal length: the 5-term model trades fx against
+    k3/tangential terms. The std estimate must say so (the CLI warns), and the published two-coefficient
+    model recovers the published fx."""
+    folder = shared_data / "capsule_calibration" / "MiroCam"
+    paths = sorted(folder.iterdir())
+    pub = json.loads((shared_data / "capsule_calibration" / "intrinsics.json").read_text())["MiroCam"]["pinhole"]
+    full = calibrate(_read(paths), (7, 6), 2.0)
+    print("mirocam full", full.K[0, 0], full.intrinsics_std, full.mean_error_px)
+    assert full.intrinsics_std[0] > 0.02 * full.K[0, 0]
+    assert abs(full.K[0, 0] - pub["fx"]) < 3 * full.intrinsics_std[0]
+    r2 = calibrate(_read(paths), (7, 6), 2.0, method="sb", flags=cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3)
+    print("mirocam k1k2", r2.K[0, 0], r2.K[1, 1], r2.K[0, 2], r2.K[1, 2], r2.dist[:2], r2.mean_error_px)
+    assert r2.mean_error_px <= pub["mean_reprojection_error_px"]
+    assert r2.K[0, 0] == pytest.approx(pub["fx"], rel=0.01) and r2.K[1, 1] == pytest.approx(pub["fy"], rel=0.01)
+    pillcam = calibrate(_read(sorted((shared_data / "capsule_calibration" / "PillCam" / "Cam1").iterdir())),
+                        (8, 6), 2.0)
+    assert pillcam.intrinsics_std[0] < 0.02 * pillcam.K[0, 0]

@@ -30,6 +30,9 @@ from simgi.io import atomic_write_text
 NAME = "calibrate"
 HELP = "calibrate a camera from chessboard images and write camera.json"
 
+#: Warn when the standard deviation of fx exceeds this fraction of fx.
+POORLY_CONSTRAINED_FRAC = 0.02
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
 
@@ -113,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
     d["calibration"] = {
         "rms_px": r.rms_px, "mean_error_px": r.mean_error_px,
         "per_view_rms_px": dict(zip(r.used, (float(e) for e in r.per_view_rms_px), strict=True)),
+        "intrinsics_std_px": {k: float(v) for k, v in zip(("fx", "fy", "cx", "cy"), r.intrinsics_std, strict=True)},
+        "dist_std": [float(v) for v in r.dist_std],
         "used": list(r.used), "failed": list(r.failed), "pattern": f"{pattern[0]}x{pattern[1]}",
         "square_mm": float(square), "method": args.method, "dist_model": args.dist_model,
         "neutral": "vignetting, response, noise and lights are not calibrated: neutral placeholder values",
@@ -123,7 +128,13 @@ def run(args: argparse.Namespace) -> int:
               f"mean {r.mean_error_px:.3f} px")
         print(f"fx {r.K[0, 0]:.2f} fy {r.K[1, 1]:.2f} cx {r.K[0, 2]:.2f} cy {r.K[1, 2]:.2f} "
               f"dist {np.array2string(r.dist, precision=4)}")
+        sd = r.intrinsics_std
+        print(f"std fx {sd[0]:.2f} fy {sd[1]:.2f} cx {sd[2]:.2f} cy {sd[3]:.2f} px")
         if r.failed:
             print(f"board not found in: {', '.join(r.failed)}")
+        if sd[0] > POORLY_CONSTRAINED_FRAC * r.K[0, 0]:
+            print(f"warning: the focal length is poorly constrained by these views (std {100 * sd[0] / r.K[0, 0]:.1f} "
+                  "% of fx): add views with the board tilted and near the image corners, or try --dist-model "
+                  "radial2")
         print(f"wrote {args.output}")
     return 0
