@@ -96,6 +96,8 @@ def test_preprocess_command_outputs(naneye_ds, tmp_path):
     assert f0.dtype == np.uint8 and f0.shape == (250, 250, 3)
     m0 = cv2.imread(str(masks[0]), cv2.IMREAD_UNCHANGED)
     assert set(np.unique(m0)) <= {0, 255}
+    valid = cv2.imread(str(out / "valid.png"), cv2.IMREAD_UNCHANGED) > 0
+    assert 0.8 < valid.mean() < 1.0 and not valid[0, 0] and valid[125, 125]  # full view: black corners
     v = cv2.imread(str(out / "vignetting.png"), cv2.IMREAD_UNCHANGED)
     assert v.dtype == np.uint16 and v.max() == 65535
     cam_in = CameraModel.load(naneye_ds / "camera.json")

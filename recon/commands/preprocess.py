@@ -5,6 +5,8 @@ Writes
   OUT/specular/NNNNNN.png  detected specular mask, 0/255, INPUT (distorted) geometry
   OUT/vignetting.png       the vignetting field used, 16-bit, V = value / 65535, input geometry (all 65535
                            when the correction is off)
+  OUT/valid.png            0/255: pixels of OUT/frames that see the lens' image (black corners of a full-view
+                           undistortion are 0)
   OUT/camera.json          the camera of OUT/frames: K_new, dist = 0, no vignetting if it was corrected,
                            8-bit encoding, the input's response (gamma)
   OUT/metrics.json         every module's score against the dataset's ground truth (specular P/R/F1 of both
@@ -175,6 +177,13 @@ def run(args: argparse.Namespace) -> int:
     # ---- the chain -------------------------------------------------------------------------------------------
     und = pp.make_undistorter(K, dist, (cam.width, cam.height), params.alpha) if params.undistort else None
     K_out = und.K_new if und is not None else K
+    if und is not None:
+        from recon.undistort import valid_mask
+
+        valid = valid_mask(K, dist, K_out, (cam.width, cam.height))
+    else:
+        valid = np.ones(shape, bool)
+    atomic_write_bytes(out / "valid.png", _png(pp.mask_to_uint8(valid)))
     totals: dict[str, float] = {}
     counts = {d: [0, 0, 0] for d in spec.DETECTORS}
     per_frame = []
@@ -188,8 +197,8 @@ def run(args: argparse.Namespace) -> int:
         t_det = det_time.pop(k, time.perf_counter() - t0)
         res = pp.preprocess_frame(image, K, dist, gamma, params, field=field, undistorter=und, mask=mask)
         res.timings_s["specular_detect"] = t_det
-        for k, v in res.timings_s.items():
-            totals[k] = totals.get(k, 0.0) + v
+        for step, sec in res.timings_s.items():
+            totals[step] = totals.get(step, 0.0) + sec
         atomic_write_bytes(out / "frames" / f"{fr.index:06d}.png", _png(pp.to_uint8(res.frame)[..., ::-1]))
         atomic_write_bytes(out / "specular" / f"{fr.index:06d}.png", _png(pp.mask_to_uint8(res.specular_mask)))
         if params.specular and has_gt_spec:
@@ -200,13 +209,13 @@ def run(args: argparse.Namespace) -> int:
                     image, dataclasses.replace(params, detector=d))
                 s = spec.mask_scores(m, gt)
                 counts[d] = [counts[d][0] + s["tp"], counts[d][1] + s["fp"], counts[d][2] + s["fn"]]
-                row[d] = {k: s[k] for k in ("precision", "recall", "f1")}
+                row[d] = {key: s[key] for key in ("precision", "recall", "f1")}
             per_frame.append(row)
     if params.specular and has_gt_spec:
         metrics["specular"] = {"detector": params.detector,
                                "aggregate": {d: spec.scores_from_counts(*counts[d]) for d in spec.DETECTORS},
                                "per_frame": per_frame}
-    metrics["timing_s_per_frame"] = {k: v / n for k, v in totals.items()}
+    metrics["timing_s_per_frame"] = {step: sec / n for step, sec in totals.items()}
     metrics["frame_interval_s"] = cam.frame_interval_s if cam.fps > 0 else None
     atomic_write_text(out / "camera.json", json.dumps(_out_camera(cam, K_out, params), indent=2))
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
