@@ -1,19 +1,21 @@
 """Frames per second of :func:`simgi.parallel.run_tasks` with 1 (serial) and 2 local workers.
 
-Two workloads, each frame an independent task that writes its files atomically and returns their sha256:
+Three workloads, each frame an independent task that writes its files atomically and returns their sha256:
 
 - ``fake``: a deterministic single-threaded numpy frame (seeded noise, FFT low-pass, 16-bit PNG), about
   the CPU cost of a small rendered frame; it isolates the engine's own overhead and scaling;
-- ``mitsuba``: real renders of a textured tube (closed cavity) by :class:`simgi.render.ViewRenderer`
+- ``tube``: real renders of a static textured tube (closed cavity) by :class:`simgi.render.ViewRenderer`
   through the NanEye preset (250x250, preview, 1 spp); each worker process builds its scene once
-  (:func:`simgi.parallel.process_cache`) and reuses it for every frame it gets.
+  (:func:`simgi.parallel.process_cache`) and reuses it for every frame it gets;
+- ``scene``: the demo scene ``scenes/stomach.toml`` (procedural stomach with peristalsis, so every frame
+  updates the mesh and rebuilds the BVH) through :class:`simgi.render.Renderer`, files as in format v1.
 
-Each parallel row is timed twice: ``incl. start`` is what ``run_tasks(workers=2)`` costs from nothing
-(it starts and stops a LocalCluster), ``warm`` reuses an already running 2-worker cluster (and, for
-Mitsuba, workers whose scenes are already built), i.e. the steady state of a long render. Every run's
-files are checked byte-identical to the serial run's. Mitsuba's LLVM backend already spreads one render
-over all cores, so on a small machine two processes mostly compete for the same cores; the gain from
-workers is expected on machines with many cores or nodes, and for the numpy parts of a frame.
+Each engine is timed cold (serial: the scene is built in the call; 2 workers: ``run_tasks(workers=2)``
+starts a LocalCluster and each worker builds its scene) and warm (scenes already built, cluster
+running: the steady state of a long render). Every run's files are checked byte-identical to the first
+serial run's. Mitsuba's LLVM backend already spreads one render over all cores, so on a small machine
+two processes mostly compete for the same cores; the gain from workers is expected on machines with many
+cores or nodes.
 
 Run: ``python bench/bench_parallel.py [--frames N]`` (prints markdown on stdout).
 """
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from simgi.io import atomic_write_bytes
-from simgi.parallel import local_cluster, process_cache, run_tasks
+from simgi.parallel import clear_process_cache, local_cluster, process_cache, run_tasks
 
 
 def _png16(img: np.ndarray) -> bytes:
@@ -136,38 +138,71 @@ def _tree(root: Path) -> dict[str, bytes]:
 
 
 def measure(task, frames: int, tmp: Path, label: str) -> list[dict]:
-    """Rows of the table for one workload: serial, 2 workers incl. start-up, 2 workers warm."""
+    """Rows of the table for one workload: serial and 2 workers, each cold (incl. set-up) and warm."""
     items = list(range(frames))
     rows = []
 
-    serial_out = tmp / f"{label}-serial"
-    task(0, out=str(tmp / f"{label}-warmup"))  # build this process's scene and JIT kernels first
-    t0 = time.perf_counter()
-    ref = run_tasks(functools.partial(task, out=str(serial_out)), items, progress=False)
-    rows.append({"engine": "serial (in process)", "workers": 1, "wall": time.perf_counter() - t0,
-                 "identical": "reference"})
-    ref_tree = _tree(serial_out)
-
-    cold_out = tmp / f"{label}-cold"
-    t0 = time.perf_counter()
-    res = run_tasks(functools.partial(task, out=str(cold_out)), items, workers=2, progress=False,
-                    timeout=1800)
-    rows.append({"engine": "LocalCluster, incl. start", "workers": 2, "wall": time.perf_counter() - t0,
-                 "identical": "yes" if res == ref and _tree(cold_out) == ref_tree else "NO"})
-
-    with local_cluster(2) as client:
-        run_tasks(functools.partial(task, out=str(tmp / f"{label}-warmup2")), range(2), scheduler=client,
-                  progress=False, timeout=1800)  # each worker builds its scene / JITs once
-        warm_out = tmp / f"{label}-warm"
+    def run(name: str, **kw):
+        out = tmp / f"{label}-{name}"
         t0 = time.perf_counter()
-        res = run_tasks(functools.partial(task, out=str(warm_out)), items, scheduler=client, progress=False,
-                        timeout=1800)
-        rows.append({"engine": "LocalCluster, warm", "workers": 2, "wall": time.perf_counter() - t0,
-                     "identical": "yes" if res == ref and _tree(warm_out) == ref_tree else "NO"})
-    base = rows[0]["wall"]
+        res = run_tasks(functools.partial(task, out=str(out)), items, progress=False, **kw)
+        return res, _tree(out), time.perf_counter() - t0
+
+    clear_process_cache()
+    ref, ref_tree, wall = run("serial-cold")  # builds this process's scene (and JIT kernels) first
+    rows.append({"engine": "serial, incl. scene set-up", "workers": 1, "wall": wall, "identical": "reference",
+                 "base": wall})
+    cold_base = wall
+    res, tree, wall = run("serial-warm")
+    rows.append({"engine": "serial, warm", "workers": 1, "wall": wall,
+                 "identical": "yes" if res == ref and tree == ref_tree else "NO", "base": wall})
+    warm_base = wall
+
+    res, tree, wall = run("pool-cold", workers=2, timeout=1800)
+    rows.append({"engine": "LocalCluster, incl. start and set-up", "workers": 2, "wall": wall,
+                 "identical": "yes" if res == ref and tree == ref_tree else "NO", "base": cold_base})
+    with local_cluster(2) as client:
+        client.run(functools.partial(task, 0, out=str(tmp / f"{label}-warmup")))  # every worker builds once
+        res, tree, wall = run("pool-warm", scheduler=client, timeout=1800)
+        rows.append({"engine": "LocalCluster, warm", "workers": 2, "wall": wall,
+                     "identical": "yes" if res == ref and tree == ref_tree else "NO", "base": warm_base})
     for r in rows:
-        r.update(workload=label, frames=frames, fps=frames / r["wall"], speedup=base / r["wall"])
+        r.update(workload=label, frames=frames, fps=frames / r["wall"], speedup=r.pop("base") / r["wall"])
+    clear_process_cache()
     return rows
+
+
+# ---- the demo scene: simgi.render.Renderer on simgi.sequence.Sequence ---------------------------------
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "stomach.toml"
+
+
+def _scene_renderer(cfg_dict: dict, frames: int):
+    from simgi.config import scene_from_dict
+    from simgi.render import Renderer
+    from simgi.sequence import Sequence
+
+    return Renderer(Sequence.from_config(scene_from_dict(cfg_dict), frames=frames))
+
+
+def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
+    """Frame ``i`` of scene ``cfg`` (one Renderer per process): rgb/depth/normal/specular as in format v1."""
+    from simgi.config import scene_from_dict
+    from simgi.dataset import format as fmt
+
+    r = process_cache(("bench-scene", scene_from_dict(cfg).hash(), frames), lambda: _scene_renderer(cfg, frames))
+    t = r.render(i)
+    files = {f"rgb/{i:06d}.png": fmt.png_bytes(fmt.encode_rgb(t.rgb, r.camera.bit_depth)),
+             f"depth/{i:06d}.png": fmt.png_bytes(fmt.encode_depth(t.depth_mm)),
+             f"normal/{i:06d}.png": fmt.png_bytes(fmt.encode_normals(t.normals)),
+             f"specular/{i:06d}.png": fmt.png_bytes(fmt.encode_mask(t.specular))}
+    for rel, data in files.items():
+        atomic_write_bytes(Path(out) / rel, data)
+    return {"variant": r.variant, **{rel: fmt.sha256(data) for rel, data in files.items()}}
+
+
+def _load() -> str:
+    return "/".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -177,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     rows, notes = [], []
+    load0 = _load()
     with tempfile.TemporaryDirectory(prefix="bench_parallel_") as d:
         tmp = Path(d)
         rows += measure(fake_frame, args.frames, tmp, "fake (numpy 512x512, FFT, PNG)")
@@ -185,9 +221,22 @@ def main(argv: list[str] | None = None) -> int:
                 from simgi.backend import choose_variant
 
                 variant = choose_variant("auto").variant
-                rows += measure(tube_frame, args.frames, tmp, f"mitsuba tube, NanEye 250x250, 1 spp, {variant}")
             except ImportError as e:
-                notes.append(f"mitsuba workload skipped: {e}")
+                notes.append(f"Mitsuba workloads skipped: {e}")
+            else:
+                rows += measure(functools.partial(tube_frame, spp=1), args.frames, tmp,
+                                f"Mitsuba tube (static), NanEye 250x250, preview, 1 spp, {variant}")
+                try:
+                    from simgi.config import load_scene
+
+                    cfg = load_scene(SCENE)
+                except ImportError as e:
+                    notes.append(f"demo-scene workload skipped: {e}")
+                else:
+                    label = (f"scenes/stomach.toml (peristalsis, NanEye, {cfg.render.quality}, "
+                             f"{cfg.render.spp} spp), {variant}")
+                    rows += measure(functools.partial(scene_frame, cfg=cfg.to_dict(), frames=args.frames),
+                                    args.frames, tmp, label)
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"### Parallel frame rendering (`simgi.parallel.run_tasks`), {cores} usable cores\n")
@@ -197,10 +246,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {r['workload']} | {r['engine']} | {r['workers']} | {r['frames']} | {r['wall']:.2f} | "
               f"{r['fps']:.2f} | {r['speedup']:.2f}x | {r['identical']} |")
     print()
-    print("`incl. start` starts and stops a 2-process Dask LocalCluster inside the call; `warm` reuses a running")
-    print("cluster whose workers have already built their scene (the steady state of a long render).")
-    print("The serial row runs after a warm-up frame in the same process. Speed-ups are limited by the")
-    print(f"{cores} cores (shared with whatever else runs) and, for Mitsuba, by its own multi-threading.")
+    print("`incl. start and set-up`: a fresh `run_tasks(workers=2)` (starts a 2-process Dask LocalCluster on")
+    print("127.0.0.1; each worker builds its own scene once) against a serial run that builds its scene;")
+    print("`warm`: scenes built and cluster running, the steady state of a long render. Each speed-up is")
+    print("relative to the serial row of the same kind; `files identical` compares every written file's bytes")
+    print("with the first serial run. Mitsuba's LLVM backend already spreads one render over all cores, and")
+    print(f"this machine has {cores} cores shared with other work (load average {load0} before, "
+          f"{_load()} after), so process-level workers pay off mainly with many cores or many machines.")
     for n in notes:
         print(f"\n_{n}_")
     return 0 if all(r["identical"] in ("reference", "yes") for r in rows) else 1
