@@ -41,9 +41,9 @@ What is rendered (all exact, no resampling)
 * Ground truth (a second pass, 1 ray per pixel through the exact pixel centre): z-depth of the hit point in
   the camera frame (mm), the geometric face normal in the camera frame flipped towards the camera, the
   diffuse albedo (``bsdf.eval_diffuse_reflectance``).
-* Specular part: the radiance pass also records the *first-bounce direct glossy* radiance (the film's
-  specular lobe alone, ``BSDFContext.type_mask = GlossyReflection | DeltaReflection``), averaged like the
-  radiance. It is 0 everywhere when the film is off.
+* Specular part (ground-truth pass): the direct radiance through the exact pixel centre from every LED,
+  and its glossy part (the film's specular lobe alone, ``BSDFContext.type_mask = GlossyReflection |
+  DeltaReflection``), both without sampling noise. The glossy part is 0 everywhere when the film is off.
 * Emission mode (calibration targets): every hit returns ``L0 * albedo`` (a uniformly self-lit
   Lambertian target, like a light box); no LEDs. Used by :mod:`simgi.calib`.
 """
@@ -475,9 +475,7 @@ def _register_plugins() -> None:
 
         def aov_names(self):
             if self.mode == "gt":
-                return ["depth", "nx", "ny", "nz", "ar", "ag", "ab"]
-            if self.mode == "radiance":
-                return ["sr", "sg", "sb"]
+                return ["depth", "nx", "ny", "nz", "ar", "ag", "ab", "sr", "sg", "sb", "dr", "dg", "db"]
             return []
 
         def _nee(self, scene, sampler, si, bsdf, ctx, active, ctx_spec=None):
@@ -492,7 +490,7 @@ def _register_plugins() -> None:
             n = len(self.lights)
             if n == 0:
                 return total, spec
-            if self.all_lights or n == 1:
+            if self.all_lights or n == 1 or self.mode == "gt":
                 chosen = [(lp, 1.0) for lp in self.lights]
             else:
                 u = sampler.next_1d(active)
@@ -509,10 +507,15 @@ def _register_plugins() -> None:
                 r2 = dr.squared_norm(d)
                 wl = d * dr.rsqrt(r2)
                 cos_led = -dr.dot(wl, self.axis)
-                if self.mu != 0:
-                    prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0)
-                else:
+                c = dr.maximum(cos_led, 0.0)
+                if self.mu == 0:
                     prof = dr.select(cos_led > 0, 1.0, 0.0)
+                elif self.mu == int(self.mu) and self.mu <= 8:  # exact integer powers without exp/log
+                    prof = c
+                    for _ in range(int(self.mu) - 1):
+                        prof = prof * c
+                else:
+                    prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0)
                 act = active & (prof > 0)
                 shadow = si.spawn_ray_to(lp)
                 occ = scene.ray_test(shadow, act)
@@ -539,16 +542,18 @@ def _register_plugins() -> None:
                 alb = bsdf.eval_diffuse_reflectance(si, valid)
                 z = dr.select(valid, 1.0, 0.0)
                 aovs = [pc.z * z, nc.x * z, nc.y * z, nc.z * z, alb[0] * z, alb[1] * z, alb[2] * z]
+                # exact direct light through the pixel centre (every LED), and its glossy (film) part
+                ctx = mi.BSDFContext()
+                ctx_spec = mi.BSDFContext()
+                ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
+                direct, spec = self._nee(scene, sampler, si, bsdf, ctx, valid, ctx_spec if self.has_glossy else None)
+                aovs += [spec[0], spec[1], spec[2], direct[0], direct[1], direct[2]]
                 return mi.Spectrum(0.0), valid, aovs
             if self.mode == "emit":
                 alb = bsdf.eval_diffuse_reflectance(si, valid)
                 return dr.select(valid, alb * self.emit_radiance, 0.0), valid, []
             ctx = mi.BSDFContext()
-            ctx_spec = None
-            if self.has_glossy:
-                ctx_spec = mi.BSDFContext()
-                ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
-            L, spec = self._nee(scene, sampler, si, bsdf, ctx, valid, ctx_spec)
+            L, _ = self._nee(scene, sampler, si, bsdf, ctx, valid)
             throughput = mi.Spectrum(1.0)
             act = mi.Bool(valid)
             for _depth in range(1, self.max_depth):
@@ -564,7 +569,7 @@ def _register_plugins() -> None:
                     break
                 bsdf = si.bsdf(ray2)
                 L = L + dr.select(act, throughput * self._nee(scene, sampler, si, bsdf, ctx, act)[0], 0.0)
-            return L, valid, [spec[0], spec[1], spec[2]]
+            return L, valid, []
 
         def to_string(self):
             return f"SimgiIntegrator[mode={self.mode}, max_depth={self.max_depth}]"
@@ -728,13 +733,15 @@ class RenderOutput:
     radiance: np.ndarray
     """(H, W, 3) linear radiance, box-filtered over each pixel."""
     specular: np.ndarray
-    """(H, W, 3) first-bounce direct glossy part of ``radiance``."""
+    """(H, W, 3) direct glossy (film) radiance through the exact pixel centre (every LED)."""
     depth_mm: np.ndarray
     """(H, W) camera-frame z of the surface seen through each pixel centre (0 = none)."""
     normals: np.ndarray
     """(H, W, 3) camera-frame face normals facing the camera (0 = none)."""
     albedo: np.ndarray
     """(H, W, 3) diffuse albedo at each pixel centre's hit (0 = none)."""
+    direct: np.ndarray
+    """(H, W, 3) direct radiance (diffuse + glossy, every LED) through the exact pixel centre."""
 
 
 class MitsubaScene:
@@ -794,7 +801,9 @@ class MitsubaScene:
                                         "emit_radiance": float(s.emit_radiance),
                                         "all_lights": bool(s.all_lights),
                                         "has_glossy": any(m[3].film for m in meshes)})
-        self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": 0})
+        self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": n_l,
+                                           "intensity": float(s.intensity), "mu": float(s.mu),
+                                           "has_glossy": any(m[3].film for m in meshes)})
         K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
         for sen in (self.sensor, self.gt_sensor):
             sen.set_lens(K, dist, rays)
@@ -820,10 +829,10 @@ class MitsubaScene:
         self.sensor.set_pose(T)
         self.gt_sensor.set_pose(T)
         self.integrator.set_frame(T, np.asarray(self.settings.lights_cam, float).reshape(-1, 3))
-        self.gt_integrator.set_frame(T, np.zeros((0, 3)))
+        self.gt_integrator.set_frame(T, np.asarray(self.settings.lights_cam, float).reshape(-1, 3))
 
-    def render_radiance(self, T_wc: np.ndarray, seed: int, center: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """(radiance (H, W, 3), specular (H, W, 3)) float32 for camera pose ``T_wc`` (4, 4).
+    def render_radiance(self, T_wc: np.ndarray, seed: int, center: bool = False) -> np.ndarray:
+        """Radiance (H, W, 3) float32 for camera pose ``T_wc`` (4, 4), ``spp`` samples box-filtered per pixel.
 
         ``center=True`` traces one ray through each exact pixel centre instead of ``spp`` box-filtered
         samples (no antialiasing; for known-answer tests)."""
@@ -833,12 +842,12 @@ class MitsubaScene:
         img = np.array(mi.render(self.scene, sensor=sensor, integrator=self.integrator,
                                  seed=int(seed) & 0x7FFFFFFF, spp=1 if center else int(self.settings.spp)),
                        dtype=np.float32)
-        rad = img[..., :3].copy()
-        spec = img[..., 3:6].copy() if img.shape[-1] >= 6 else np.zeros_like(rad)
-        return rad, spec
+        return img[..., :3].copy()
 
-    def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(depth (H, W), normals (H, W, 3), albedo (H, W, 3)) float32 at exact pixel centres."""
+    def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ground truth at the exact pixel centres, float32: depth (H, W), normals (H, W, 3), albedo (H, W, 3),
+        specular (H, W, 3) = direct glossy (film) radiance, direct (H, W, 3) = direct radiance (every LED,
+        no sampling noise)."""
         mi = _mi()
         self._set_pose(T_wc)
         img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
@@ -846,18 +855,22 @@ class MitsubaScene:
         depth = img[..., 3].copy()
         normals = img[..., 4:7].copy()
         albedo = img[..., 7:10].copy()
+        spec = img[..., 10:13].copy()
+        direct = img[..., 13:16].copy()
         hit = depth > 0
         nn = np.linalg.norm(normals, axis=-1, keepdims=True)
         normals = np.where(hit[..., None], normals / np.maximum(nn, 1e-12), 0.0).astype(np.float32)
         depth[~hit] = 0
         albedo[~hit] = 0
-        return depth, normals, albedo
+        spec[~hit] = 0
+        direct[~hit] = 0
+        return depth, normals, albedo, spec, direct
 
     def render(self, T_wc: np.ndarray, seed: int) -> RenderOutput:
         """Radiance and ground truth of one view."""
-        rad, spec = self.render_radiance(T_wc, seed)
-        depth, normals, albedo = self.render_gt(T_wc)
-        return RenderOutput(rad, spec, depth, normals, albedo)
+        rad = self.render_radiance(T_wc, seed)
+        depth, normals, albedo, spec, direct = self.render_gt(T_wc)
+        return RenderOutput(rad, spec, depth, normals, albedo, direct)
 
     def bare_render(self, T_wc: np.ndarray, seed: int = 0) -> np.ndarray:
         """Mitsuba's own integrator (``direct`` for preview, ``path`` with ``max_depth + 1`` for production) on

@@ -239,7 +239,7 @@ def render_chessboard_views(camera: CameraModel, board: Board, poses: list[np.nd
                      emit_radiance=emit_radiance_for(camera))
     for k, T_cb in enumerate(poses):
         T_wc = np.linalg.inv(T_cb)  # world = board frame
-        rad, _ = r.scene.render_radiance(T_wc, seed=int(stream(seed, "calib", k, 1).integers(2**31 - 1)))
+        rad = r.scene.render_radiance(T_wc, seed=int(stream(seed, "calib", k, 1).integers(2**31 - 1)))
         codes = sensor.sensor_image(rad, camera, r.vignetting, rng=stream(seed, "calib", k))
         if progress is not None:
             progress(k)
@@ -258,7 +258,7 @@ def render_flat_views(camera: CameraModel, n_views: int, *, spp: int = 16, seed:
     T_cb = np.eye(4)
     T_cb[2, 3] = distance_mm
     T_wc = np.linalg.inv(T_cb)
-    rad, _ = r.scene.render_radiance(T_wc, seed=1)
+    rad = r.scene.render_radiance(T_wc, seed=1)
     for k in range(n_views):
         yield sensor.sensor_image(rad, camera, r.vignetting, rng=stream(seed, "calib", k)), T_cb
 

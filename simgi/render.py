@@ -7,10 +7,12 @@ ground-truth pass) is documented in :mod:`simgi.backend`.
 
 Specular-highlight mask (exact criterion)
 -----------------------------------------
-The radiance pass also returns ``S``, the first-bounce direct radiance of the film's glossy lobe alone.
-A pixel is specular where ``lum(S) > SPECULAR_MASK_FRACTION * lum(L)`` and ``lum(S) > SPECULAR_MIN_RADIANCE``
-(``lum`` = Rec. 709 luminance of linear RGB, ``L`` the full radiance): the highlight contributes more than
-that fraction of what the pixel shows. With the film off ``S = 0`` and the mask is empty.
+The ground-truth pass returns, through each exact pixel centre, the direct radiance ``D`` from every LED
+and ``S``, its part reflected by the film's glossy lobe alone (both noise-free). A pixel is specular where
+``lum(S) > SPECULAR_MASK_FRACTION * lum(D)`` and ``lum(S) > SPECULAR_MIN_RADIANCE`` (``lum`` = Rec. 709
+luminance of linear RGB): the highlight carries more than that fraction of the direct light the pixel
+sees. With the film off ``S = 0`` and the mask is empty. (Interreflected light is not part of the
+criterion, so the mask is the same for preview and production quality.)
 
 Determinism
 -----------
@@ -30,7 +32,7 @@ from simgi.camera import CameraModel
 from simgi.rng import stream
 from simgi.texture import mucosa_albedo
 
-#: A pixel is specular where the glossy first-bounce radiance exceeds this fraction of the pixel's radiance.
+#: A pixel is specular where the direct glossy radiance exceeds this fraction of the direct radiance.
 SPECULAR_MASK_FRACTION = 0.25
 #: ... and exceeds this absolute radiance (render units), so that black pixels are never "specular".
 SPECULAR_MIN_RADIANCE = 1e-4
@@ -57,13 +59,15 @@ class FrameTruth:
     albedo: np.ndarray
     """(H, W, 3) float32 diffuse albedo at each pixel centre (0 = no surface)."""
     specular_radiance: np.ndarray | None = None
-    """(H, W, 3) float32 first-bounce direct glossy radiance (the mask's source)."""
+    """(H, W, 3) float32 direct glossy (film) radiance at the pixel centre (the mask's source)."""
+    direct_radiance: np.ndarray | None = None
+    """(H, W, 3) float32 direct radiance (every LED) at the pixel centre (the mask's reference)."""
 
 
 def specular_mask(radiance: np.ndarray, specular_radiance: np.ndarray,
                   fraction: float = SPECULAR_MASK_FRACTION, min_radiance: float = SPECULAR_MIN_RADIANCE
                   ) -> np.ndarray:
-    """The specular-highlight mask: (H, W) bool from radiance and its glossy part, both (H, W, 3)."""
+    """The specular-highlight mask: (H, W) bool from the direct radiance and its glossy part, both (H, W, 3)."""
     ls = np.asarray(specular_radiance, np.float64) @ _LUMA
     lt = np.asarray(radiance, np.float64) @ _LUMA
     return (ls > fraction * lt) & (ls > min_radiance)
@@ -87,11 +91,12 @@ def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vign
     """Apply the sensor model to a backend output: sensor and clean images, specular mask."""
     rgb = sensor.sensor_image(out.radiance, camera, vignetting, rng=noise_rng)
     clean = sensor.clean_image(out.radiance, camera)
-    spec = specular_mask(out.radiance, out.specular)
+    spec = specular_mask(out.direct, out.specular)
     return FrameTruth(radiance=out.radiance.astype(np.float32), rgb=rgb, clean=clean,
                       depth_mm=out.depth_mm.astype(np.float32), normals=out.normals.astype(np.float32),
                       specular=spec, albedo=out.albedo.astype(np.float32),
-                      specular_radiance=out.specular.astype(np.float32))
+                      specular_radiance=out.specular.astype(np.float32),
+                      direct_radiance=out.direct.astype(np.float32))
 
 
 class ViewRenderer:
@@ -264,9 +269,10 @@ class Renderer:
         return {"variant": self.variant, "variant_reason": self.variant_report.reason, "quality": self.quality,
                 "light_transport": "direct light only" if s.max_depth == 1 else
                 f"path traced, max_depth {s.max_depth}", "spp": s.spp,
-                "specular_mask": {"criterion": "lum(S) > fraction * lum(L) and lum(S) > min_radiance",
+                "specular_mask": {"criterion": "lum(S) > fraction * lum(D) and lum(S) > min_radiance",
                                   "fraction": SPECULAR_MASK_FRACTION, "min_radiance": SPECULAR_MIN_RADIANCE,
-                                  "S": "first-bounce direct glossy (film) radiance"},
+                                  "S": "direct glossy (film) radiance through the pixel centre, every LED",
+                                  "D": "direct radiance through the pixel centre, every LED"},
                 "lens": "Brown-Conrady applied to the rays (exact)", "gt": "exact pixel-centre rays"}
 
 

@@ -171,7 +171,7 @@ def test_lights_follow_the_camera():
     for z in (0.0, 10.0):
         T = np.eye(4)
         T[2, 3] = z
-        rad, _ = r.scene.render_radiance(T, 0, center=True)
+        rad = r.scene.render_radiance(T, 0, center=True)
         c = (cam.height - 1) // 2
         vals.append(rad[c, c, 0])
     np.testing.assert_allclose(vals[1] / vals[0], (30.0 / 20.0) ** 2, rtol=1e-3)
@@ -200,7 +200,7 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     cam = small(preset("naneye"), 64)
     v, f, uv = plane_mesh(12.0, 40.0)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=FAST)
-    depth, _, alb = r.scene.render_gt(np.eye(4))
+    depth, _, alb, _, _ = r.scene.render_gt(np.eye(4))
     P = cam.backproject(depth).reshape(-1, 3)
     expect = _bilinear_repeat(tex, np.stack([P[:, 0] / tile + 0.71, P[:, 1] / tile + 0.23], 1))
     np.testing.assert_allclose(alb.reshape(-1, 3), expect, atol=2e-3)
@@ -208,5 +208,5 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     r.scene.set_vertices(v + shift)
     T = np.eye(4)
     T[:3, 3] = shift
-    _, _, alb2 = r.scene.render_gt(T)
+    alb2 = r.scene.render_gt(T)[2]
     np.testing.assert_allclose(alb2, alb, atol=2e-4)  # float32 barycentrics of the moved triangles

@@ -29,7 +29,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 class GT:
     def __init__(self, scene, T):
-        self.depth_mm, self.normals, self.albedo = scene.render_gt(T)
+        self.depth_mm, self.normals, self.albedo = scene.render_gt(T)[:3]
 
 
 def small(cam, width: int):

@@ -59,12 +59,14 @@ def test_single_led_at_optical_centre_pixel_centres(variant, tilt_deg, mu):
     rho, z0 = 0.6, 20.0
     v, f, _ = plane_mesh(z0, 500.0, tilt_deg)
     r = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam, spp=1, variant=variant)
-    rad, spec = r.scene.render_radiance(np.eye(4), seed=0, center=True)
+    rad = r.scene.render_radiance(np.eye(4), seed=0, center=True)
+    _, _, _, spec, direct = r.scene.render_gt(np.eye(4))
     pts, n = plane_points(cam, z0, tilt_deg)
     L = analytic_radiance(pts, n, lights, rho).reshape(cam.height, cam.width)
     rel = rad[..., 0] / L - 1
     assert np.abs(rel).max() < RADIOMETRY_RTOL, np.abs(rel).max()
     np.testing.assert_allclose(rad[..., 1], rad[..., 0], rtol=1e-6)
+    np.testing.assert_allclose(direct, rad, rtol=1e-5)  # the GT pass's direct light is the same quantity
     assert spec.max() == 0.0  # film off: no specular part
 
 
@@ -77,11 +79,11 @@ def test_ring_of_leds_box_filtered_pixels(variant):
     v, f, _ = plane_mesh(z0, 500.0, tilt)
     r = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
                      spp=16 if variant == "scalar_rgb" else 64, variant=variant, all_lights=True)
-    rad, _ = r.scene.render_radiance(np.eye(4), seed=3)
+    rad = r.scene.render_radiance(np.eye(4), seed=3)
     # the default estimator (one LED chosen per sample, weighted by the LED count) is unbiased
     r1 = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
                       spp=16 if variant == "scalar_rgb" else 64, variant=variant)
-    rad1, _ = r1.scene.render_radiance(np.eye(4), seed=3)
+    rad1 = r1.scene.render_radiance(np.eye(4), seed=3)
     assert abs(rad1.mean() / rad.mean() - 1) < 0.1 * RADIOMETRY_RTOL
     # the pixel's mean of the analytic radiance over a 6x6 sub-pixel grid
     o = (np.arange(6) + 0.5) / 6 - 0.5
@@ -108,14 +110,14 @@ def test_led_shadow(variant):
     mat = backend.Material(np.array([0.5] * 3), film=False)
     r = ViewRenderer([wall[:2] + (None, mat), occ[:2] + (None, mat)], cam, spp=1, variant=variant)
     out = r.render_raw(np.eye(4))
-    rad, _ = r.scene.render_radiance(np.eye(4), 0, center=True)
+    rad = r.scene.render_radiance(np.eye(4), 0, center=True)
     c = cam.width // 2
     assert out.depth_mm[c, c] == pytest.approx(10.0, abs=1e-4)
     # with the LED at the eye the occluder hides exactly its own shadow; move the LED 3 mm sideways
     lights2 = Lights(((3.0, 0.0, 0.0),), 50.0, 0.0)
     r2 = ViewRenderer([wall[:2] + (None, mat), occ[:2] + (None, mat)],
                       dataclasses.replace(cam, lights=lights2), spp=1, variant=variant)
-    rad2, _ = r2.scene.render_radiance(np.eye(4), 0, center=True)
+    rad2 = r2.scene.render_radiance(np.eye(4), 0, center=True)
     d2 = r2.render_raw(np.eye(4)).depth_mm
     # wall points whose segment to the LED crosses the occluder square |x|,|y| <= 1 at z = 10
     pts = cam.backproject(d2)
