@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import os
 import signal
+import subprocess
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -280,6 +283,69 @@ def test_process_cache_builds_once_per_worker(cluster_address):
     assert len({t for ts in tokens_by_pid.values() for t in ts}) == len(tokens_by_pid)
 
 
+# ---- a cluster started with the `dask` command line, one worker killed from outside ----------------------
+
+
+def slow_frame(i: int, *, out: str) -> str:
+    time.sleep(0.3)
+    return fake_frame(i, out=out)
+
+
+def _dask_cli(*args: str, env: dict) -> subprocess.Popen:
+    dask = Path(sys.executable).parent / "dask"
+    cmd = [str(dask), *args] if dask.exists() else [sys.executable, "-m", "dask", *args]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+
+
+def test_dask_cli_cluster_survives_a_worker_killed_from_outside(tmp_path, serial_run):
+    """`dask scheduler` + 2 `dask worker --no-nanny` on 127.0.0.1; SIGKILL one worker after the first result.
+
+    Without a nanny the killed worker never comes back: its running task and the results it held are
+    rescheduled on the survivor, and every frame still arrives exactly once with the serial run's bytes.
+    """
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / "tests"), str(REPO)]))
+    sched_file = tmp_path / "scheduler.json"
+    procs = [_dask_cli("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                       "--scheduler-file", str(sched_file), env=env)]
+    try:
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        workers = [_dask_cli("worker", "--scheduler-file", str(sched_file), "--nthreads", "1", "--no-nanny",
+                             "--host", "127.0.0.1", "--no-dashboard", env=env) for _ in range(2)]
+        procs += workers
+        from distributed import Client
+
+        with Client(address, timeout=RUN_TIMEOUT_S) as client:
+            client.wait_for_workers(2, timeout=RUN_TIMEOUT_S)
+            calls = []
+
+            def kill_one(item, result):
+                if not calls:
+                    os.kill(workers[0].pid, signal.SIGKILL)
+                calls.append(item)
+
+            res = run_tasks(functools.partial(slow_frame, out=str(tmp_path / "out")), range(N_ITEMS),
+                            scheduler=address, retries=2, on_result=kill_one, progress=False,
+                            timeout=RUN_TIMEOUT_S)
+            assert workers[0].wait(timeout=10) == -signal.SIGKILL
+            assert len(client.scheduler_info()["workers"]) == 1
+        assert res == serial_run[1] and sorted(calls) == list(range(N_ITEMS))
+        assert tree(tmp_path / "out") == serial_run[0]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except Exception:  # last resort: never leave processes behind
+                p.kill()
+
+
 # ---- process cache, validation ------------------------------------------------------------------------
 
 
@@ -329,9 +395,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_bench_runner_collects_outputs_and_reports_failures(tmp_path):
-    import subprocess
-    import sys
-
     bench = tmp_path / "bench"
     bench.mkdir()
     (bench / "bench_ok.py").write_text("print('| metric | value |\\n|---|---|\\n| answer | 42 |')\n")
