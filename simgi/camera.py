@@ -158,7 +158,7 @@ class CameraModel:
     read_noise_e: float = 5.0
     noise: bool = True
     bit_depth: int = BIT_DEPTH
-    lights: Lights = field(default_factory=lambda: Lights.ring(4, 2.0, 60.0, 1.0))
+    lights: Lights = field(default_factory=lambda: Lights.ring(4, 2.0, 250.0, 1.0))
 
     # ---- derived quantities -------------------------------------------------------------------
     @property

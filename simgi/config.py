@@ -116,7 +116,7 @@ class LightsConfig:
     """Number of LEDs in a ring around the lens."""
     ring_radius_mm: float = _f(2.0, lo=0.0, hi=10.0)
     """Radius of the LED ring around the optical centre (mm); 0 = all at the optical centre."""
-    intensity: float = _f(60.0, lo=0.0, lo_open=True)
+    intensity: float = _f(250.0, lo=0.0, lo_open=True)
     """Radiant intensity of each LED on its axis (W/sr in render units)."""
     profile_mu: float = _f(1.0, lo=0.0, hi=50.0)
     """LED angular profile exponent: I(theta) = intensity * cos(theta)^mu."""
