@@ -14,7 +14,7 @@ from simgi import backend
 from simgi.camera import Lights, preset
 from simgi.config import SceneConfig
 from simgi.render import Renderer, ViewRenderer, box_cavity, plane_mesh
-from simgi.tolerances import DEPTH_ON_MESH_MM
+from simgi.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
 
 VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
 FAST = VARIANTS[-1]
@@ -152,9 +152,15 @@ def test_stomach_scene_frame():
     assert hit.mean() > 0.99
     P = seq.camera.backproject(fr.depth_mm)[hit]
     T = seq.poses[1]
-    Pw = (P @ T[:3, :3].T + T[:3, 3])[:: max(1, hit.sum() // 4000)]
-    _, dist, _ = trimesh.proximity.closest_point(seq.mesh_at(1), Pw)
+    step = max(1, hit.sum() // 4000)
+    Pw = (P @ T[:3, :3].T + T[:3, 3])[::step]
+    mesh = seq.mesh_at(1)
+    _, dist, tri = trimesh.proximity.closest_point(mesh, Pw)
     assert dist.max() < DEPTH_ON_MESH_MM, dist.max()
+    n_mesh = mesh.face_normals[tri] @ T[:3, :3]
+    n_mesh *= -np.sign((n_mesh * P[::step]).sum(1))[:, None]
+    ang = np.degrees(np.arccos(np.clip((fr.normals[hit][::step] * n_mesh).sum(1), -1, 1)))
+    assert np.percentile(ang, 99) < NORMAL_DEG  # (pixels within 0.02 mm of an edge may pick its neighbour)
     # feature matching needs texture: SIFT on the (contrast-normalised) 8-bit sensor image
     g = cv2.cvtColor((fr.rgb >> 2).astype(np.uint8), cv2.COLOR_RGB2GRAY)
     g = cv2.normalize(g, None, 0, 255, cv2.NORM_MINMAX)
