@@ -209,6 +209,13 @@ def test_reader_refuses_an_invalid_dataset_and_checks_lazily_without_checksums(d
         _ = ds[0].normals
 
 
+def test_reader_tolerates_a_file_the_manifest_does_not_list_but_verify_names_it(ds_copy):
+    (ds_copy / "sheet.png").write_bytes(b"a user's own file")
+    assert any("sheet.png: extra file" in p for p in verify(ds_copy))
+    ds = simgi.dataset.open(ds_copy)
+    assert len(ds) == N and ds[0].depth.shape == (30, 40)
+
+
 # ---- writer: refusals, failures, resume -----------------------------------------------------------------
 def test_non_empty_folder_is_refused_and_force_refuses_foreign_files(plane_ds, tmp_path):
     with pytest.raises(UserError, match="not empty; use --resume .* or --force"):

@@ -130,7 +130,8 @@ class Dataset:
         self.root = Path(root)
         if not self.root.is_dir():
             raise UserError(f"{self.root}: dataset folder not found")
-        problems = verify(self.root, checksums=verify_checksums, decode=False, allow_incomplete=allow_incomplete)
+        problems = verify(self.root, checksums=verify_checksums, decode=False, allow_incomplete=allow_incomplete,
+                          allow_extra=True)
         if problems:
             more = f" (and {len(problems) - 8} more)" if len(problems) > 8 else ""
             raise UserError(f"{self.root}: not a valid dataset: " + "; ".join(problems[:8]) + more

@@ -43,7 +43,7 @@ def _layout(depth: int, ctype: int) -> str:
 
 
 def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
-           allow_incomplete: bool = False) -> list[str]:
+           allow_incomplete: bool = False, allow_extra: bool = False) -> list[str]:
     """Check a dataset folder; return one message per problem (each names the file concerned).
 
     Parameters
@@ -52,6 +52,8 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     checksums : verify every file's sha256 (the slow part on large datasets).
     decode : decode the frame images and check pixel values (see the module docstring).
     allow_incomplete : do not report frames still ``pending`` (an interrupted render) nor their files.
+    allow_extra : do not report files that the manifest does not list (the reader's choice: a user's notes or
+        a contact sheet saved inside the folder must not make the data unreadable; ``simgi verify`` reports them).
     """
     root = Path(root)
     if not root.is_dir():
@@ -111,6 +113,8 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     on_disk = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() or p.is_symlink()}
     on_disk.discard("manifest.json")
     for rel in sorted(on_disk - set(files)):
+        if allow_extra:
+            continue
         if allow_incomplete and (rel in pending_files or Path(rel).name.endswith(".tmp")):
             continue
         problems.append(f"{rel}: extra file (not listed in manifest.json)")
