@@ -1,6 +1,14 @@
 """Time per frame of each preprocessing module at each camera preset's resolution, against its frame interval.
 
     .venv/bin/python bench/bench_preprocess.py [--repeat N]
+    .venv/bin/python bench/bench_preprocess.py --specular-pair FILM_DATASET NOFILM_DATASET
+
+The second form scores the specular detectors on a rendered dataset against an area-integrated ground
+truth: the same scene rendered with ``--set material.film=false`` (same seed, so same poses and texture);
+a pixel is specular where the clean (noise- and vignetting-free) linear signal with the film exceeds the
+one without by more than ``--fraction`` of it (default 0.25, the renderer's own mask criterion) and by
+0.01 absolute. The renderer's own mask is point-sampled at the pixel centre and misses sub-pixel glints of
+a smooth film; this one is integrated over the pixel like the image. Both are reported.
 
 Prints a markdown table: median milliseconds per frame and the ratio to the camera's frame interval
 (22.7 ms NanEye at 44 fps, 66.7 ms Potensic / Voyager at 15 fps); a ratio below 1 keeps up with the camera
@@ -66,10 +74,45 @@ def bench(name: str, repeat: int) -> dict[str, float]:
     return r
 
 
+def specular_pair(film_dir: str, nofilm_dir: str, fraction: float) -> None:
+    import simgi.dataset as sds
+
+    film, bare = sds.open(film_dir), sds.open(nofilm_dir)
+    g = float(film.camera.gamma)
+    counts = {(d, t): [0, 0, 0] for d in spec.DETECTORS for t in ("renderer", "area")}
+    gt_frac = {"renderer": [], "area": []}
+    for k in range(min(len(film), len(bare))):
+        f, b = film[k], bare[k]
+        lf, lb = f.clean_image.astype(np.float64) ** g, b.clean_image.astype(np.float64) ** g
+        s_lin = (lf - lb).mean(-1)
+        gts = {"renderer": f.specular, "area": (s_lin > fraction * lf.mean(-1)) & (s_lin > 0.01)}
+        img = np.ascontiguousarray(f.image[..., ::-1])
+        for d in spec.DETECTORS:
+            m = spec.detect_specular(img, d)
+            for t, gt in gts.items():
+                sc = spec.mask_scores(m, gt)
+                c = counts[(d, t)]
+                c[0], c[1], c[2] = c[0] + sc["tp"], c[1] + sc["fp"], c[2] + sc["fn"]
+        for t, gt in gts.items():
+            gt_frac[t].append(float(gt.mean()))
+    print(f"| detector | ground truth | GT fraction | precision | recall | F1 |  ({film_dir}, {film.camera.name})")
+    print("|---|---|---|---|---|---|")
+    for (d, t), c in counts.items():
+        sc = spec.scores_from_counts(*c)
+        print(f"| {d} | {t} | {np.mean(gt_frac[t]):.4f} | {sc['precision']:.3f} | {sc['recall']:.3f} | "
+              f"{sc['f1']:.3f} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="timed repetitions per module (median)")
+    ap.add_argument("--specular-pair", nargs=2, metavar=("FILM", "NOFILM"),
+                    help="score the specular detectors on a rendered pair of datasets instead of timing")
+    ap.add_argument("--fraction", type=float, default=0.25, help="area ground truth: specular share of the pixel")
     args = ap.parse_args(argv)
+    if args.specular_pair:
+        specular_pair(*args.specular_pair, args.fraction)
+        return 0
     import cv2
 
     cv2.setNumThreads(1)

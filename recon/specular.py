@@ -39,17 +39,24 @@ DETECTORS = ("turan", "arnold")
 
 @dataclass(frozen=True)
 class TuranParams:
-    """Parameters of the seed paper's detector (defaults tuned on synthetic frames, see tests)."""
+    """Parameters of the seed paper's detector.
+
+    Defaults chosen on data generated for the purpose, never the scoring scenes: the synthetic frames of
+    tests/test_specular.py (F1 0.84) and a NanEye render of the stomach with anatomy seed 3, seed 21, a
+    smooth film (roughness 0.02) and exposure 3, scored against an area-integrated ground truth (F1 0.71;
+    ``bench/bench_preprocess.py --specular-pair``). Known failure mode (the method's, not the tuning's):
+    bright albedo patches enclosed by strong albedo edges, e.g. the analytic checkerboard plane (F1 0.57).
+    """
 
     intensity_k: float = 1.0
     """Intensity threshold ``T = mean(I) + intensity_k * std(I)`` (the paper's eq. 2 has 1)."""
     gradient_sigma: float = 1.0
     """Gaussian pre-smoothing of the brightness image before the Sobel gradient (px)."""
-    gradient_k: float = 2.5
+    gradient_k: float = 2.0
     """Adaptive gradient threshold ``mean(G) + gradient_k * std(G)`` of the gradient magnitude map."""
     close_radius: int = 1
     """Radius (px) of the disk used for the morphological closing of the edge map."""
-    max_region_frac: float = 0.02
+    max_region_frac: float = 0.005
     """Enclosed regions larger than this fraction of the image are not hole-filled."""
     min_area_px: int = 3
     """Detected components smaller than this are dropped (px)."""
@@ -59,7 +66,10 @@ class TuranParams:
 
 @dataclass(frozen=True)
 class ArnoldParams:
-    """Parameters of Arnold et al. (2010); thresholds are on the [0, 1] display scale."""
+    """Parameters of Arnold et al. (2010); thresholds are on the [0, 1] display scale.
+
+    Defaults chosen on the same generated data as :class:`TuranParams` (synthetic F1 0.85, rendered 0.62).
+    """
 
     t1: float = 0.92
     """Module 1 absolute brightness threshold (grey, and green/blue scaled by the colour-balance ratios)."""
@@ -76,8 +86,8 @@ class ArnoldParams:
     max_candidate_frac: float = 0.01
     """Module 2 candidate regions larger than this fraction of the field are bright tissue, not highlights:
     they are not replaced in the reference image (so they are not detected as relatively bright)."""
-    dilate_px: int = 0
-    """Final dilation of the mask (px) (Arnold et al. dilate before inpainting; the preprocess chain does)."""
+    dilate_px: int = 1
+    """Final dilation of the mask (px), as Arnold et al. do."""
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
