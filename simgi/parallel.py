@@ -192,7 +192,6 @@ def _dask_config(retries: int, start_timeout: float) -> dict:
         # hand a single-threaded worker one task at a time, so a dying worker takes only its own task
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.comm.timeouts.connect": f"{start_timeout}s",
-        "distributed.worker.daemon": False,  # let tasks use multiprocessing themselves if they must
     }
 
 

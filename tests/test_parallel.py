@@ -274,6 +274,22 @@ def test_cluster_reports_a_permanent_failure_and_keeps_the_rest(tmp_path, cluste
     assert set(tree(out)) == expected_tree() - {"rgb/000001.png", "depth/000001.png"}
 
 
+def two_sequences_frame(item: tuple[int, int], *, out: str) -> str:
+    """Frame ``i`` of sequence ``s`` (seed ``SEED + s``) into out/seq{s}/."""
+    s, i = item
+    return fake_frame(i, out=str(Path(out) / f"seq{s}"), seed=SEED + s)
+
+
+def test_frames_of_several_sequences_in_one_run(tmp_path, cluster_address):
+    items = [(s, i) for s in (0, 1) for i in range(N_ITEMS)]
+    serial = run_tasks(functools.partial(two_sequences_frame, out=str(tmp_path / "a")), items, progress=False)
+    pool = run_tasks(functools.partial(two_sequences_frame, out=str(tmp_path / "b")), items,
+                     scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
+    assert list(pool) == items and pool == serial
+    assert tree(tmp_path / "a") == tree(tmp_path / "b") and len(tree(tmp_path / "b")) == 4 * N_ITEMS
+    assert serial[(0, 2)] != serial[(1, 2)]  # the sequences differ
+
+
 def test_process_cache_builds_once_per_worker(cluster_address):
     res = run_tasks(cached_token, range(8), scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
     tokens_by_pid: dict[int, set] = {}
