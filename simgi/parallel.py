@@ -262,6 +262,9 @@ def _run_serial(fn, items, retries, record, fail) -> None:
         for attempt in range(retries + 1):
             try:
                 result = fn(item)
+            except UserError as e:  # a mistake in the input: retrying cannot help
+                fail(item, e)
+                break
             except Exception as e:  # reported per item, like the distributed path
                 if attempt == retries:
                     fail(item, e)
@@ -372,7 +375,9 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
     TasksFailed
         Some tasks still failed after their retries; every other task completed and was reported.
     UserError
-        Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached.
+        Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached, or a task
+        raised a :class:`UserError` (re-raised here, after the other tasks completed; not retried
+        when serial).
     ValueError
         Duplicate items.
     """
@@ -409,6 +414,9 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
                 _run_dask(client, fn, items, retries, timeout, record, fail)
 
     ordered = {item: results[item] for item in items if item in results}
+    user_errors = [failed[item] for item in items if isinstance(failed.get(item), UserError)]
+    if user_errors:  # the CLI prints it and exits 2; the completed tasks were reported all the same
+        raise user_errors[0]
     if failed:
         raise TasksFailed({item: failed[item] for item in items if item in failed}, ordered)
     return ordered

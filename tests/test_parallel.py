@@ -290,6 +290,22 @@ def test_frames_of_several_sequences_in_one_run(tmp_path, cluster_address):
     assert serial[(0, 2)] != serial[(1, 2)]  # the sequences differ
 
 
+def user_mistake(i: int, *, out: str) -> str:
+    if i == 2:
+        raise UserError("scene.toml: key 'camera.preset' = 'nope': expected naneye, potensic or voyager")
+    return fake_frame(i, out=out)
+
+
+@pytest.mark.parametrize("engine", ["serial", "cluster"])
+def test_a_user_error_in_a_task_reaches_the_caller(tmp_path, engine, request):
+    kw = {"scheduler": request.getfixturevalue("cluster_address")} if engine == "cluster" else {}
+    rec = Recorder()
+    with pytest.raises(UserError, match="camera.preset"):
+        run_tasks(functools.partial(user_mistake, out=str(tmp_path)), range(N_ITEMS), on_result=rec,
+                  progress=False, timeout=RUN_TIMEOUT_S, **kw)
+    assert sorted(i for i, _ in rec.calls) == [0, 1, 3, 4, 5]
+
+
 def test_process_cache_builds_once_per_worker(cluster_address):
     res = run_tasks(cached_token, range(8), scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
     tokens_by_pid: dict[int, set] = {}
