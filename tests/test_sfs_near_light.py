@@ -109,3 +109,78 @@ def test_radiance_from_codes_inverts_the_sensor_response():
     back = radiance_from_codes(png, 10, gain, gamma, exposure, V)
     # quantisation: |dy| <= 0.5/1023, dL/L = gamma dy / y
     assert np.all(np.abs(back / L - 1) <= gamma * 0.5 / 1023 / y + 1e-12)
+
+
+# ---- Mitsuba-rendered known answers (direct light, Lambertian, exact depth from the renderer) -------------
+def _mitsuba_camera(lights, distorted=False):
+    from simgi.camera import CameraModel
+
+    n, f = 64, 40.0
+    return CameraModel(name="t", width=n, height=n, fps=10, pixel_size_um=3,
+                       K=((f, 0, (n - 1) / 2), (0, f, (n - 1) / 2), (0, 0, 1)),
+                       dist=(-0.3, 0.08, 4e-4, -3e-4, 0.0) if distorted else (0, 0, 0, 0, 0),
+                       vignetting=(-0.55, 0.15, 0.0) if distorted else (0, 0, 0), noise=distorted,
+                       full_well_e=20000.0, read_noise_e=5.0, gamma=2.2, exposure=4.0 if distorted else 1.0,
+                       lights=lights)
+
+
+def _lambertian():
+    from simgi import backend
+
+    return backend.Material(albedo=np.array([RHO, RHO, RHO], np.float32), film=False)
+
+
+@pytest.fixture(scope="module")
+def mitsuba():
+    pytest.importorskip("mitsuba")
+    from simgi import render
+
+    return render
+
+
+@pytest.mark.parametrize("ring", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["colocated", "ring4"])
+def test_mitsuba_sphere_and_plane_metric_depth_no_fit(mitsuba, ring):
+    import trimesh
+
+    from simgi.camera import Lights
+
+    lights = Lights.ring(4, 2.0, I0, MU) if ring else Lights(((0.0, 0.0, 0.0),), I0, MU)
+    cam = _mitsuba_camera(lights)
+    P = np.asarray(lights.positions_mm)
+    rays = cam.pixel_rays()
+    s = trimesh.creation.icosphere(subdivisions=6, radius=12.0)
+    ft = mitsuba.render_view([(np.asarray(s.vertices) + [1.0, -0.5, 30.0], np.asarray(s.faces), None, _lambertian())],
+                             cam, np.eye(4), spp=64, quality="preview", all_lights=True)
+    z = ft.depth_mm.astype(float)
+    facing = np.sum(-ft.normals * rays, 2) / np.linalg.norm(rays, axis=2)
+    mask = (z > 0) & (facing > 0.2)
+    ze = near_light_sfs(ft.radiance[..., 0].astype(float), rays, P, I0, MU, RHO, mask=mask)
+    rel = np.sqrt(np.mean((ze - z)[mask] ** 2)) / z[mask].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, f"sphere {rel:.4f}"
+    v, f, uv = mitsuba.plane_mesh(25.0, 100.0, 30.0)
+    ft = mitsuba.render_view([(v, f, uv, _lambertian())], cam, np.eye(4), spp=64, quality="preview",
+                             all_lights=True)
+    z = ft.depth_mm.astype(float)
+    ze = near_light_sfs(ft.radiance[..., 0].astype(float), rays, P, I0, MU, RHO)
+    rel = np.sqrt(np.mean((ze - z) ** 2)) / z.mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, f"plane {rel:.4f}"
+
+
+def test_mitsuba_plane_through_the_full_sensor_path(mitsuba):
+    """Distorted, vignetted, noisy 10-bit frame: decode codes -> radiance, distorted rays -> metric depth."""
+    from simgi.camera import Lights
+    from simgi.dataset import format as fmt
+
+    lights = Lights.ring(4, 2.0, I0, MU)
+    cam = _mitsuba_camera(lights, distorted=True)
+    v, f, uv = mitsuba.plane_mesh(22.0, 100.0, 25.0)
+    ft = mitsuba.render_view([(v, f, uv, _lambertian())], cam, np.eye(4), spp=64, quality="preview",
+                             all_lights=True, noise_rng=0)
+    png = fmt.encode_rgb(ft.rgb, cam.bit_depth)[..., 2]  # R channel as stored (PNG is B, G, R)
+    L = radiance_from_codes(png, cam.bit_depth, cam.gain, cam.gamma, cam.exposure, cam.vignetting_field())
+    z = ft.depth_mm.astype(float)
+    ze = near_light_sfs(L, cam.pixel_rays(), np.asarray(lights.positions_mm), I0, MU, RHO)
+    ok = np.isfinite(ze)
+    assert ok.mean() > 0.97  # the darkest corner (codes near 0) gets no estimate
+    rel = np.sqrt(np.mean((ze - z)[ok] ** 2)) / z[ok].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel

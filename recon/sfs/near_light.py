@@ -17,8 +17,10 @@ regularised non-linear least-squares problem (the route of variational near-ligh
 
     min_u  sum_i rho_robust( log L_i(u) - log L_obs,i )  +  lambda^2 sum_i |Delta_h (1/z)_i|^2 * z_ref^2
 
-over ``u = log z`` per pixel, with ``Delta_h`` the second differences along rows and columns of inverse depth
-(exactly zero on any plane, since ``1/z`` of a plane is affine in ``x, y``). Solved by
+over ``u = log z`` per pixel (each log residual weighted by ``min(1, sqrt(L / median L))``, the shot-noise
+standard deviation of ``log L`` relative to the median pixel, so that dark, noisy pixels pull less), with
+``Delta_h`` the second differences along rows and columns of inverse depth (exactly zero on any plane,
+since ``1/z`` of a plane is affine in ``x, y``). Solved by
 Levenberg-Marquardt (finite-difference Jacobian from 5 grouped evaluations, sparse direct solves of the
 normal equations) coarse to fine over an image pyramid, initialised at the coarsest level with the
 fronto-parallel closed form
@@ -42,7 +44,7 @@ from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
 #: Default weight of the inverse-depth curvature term.
-DEFAULT_SMOOTHNESS = 0.05
+DEFAULT_SMOOTHNESS = 0.5
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
 #: noisy, or shadowed pixels).
 DARK_FRACTION = 0.02
@@ -212,11 +214,15 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     n = h * w
     logL = np.log(np.where(valid, L_obs, 1.0))
     z_ref = float(np.nanmedian(z_init))
+    # shot noise: std(log L) ~ 1 / sqrt(L); weight dark pixels down (1 at and above the median radiance)
+    med = float(np.median(L_obs[valid])) if valid.any() else 1.0
+    wnoise = np.where(valid, np.sqrt(np.minimum(np.where(valid, L_obs, 0.0) / med, 1.0)), 0.0).ravel()
 
     def residuals(u):
         z = np.exp(u.reshape(h, w))
         pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid)
         rd = np.where(valid, np.log(np.maximum(pred, 1e-300)) - logL, 0.0)
+        rd = rd.ravel() * wnoise
         inv = z_ref / z
         sx = smoothness * (inv[:, 2:] - 2 * inv[:, 1:-1] + inv[:, :-2])
         sy = smoothness * (inv[2:, :] - 2 * inv[1:-1, :] + inv[:-2, :])
@@ -278,7 +284,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
 def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
                    mu: float, albedo: float | np.ndarray, mask: np.ndarray | None = None,
                    smoothness: float = DEFAULT_SMOOTHNESS, levels: int = 4, max_iter: int = 30, refine_iter: int = 6,
-                   max_side: int | None = None,
+                   max_side: int | None = None, fill_px: int = 4,
                    robust: bool = False, f_scale: float = 0.1, min_size: int = 16) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
@@ -305,9 +311,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     max_side : int or None, solve only on pyramid levels whose longer side is at most this and resize
         the result to full resolution bilinearly (None: solve at full resolution). Trades detail for time.
 
+    fill_px : int, also return depth in holes of the data mask that a closing with a ``2 fill_px + 1``
+        square fills (specular spots); elsewhere outside the data mask (dark borders, masked regions) the
+        depth is an extrapolation of the smoothness term and is not returned.
+
     Returns
     -------
-    (h, w) float64 z-depth, mm.
+    (h, w) float64 z-depth, mm; nan where there is no estimate.
     """
     L = np.asarray(radiance, np.float64)
     rays = np.asarray(rays, np.float64)
@@ -355,4 +365,9 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale)
     if z.shape != (h, w):
         z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
-    return z
+    if fill_px > 0:
+        k = np.ones((2 * fill_px + 1, 2 * fill_px + 1), np.uint8)
+        keep = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
+    else:
+        keep = valid
+    return np.where(keep, z, np.nan)
