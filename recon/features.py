@@ -67,6 +67,8 @@ def _dense_keypoints(gray: np.ndarray, step: int, size: float, mask: np.ndarray 
 def _all_methods() -> list[Method]:
     ms = [
         Method("SIFT", lambda: (cv2.SIFT_create(),) * 2, cv2.NORM_L2),
+        Method("SIFT-lowc", lambda: (cv2.SIFT_create(contrastThreshold=0.01),) * 2, cv2.NORM_L2,
+               "SIFT with contrast threshold 0.01 (OpenCV default 0.04): dark, vignetted capsule frames"),
         Method("ORB", lambda: (cv2.ORB_create(nfeatures=2000),) * 2, cv2.NORM_HAMMING),
         Method("DenseSIFT", lambda: (None, cv2.SIFT_create()), cv2.NORM_L2,
                "dense SIFT on a grid: stands in for the paper's dense SURF (SURF is non-free, not in the wheels)"),
@@ -137,8 +139,9 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
 
 
 def match_descriptors(des_a: np.ndarray | None, des_b: np.ndarray | None, norm: int,
-                      ratio: float = RATIO) -> np.ndarray:
-    """Brute-force 2-NN matching with Lowe's ratio test.
+                      ratio: float = RATIO, approximate: bool = False) -> np.ndarray:
+    """2-NN matching with Lowe's ratio test: brute force (the paper's), or FLANN k-d trees
+    (``approximate``, float descriptors only; used by the stitcher for speed).
 
     Returns
     -------
@@ -146,8 +149,11 @@ def match_descriptors(des_a: np.ndarray | None, des_b: np.ndarray | None, norm: 
     """
     if des_a is None or des_b is None or len(des_a) < 2 or len(des_b) < 2:
         return np.zeros((0, 2), int)
-    bf = cv2.BFMatcher(norm)
-    knn = bf.knnMatch(des_a, des_b, k=2)
+    if approximate and norm == cv2.NORM_L2:
+        matcher = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=64))
+        knn = matcher.knnMatch(np.float32(des_a), np.float32(des_b), k=2)
+    else:
+        knn = cv2.BFMatcher(norm).knnMatch(des_a, des_b, k=2)
     out = [(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
     return np.array(out, int).reshape(-1, 2)
 

@@ -46,8 +46,10 @@ from recon.features import available_methods, detect_and_describe, match_descrip
 class StitchParams:
     """Parameters of :func:`stitch` (defaults tuned on synthetic planar sequences, see tests)."""
 
-    method: str = "SIFT"
-    """Feature method (see :func:`recon.features.available_methods`)."""
+    method: str = "SIFT-lowc"
+    """Feature method (see :func:`recon.features.available_methods`); SIFT with a low contrast threshold
+    by default: capsule frames are dark and vignetted (the best method of ``recon features`` on rendered
+    open-scene NanEye frames)."""
     max_features: int = 1500
     """Keep at most this many features per frame (strongest first)."""
     min_features: int = 30
@@ -378,7 +380,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     cand = _candidate_pairs(descs, method.norm, p.candidates) if descs else set()
     pairs = []
     for a, b in tqdm(sorted(cand), disable=not progress, desc="pairs"):
-        m = match_descriptors(descs[a], descs[b], method.norm)
+        m = match_descriptors(descs[a], descs[b], method.norm, approximate=True)
         if len(m) < 4:
             continue
         qa, qb = pts[a][m[:, 0]], pts[b][m[:, 1]]

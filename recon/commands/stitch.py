@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset folder (format v1)")
     p.add_argument("-o", "--out", required=True, help="output folder")
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range (Python slice, end exclusive)")
-    p.add_argument("--method", default="SIFT", help="feature method (see `recon features`), default SIFT")
+    p.add_argument("--method", default="SIFT-lowc",
+                   help="feature method (see `recon features`), default SIFT-lowc")
     p.add_argument("--model", default="plane", choices=("plane", "homography"),
                    help="camera model: plane pose with known K (default) or a free homography per frame")
     p.add_argument("--preprocess", default="undistort", choices=("undistort", "full"),

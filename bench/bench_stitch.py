@@ -1,0 +1,150 @@
+"""Our stitcher (Algorithm 2) vs OpenCV's Stitcher (SCANS) on 100-frame ``open`` sequences of each camera
+preset, scored against ground truth, plus the feature-matching table (Algorithm 1) and the drift.
+
+    .venv/bin/python bench/bench_stitch.py [--data DIR] [--presets naneye,voyager,potensic] [--frames 100]
+    .venv/bin/python bench/bench_stitch.py --synthetic      # synthetic textured planes (no renderer needed)
+
+For every preset, ``DIR/open_<preset>`` is used when it exists, else rendered first with
+``simgi render scenes/open_stomach.toml --camera <preset> --frames N --spp 4`` (preview quality: direct
+light). Frames are undistorted (``recon.undistort``, alpha 0.5) and given to both stitchers. Error: RMS
+over all truly overlapping frame pairs of ``H_b^-1 H_a`` against the correspondences from depth + poses
+(px, and mm on the wall). Prints markdown and writes it to ``DIR/bench_stitch.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from recon.commands.stitch import prepare_frames  # noqa: E402
+from recon.correspondence import Sequence, load_sequence  # noqa: E402
+from recon.features import benchmark, best_method, summarize  # noqa: E402
+from recon.stitch_eval import compare_on_group  # noqa: E402
+from recon.stitch_synth import serpentine_sequence  # noqa: E402
+
+GROUPS = (2, 10, 50, 100)
+FEATURE_METHODS = ["SIFT", "SIFT-lowc", "ORB", "DenseSIFT", "FAST+SIFT", "GFTT+SIFT"]
+
+
+def _render(preset: str, out: Path, frames: int) -> None:
+    cmd = [str(REPO / ".venv/bin/simgi"), "render", str(REPO / "scenes/open_stomach.toml"), "-o", str(out),
+           "--camera", preset, "--frames", str(frames), "--spp", "4", "--no-albedo", "-q"]
+    print("rendering:", " ".join(cmd), file=sys.stderr)
+    subprocess.run(cmd, check=True)
+
+
+def _synthetic(preset: str, frames: int) -> Sequence:
+    from simgi.camera import preset as cam_preset
+
+    cam = cam_preset(preset)
+    s = serpentine_sequence(frames, size=(cam.width, cam.height), f_px=cam.K[0][0], dist=cam.dist,
+                            step_mm=0.45 if preset == "naneye" else 1.3, mm_per_texel=0.03, rng=7)
+    return Sequence(s.images, s.depths, s.poses, s.K, s.dist, list(range(frames)), f"synthetic_{preset}")
+
+
+def _fmt(v, spec=".3f"):
+    return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
+
+def run_preset(preset: str, seq: Sequence, groups: tuple[int, ...], quiet: bool) -> dict:
+    n_all = len(seq.images)
+    frames, masks, K_new = prepare_frames(seq.images, seq.K, seq.dist, 0.5)
+    pairs = [(i, i + g) for g in (1, 3, 6) for i in np.linspace(0, n_all - 1 - g, 5).round().astype(int)]
+    rows = benchmark(seq.images, pairs, seq.depths, seq.poses, seq.K, seq.dist, FEATURE_METHODS, undistort=True)
+    summ = summarize(rows)
+    res = {"preset": preset, "name": seq.name, "frames": n_all, "features": summ, "best": best_method(summ),
+           "groups": []}
+    for n in groups:
+        if n > n_all:
+            continue
+        t0 = time.perf_counter()
+        g = compare_on_group(frames, masks, K_new, seq.depths, seq.poses, seq.K, seq.dist, n, peer=True)
+        if not quiet:
+            print(f"{preset} N={n}: ours {g['ours']['rms_px']:.3f} px ({g['ours']['time_s']:.1f} s), "
+                  f"peer {g['peer'].get('rms_px', float('nan')):.3f} px ({g['peer']['time_s']:.1f} s) "
+                  f"[{time.perf_counter() - t0:.0f} s]", file=sys.stderr)
+        res["groups"].append(g)
+    return res
+
+
+def markdown(results: list[dict], source: str) -> str:
+    out = [f"# Stitching benchmark ({source})", ""]
+    out += ["## Ours vs OpenCV Stitcher (SCANS), 100 frames", "",
+            "| preset | frames | ours: registered | ours: RMS px | ours: RMS mm | ours: time s | "
+            "peer: status | peer: registered | peer: RMS px | peer: RMS mm | peer (as composed): RMS px | "
+            "peer: time s | ours <= peer |", "|---" * 13 + "|"]
+    for r in results:
+        g = max(r["groups"], key=lambda x: x["n"])
+        o, p = g["ours"], g["peer"]
+        better = ("yes" if o["rms_px"] <= p.get("rms_px", np.inf) else "NO") if p["ok"] else \
+            ("yes (peer failed)" if o["ok"] else "both failed")
+        out.append(f"| {r['preset']} | {g['n']} | {o['registered']} | {_fmt(o['rms_px'])} | {_fmt(o['rms_mm'], '.4f')} "
+                   f"| {_fmt(o['time_s'], '.1f')} | {p['status']} | {p['registered']} | {_fmt(p.get('rms_px'))} | "
+                   f"{_fmt(p.get('rms_mm'), '.4f')} | {_fmt(p.get('rms_px_as_composed'))} | "
+                   f"{_fmt(p['time_s'], '.1f')} | {better} |")
+    out += ["", "## Drift: RMS error (px / mm) over all overlapping pairs vs frames stitched", "",
+            "| preset | N | pairs | ours px | ours mm | peer px | peer mm | ours s | peer s |", "|---" * 9 + "|"]
+    for r in results:
+        for g in r["groups"]:
+            o, p = g["ours"], g["peer"]
+            label = "1 pair" if g["n"] == 2 else str(g["n"])
+            out.append(f"| {r['preset']} | {label} | {o['pairs']} | {_fmt(o['rms_px'])} | {_fmt(o['rms_mm'], '.4f')} | "
+                       f"{_fmt(p.get('rms_px'))} | {_fmt(p.get('rms_mm'), '.4f')} | {_fmt(o['time_s'], '.1f')} | "
+                       f"{_fmt(p['time_s'], '.1f')} |")
+    out += ["", "## Feature matching (Algorithm 1), 15 pairs per preset (gaps 1, 3, 6), undistorted frames", "",
+            "| preset | best by true error | method | matches | inliers | reproj px | true px (inliers) | "
+            "correct (<3 px) | ms/pair |", "|---" * 9 + "|"]
+    for r in results:
+        for s in r["features"]:
+            out.append(f"| {r['preset']} | {'**best**' if s['method'] == r['best'] else ''} | {s['method']} | "
+                       f"{s['matches']:.0f} | {s['inliers']:.0f} | {_fmt(s['reproj_px'])} | "
+                       f"{_fmt(s['true_inlier_px'])} | {_fmt(s['correct_frac'], '.2f')} | {s['time_s'] * 1000:.0f} |")
+    out += ["", "Error = RMS over every truly overlapping frame pair (a, b) of |H_b^-1 H_a p - q|, q the true "
+            "correspondence of p from depth + poses (undistorted pixels); mm = px x depth / f. Peer homographies: "
+            "the stitcher's registration R^-1 from stitcher.cameras(); 'as composed' = where OpenCV's affine "
+            "warper actually put the pixels (see recon/stitch_peer.py). DenseSIFT stands in for dense SURF "
+            "(non-free). N = '1 pair' is the first two frames.", ""]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="/tmp/simgi_bench", help="folder of open_<preset> datasets (rendered if absent)")
+    ap.add_argument("--presets", default="naneye,voyager,potensic")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--synthetic", action="store_true", help="synthetic textured planes instead of renders")
+    ap.add_argument("-q", "--quiet", action="store_true")
+    a = ap.parse_args(argv)
+    data = Path(a.data)
+    data.mkdir(parents=True, exist_ok=True)
+    groups = tuple(n for n in GROUPS if n <= a.frames)
+    results = []
+    for preset in a.presets.split(","):
+        if a.synthetic:
+            seq = _synthetic(preset, a.frames)
+        else:
+            root = data / f"open_{preset}"
+            if not (root / "manifest.json").exists():
+                _render(preset, root, a.frames)
+            seq = load_sequence(root, f"0:{a.frames}")
+        results.append(run_preset(preset, seq, groups, a.quiet))
+    src = "synthetic textured planes" if a.synthetic else f"simgi open scene renders in {data}"
+    md = markdown(results, src)
+    print(md)
+    name = "bench_stitch_synthetic" if a.synthetic else "bench_stitch"
+    (data / f"{name}.md").write_text(md)
+    (data / f"{name}.json").write_text(json.dumps(results, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""Evaluation of stitchers against ground truth: ours (Algorithm 2) vs OpenCV's Stitcher (SCANS), and the
+growth of the error with the number of frames stitched (drift).
+
+For a group of the first ``N`` frames, both stitchers run on the same undistorted frames; every pair of
+frames that truly overlaps is scored (:func:`recon.correspondence.score_homographies`): RMS of the
+difference between the pair map through the mosaic, ``H_b^-1 H_a``, and the true correspondences from
+depth + poses, in px and in mm on the wall. ``N = 1`` is meaningless (a frame with itself); the smallest
+group is a single pair (``N = 2``), reported as "1 pair".
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from recon.correspondence import score_homographies
+from recon.stitch import StitchParams, stitch
+from recon.stitch_peer import opencv_stitch
+
+
+def _score(H: dict, depths: list, poses: np.ndarray, K: np.ndarray, dist: np.ndarray, size, K_new) -> dict:
+    sc = score_homographies(H, depths, poses, K, dist, size, K_new)
+    sc.pop("pair_table", None)
+    return sc
+
+
+def compare_on_group(frames: list, masks: list, K_new: np.ndarray, depths: list, poses: np.ndarray,
+                     K: np.ndarray, dist: np.ndarray | None, n: int, params: StitchParams | None = None,
+                     peer: bool = True, rng: int = 0) -> dict:
+    """Run both stitchers on the first ``n`` frames and score them.
+
+    Parameters
+    ----------
+    frames, masks : undistorted frames (uint8) and valid masks; K_new : their camera.
+    depths, poses, K, dist : ground truth on the raw raster (see :func:`score_homographies`).
+
+    Returns
+    -------
+    dict with ``n``, ``ours`` and ``peer`` (each: ok, registered, time_s, rms_px, rms_mm, pairs, ...).
+    """
+    size = (frames[0].shape[1], frames[0].shape[0])
+    p = params or StitchParams(blend=True)
+    t0 = time.perf_counter()
+    r = stitch(frames[:n], K_new, p, masks[:n], rng=rng)
+    t_ours = time.perf_counter() - t0
+    ours = {"ok": len(r.registered) >= 2, "registered": len(r.registered), "time_s": t_ours,
+            "unregistered": {int(k): v for k, v in r.unregistered.items()}}
+    ours.update(_score(r.homographies, depths[:n], poses[:n], K, dist, size, K_new))
+    out = {"n": n, "ours": ours}
+    if peer:
+        pr = opencv_stitch(frames[:n])
+        pe = {"ok": pr.ok, "status": pr.status, "registered": len(pr.homographies), "time_s": pr.time_s}
+        if pr.ok:
+            pe.update(_score(pr.homographies, depths[:n], poses[:n], K, dist, size, K_new))
+            comp = _score(pr.composed, depths[:n], poses[:n], K, dist, size, K_new)
+            pe["rms_px_as_composed"] = comp["rms_px"]
+        else:
+            pe.update(rms_px=float("nan"), rms_mm=float("nan"), pairs=0)
+        out["peer"] = pe
+    return out
