@@ -80,3 +80,34 @@ def test_min_count_drops_isolated_voxels():
     vm.add(np.array([[0.5, 0.5, 0.5], [0.6, 0.5, 0.5], [5.5, 5.5, 5.5]]))
     Q, _, c = vm.points(min_count=2)
     assert len(Q) == 1 and c[0] == 2
+
+
+# ---- the mosaic route's geometry (recon.mapping) ---------------------------------------------------------
+def test_mosaic_to_plane_inverts_the_frame_projection():
+    from recon.mapping import mosaic_to_plane
+
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    T_cp = np.eye(4)
+    T_cp[:3, :3] = Rotation.from_rotvec([0.1, -0.05, 0.2]).as_matrix()
+    T_cp[:3, 3] = [0.1, -0.2, 1.0]
+    H = np.array([[1.5, 0.1, 20], [-0.1, 1.5, 30], [0, 0, 1.0]])  # frame px -> mosaic px
+    X = np.array([0.3, -0.1, 0.0, 1.0])  # a plane point
+    x = K @ (T_cp @ X)[:3]
+    m = H @ (x / x[2])
+    p = mosaic_to_plane(H, T_cp, K) @ m
+    np.testing.assert_allclose(p[:2] / p[2], X[:2], atol=1e-12)
+
+
+def test_height_map_points_and_grid_mesh():
+    from recon.mapping import grid_mesh, height_map_points
+
+    Z = np.arange(12, dtype=float).reshape(3, 4)
+    mask = np.ones((3, 4), bool)
+    mask[0, 0] = False
+    A = np.diag([0.5, 0.5, 1.0])  # 0.5 plane units per mosaic pixel
+    P, idx = height_map_points(Z, mask, A, up=-1.0)
+    assert len(P) == 11
+    k = np.flatnonzero((idx[:, 0] == 2) & (idx[:, 1] == 3))[0]
+    np.testing.assert_allclose(P[k], [1.5, 1.0, -11 * 0.5])
+    faces = grid_mesh(idx, Z.shape)
+    assert len(faces) == 2 * (6 - 1)  # 6 grid squares, one loses a corner
