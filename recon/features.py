@@ -107,13 +107,15 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarray | None = None,
-                        dense_step: int = 6) -> tuple[np.ndarray, np.ndarray | None]:
+                        dense_step: int = 6, max_features: int | None = None
+                        ) -> tuple[np.ndarray, np.ndarray | None]:
     """Keypoints and descriptors of one image.
 
     Parameters
     ----------
     image : (h, w[, 3]) uint8; method : a :class:`Method` or its name; mask : (h, w) uint8 or None.
     dense_step : grid spacing (px) for ``DenseSIFT``.
+    max_features : keep at most this many, the strongest (detector response) first.
 
     Returns
     -------
@@ -128,9 +130,12 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
         kps, des = ext.compute(gray, kps)
     elif det is ext:
         kps, des = det.detectAndCompute(gray, mask)
+        if max_features is not None and des is not None and len(kps) > max_features:
+            keep = np.argsort([-k.response for k in kps], kind="stable")[:max_features]
+            kps, des = [kps[i] for i in keep], des[keep]
     else:
         kps = det.detect(gray, mask)
-        kps = sorted(kps, key=lambda k: -k.response)[:4000]
+        kps = sorted(kps, key=lambda k: -k.response)[: max_features or 4000]
         kps, des = ext.compute(gray, kps) if kps else ((), None)
     pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
     if des is None or len(pts) == 0:

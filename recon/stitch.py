@@ -366,9 +366,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     # 1. features
     pts, descs = {}, {}
     for i in tqdm(range(n), disable=not progress, desc="features"):
-        q, d = detect_and_describe(images[i], method, masks[i])
-        if d is not None and len(q) > p.max_features:
-            q, d = q[: p.max_features], d[: p.max_features]
+        q, d = detect_and_describe(images[i], method, masks[i], max_features=p.max_features)
         if d is None or len(q) < p.min_features:
             unregistered[i] = f"too few features ({len(q)} < {p.min_features}: no texture or blur)"
             continue
