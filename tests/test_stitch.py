@@ -18,6 +18,7 @@ from recon.commands.stitch import prepare_frames
 from recon.correspondence import grid_pixels, score_homographies, transfer
 from recon.features import detect_and_describe, match_descriptors, ransac_homography
 from recon.stitch import StitchParams, stitch
+from recon.stitch_eval import compare_on_group
 from recon.stitch_peer import opencv_stitch
 from recon.stitch_synth import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
 
@@ -148,14 +149,14 @@ def test_peer_homographies_recovered_exactly():
         assert np.abs(placed - transfer(pr.composed[i], g)).max() < 0.3
 
 
-def test_ours_not_worse_than_peer(pinhole, stitched):
-    pr = opencv_stitch(pinhole.images[:10])
-    assert pr.ok
-    peer = score_homographies(pr.homographies, pinhole.depths[:10], pinhole.poses[:10], pinhole.K, None,
-                              pinhole.size)
-    ours = score_homographies({i: stitched.homographies[i] for i in range(10)}, pinhole.depths[:10],
-                              pinhole.poses[:10], pinhole.K, None, pinhole.size)
-    assert ours["rms_px"] <= peer["rms_px"]
+def test_ours_not_worse_than_peer(pinhole):
+    masks = [np.full(pinhole.images[0].shape[:2], 255, np.uint8)] * 10
+    g = compare_on_group(pinhole.images[:10], masks, pinhole.K, pinhole.depths, pinhole.poses, pinhole.K, None,
+                         10, StitchParams(blend=False))
+    assert g["peer"]["ok"] and g["ours"]["registered"] == 10
+    assert g["ours"]["pairs"] == g["peer"]["pairs"] > 20  # scored on the same pairs
+    assert g["ours"]["rms_px"] <= g["peer"]["rms_px"]
+    assert g["ours"]["rms_px"] < tol.STITCH_SYNTH_RMS_PX
 
 
 def test_stitch_command(tmp_path):
