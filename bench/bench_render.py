@@ -73,8 +73,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|")
     for p, size, q, _f, ours, bare, ratio, fps, ofps in rows:
         print(f"| {p} | {size} | {q} | {ours:.1f} | {bare:.1f} | {ratio:.2f} | {ofps:.1f} | {fps:g} |")
-    print(f"\nsimgi = radiance pass (lens rays, LED integrator with specular AOV) + exact pixel-centre GT pass "
-          f"(depth, normals, albedo) + sensor model. Deforming mesh (peristalsis): + {t_bvh * 1e3:.1f} ms per frame "
+    print(f"\nsimgi = radiance pass (lens rays, LED integrator, one LED per sample) + exact pixel-centre GT pass "
+          f"(depth, normals, albedo, direct and specular light from every LED) + sensor model (Poisson-Gaussian "
+          f"noise in numpy). bare = Mitsuba's direct (preview) / path (production, MIS) integrator, pinhole "
+          f"camera, no GT, no sensor model. Deforming mesh (peristalsis): + {t_bvh * 1e3:.1f} ms per frame "
           f"for the vertex update / BVH rebuild ({len(seq.anatomy.render_faces)} faces).")
     return 0
 
