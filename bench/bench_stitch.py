@@ -8,7 +8,9 @@ For every preset, ``DIR/open_<preset>`` is used when it exists, else rendered fi
 ``simgi render scenes/open_stomach.toml --camera <preset> --frames N --spp 4`` (preview quality: direct
 light). Frames are undistorted (``recon.undistort``, alpha 0.5) and given to both stitchers. Error: RMS
 over all truly overlapping frame pairs of ``H_b^-1 H_a`` against the correspondences from depth + poses
-(px, and mm on the wall). Prints markdown and writes it to ``DIR/bench_stitch.md``.
+(px, and mm on the wall). A blank and a blurred frame inserted into 20 frames check that frames which
+cannot be registered are reported and left out. Prints markdown and writes it (and JSON) to
+``DIR/bench_stitch_<presets>.md``.
 """
 
 from __future__ import annotations
@@ -76,6 +78,42 @@ def run_preset(preset: str, seq: Sequence, groups: tuple[int, ...], quiet: bool)
     return res
 
 
+def robustness(preset: str, seq: Sequence, n: int = 20) -> dict:
+    """Both stitchers on ``n`` frames with a blank frame (index 5) and a heavily blurred one (index 12)
+    inserted: are they reported and left out, and does the rest still register?"""
+    import cv2
+
+    frames, masks, K_new = prepare_frames(seq.images[:n], seq.K, seq.dist, 0.5)
+    frames = list(frames)
+    frames.insert(5, np.zeros_like(frames[0]))
+    frames.insert(12, cv2.GaussianBlur(frames[11], (0, 0), 15))
+    masks = [masks[0]] * len(frames)
+    from recon.stitch import StitchParams, stitch
+    from recon.stitch_peer import opencv_stitch
+
+    r = stitch(frames, K_new, StitchParams(blend=False), masks)
+    try:
+        pr = opencv_stitch(frames)
+        peer = {"ok": pr.ok, "status": pr.status, "registered": len(pr.homographies),
+                "left_out": sorted(set(range(len(frames))) - set(pr.homographies))}
+    except Exception as e:  # the peer crashing is a result too
+        peer = {"ok": False, "status": f"exception: {e}", "registered": 0, "left_out": []}
+    return {"preset": preset, "frames": len(frames), "ours_registered": len(r.registered),
+            "ours_left_out": {int(k): v for k, v in sorted(r.unregistered.items())}, "peer": peer}
+
+
+def robustness_markdown(rows: list[dict]) -> str:
+    out = ["## Unregistrable frames: 20 frames + a blank frame (index 5) + a blurred one (index 12)", "",
+           "| preset | frames | ours registered | ours left out (reason) | peer status | peer registered | "
+           "peer left out |", "|---" * 7 + "|"]
+    for r in rows:
+        left = "; ".join(f"{k}: {v}" for k, v in r["ours_left_out"].items()) or "none"
+        p = r["peer"]
+        out.append(f"| {r['preset']} | {r['frames']} | {r['ours_registered']} | {left} | {p['status']} | "
+                   f"{p['registered']} | {p['left_out']} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown(results: list[dict], source: str) -> str:
     out = [f"# Stitching benchmark ({source})", ""]
     out += ["## Ours vs OpenCV Stitcher (SCANS), 100 frames", "",
@@ -122,12 +160,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", default="naneye,voyager,potensic")
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--synthetic", action="store_true", help="synthetic textured planes instead of renders")
+    ap.add_argument("--robustness-only", action="store_true",
+                    help="only the blank/blurred-frame run (20 frames per preset)")
     ap.add_argument("-q", "--quiet", action="store_true")
     a = ap.parse_args(argv)
     data = Path(a.data)
     data.mkdir(parents=True, exist_ok=True)
     groups = tuple(n for n in GROUPS if n <= a.frames)
-    results = []
+    results, robust = [], []
     for preset in a.presets.split(","):
         if a.synthetic:
             seq = _synthetic(preset, a.frames)
@@ -136,13 +176,17 @@ def main(argv: list[str] | None = None) -> int:
             if not (root / "manifest.json").exists():
                 _render(preset, root, a.frames)
             seq = load_sequence(root, f"0:{a.frames}")
-        results.append(run_preset(preset, seq, groups, a.quiet))
+        robust.append(robustness(preset, seq))
+        if not a.robustness_only:
+            results.append(run_preset(preset, seq, groups, a.quiet))
     src = "synthetic textured planes" if a.synthetic else f"simgi open scene renders in {data}"
-    md = markdown(results, src)
+    md = (markdown(results, src) if results else f"# Stitching robustness ({src})\n") + "\n" + \
+        robustness_markdown(robust)
     print(md)
-    name = "bench_stitch_synthetic" if a.synthetic else "bench_stitch"
+    name = ("bench_stitch_synthetic" if a.synthetic else "bench_stitch") + "_" + a.presets.replace(",", "_")
     (data / f"{name}.md").write_text(md)
-    (data / f"{name}.json").write_text(json.dumps(results, indent=1, default=float))
+    (data / f"{name}.json").write_text(json.dumps({"results": results, "robustness": robust}, indent=1,
+                                                  default=float))
     return 0
 
 
