@@ -48,7 +48,9 @@ Sketch for many sequences: ``items = [(s, i) for s, cfg in enumerate(configs) fo
 Workers must choose the same Mitsuba variant as the parent (compare ``Renderer.variant`` with the
 manifest's), else their bytes differ; import :mod:`simgi.backend` before anything imports ``mitsuba``.
 
-Dask is imported only when a pool or a cluster is used.
+Worker processes are *spawned* (not forked: Mitsuba/LLVM state must not be copied), so a script that
+calls ``run_tasks(workers=N > 1)`` needs the usual ``if __name__ == "__main__":`` guard; the ``simgi``
+command has it. Dask is imported only when a pool or a cluster is used.
 """
 
 from __future__ import annotations
@@ -192,6 +194,10 @@ def _dask_config(retries: int, start_timeout: float) -> dict:
         # hand a single-threaded worker one task at a time, so a dying worker takes only its own task
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.comm.timeouts.connect": f"{start_timeout}s",
+        # measured here: glibc's fixed trim threshold that Dask exports costs ~15 % CPU on numpy frames,
+        # the statistical profiler (every 10 ms) more; neither helps a render worker
+        "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+        "distributed.worker.profile.enabled": False,
     }
 
 
