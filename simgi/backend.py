@@ -35,6 +35,12 @@ What is rendered (all exact, no resampling)
   triplanar projection of the periodic tile onto the mesh's rest positions (``simgi_triplanar``: blend
   weights ``|n_rest|^4``, normalised; the three projections offset so they show different patches).
   Shading uses the geometric (face) normals: meshes are loaded without vertex normals.
+  What a pixel then shows (Mitsuba 3 BSDFs, ``eval`` includes ``cos(theta_o)``): film off,
+  ``rho / pi * cos(theta_o)``; film on (``roughplastic``, ``nonlinear = false``), the diffuse part is
+  ``rho / pi * cos(theta_o) * t(theta_i) * t(theta_o) / (eta^2 * (1 - R_int))`` (``t`` = Mitsuba's
+  tabulated rough-dielectric transmittance, ``R_int`` its internal diffuse reflectance) plus the GGX
+  glossy lobe of the film. Per-frame camera and LED moves are plain attributes of the Python plugins held as
+  opaque JIT variables (``dr.opaque``), so the compiled kernels are reused from frame to frame.
 * ``quality = "preview"``: direct light only (max_depth 1). ``production``: a path tracer (BSDF sampling,
   next-event estimation of every LED at every vertex, no Russian roulette) with ``max_depth`` surface
   interactions.
