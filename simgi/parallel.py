@@ -393,6 +393,9 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
         raise ValueError(f"run_tasks: duplicate item {dup!r}; items must be distinct")
     _validate(workers, scheduler, retries)
 
+    if not items:
+        return {}
+
     results: dict = {}
     failed: dict = {}
     with _progress_bar(len(items), progress, desc) as bar:

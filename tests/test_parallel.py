@@ -235,8 +235,8 @@ def test_local_pool_reports_a_lost_task_when_retries_are_spent(tmp_path):
     assert type(ei.value.failed[5]).__name__ == "KilledWorker"
 
 
-def test_cluster_uses_separate_processes(cluster_address):
-    pids = run_tasks(whoami, range(4), scheduler=cluster_address, progress=False, timeout=RUN_TIMEOUT_S)
+def test_cluster_uses_separate_processes(cluster, cluster_address):
+    pids = run_tasks(whoami, range(4), scheduler=cluster, progress=False, timeout=RUN_TIMEOUT_S)  # a Client
     assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
 
 
@@ -414,6 +414,12 @@ def test_unreachable_scheduler_is_a_user_error():
     with pytest.raises(UserError, match="cannot connect"):
         run_tasks(whoami, [0], scheduler="tcp://127.0.0.1:9", start_timeout=2, progress=False)
     assert time.monotonic() - t0 < 20
+
+
+def test_no_items_start_nothing():
+    t0 = time.monotonic()
+    assert run_tasks(whoami, [], workers=4, progress=False) == {}
+    assert time.monotonic() - t0 < 0.5
 
 
 def test_duplicate_items_are_rejected():
