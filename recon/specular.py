@@ -42,9 +42,12 @@ class TuranParams:
     """Parameters of the seed paper's detector.
 
     Defaults chosen on data generated for the purpose, never the scoring scenes: the synthetic frames of
-    tests/test_specular.py (F1 0.84) and a NanEye render of the stomach with anatomy seed 3, seed 21, a
-    smooth film (roughness 0.02) and exposure 3, scored against an area-integrated ground truth (F1 0.71;
-    ``bench/bench_preprocess.py --specular-pair``). Known failure mode (the method's, not the tuning's):
+    tests/test_specular.py (F1 0.84) and NanEye renders of the stomach with anatomy seed 3, seed 21 (smooth
+    film, roughness 0.02: F1 0.51 against the renderer's mask, 0.65 against an area-integrated mask from a
+    film-off twin render, ``bench/bench_preprocess.py --specular-pair``; default film roughness 0.08: 0.27 /
+    0.37). The rendered figures are capped by eq. 2 itself: only 27-46 % of the renderer's specular pixels
+    are brighter than ``mean + std`` (broad, faint sheen of the rough film). Known failure mode (the
+    method's, not the tuning's):
     bright albedo patches enclosed by strong albedo edges, e.g. the analytic checkerboard plane (F1 0.57).
     """
 
