@@ -25,10 +25,11 @@ scene illumination that is not centred averages out. Illumination that IS radial
 centre (a co-located light looking down a tube) is indistinguishable from vignetting by this method: it
 is absorbed into the estimate, which then also flattens the illumination. The field is constrained to be
 non-increasing with radius (a lens' vignetting is), so illumination that brightens the periphery (near
-walls) cannot turn into a field that grows outwards; on rendered simgi stomach frames (NanEye, Voyager,
-Potensic, preview quality) the LED falloff dominates the radial gradients and the estimate stays close to
-V = 1 (relative RMS against the true field about the same as no correction, 0.09 to 0.11), while a
-rendered flat field (``simgi calib --flat``) gives 0.2 %. Use a flat field where one exists.
+walls) cannot turn into a field that grows outwards. Measured on rendered simgi stomach frames (preview,
+default scene, pooled frames), relative RMS against the true field: NanEye 3.6 %, Potensic 4.9 %, Voyager
+7.3 % (uncorrected 11.5 %, 7.9 %, 9.6 %); with the earlier, dimmer LEDs the falloff dominated and the
+estimate stayed near V = 1. A rendered flat field (``simgi calib --flat``) gives 0.2 %: use a flat field
+where one exists.
 
 Flat-field estimate: ``V = smooth(flat) / max(smooth(flat))`` from an image of a uniform white target, or
 the radial polynomial fitted to it.
