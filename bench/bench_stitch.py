@@ -85,8 +85,9 @@ def robustness(preset: str, seq: Sequence, n: int = 20) -> dict:
 
     frames, masks, K_new = prepare_frames(seq.images[:n], seq.K, seq.dist, 0.5)
     frames = list(frames)
-    frames.insert(5, np.zeros_like(frames[0]))
-    frames.insert(12, cv2.GaussianBlur(frames[11], (0, 0), 15))
+    frames.insert(min(5, len(frames)), np.zeros_like(frames[0]))
+    k = min(12, len(frames))
+    frames.insert(k, cv2.GaussianBlur(frames[k - 1], (0, 0), 15))
     masks = [masks[0]] * len(frames)
     from recon.stitch import StitchParams, stitch
     from recon.stitch_peer import opencv_stitch
@@ -116,7 +117,7 @@ def robustness_markdown(rows: list[dict]) -> str:
 
 def markdown(results: list[dict], source: str) -> str:
     out = [f"# Stitching benchmark ({source})", ""]
-    out += ["## Ours vs OpenCV Stitcher (SCANS), 100 frames", "",
+    out += ["## Ours vs OpenCV Stitcher (SCANS), all frames of each sequence", "",
             "| preset | frames | ours: registered | ours: RMS px | ours: RMS mm | ours: time s | "
             "peer: status | peer: registered | peer: RMS px | peer: RMS mm | peer (as composed): RMS px | "
             "peer: time s | ours <= peer |", "|---" * 13 + "|"]
