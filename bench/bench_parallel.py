@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     from simgi.config import load_scene
 
-                    cfg = load_scene(SCENE)
+                    cfg = load_scene(SCENE, [f"render.variant={variant}"])  # the same in every worker
                 except ImportError as e:
                     notes.append(f"demo-scene workload skipped: {e}")
                 else:
