@@ -193,11 +193,12 @@ def _dask_config(retries: int, start_timeout: float) -> dict:
     return {
         # a task whose worker dies is rescheduled up to `retries` times, then fails with KilledWorker
         "distributed.scheduler.allowed-failures": int(retries),
-        # hand a single-threaded worker one task at a time, so a dying worker takes only its own task
+        # queue large batches on the scheduler and hand a single-threaded worker one task at a time, so a
+        # dying worker takes only its own task with it
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.comm.timeouts.connect": f"{start_timeout}s",
-        # measured here: glibc's fixed trim threshold that Dask exports costs ~15 % CPU on numpy frames,
-        # the statistical profiler (every 10 ms) more; neither helps a render worker
+        # Dask's fixed glibc trim threshold and 10 ms statistical profiler: together measured here at
+        # ~20 % extra CPU per numpy frame task (0.100 s vs 0.082 s); neither helps a render worker
         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
         "distributed.worker.profile.enabled": False,
     }
