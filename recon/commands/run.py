@@ -45,8 +45,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "mucosa reflects red most, best signal)")
     p.add_argument("--albedo", type=float, default=None,
                    help="mean albedo of the channel for near-light SfS (default: the dataset's material.albedo_mean)")
-    p.add_argument("--max-side", type=int, default=128,
-                   help="near-light SfS solves at most at this resolution, then upsamples (default 128)")
+    p.add_argument("--max-side", type=int, default=64,
+                   help="near-light SfS solves at most at this resolution, then upsamples (default 64: as accurate "
+                        "as 128 on NanEye frames, 10x faster)")
+    p.add_argument("--specular", default="turan", choices=("turan", "arnold", "saturation", "none"),
+                   help="specular-highlight detector whose pixels SfS ignores (default turan, the seed paper's)")
     p.add_argument("--smoothness", type=float, default=None, help="near-light SfS smoothness weight")
     p.add_argument("--voxel", type=float, default=0.5, help="fusion voxel edge, mm (default 0.5)")
     p.add_argument("--stride", type=int, default=2, help="fusion: use every k-th pixel of each depth map")
@@ -74,11 +77,19 @@ def _frames(spec: str | None, n: int) -> list[int]:
     return idx
 
 
-def _specular_mask(codes: np.ndarray, bit_depth: int) -> np.ndarray:
-    """Saturated or near-saturated pixels (any channel >= 98 % of full scale), dilated by 2 px."""
+def _specular_mask(codes: np.ndarray, bit_depth: int, detector: str = "saturation") -> np.ndarray:
+    """Specular highlights: :func:`recon.specular.detect_specular` (``turan`` / ``arnold``) or saturated
+    pixels (any channel >= 98 % of full scale), dilated by 2 px; ``none``: empty."""
     top = 2 ** bit_depth - 1
-    sat = (codes >= 0.98 * top).any(axis=2).astype(np.uint8)
-    return cv2.dilate(sat, np.ones((5, 5), np.uint8)) > 0
+    if detector == "none":
+        return np.zeros(codes.shape[:2], bool)
+    if detector == "saturation":
+        m = (codes >= 0.98 * top).any(axis=2)
+    else:
+        from recon.specular import detect_specular
+
+        m = detect_specular(codes[..., ::-1].astype(np.float32) / np.float32(top), detector)
+    return cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
 
 
 def tsai_shah_depth(radiance: np.ndarray, mask: np.ndarray, iterations: int) -> tuple[np.ndarray, dict]:
@@ -151,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
             codes = fr.rgb_codes
             L = radiance_from_codes(codes[..., ch] << (16 - cam.bit_depth), cam.bit_depth, cam.gain, cam.gamma,
                                     cam.exposure, V)
-            mask = (codes[..., ch] > 0) & ~_specular_mask(codes, cam.bit_depth)
+            mask = (codes[..., ch] > 0) & ~_specular_mask(codes, cam.bit_depth, args.specular)
             info["masked_px"] = int((~mask).sum())
             if args.sfs == "near-light":
                 z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
@@ -168,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
     meta = {"dataset": str(args.dataset), "sfs": args.sfs, "map": args.map, "frames": frames,
             "channel": args.channel, "albedo": albedo,
             "depth_alignment": "scale-per-frame" if args.sfs == "tsai-shah" else "none",
-            "params": {"max_side": args.max_side, "smoothness": smooth, "voxel_mm": args.voxel,
+            "params": {"max_side": args.max_side, "specular": args.specular, "smoothness": smooth,
+                       "voxel_mm": args.voxel,
                        "stride": args.stride, "max_depth_mm": args.max_depth, "poses": args.poses,
                        "tsai_shah_iterations": args.iterations},
             "per_frame": per_frame, "map_up_to_scale": args.sfs == "tsai-shah", "map_init": None}
