@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from simgi.errors import UserError
 from simgi.io import atomic_write_bytes
@@ -304,6 +306,26 @@ def test_a_user_error_in_a_task_reaches_the_caller(tmp_path, engine, request):
         run_tasks(functools.partial(user_mistake, out=str(tmp_path)), range(N_ITEMS), on_result=rec,
                   progress=False, timeout=RUN_TIMEOUT_S, **kw)
     assert sorted(i for i, _ in rec.calls) == [0, 1, 3, 4, 5]
+
+
+def flaky_square(item: int, *, markers: str, flaky: frozenset) -> int:
+    """item**2, after raising once for every item in ``flaky``."""
+    if item in flaky and _first_time(markers, item):
+        raise OSError(f"transient failure of {item}")
+    return item * item
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(items=st.lists(st.integers(-50, 50), unique=True, max_size=12), data=st.data())
+def test_every_item_reported_once_whatever_fails_transiently(tmp_path_factory, cluster_address, items, data):
+    flaky = frozenset(data.draw(st.sets(st.sampled_from(items))) if items else ())
+    markers = tmp_path_factory.mktemp("flaky")
+    rec = Recorder()
+    res = run_tasks(functools.partial(flaky_square, markers=str(markers), flaky=flaky), items,
+                    scheduler=cluster_address, retries=1, on_result=rec, progress=False, timeout=RUN_TIMEOUT_S)
+    assert res == {i: i * i for i in items} and list(res) == items
+    assert sorted(rec.calls) == sorted(res.items())
+    assert {int(p.name.removeprefix("ran-")) for p in markers.iterdir()} == set(flaky)
 
 
 def test_process_cache_builds_once_per_worker(cluster_address):
