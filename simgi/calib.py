@@ -9,14 +9,16 @@ so the inner corner ``(i, j)`` is at ``(i * square_mm, j * square_mm, 0)`` - exa
 ``board_points`` order (row by row). Squares are black (albedo 0.05) and white (0.9); square edges lie on
 texel edges of a nearest-filtered texture, so the rendered edges are exact.
 
-Views are sampled from ``simgi.rng.stream(seed, "calib")``. The first 8 views are coverage views: the
-board's outline corner (or edge) is put as close to each image corner (or edge midpoint) as a pose allows,
-board edges near the image axes, choosing over random tilts the pose whose nearest inner corner is closest
-to the image corner; view 9 is centred; views 10-18 aim at the same targets with the board centre at the
-closest depth that fits (large boards); later views are random. A view is kept only if the whole board,
-margin included, lies inside the image (within the lens's monotonic field) and every square is at least
-``MIN_SQUARE_PX`` wide. (NanEye's lens stretches the image corners so much that inner corners reach only
-about 55-65 % of the centre-to-corner distance; voyager and potensic reach 70-80 %.)
+Views are sampled from ``simgi.rng.stream(seed, "calib")`` and cycle through 9 targets (the four image
+corners, the four edge midpoints, the centre) in passes of 9 views. In even passes (views 0-8, 18-26, ...)
+the corner/edge views are coverage views: the board's outline corner (or edge) is put as close to the image
+corner (or edge midpoint) as a pose allows, board edges near the image axes, choosing over random tilts and
+depths the pose whose nearest inner corner is closest to the image corner. In odd passes the board centre
+aims at the target at the closest depth that fits (large boards) or a random depth, any in-plane rotation.
+A view is kept only if the whole board, margin included, lies inside the image (within the lens's
+monotonic field) and every square is at least ``MIN_SQUARE_PX`` wide. (NanEye's lens stretches the image
+corners so much that inner corners reach only about 60-65 % of the centre-to-corner distance; voyager and
+potensic reach about 82 %.)
 
 Illumination: calibration targets are *self-lit Lambertian emitters* (a light-box target): every surface
 point has radiance ``L0 * albedo`` whatever the viewing direction, no LEDs, no shadows. ``L0`` is chosen
@@ -166,8 +168,8 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
     centre_b = np.array([(board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0.0])
     poses = []
     for k in range(n_views):
-        fu, fv = fixed[k % len(fixed)] if k < 2 * len(fixed) else tuple(rng.uniform(0.1, 0.9, 2))
-        coverage = k < len(fixed) and (fu, fv) != (0.5, 0.5)
+        fu, fv = fixed[k % len(fixed)]
+        coverage = (k // len(fixed)) % 2 == 0 and (fu, fv) != (0.5, 0.5)
         extreme = np.array([fu * (w - 1), fv * (h - 1)])
         best, best_d = None, np.inf
         for _attempt in range(tries):
@@ -187,8 +189,12 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
                 anchor[1] = o[0, 1] if fv < 0.3 else (o[2, 1] if fv > 0.7 else centre_b[1])
             zs = np.linspace(*depth_range, 8) if k % 2 == 0 or coverage else [rng.uniform(*depth_range)]
             shrinks = np.linspace(0, 1, 21)
-            order = [(sh, z) for sh in shrinks for z in zs] if coverage else [(sh, z) for z in zs for sh in shrinks]
+            # coverage views: for every depth the smallest shrink that fits, scored; others: first fit
+            order = [(sh, z) for z in zs for sh in shrinks]
+            done_z = set()
             for shrink, z in order:
+                if z in done_z:
+                    continue
                 tu = (fu + (0.5 - fu) * shrink) * (w - 1)
                 tv = (fv + (0.5 - fv) * shrink) * (h - 1)
                 ray = np.append(camera.undistort_pixels(np.array([[tu, tv]]))[0], 1.0)
@@ -205,7 +211,9 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
                     d = np.abs(uv[:, axes] - extreme[axes]).max(1).min() if coverage else 0.0
                     if d < best_d:
                         best, best_d = T, d
-                    break
+                    if not coverage:
+                        break
+                    done_z.add(z)
             if best is not None and not coverage:
                 break
         if best is None:
