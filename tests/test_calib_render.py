@@ -71,7 +71,7 @@ def test_chessboard_corners_scalar(tmp_path):
     _check_views(tmp_path, "naneye", "scalar_rgb")
 
 
-@pytest.mark.parametrize("cam_name,reach", [("naneye", 0.5), ("voyager", 0.65), ("potensic", 0.65)])
+@pytest.mark.parametrize("cam_name,reach", [("naneye", 0.55), ("voyager", 0.75), ("potensic", 0.75)])
 def test_views_cover_the_image_corners(cam_name, reach):
     """The four corner views put inner corners far out towards each image corner (in units of the
     centre-to-corner distance; NanEye's corners are so stretched by the lens that a board cannot get closer)."""
