@@ -816,11 +816,18 @@ class MitsubaScene:
         if lvl is not None:
             mi.set_log_level(lvl)
 
+    def _activate(self):
+        """Mitsuba with this scene's variant active (another scene may have switched the variant since)."""
+        mi = _mi()
+        if mi.variant() != self.variant:
+            mi.set_variant(self.variant)
+        return mi
+
     def set_vertices(self, vertices: np.ndarray, mesh_index: int = 0) -> None:
         """Replace the vertex positions of mesh ``mesh_index``: (m, 3) float, mm, world (same count).
 
         Rebuilds the acceleration structure (about 90 ms per 80k faces on 2 cores)."""
-        mi = _mi()
+        mi = self._activate()
         if not hasattr(self, "_scene_params"):
             self._scene_params = mi.traverse(self.scene)
         v = np.ascontiguousarray(np.asarray(vertices, np.float32).ravel())
@@ -842,7 +849,7 @@ class MitsubaScene:
 
         ``center=True`` traces one ray through each exact pixel centre instead of ``spp`` box-filtered
         samples (no antialiasing; for known-answer tests)."""
-        mi = _mi()
+        mi = self._activate()
         self._set_pose(T_wc)
         sensor = self.gt_sensor if center else self.sensor
         img = np.array(mi.render(self.scene, sensor=sensor, integrator=self.integrator,
@@ -854,7 +861,7 @@ class MitsubaScene:
         """Ground truth at the exact pixel centres, float32: depth (H, W), normals (H, W, 3), albedo (H, W, 3),
         specular (H, W, 3) = direct glossy (film) radiance, direct (H, W, 3) = direct radiance (every LED,
         no sampling noise)."""
-        mi = _mi()
+        mi = self._activate()
         self._set_pose(T_wc)
         img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
                                  spp=1), dtype=np.float32)
@@ -882,7 +889,7 @@ class MitsubaScene:
         """Mitsuba's own integrator (``direct`` for preview, ``path`` with ``max_depth + 1`` for production) on
         a pinhole ``perspective`` sensor with point lights at the LED positions, same meshes, film and spp,
         no ground-truth pass: the reference for the overhead benchmark."""
-        mi = _mi()
+        mi = self._activate()
         s = self.settings
         T = np.asarray(T_wc, np.float64)
         if not hasattr(self, "_bare"):

@@ -64,12 +64,12 @@ class FrameTruth:
     """(H, W, 3) float32 direct radiance (every LED) at the pixel centre (the mask's reference)."""
 
 
-def specular_mask(radiance: np.ndarray, specular_radiance: np.ndarray,
+def specular_mask(direct: np.ndarray, specular_radiance: np.ndarray,
                   fraction: float = SPECULAR_MASK_FRACTION, min_radiance: float = SPECULAR_MIN_RADIANCE
                   ) -> np.ndarray:
     """The specular-highlight mask: (H, W) bool from the direct radiance and its glossy part, both (H, W, 3)."""
     ls = np.asarray(specular_radiance, np.float64) @ _LUMA
-    lt = np.asarray(radiance, np.float64) @ _LUMA
+    lt = np.asarray(direct, np.float64) @ _LUMA
     return (ls > fraction * lt) & (ls > min_radiance)
 
 
