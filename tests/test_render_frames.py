@@ -216,3 +216,17 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     T[:3, 3] = shift
     alb2 = r.scene.render_gt(T)[2]
     np.testing.assert_allclose(alb2, alb, atol=2e-4)  # float32 barycentrics of the moved triangles
+
+
+@pytest.mark.skipif(len(VARIANTS) < 2, reason="needs scalar_rgb and a JIT variant")
+def test_scenes_of_two_variants_interleave():
+    cam = small(preset("naneye"), 32)
+    v, f, uv = plane_mesh(20.0, 100.0)
+    m = backend.Material(np.array([0.5] * 3), film=False)
+    a = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant=VARIANTS[-1])
+    b = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant="scalar_rgb")
+    ra, rb, ra2 = a.render_raw(np.eye(4)), b.render_raw(np.eye(4)), a.render_raw(np.eye(4))
+    assert a.variant != b.variant
+    np.testing.assert_allclose(ra.depth_mm, rb.depth_mm, atol=1e-4)
+    assert ra.radiance.tobytes() == ra2.radiance.tobytes()
+    np.testing.assert_allclose(ra.radiance.mean(), rb.radiance.mean(), rtol=0.02)
