@@ -1,0 +1,257 @@
+"""What ``recon validate`` runs: the seed paper's Fig. 9 (error against group size, per camera) and Fig. 10
+(preprocessing ablations), on synthetic sequences rendered by simgi.
+
+Design (also written into the report):
+
+- **Sequences.** Per camera preset and repeat ``r`` (``seed = anatomy.seed = r``: a new wall shape,
+  trajectory, texture and noise), two scenes: the open wall patch (``scenes/open_stomach.toml``, the camera
+  scans the opened stomach wall from 20 mm, as on the paper's opened simulator) and the closed stomach
+  (``scenes/stomach.toml`` with peristalsis off: a static organ, as the paper's simulator). Each is rendered
+  with ``max(groups)`` frames at the chosen quality and spp, cached by scene hash.
+- **Groups.** A group of ``g`` frames is frames ``0 .. g-1`` of the sequence (consecutive frames, as stitched
+  or fused in practice).
+- **Fig. 9** per camera and group: the paper's route (mosaic: stitch -> Tsai-Shah -> height map) on the open
+  patch; near-light SfS + fusion on the open patch and on the closed stomach.
+- **Fig. 10** per camera, at the ablation group (the second group size, e.g. 50; the only one if one is
+  given): full preprocessing against no reflection suppression, no vignetting correction, no unsharp
+  masking, for both SfS methods on the open patch (near-light: fusion map and depth; Tsai-Shah: per-frame
+  depth after one scale per frame).
+- **RMS error** (DESIGN.md): the map's RMS point-to-surface distance to the true mesh after the alignment the
+  method needs (``icp-similarity`` for the up-to-scale mosaic map, ``icp-rigid`` for the metric fused map),
+  in mm and in % of the mean true depth of the evaluated pixels; per-frame depth RMS with its alignment
+  (``none`` for near-light, ``scale-per-frame`` for Tsai-Shah).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recon.validate.pipeline import PipelineConfig, reconstruct_and_score
+from simgi.errors import UserError
+
+CAMERAS = ("naneye", "potensic", "voyager")
+#: The seed paper's mean RMS error (% ) for 1 / 50 / 100 stitched frames (stomach simulator).
+PAPER_RMS_PCT = {1: 2.2, 50: 2.6, 100: 5.1}
+ABLATIONS = ("full", "-specular", "-vignetting", "-unsharp")
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validation run."""
+
+    cameras: tuple[str, ...] = CAMERAS
+    """Camera presets."""
+    groups: tuple[int, ...] = (1, 50, 100)
+    """Group sizes (frames stitched / fused)."""
+    repeats: int = 3
+    """Repeats with different seeds (mean and standard deviation over them)."""
+    quality: str = "preview"
+    """Render quality (``preview``: direct light; ``production``: path-traced interreflections)."""
+    spp: int = 16
+    """Samples per pixel."""
+    max_side: int = 64
+    """Near-light SfS resolution cap (px)."""
+    extra_overrides: tuple[str, ...] = ()
+    """More ``--set`` overrides for every scene."""
+    scenes_dir: str = str(SCENES_DIR)
+    """Folder holding ``stomach.toml`` and ``open_stomach.toml``."""
+
+    @property
+    def n_frames(self) -> int:
+        return max(self.groups)
+
+    @property
+    def ablation_group(self) -> int:
+        g = sorted(self.groups)
+        return g[1] if len(g) > 1 else g[0]
+
+
+def quick_plan() -> Plan:
+    """``--quick``: NanEye only, preview at 4 spp, groups 1 and 10, one repeat (a few minutes on 2 cores)."""
+    return Plan(cameras=("naneye",), groups=(1, 10), repeats=1, quality="preview", spp=4, max_side=32)
+
+
+def check_plan(plan: Plan) -> None:
+    """Raise UserError for an invalid plan (names the option and the value)."""
+    for c in plan.cameras:
+        if c not in CAMERAS:
+            raise UserError(f"--cameras: '{c}' is not a camera preset; expected some of {', '.join(CAMERAS)}")
+    if not plan.cameras:
+        raise UserError("--cameras: expected at least one camera preset")
+    if not plan.groups or any(g < 1 for g in plan.groups):
+        raise UserError(f"--groups {','.join(map(str, plan.groups))}: expected positive frame counts")
+    if plan.repeats < 1:
+        raise UserError(f"--repeats {plan.repeats}: expected a value >= 1")
+
+
+def scene_config(kind: str, camera: str, seed: int, plan: Plan, extra: tuple[str, ...] = ()):
+    """The resolved scene of one sequence (``kind``: ``open`` or ``closed``)."""
+    from simgi.config import load_scene
+
+    path = Path(plan.scenes_dir) / ("open_stomach.toml" if kind == "open" else "stomach.toml")
+    ov = [f"camera.preset={camera}", f"seed={seed}", f"anatomy.seed={seed}", f"render.quality={plan.quality}",
+          f"render.spp={plan.spp}"]
+    if kind == "closed":
+        ov.append("peristalsis.enabled=false")
+    return load_scene(path, [*ov, *plan.extra_overrides, *extra])
+
+
+def _ablation_config(base: PipelineConfig, name: str) -> PipelineConfig:
+    if name == "full":
+        return base
+    return dataclasses.replace(base, **{name.lstrip("-"): False})
+
+
+@dataclass
+class Job:
+    """All runs of one camera and repeat (one worker's task)."""
+
+    camera: str
+    repeat: int
+    plan: Plan
+    cache_dir: str
+    work_dir: str
+    quiet: bool = True
+    overlay_dir: str | None = None
+    records: list = field(default_factory=list)
+
+
+def _record(r: dict, **keys) -> dict:
+    r = dict(r)
+    r.pop("map_T", None)
+    r.update(keys)
+    return r
+
+
+def run_job(job: Job) -> list[dict]:
+    """Render (or reuse) the camera's two sequences for one repeat and run Fig. 9 and Fig. 10 on them."""
+    from recon.validate.cache import ensure_rendered
+
+    plan = job.plan
+    n = plan.n_frames
+    seed = job.repeat
+    out: list[dict] = []
+    ds = {}
+    for kind in ("open", "closed"):
+        cfg = scene_config(kind, job.camera, seed, plan)
+        t0 = time.perf_counter()
+        path, rendered = ensure_rendered(cfg, n, job.cache_dir, quiet=job.quiet)
+        ds[kind] = path
+        out.append({"experiment": "render", "camera": job.camera, "repeat": job.repeat, "scene": kind,
+                    "dataset": str(path), "rendered": rendered, "seconds": time.perf_counter() - t0,
+                    "config_hash": cfg.hash()})
+    work = Path(job.work_dir) / f"{job.camera}-r{job.repeat}"
+    base_nl = PipelineConfig(sfs="near-light", route="fusion", max_side=plan.max_side)
+    mosaic = PipelineConfig(sfs="tsai-shah", route="mosaic", max_side=plan.max_side)
+    ts_depth = PipelineConfig(sfs="tsai-shah", route="depth", max_side=plan.max_side)
+    keep: dict = {}
+    for g in sorted(set(plan.groups)):
+        frames = list(range(g))
+        for scene, pc in (("open", mosaic), ("open", base_nl), ("closed", base_nl)):
+            tag = f"g{g}-{scene}-{pc.label().replace('/', '_')}"
+            r = reconstruct_and_score(ds[scene], frames, pc, work / tag, quiet=job.quiet)
+            keep[(scene, pc.label(), g)] = (r, work / tag, ds[scene])
+            out.append(_record(r, experiment="fig9", camera=job.camera, repeat=job.repeat, scene=scene, group=g))
+    ga = plan.ablation_group
+    for pc0 in (base_nl, ts_depth):
+        for name in ABLATIONS:
+            pc = _ablation_config(pc0, name)
+            if (("open", pc.label(), ga)) in keep:
+                r = keep[("open", pc.label(), ga)][0]
+            else:
+                tag = f"g{ga}-open-{pc.label().replace('/', '_').replace(' ', '')}"
+                r = reconstruct_and_score(ds["open"], list(range(ga)), pc, work / tag, quiet=job.quiet)
+            out.append(_record(r, experiment="fig10", camera=job.camera, repeat=job.repeat, scene="open",
+                               group=ga, ablation=name, method=pc0.label()))
+    if job.overlay_dir is not None:
+        from recon.validate.report import overlay_png
+
+        gmax = max(plan.groups)
+        for scene, label in (("closed", base_nl.label()), ("open", mosaic.label())):
+            item = keep.get((scene, label, gmax))
+            if item is None or item[0].get("map_T") is None:
+                continue
+            r, run_dir, dpath = item
+            png = Path(job.overlay_dir) / f"overlay-{job.camera}-{scene}-{label.replace('/', '_')}-g{gmax}.png"
+            try:
+                how = overlay_png(dpath, run_dir, np.asarray(r["map_T"]), png,
+                                  title=f"{job.camera}, {scene}: {label}, {gmax} frames (after {r['map_alignment']})")
+                out.append({"experiment": "overlay", "camera": job.camera, "repeat": job.repeat, "scene": scene,
+                            "method": label, "png": png.name, "renderer": how})
+            except Exception as e:  # a plot must not lose the numbers
+                out.append({"experiment": "overlay", "camera": job.camera, "scene": scene, "method": label,
+                            "error": f"{type(e).__name__}: {e}"})
+    return out
+
+
+def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: int = 1, quiet: bool = True,
+             overlay_dir: str | Path | None = None) -> list[dict]:
+    """Run every (camera, repeat) job, in ``workers`` processes; returns all records (see :func:`run_job`)."""
+    check_plan(plan)
+    jobs = [Job(c, r, plan, str(cache_dir), str(work_dir), quiet,
+                str(overlay_dir) if (overlay_dir is not None and r == 0) else None)
+            for c in plan.cameras for r in range(plan.repeats)]
+    if workers <= 1 or len(jobs) == 1:
+        recs = []
+        for j in jobs:
+            if not quiet:
+                print(f"[validate] {j.camera}, repeat {j.repeat} ...", flush=True)
+            recs.extend(run_job(j))
+        return recs
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return [rec for part in pool.map(run_job, jobs) for rec in part]
+
+
+def mean_std(values) -> tuple[float, float, int]:
+    """Mean, sample standard deviation (0 for one value) and count of the finite values."""
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], np.float64)
+    if len(v) == 0:
+        return float("nan"), float("nan"), 0
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0, int(len(v))
+
+
+def summarise(records: list[dict]) -> dict:
+    """Fig. 9 and Fig. 10 tables: mean and std over repeats of every figure, keyed by row.
+
+    Returns
+    -------
+    dict with ``fig9``: list of rows {camera, scene, label, group, map_rms_pct, map_rms_pct_std, map_rms_mm,
+    map_rms_mm_std, depth_rms_pct, depth_rms_pct_std, n_map, n_depth (finite values), repeats, paper_rms_pct,
+    registered, errors}; ``fig10``: list of rows
+    {camera, method, ablation, group, map/depth mean and std, n}.
+    """
+    def agg(rows, keys):
+        groups: dict = {}
+        for r in rows:
+            groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+        out = []
+        for k, rs in groups.items():
+            row = dict(zip(keys, k, strict=True))
+            for m in ("map_rms_pct", "map_rms_mm", "depth_rms_pct", "depth_rms_mm"):
+                mu, sd, n = mean_std([r.get(m) for r in rs])
+                row[m], row[m + "_std"] = mu, sd
+                if m in ("map_rms_pct", "depth_rms_pct"):
+                    row["n_" + m.split("_")[0]] = n
+            row["repeats"] = len(rs)
+            row["depth_alignment"] = next((r["depth_alignment"] for r in rs if r.get("depth_alignment")), None)
+            row["map_alignment"] = next((r["map_alignment"] for r in rs if r.get("map_alignment")), None)
+            reg = [r["registered"] for r in rs if r.get("registered") is not None]
+            row["registered"] = f"{sum(reg)}/{sum(r['of'] for r in rs if r.get('registered') is not None)}" \
+                if reg else None
+            row["errors"] = [r["error"] for r in rs if r.get("error")]
+            out.append(row)
+        return out
+
+    f9 = agg([r for r in records if r.get("experiment") == "fig9"], ("camera", "scene", "label", "group"))
+    for row in f9:
+        row["paper_rms_pct"] = PAPER_RMS_PCT.get(row["group"])
+    f10 = agg([r for r in records if r.get("experiment") == "fig10"], ("camera", "method", "ablation", "group"))
+    return {"fig9": f9, "fig10": f10}

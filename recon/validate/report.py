@@ -1,0 +1,402 @@
+"""The validation report: ``results.json``, ``report.md`` (+ ``report.html``), matplotlib plots and an overlay
+of a reconstruction on the true mesh (pyvista off-screen; matplotlib fallback when VTK cannot render).
+
+Pure formatting functions take the summary dicts of :func:`recon.validate.experiments.summarise` and
+:func:`recon.validate.stress.run_sweep`; only :func:`write_report` and the ``*_png`` functions write files.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from recon.validate.experiments import PAPER_RMS_PCT
+
+
+def _f(x, nd: int = 2) -> str:
+    if x is None:
+        return "-"
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return "n/a" if not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _pm(mu, sd, nd: int = 2) -> str:
+    if mu is None or not math.isfinite(float(mu)):
+        return "n/a"
+    return f"{_f(mu, nd)} ± {_f(sd, nd)}"
+
+
+def md_table(header: list[str], rows: list[list[str]]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def fig9_rows(summary: dict) -> list[list[str]]:
+    """Rows of the Fig. 9 table."""
+    rows = []
+    for r in sorted(summary["fig9"], key=lambda r: (r["camera"], r["scene"], r["label"], r["group"])):
+        paper = r.get("paper_rms_pct")
+        rows.append([r["camera"], r["scene"], r["label"], str(r["group"]),
+                     _pm(r["map_rms_pct"], r["map_rms_pct_std"]), _pm(r["map_rms_mm"], r["map_rms_mm_std"], 3),
+                     r.get("map_alignment") or "-",
+                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"]), r.get("depth_alignment") or "-",
+                     r.get("registered") or "-", f"{paper:.1f}" if paper is not None else "-",
+                     f"{r['n_map']}/{r['repeats']}"])
+    return rows
+
+
+FIG9_HEADER = ["camera", "scene", "method", "frames", "map RMS %", "map RMS mm", "map alignment",
+               "depth RMS %", "depth alignment", "stitched", "paper %", "maps/repeats"]
+
+
+def fig10_rows(summary: dict) -> list[list[str]]:
+    """Rows of the Fig. 10 table (ablations)."""
+    rows = []
+    order = {"full": 0, "-specular": 1, "-vignetting": 2, "-unsharp": 3}
+    for r in sorted(summary["fig10"], key=lambda r: (r["camera"], r["method"], order.get(r["ablation"], 9))):
+        rows.append([r["camera"], r["method"], r["ablation"], str(r["group"]),
+                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"]), r.get("depth_alignment") or "-",
+                     _pm(r["map_rms_pct"], r["map_rms_pct_std"]), r.get("map_alignment") or "-"])
+    return rows
+
+
+FIG10_HEADER = ["camera", "method", "pipeline", "frames", "depth RMS %", "depth alignment", "map RMS %",
+                "map alignment"]
+
+
+def stress_rows(sweep: dict) -> list[list[str]]:
+    """Rows of the peristalsis table."""
+    return [[r["case"], _f(r["map_rms_mm"], 3), _f(r["map_rms_pct"]), _f(r["depth_rms_pct"]),
+             _f(r["ts_depth_rms_pct"]), f"{r['stitch_registered']}/{r['n_frames']}",
+             f"{r['fusion_used']}/{r['n_frames']}"] for r in sweep["rows"]]
+
+
+STRESS_HEADER = ["sequence", "near-light fusion map RMS mm", "map RMS %", "near-light depth RMS %",
+                 "Tsai-Shah depth RMS % (scale-per-frame)", "stitched", "usable in fusion"]
+
+
+def summary_table(summary: dict | None, sweep: dict | None = None) -> str:
+    """Compact plain-text table for stdout (``make demo``)."""
+    lines = []
+    if summary:
+        lines.append(f"{'camera':8} {'scene':6} {'method':22} {'frames':>6} {'map RMS %':>12} {'depth RMS %':>12} "
+                     f"{'paper %':>7}")
+        for r in sorted(summary["fig9"], key=lambda r: (r["camera"], r["scene"], r["label"], r["group"])):
+            p = r.get("paper_rms_pct")
+            lines.append(f"{r['camera']:8} {r['scene']:6} {r['label']:22} {r['group']:>6} "
+                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std']):>12} "
+                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std']):>12} {(f'{p:.1f}' if p else '-'):>7}")
+        lines.append("")
+        lines.append(f"{'camera':8} {'ablation':30} {'depth RMS %':>12} {'map RMS %':>12}")
+        for r in sorted(summary["fig10"], key=lambda r: (r["camera"], r["method"], r["ablation"])):
+            lines.append(f"{r['camera']:8} {(r['method'] + ' ' + r['ablation']):30} "
+                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std']):>12} "
+                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std']):>12}")
+    if sweep:
+        lines.append("")
+        lines.append(f"{'peristalsis':12} {'map RMS mm':>10} {'depth RMS %':>11} {'stitched':>9} {'fusion':>7}")
+        for r in sweep["rows"]:
+            lines.append(f"{r['case']:12} {_f(r['map_rms_mm'], 3):>10} {_f(r['depth_rms_pct']):>11} "
+                         f"{r['stitch_registered']:>4}/{r['n_frames']:<4} {r['fusion_used']:>3}/{r['n_frames']}")
+        lines.append(f"amplitude 0 equals static: {sweep.get('amplitude0_equals_static')}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# plots
+# ---------------------------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig9_png(summary: dict, path: Path) -> None:
+    """Map RMS (% of mean true depth) against frames per group, one panel per camera, paper beside it."""
+    plt = _plt()
+    cams = sorted({r["camera"] for r in summary["fig9"]})
+    fig, axes = plt.subplots(1, len(cams), figsize=(5 * len(cams), 4), squeeze=False)
+    for ax, cam in zip(axes[0], cams, strict=True):
+        rows = [r for r in summary["fig9"] if r["camera"] == cam]
+        for key in sorted({(r["scene"], r["label"]) for r in rows}):
+            rs = sorted([r for r in rows if (r["scene"], r["label"]) == key], key=lambda r: r["group"])
+            g = [r["group"] for r in rs]
+            ax.errorbar(g, [r["map_rms_pct"] for r in rs], yerr=[r["map_rms_pct_std"] for r in rs], marker="o",
+                        capsize=3, label=f"{key[1]} ({key[0]})")
+        pg = sorted(PAPER_RMS_PCT)
+        ax.plot(pg, [PAPER_RMS_PCT[k] for k in pg], "k--s", label="Turan et al. (paper)")
+        ax.set_xlabel("frames per group")
+        ax.set_ylabel("map RMS error, % of mean true depth")
+        ax.set_title(f"Fig. 9 — {cam}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def fig10_png(summary: dict, path: Path) -> None:
+    """Per-frame depth RMS (%) of each ablation, grouped bars per camera and method."""
+    plt = _plt()
+    abl = ["full", "-specular", "-vignetting", "-unsharp"]
+    keys = sorted({(r["camera"], r["method"]) for r in summary["fig10"]})
+    fig, ax = plt.subplots(figsize=(max(6, 2.2 * len(keys)), 4))
+    x = np.arange(len(keys))
+    w = 0.8 / len(abl)
+    for k, a in enumerate(abl):
+        vals, errs = [], []
+        for key in keys:
+            r = next((r for r in summary["fig10"] if (r["camera"], r["method"]) == key and r["ablation"] == a), None)
+            vals.append(r["depth_rms_pct"] if r else np.nan)
+            errs.append(r["depth_rms_pct_std"] if r else 0)
+        ax.bar(x + (k - 1.5) * w, vals, w, yerr=errs, capsize=2, label=a)
+    ax.set_xticks(x, [f"{c}\n{m}" for c, m in keys], fontsize=8)
+    ax.set_ylabel("per-frame depth RMS, % of mean true depth")
+    ax.set_title("Fig. 10 — ablations of the preprocessing (open patch)")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def stress_png(sweep: dict, path: Path) -> None:
+    """Error and registered / usable shares against peristalsis amplitude (static drawn as a line)."""
+    plt = _plt()
+    rows = [r for r in sweep["rows"] if r["amplitude"] is not None]
+    st = sweep["rows"][0]
+    a = [r["amplitude"] for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, lab in (("map_rms_pct", "near-light fusion: map RMS %"), ("depth_rms_pct", "near-light depth RMS %"),
+                     ("ts_depth_rms_pct", "Tsai-Shah depth RMS % (scale-per-frame)")):
+        line = ax1.plot(a, [r[key] for r in rows], "o-", label=lab)[0]
+        ax1.axhline(st[key], color=line.get_color(), ls=":", lw=1)
+    ax1.set_xlabel("peristalsis amplitude (fraction of local radius)")
+    ax1.set_ylabel("RMS error, % of mean true depth")
+    ax1.set_title(f"Peristalsis stress — {sweep['camera']}, {sweep['n_frames']} frames (dotted: static)")
+    ax1.legend(fontsize=7)
+    ax1.grid(alpha=0.3)
+    ax2.plot(a, [r["stitch_share"] for r in rows], "o-", label="registered by the stitcher")
+    ax2.plot(a, [r["fusion_share"] for r in rows], "s-", label="usable in fusion")
+    ax2.set_ylim(-0.05, 1.05)
+    ax2.set_xlabel("peristalsis amplitude")
+    ax2.set_ylabel("share of frames")
+    ax2.legend(fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: str | Path, title: str = "",
+                max_points: int = 30000) -> str:
+    """Picture of the aligned reconstruction (points coloured by distance) over the true mesh.
+
+    Parameters
+    ----------
+    ds_dir : dataset folder; run_dir : reconstruction folder (``map.ply``, ``run.json``).
+    T : (4, 4) float, the alignment of the map found by the evaluation (map -> world).
+    path : output PNG. title : caption.
+
+    Returns
+    -------
+    ``"pyvista"`` or ``"matplotlib"``: which renderer drew it.
+    """
+    import trimesh
+
+    import simgi.dataset
+    from recon.evaluate import read_ply_points, transform
+
+    ds = simgi.dataset.open(ds_dir, verify_checksums=False)
+    meta = json.loads((Path(run_dir) / "run.json").read_text())
+    mesh = ds.mesh(int(meta["frames"][0]))
+    P = transform(read_ply_points(Path(run_dir) / "map.ply"), T)
+    rng = np.random.default_rng(0)
+    if len(P) > max_points:
+        P = P[rng.choice(len(P), max_points, replace=False)]
+    _, d, _ = trimesh.proximity.closest_point(mesh, P)
+    # crop the mesh to the reconstructed region (plus a margin) so the view is of what was seen
+    lo, hi = P.min(0) - 10, P.max(0) + 10
+    keep = np.all((mesh.triangles_center >= lo) & (mesh.triangles_center <= hi), axis=1)
+    sub = mesh.submesh([np.nonzero(keep)[0]], append=True) if keep.any() else mesh
+    try:
+        import pyvista as pv
+
+        pv.OFF_SCREEN = True
+        faces = np.hstack([np.full((len(sub.faces), 1), 3), sub.faces]).ravel()
+        pl = pv.Plotter(off_screen=True, window_size=(900, 700))
+        pl.add_mesh(pv.PolyData(np.asarray(sub.vertices), faces), color="lightgrey", opacity=0.6)
+        cloud = pv.PolyData(P)
+        cloud["distance mm"] = d
+        pl.add_mesh(cloud, scalars="distance mm", point_size=3, render_points_as_spheres=False, cmap="viridis",
+                    clim=(0, max(float(np.percentile(d, 95)), 1e-3)))
+        pl.add_text(title, font_size=9)
+        pl.view_vector(-np.asarray(ds[int(meta["frames"][0])].pose)[:3, 2])
+        pl.screenshot(str(path))
+        pl.close()
+        return "pyvista"
+    except Exception:  # no usable VTK render window: draw with matplotlib instead
+        plt = _plt()
+        fig = plt.figure(figsize=(8, 6))
+        ax = fig.add_subplot(projection="3d")
+        V = np.asarray(sub.vertices)
+        ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=sub.faces, color="lightgrey", alpha=0.3)
+        s = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=d, s=1, cmap="viridis")
+        fig.colorbar(s, label="distance to true mesh, mm")
+        ax.set_title(title, fontsize=9)
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        return "matplotlib"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# report files
+# ---------------------------------------------------------------------------------------------------------
+DESIGN_TEXT = """\
+## Experiment design
+
+- **Sequences** (rendered by simgi, cached by scene hash): per camera preset and repeat *r* (`seed =
+  anatomy.seed = r`: a new wall, trajectory, texture and noise), the **open wall patch**
+  (`scenes/open_stomach.toml`: the camera scans an opened stomach wall from 20 mm, like the paper's opened
+  simulator) and the **closed stomach** (`scenes/stomach.toml`, peristalsis off: a static organ).
+- **Groups**: a group of *g* frames is frames 0 .. g-1 of the sequence (consecutive, as stitched in practice).
+- **Routes**: the paper's **mosaic** route (`recon run --sfs tsai-shah --map mosaic`, called as a function:
+  undistort -> stitch (Algorithm 2) -> Tsai-Shah SfS on the mosaic -> height map -> points) on the open patch;
+  **fusion** (near-light metric SfS per frame after the preprocessing chain, back-projected with the
+  *true* poses, voxel-merged) on the open patch and on the closed stomach.
+- **RMS error**: the map's RMS point-to-surface distance to the true mesh (exact closest points) after the
+  alignment the method needs — `icp-similarity` for the up-to-scale mosaic map, `icp-rigid` for the metric
+  fused map — in mm and in % of the mean true depth of the evaluated pixels (DESIGN.md). The per-frame depth
+  RMS is against each frame's true z-depth, alignment `none` (near-light) or `scale-per-frame` (Tsai-Shah,
+  up to scale). Mean ± sample standard deviation over the repeats.
+- **Ablations** (Fig. 10), on the open patch at the ablation group: the full preprocessing chain
+  (`recon.preprocess`: reflection suppression = specular detection + inpainting with detected pixels left
+  out of SfS; vignetting correction with the calibrated field; unsharp masking) against the chain with
+  one step switched off, for near-light SfS (+ fusion map) and Tsai-Shah (per-frame depth). The mosaic route
+  has no such switches in `recon run` and is shown with its own (undistortion only) preprocessing.
+- **Paper figures** (Turan et al., stomach simulator, 3D scan as reference): 2.2 % / 2.6 % / 5.1 % mean RMS
+  error for 1 / 50 / 100 frames. Our reference is the exact mesh the renderer used.
+"""
+
+
+def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | None, summary: dict | None,
+                 sweep: dict | None, timings: dict, overlays: list[str] = ()) -> dict:
+    """Write ``results.json``, the plots, ``report.md`` and ``report.html`` into ``out``.
+
+    Returns
+    -------
+    dict of the written file names.
+    """
+    from simgi.io import atomic_write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {}
+    md = ["# recon validate — the seed paper's experiments on synthetic data", ""]
+    if plan_dict:
+        md += [f"Run: cameras {', '.join(plan_dict['cameras'])}; groups {', '.join(map(str, plan_dict['groups']))} "
+               f"frames; {plan_dict['repeats']} repeat(s); render {plan_dict['quality']} at {plan_dict['spp']} spp; "
+               f"near-light SfS at most {plan_dict['max_side']} px.", ""]
+    if summary:
+        md += [DESIGN_TEXT, ""]
+        fig9_png(summary, out / "fig9.png")
+        fig10_png(summary, out / "fig10.png")
+        files.update(fig9="fig9.png", fig10="fig10.png")
+        md += ["## Fig. 9 — RMS error against frames per group", "", "![Fig. 9](fig9.png)", "",
+               md_table(FIG9_HEADER, fig9_rows(summary)), "",
+               "## Fig. 10 — ablations of the preprocessing", "", "![Fig. 10](fig10.png)", "",
+               md_table(FIG10_HEADER, fig10_rows(summary)), ""]
+        errs = sorted({e for r in summary["fig9"] + summary["fig10"] for e in r.get("errors", [])})
+        if errs:
+            md += ["Runs that produced no map (counted as missing, not as zero error):", ""]
+            md += [f"- {e}" for e in errs] + [""]
+    if overlays:
+        md += ["## Reconstruction on the true mesh", ""]
+        md += [f"![overlay]({o})" for o in overlays] + [""]
+    if sweep:
+        stress_png(sweep, out / "stress.png")
+        files["stress"] = "stress.png"
+        md += ["## Peristalsis stress test", "",
+               f"Closed stomach, {sweep['camera']}, {sweep['n_frames']} frames, seed {sweep['seed']}: static and "
+               "`peristalsis.amplitude` swept (peristalsis on). Map scored against the true mesh at the group's "
+               "first frame after a rigid ICP; a frame is *usable in fusion* when the median distance of its "
+               "aligned points to that mesh is at most 2 mm; *stitched* = frames the stitcher registers.", "",
+               "![stress](stress.png)", "", md_table(STRESS_HEADER, stress_rows(sweep)), "",
+               f"Amplitude 0 equals the static result: **{sweep['amplitude0_equals_static']}** (largest difference "
+               f"over {', '.join(sweep['compared'])}: {sweep['amplitude0_max_abs_diff']}).", ""]
+    md += ["## Timings", "", md_table(["step", "seconds"], [[k, _f(v, 1)] for k, v in timings.items()]), ""]
+    text = "\n".join(md)
+    atomic_write_text(out / "report.md", text)
+    atomic_write_text(out / "report.html", markdown_to_html(text))
+    res = {"plan": plan_dict, "summary": summary, "records": records, "stress": sweep, "timings": timings,
+           "overlays": list(overlays)}
+    atomic_write_text(out / "results.json", json.dumps(res, indent=1, default=_json_default))
+    files.update(md="report.md", html="report.html", json="results.json")
+    return files
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def markdown_to_html(text: str) -> str:
+    """The small markdown subset of the report (headings, tables, images, lists, bold) as standalone HTML."""
+    import re
+
+    out = ["<!doctype html><html><head><meta charset='utf-8'><title>recon validate</title><style>"
+           "body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse}"
+           "td,th{border:1px solid #ccc;padding:2px 6px;font-size:13px}img{max-width:100%}</style></head><body>"]
+    lines = text.splitlines()
+    i = 0
+
+    def inline(s: str) -> str:
+        s = html.escape(s)
+        s = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", s)
+        s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
+        return re.sub(r"\*(.+?)\*", r"<i>\1</i>", s)
+
+    while i < len(lines):
+        ln = lines[i]
+        if ln.startswith("|"):
+            rows = []
+            while i < len(lines) and lines[i].startswith("|"):
+                if not set(lines[i]) <= set("|-"):
+                    rows.append([c.strip() for c in lines[i].strip("|").split("|")])
+                i += 1
+            out.append("<table>" + "".join(
+                "<tr>" + "".join(f"<{'th' if k == 0 else 'td'}>{inline(c)}</{'th' if k == 0 else 'td'}>" for c in r)
+                + "</tr>" for k, r in enumerate(rows)) + "</table>")
+            continue
+        m = re.match(r"!\[(.*?)\]\((.*?)\)", ln)
+        if ln.startswith("#"):
+            n = len(ln) - len(ln.lstrip("#"))
+            out.append(f"<h{n}>{inline(ln[n:].strip())}</h{n}>")
+        elif m:
+            out.append(f"<p><img alt='{html.escape(m.group(1))}' src='{html.escape(m.group(2))}'></p>")
+        elif ln.startswith("- "):
+            item = ln[2:]
+            while i + 1 < len(lines) and lines[i + 1].startswith("  "):
+                i += 1
+                item += " " + lines[i].strip()
+            out.append(f"<ul><li>{inline(item)}</li></ul>")
+        elif ln.strip():
+            out.append(f"<p>{inline(ln)}</p>")
+        i += 1
+    out.append("</body></html>")
+    return "\n".join(out)

@@ -1,0 +1,150 @@
+"""Tests of recon.validate: cache by scene hash, the aggregation, the report files, the CLI's user errors,
+and the peristalsis sweep's invariant (amplitude 0 gives exactly the static figures)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from recon.validate import experiments as ex
+from recon.validate import report as rp
+from recon.validate.pipeline import PipelineConfig, check_config
+from simgi.errors import UserError
+
+
+def test_mean_std_known_values():
+    mu, sd, n = ex.mean_std([1.0, 2.0, 3.0, float("nan"), None])
+    assert (mu, n) == (2.0, 3)
+    assert sd == pytest.approx(1.0)  # sample std of 1, 2, 3
+    assert ex.mean_std([5.0]) == (5.0, 0.0, 1)
+    mu, sd, n = ex.mean_std([float("nan")])
+    assert math.isnan(mu) and n == 0
+
+
+def _rec(**kw):
+    base = {"experiment": "fig9", "camera": "naneye", "scene": "open", "label": "near-light/fusion", "group": 1,
+            "map_rms_pct": 1.0, "map_rms_mm": 0.2, "depth_rms_pct": 3.0, "depth_rms_mm": 0.6,
+            "depth_alignment": "none", "map_alignment": "icp-rigid", "registered": None, "of": 1, "error": None}
+    base.update(kw)
+    return base
+
+
+def test_summarise_groups_repeats_and_pairs_paper_figures():
+    recs = [_rec(map_rms_pct=1.0), _rec(map_rms_pct=3.0), _rec(group=50, map_rms_pct=4.0),
+            _rec(group=50, map_rms_pct=float("nan"), error="could not be stitched"),
+            _rec(experiment="fig10", method="near-light/fusion", ablation="-vignetting", group=50,
+                 depth_rms_pct=9.0)]
+    s = ex.summarise(recs)
+    rows = {r["group"]: r for r in s["fig9"]}
+    assert rows[1]["map_rms_pct"] == 2.0 and rows[1]["map_rms_pct_std"] == pytest.approx(math.sqrt(2))
+    assert rows[1]["paper_rms_pct"] == 2.2 and rows[50]["paper_rms_pct"] == 2.6
+    assert rows[50]["n_map"] == 1 and rows[50]["n_depth"] == 2 and rows[50]["repeats"] == 2
+    assert rows[50]["errors"] == ["could not be stitched"]
+    assert s["fig10"][0]["depth_rms_pct"] == 9.0 and s["fig10"][0]["ablation"] == "-vignetting"
+
+
+def test_pipeline_config_rejects_impossible_routes():
+    check_config(PipelineConfig())
+    check_config(PipelineConfig(sfs="tsai-shah", route="mosaic"))
+    for bad in (PipelineConfig(sfs="near-light", route="mosaic"), PipelineConfig(sfs="tsai-shah", route="fusion"),
+                PipelineConfig(sfs="nope")):
+        with pytest.raises(UserError):
+            check_config(bad)
+    assert PipelineConfig(vignetting=False, unsharp=False).label() == "near-light/fusion -vignetting -unsharp"
+
+
+def test_plan_checks_and_scene_overrides():
+    with pytest.raises(UserError, match="olympus"):
+        ex.check_plan(ex.Plan(cameras=("olympus",)))
+    with pytest.raises(UserError, match="--groups"):
+        ex.check_plan(ex.Plan(groups=(0, 5)))
+    q = ex.quick_plan()
+    assert q.cameras == ("naneye",) and q.ablation_group == 10 and q.n_frames == 10
+    cfg = ex.scene_config("closed", "voyager", 2, q)
+    assert cfg.camera.preset == "voyager" and cfg.seed == 2 and cfg.anatomy.seed == 2
+    assert not cfg.peristalsis.enabled and cfg.render.spp == 4
+    assert ex.scene_config("open", "naneye", 0, q).anatomy.kind == "open"
+
+
+def test_cli_user_errors_exit_2(tmp_path, capsys):
+    from recon.cli import main
+
+    assert main(["validate", "-o", str(tmp_path), "--cameras", "olympus"]) == 2
+    assert main(["validate", "-o", str(tmp_path), "--groups", "1,x"]) == 2
+    assert main(["validate", "-o", str(tmp_path), "--stress", "peristalsis", "--amplitudes", "0,2"]) == 2
+    err = capsys.readouterr().err
+    assert "olympus" in err and "Traceback" not in err
+
+
+def test_markdown_to_html_tables_images():
+    text = "# T\n\n| a | b |\n|---|---|\n| 1 | **2** |\n\n![x](fig9.png)\n- item `c`\n  more\n"
+    h = rp.markdown_to_html(text)
+    assert "<h1>T</h1>" in h and "<th>a</th>" in h and "<td><b>2</b></td>" in h
+    assert "<img alt='x' src='fig9.png'>" in h and "<li>item <code>c</code> more</li>" in h
+
+
+def test_write_report_files_and_summary(tmp_path):
+    recs = [_rec(), _rec(group=10, map_rms_pct=2.0),
+            _rec(experiment="fig10", method="near-light/fusion", ablation="full", group=10),
+            _rec(experiment="fig10", method="near-light/fusion", ablation="-vignetting", group=10, depth_rms_pct=6.0)]
+    s = ex.summarise(recs)
+    sweep = {"camera": "naneye", "n_frames": 3, "seed": 0, "amplitude0_equals_static": True,
+             "amplitude0_max_abs_diff": 0.0, "compared": ["map_rms_mm"],
+             "rows": [{"case": c, "amplitude": a, "map_rms_mm": 1.0 + k, "map_rms_pct": 2.0 + k, "depth_rms_pct": 3.0,
+                       "ts_depth_rms_pct": 9.0, "stitch_registered": 3 - k, "stitch_share": (3 - k) / 3,
+                       "fusion_used": 3, "fusion_share": 1.0, "n_frames": 3}
+                      for k, (c, a) in enumerate([("static", None), ("a=0", 0.0), ("a=0.4", 0.4)])]}
+    files = rp.write_report(tmp_path, dataclasses_plan(), recs, s, sweep, {"total": 1.0})
+    for f in files.values():
+        assert (tmp_path / f).stat().st_size > 0
+    md = (tmp_path / "report.md").read_text()
+    assert "2.2" in md and "-vignetting" in md and "icp-rigid" in md and "Amplitude 0 equals the static" in md
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["summary"]["fig9"][0]["paper_rms_pct"] in (2.2, None)
+    table = rp.summary_table(s, sweep)
+    assert "near-light/fusion" in table and "amplitude 0 equals static: True" in table
+
+
+def dataclasses_plan():
+    import dataclasses
+
+    return dataclasses.asdict(ex.quick_plan())
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory):
+    from recon.validate.stress import run_sweep
+
+    plan = ex.Plan(cameras=("naneye",), groups=(3,), repeats=1, quality="preview", spp=1, max_side=16)
+    d = tmp_path_factory.mktemp("sweep")
+    return run_sweep((0.0, 0.4), "naneye", 3, plan, d / "cache", d / "work"), d
+
+
+def test_stress_amplitude_zero_equals_static(tiny_sweep):
+    sweep, _ = tiny_sweep
+    static, zero, strong = sweep["rows"]
+    assert static["case"] == "static" and zero["amplitude"] == 0.0
+    for k in ("map_rms_mm", "depth_rms_mm", "ts_depth_rms_pct", "stitch_registered", "fusion_used"):
+        assert zero[k] == static[k], k
+    assert sweep["amplitude0_equals_static"] is True
+    # the two renders are distinct cache entries (different scene hashes) holding identical images
+    assert zero["dataset"] != static["dataset"]
+    assert np.isfinite(strong["map_rms_mm"])
+
+
+def test_cache_reuses_by_scene_hash(tiny_sweep):
+    from recon.validate.cache import cache_path, ensure_rendered, is_complete
+
+    _, d = tiny_sweep
+    plan = ex.Plan(cameras=("naneye",), groups=(3,), repeats=1, quality="preview", spp=1, max_side=16)
+    cfg = ex.scene_config("closed", "naneye", 0, plan, ("peristalsis.enabled=false",))
+    p = cache_path(cfg, 3, d / "cache")
+    assert is_complete(p, cfg)
+    path, rendered = ensure_rendered(cfg, 3, d / "cache")
+    assert path == p and rendered is False
+    other = ex.scene_config("closed", "naneye", 1, plan, ("peristalsis.enabled=false",))
+    assert not is_complete(cache_path(other, 3, d / "cache"), other)
+    assert not is_complete(p, other)
