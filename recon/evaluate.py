@@ -169,8 +169,9 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     Point-to-point ICP with nearest neighbours (KD-tree), trimmed (the ``trim`` fraction of closest pairs
     is used each iteration), closed-form :func:`umeyama` steps, rigid or similarity. With a ``reference``
     (the part of the target the map should cover) the pairs go both ways: map -> target and
-    reference -> map. A similarity fitted to one-way pairs can shrink the map onto a patch of the target
-    (every point then has a near neighbour); the reference -> map pairs forbid that.
+    reference -> map (those within 3x the current map -> target RMS). A similarity fitted to one-way pairs
+    can shrink the map onto a patch of the target (every point then has a near neighbour); the
+    reference -> map pairs forbid that. ``map_error`` passes the reference only for similarity ICP.
 
     Parameters
     ----------
@@ -200,8 +201,10 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         rms = float(np.sqrt(np.mean(d[keep] ** 2)))
         src, dst = P[keep], tree.data[j[keep]]
         if ref is not None:
+            # the reference may hold surface the map does not (beyond its depth range): only pairs closer
+            # than a few times the current map -> target RMS count
             d2, j2 = cKDTree(Q).query(ref)
-            k2 = trimmed(d2)
+            k2 = trimmed(d2) & (d2 <= 3.0 * max(rms, 1e-3))
             src, dst = np.concatenate([src, P[j2[k2]]]), np.concatenate([dst, ref[k2]])
         T = umeyama(src, dst, with_scale)
         if abs(prev - rms) < tol_mm:
@@ -247,7 +250,7 @@ def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, 
     method = "none"
     if align:
         target = surface_sample(mesh, 0.25, rng)
-        T, _ = icp(sub, target, T, with_scale=with_scale, reference=refsub)
+        T, _ = icp(sub, target, T, with_scale=with_scale, reference=refsub if with_scale else None)
         method = "icp-similarity" if with_scale else "icp-rigid"
     Q = transform(sub, T)
     _, dist, _ = trimesh.proximity.closest_point(mesh, Q)
