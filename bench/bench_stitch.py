@@ -115,6 +115,30 @@ def robustness_markdown(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def floors(preset: str, seq: Sequence, groups: tuple[int, ...]) -> dict:
+    """Parallax floor (best homography per pair from the true correspondences) for each group size."""
+    from recon.correspondence import homography_floor
+
+    _, _, K_new = prepare_frames(seq.images[:1], seq.K, seq.dist, 0.5)
+    out = {"preset": preset}
+    for n in groups:
+        f = homography_floor(list(range(min(n, len(seq.images)))), seq.depths, seq.poses, seq.K, seq.dist,
+                             seq.size, K_new)
+        out[n] = {"floor_rms_px": f["floor_rms_px"], "floor_rms_mm": f["floor_rms_mm"], "pairs": f["pairs"]}
+    return out
+
+
+def floors_markdown(rows: list[dict], groups: tuple[int, ...]) -> str:
+    out = ["## Parallax floor: best homography per pair fitted to the true correspondences", "",
+           "| preset | N | pairs | floor RMS px | floor RMS mm |", "|---" * 5 + "|"]
+    for r in rows:
+        for n in groups:
+            f = r[n]
+            out.append(f"| {r['preset']} | {'1 pair' if n == 2 else n} | {f['pairs']} | {_fmt(f['floor_rms_px'])} | "
+                       f"{_fmt(f['floor_rms_mm'], '.4f')} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown(results: list[dict], source: str) -> str:
     out = [f"# Stitching benchmark ({source})", ""]
     out += ["## Ours vs OpenCV Stitcher (SCANS), all frames of each sequence", "",
@@ -161,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", default="naneye,voyager,potensic")
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--synthetic", action="store_true", help="synthetic textured planes instead of renders")
+    ap.add_argument("--floor-only", action="store_true", help="only the parallax-floor table")
     ap.add_argument("--robustness-only", action="store_true",
                     help="only the blank/blurred-frame run (20 frames per preset)")
     ap.add_argument("-q", "--quiet", action="store_true")
@@ -168,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     data = Path(a.data)
     data.mkdir(parents=True, exist_ok=True)
     groups = tuple(n for n in GROUPS if n <= a.frames)
-    results, robust = [], []
+    results, robust, floor_rows = [], [], []
     for preset in a.presets.split(","):
         if a.synthetic:
             seq = _synthetic(preset, a.frames)
@@ -177,17 +202,21 @@ def main(argv: list[str] | None = None) -> int:
             if not (root / "manifest.json").exists():
                 _render(preset, root, a.frames)
             seq = load_sequence(root, f"0:{a.frames}")
+        floor_rows.append(floors(preset, seq, groups))
+        if a.floor_only:
+            continue
         robust.append(robustness(preset, seq))
         if not a.robustness_only:
             results.append(run_preset(preset, seq, groups, a.quiet))
     src = "synthetic textured planes" if a.synthetic else f"simgi open scene renders in {data}"
-    md = (markdown(results, src) if results else f"# Stitching robustness ({src})\n") + "\n" + \
-        robustness_markdown(robust)
+    md = (markdown(results, src) if results else f"# Stitching benchmark ({src})\n") + "\n" + \
+        (robustness_markdown(robust) + "\n" if robust else "") + floors_markdown(floor_rows, groups)
     print(md)
     name = ("bench_stitch_synthetic" if a.synthetic else "bench_stitch") + "_" + a.presets.replace(",", "_")
+    name += "_floor" if a.floor_only else ("_robustness" if a.robustness_only else "")
     (data / f"{name}.md").write_text(md)
-    (data / f"{name}.json").write_text(json.dumps({"results": results, "robustness": robust}, indent=1,
-                                                  default=float))
+    (data / f"{name}.json").write_text(json.dumps({"results": results, "robustness": robust,
+                                                   "floor": floor_rows}, indent=1, default=float))
     return 0
 
 

@@ -272,6 +272,39 @@ def score_homographies(homographies: dict[int, np.ndarray], depths: list, poses:
             "pair_table": table}
 
 
+def homography_floor(frames: list[int], depths: list, poses: np.ndarray, K: np.ndarray, dist: np.ndarray | None,
+                     size: tuple[int, int], K_out: np.ndarray | None = None, step: int = 16,
+                     min_points: int = 20) -> dict:
+    """The smallest pairwise error any frame-to-mosaic homographies could reach: for every overlapping
+    pair, the least-squares homography fitted to the TRUE correspondences (undistorted pixels); its RMS
+    residual is parallax from the wall's relief, which no 2D mosaic removes.
+
+    Returns
+    -------
+    dict with ``floor_rms_px``, ``floor_rms_mm``, ``pairs``, ``pair_table`` (``[a, b, n, rms_px]``).
+    """
+    K_out = np.asarray(K if K_out is None else K_out, np.float64)
+    grid = grid_pixels(size, step)
+    px, mm, table = [], [], []
+    for i, a in enumerate(frames):
+        for b in frames[i + 1:]:
+            c = true_correspondences(grid, depths[a], K, dist, poses[a], poses[b], size, depths[b], K_out, None)
+            c = c.subset(c.valid)
+            if len(c.uv_a) < min_points:
+                continue
+            H, _ = cv2.findHomography(c.uv_a, c.uv_b, 0)
+            if H is None:
+                continue
+            e = np.linalg.norm(transfer(H, c.uv_a) - c.uv_b, axis=1)
+            px.append(e)
+            mm.append(e * c.z_b / K_out[0, 0])
+            table.append([int(a), int(b), int(len(e)), rms(e)])
+    if not table:
+        return {"floor_rms_px": float("nan"), "floor_rms_mm": float("nan"), "pairs": 0, "pair_table": []}
+    return {"floor_rms_px": rms(np.concatenate(px)), "floor_rms_mm": rms(np.concatenate(mm)), "pairs": len(table),
+            "pair_table": table}
+
+
 # ---------------------------------------------------------------------------------------------------------
 # evaluation layer: reading a dataset (format v1)
 # ---------------------------------------------------------------------------------------------------------

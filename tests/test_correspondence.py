@@ -148,3 +148,15 @@ def test_user_errors(tmp_path):
     with pytest.raises(UserError, match="selects no frame"):
         parse_frames("20:30", 10)
     assert parse_frames(":3", 10) == [0, 1, 2] and parse_frames("5:", 7) == [5, 6]
+
+
+def test_homography_floor_is_zero_on_a_plane_and_positive_with_relief(seq):
+    from recon.correspondence import homography_floor
+
+    f = homography_floor([0, 1, 2], seq.depths, seq.poses, seq.K, seq.dist, seq.size, step=10)
+    assert f["pairs"] == 3 and f["floor_rms_px"] < 1e-6
+    bumpy = [d.copy() for d in seq.depths]
+    yy, xx = np.mgrid[: seq.size[1], : seq.size[0]]
+    bumpy[0] = bumpy[0] * (1 - 0.05 * np.sin(xx / 9.0))  # relief seen by frame 0 only: parallax for pairs (0, b)
+    g = homography_floor([0, 1], bumpy, seq.poses, seq.K, seq.dist, seq.size, step=10)
+    assert g["floor_rms_px"] > 0.05
