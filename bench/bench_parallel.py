@@ -137,16 +137,27 @@ def _tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def _cpu_timed(task, i: int, **kw) -> tuple[object, float]:
+    """``(task(i, **kw), CPU seconds of the calling process spent in it)``."""
+    c0 = time.process_time()
+    out = task(i, **kw)
+    return out, time.process_time() - c0
+
+
 def measure(task, frames: int, tmp: Path, label: str) -> list[dict]:
     """Rows of the table for one workload: serial and 2 workers, each cold (incl. set-up) and warm."""
     items = list(range(frames))
     rows = []
 
+    cpu: dict[str, float] = {}
+
     def run(name: str, **kw):
         out = tmp / f"{label}-{name}"
         t0 = time.perf_counter()
-        res = run_tasks(functools.partial(task, out=str(out)), items, progress=False, **kw)
-        return res, _tree(out), time.perf_counter() - t0
+        timed = run_tasks(functools.partial(_cpu_timed, task, out=str(out)), items, progress=False, **kw)
+        wall = time.perf_counter() - t0
+        cpu[name] = sum(c for _, c in timed.values()) / len(items)
+        return {i: r for i, (r, _) in timed.items()}, _tree(out), wall
 
     clear_process_cache()
     ref, ref_tree, wall = run("serial-cold")  # builds this process's scene (and JIT kernels) first
@@ -166,8 +177,9 @@ def measure(task, frames: int, tmp: Path, label: str) -> list[dict]:
         res, tree, wall = run("pool-warm", scheduler=client, timeout=1800)
         rows.append({"engine": "LocalCluster, warm", "workers": 2, "wall": wall,
                      "identical": "yes" if res == ref and tree == ref_tree else "NO", "base": warm_base})
-    for r in rows:
-        r.update(workload=label, frames=frames, fps=frames / r["wall"], speedup=r.pop("base") / r["wall"])
+    for r, name in zip(rows, ("serial-cold", "serial-warm", "pool-cold", "pool-warm"), strict=True):
+        r.update(workload=label, frames=frames, fps=frames / r["wall"], speedup=r.pop("base") / r["wall"],
+                 cpu=cpu[name])
     clear_process_cache()
     return rows
 
@@ -240,19 +252,22 @@ def main(argv: list[str] | None = None) -> int:
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"### Parallel frame rendering (`simgi.parallel.run_tasks`), {cores} usable cores\n")
-    print("| workload | engine | workers | frames | wall (s) | frames/s | speed-up vs serial | files identical |")
-    print("|---|---|---:|---:|---:|---:|---:|---|")
+    print("| workload | engine | workers | frames | wall (s) | frames/s | speed-up vs serial | "
+          "CPU s/frame in tasks | files identical |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         print(f"| {r['workload']} | {r['engine']} | {r['workers']} | {r['frames']} | {r['wall']:.2f} | "
-              f"{r['fps']:.2f} | {r['speedup']:.2f}x | {r['identical']} |")
+              f"{r['fps']:.2f} | {r['speedup']:.2f}x | {r['cpu']:.3f} | {r['identical']} |")
     print()
     print("`incl. start and set-up`: a fresh `run_tasks(workers=2)` (starts a 2-process Dask LocalCluster on")
     print("127.0.0.1; each worker builds its own scene once) against a serial run that builds its scene;")
     print("`warm`: scenes built and cluster running, the steady state of a long render. Each speed-up is")
     print("relative to the serial row of the same kind; `files identical` compares every written file's bytes")
-    print("with the first serial run. Mitsuba's LLVM backend already spreads one render over all cores, and")
-    print(f"this machine has {cores} cores shared with other work (load average {load0} before, "
-          f"{_load()} after), so process-level workers pay off mainly with many cores or many machines.")
+    print("with the first serial run. `CPU s/frame in tasks` is the CPU time of the process running each task")
+    print("(Mitsuba's render threads included), a load-independent check of the engine's per-task overhead;")
+    print("scene set-up counts in it for the cold rows. Mitsuba's LLVM backend already spreads one render over")
+    print(f"all cores, and this machine has {cores} cores shared with other work (load average {load0} before,")
+    print(f"{_load()} after), so process-level workers pay off mainly with many cores or many machines.")
     for n in notes:
         print(f"\n_{n}_")
     return 0 if all(r["identical"] in ("reference", "yes") for r in rows) else 1
