@@ -173,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
         z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
         atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
         if fused is not None:
-            zf = np.where(z <= args.max_depth, z, 0.0)
+            # the depth limit is in mm: it does not apply to up-to-scale (Tsai-Shah, pixel-unit) depth
+            zf = z if args.sfs == "tsai-shah" else np.where(z <= args.max_depth, z, 0.0)
             fused.add(backproject(zf, rays, poses[i], args.stride))
         per_frame[f"{i:06d}"] = info
     meta = {"dataset": str(args.dataset), "sfs": args.sfs, "map": args.map, "frames": frames,
