@@ -114,37 +114,59 @@ def dataclasses_plan():
     return dataclasses.asdict(ex.quick_plan())
 
 
+TINY = ex.Plan(cameras=("naneye",), groups=(2,), repeats=1, quality="preview", spp=1, max_side=16)
+
+
 @pytest.fixture(scope="module")
-def tiny_sweep(tmp_path_factory):
+def static_and_zero(tmp_path_factory):
+    """The closed stomach (2 frames, 1 spp) static and with peristalsis on at amplitude 0, in one cache."""
+    from recon.validate.cache import ensure_rendered
+
+    d = tmp_path_factory.mktemp("amp0")
+    cfgs = [ex.scene_config("closed", "naneye", 0, TINY, extra) for extra in
+            (("peristalsis.enabled=false",), ("peristalsis.enabled=true", "peristalsis.amplitude=0"))]
+    return [ensure_rendered(c, 2, d / "cache") for c in cfgs], cfgs, d
+
+
+def test_amplitude_zero_equals_static_data_and_depth(static_and_zero):
+    from recon.validate.pipeline import reconstruct_and_score
+
+    (static, r1), (zero, r2) = static_and_zero[0]
+    assert r1 and r2 and static != zero  # two cache entries (different scene hashes)
+    for kind in ("rgb", "depth", "normal"):
+        for i in range(2):
+            assert (static / kind / f"{i:06d}.png").read_bytes() == (zero / kind / f"{i:06d}.png").read_bytes()
+    d = static_and_zero[2]
+    cfg = PipelineConfig(sfs="near-light", route="depth", max_side=16)
+    a = reconstruct_and_score(static, [0, 1], cfg, d / "s")
+    b = reconstruct_and_score(zero, [0, 1], cfg, d / "z")
+    assert np.isfinite(a["depth_rms_mm"]) and a["depth_rms_mm"] == b["depth_rms_mm"]
+    assert a["depth_frames_rms_pct"] == b["depth_frames_rms_pct"]
+
+
+def test_cache_reuses_by_scene_hash(static_and_zero):
+    from recon.validate.cache import cache_path, ensure_rendered, is_complete
+
+    (p, _), _ = static_and_zero[0]
+    cfg = static_and_zero[1][0]
+    d = static_and_zero[2]
+    assert p == cache_path(cfg, 2, d / "cache") and is_complete(p, cfg)
+    path, rendered = ensure_rendered(cfg, 2, d / "cache")
+    assert path == p and rendered is False
+    other = ex.scene_config("closed", "naneye", 1, TINY, ("peristalsis.enabled=false",))
+    assert not is_complete(cache_path(other, 2, d / "cache"), other)
+    assert not is_complete(p, other)
+
+
+@pytest.mark.slow
+def test_stress_sweep_amplitude_zero_equals_static(tmp_path):
+    """The whole sweep (map, Tsai-Shah, stitcher, fusion usability) on 3 frames: amplitude 0 = static."""
     from recon.validate.stress import run_sweep
 
-    plan = ex.Plan(cameras=("naneye",), groups=(3,), repeats=1, quality="preview", spp=1, max_side=16)
-    d = tmp_path_factory.mktemp("sweep")
-    return run_sweep((0.0, 0.4), "naneye", 3, plan, d / "cache", d / "work"), d
-
-
-def test_stress_amplitude_zero_equals_static(tiny_sweep):
-    sweep, _ = tiny_sweep
+    sweep = run_sweep((0.0, 0.4), "naneye", 3, TINY, tmp_path / "cache", tmp_path / "work")
     static, zero, strong = sweep["rows"]
     assert static["case"] == "static" and zero["amplitude"] == 0.0
     for k in ("map_rms_mm", "depth_rms_mm", "ts_depth_rms_pct", "stitch_registered", "fusion_used"):
         assert zero[k] == static[k], k
     assert sweep["amplitude0_equals_static"] is True
-    # the two renders are distinct cache entries (different scene hashes) holding identical images
-    assert zero["dataset"] != static["dataset"]
     assert np.isfinite(strong["map_rms_mm"])
-
-
-def test_cache_reuses_by_scene_hash(tiny_sweep):
-    from recon.validate.cache import cache_path, ensure_rendered, is_complete
-
-    _, d = tiny_sweep
-    plan = ex.Plan(cameras=("naneye",), groups=(3,), repeats=1, quality="preview", spp=1, max_side=16)
-    cfg = ex.scene_config("closed", "naneye", 0, plan, ("peristalsis.enabled=false",))
-    p = cache_path(cfg, 3, d / "cache")
-    assert is_complete(p, cfg)
-    path, rendered = ensure_rendered(cfg, 3, d / "cache")
-    assert path == p and rendered is False
-    other = ex.scene_config("closed", "naneye", 1, plan, ("peristalsis.enabled=false",))
-    assert not is_complete(cache_path(other, 3, d / "cache"), other)
-    assert not is_complete(p, other)
