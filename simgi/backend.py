@@ -813,6 +813,15 @@ class MitsubaScene:
         K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
         for sen in (self.sensor, self.gt_sensor):
             sen.set_lens(K, dist, rays)
+        self._gt_dirs = None
+        if not _is_scalar():  # camera-frame unit directions of the exact pixel-centre rays (row-major)
+            import drjit as dr
+
+            xy = np.ascontiguousarray(rays[..., :2].reshape(-1, 2)).astype(np.float32)
+            x, y = mi.Float(xy[:, 0]), mi.Float(xy[:, 1])
+            inv = dr.rsqrt(x * x + y * y + 1)
+            self._gt_dirs = (x * inv, y * inv, inv)
+            dr.eval(self._gt_dirs)
         if lvl is not None:
             mi.set_log_level(lvl)
 
@@ -857,14 +866,24 @@ class MitsubaScene:
                        dtype=np.float32)
         return img[..., :3].copy()
 
-    def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Ground truth at the exact pixel centres, float32: depth (H, W), normals (H, W, 3), albedo (H, W, 3),
-        specular (H, W, 3) = direct glossy (film) radiance, direct (H, W, 3) = direct radiance (every LED,
-        no sampling noise)."""
+    def _gt_launch(self):
+        """JIT variants: the ground-truth pass as plain array code (no film, no sampler, no block accumulation).
+
+        The exact pixel-centre rays (fixed in the camera frame, :attr:`_gt_dirs`) are rotated by the current
+        (opaque) pose and handed to the GT integrator's ``sample`` directly. Returns the 13 lazy AOV arrays
+        (``aov_names`` order), each (H * W,) row-major, not yet evaluated, so the caller can evaluate them in
+        the same launch as the radiance pass."""
         mi = self._activate()
-        self._set_pose(T_wc)
-        img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
-                                 spp=1), dtype=np.float32)
+        R, o = self.gt_sensor.R, self.gt_sensor.o
+        dc = self._gt_dirs
+        d = mi.Vector3f(R[0][0] * dc[0] + R[0][1] * dc[1] + R[0][2] * dc[2],
+                        R[1][0] * dc[0] + R[1][1] * dc[1] + R[1][2] * dc[2],
+                        R[2][0] * dc[0] + R[2][1] * dc[1] + R[2][2] * dc[2])
+        ray = mi.RayDifferential3f(mi.Ray3f(mi.Point3f(o[0], o[1], o[2]), d, 0.0, []))
+        _, _, aovs = self.gt_integrator.sample(self.scene, None, ray, None, mi.Bool(True))
+        return aovs
+
+    def _gt_unpack(self, img: np.ndarray):
         depth = img[..., 3].copy()
         normals = img[..., 4:7].copy()
         albedo = img[..., 7:10].copy()
@@ -879,10 +898,51 @@ class MitsubaScene:
         direct[~hit] = 0
         return depth, normals, albedo, spec, direct
 
+    def _gt_to_numpy(self, aovs) -> np.ndarray:
+        """(H, W, 16) float32 in the film's channel layout (RGBA, then the 13 AOVs) from evaluated AOV arrays."""
+        s = self.settings
+        img = np.zeros((s.height, s.width, 16), np.float32)
+        for k, a in enumerate(aovs):
+            v = np.asarray(a, np.float32).ravel()  # a literal (e.g. no glossy part: 0) has one entry
+            img[..., 3 + k] = v.reshape(s.height, s.width) if v.size > 1 else v[0]
+        return img
+
+    def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ground truth at the exact pixel centres, float32: depth (H, W), normals (H, W, 3), albedo (H, W, 3),
+        specular (H, W, 3) = direct glossy (film) radiance, direct (H, W, 3) = direct radiance (every LED,
+        no sampling noise)."""
+        mi = self._activate()
+        self._set_pose(T_wc)
+        if self._gt_dirs is not None:
+            import drjit as dr
+
+            aovs = self._gt_launch()
+            dr.eval(aovs)
+            return self._gt_unpack(self._gt_to_numpy(aovs))
+        img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
+                                 spp=1), dtype=np.float32)
+        return self._gt_unpack(img)
+
     def render(self, T_wc: np.ndarray, seed: int) -> RenderOutput:
-        """Radiance and ground truth of one view."""
-        rad = self.render_radiance(T_wc, seed)
-        depth, normals, albedo, spec, direct = self.render_gt(T_wc)
+        """Radiance and ground truth of one view.
+
+        JIT variants: the ground-truth arrays are scheduled before the radiance ``mi.render``, so both
+        passes are compiled and launched by the same evaluation (no second film, sampler or render call)."""
+        if self._gt_dirs is None:
+            rad = self.render_radiance(T_wc, seed)
+            depth, normals, albedo, spec, direct = self.render_gt(T_wc)
+            return RenderOutput(rad, spec, depth, normals, albedo, direct)
+        import drjit as dr
+
+        mi = self._activate()
+        self._set_pose(T_wc)
+        aovs = self._gt_launch()
+        dr.schedule(aovs)
+        img = np.array(mi.render(self.scene, sensor=self.sensor, integrator=self.integrator,
+                                 seed=int(seed) & 0x7FFFFFFF, spp=int(self.settings.spp)), dtype=np.float32)
+        rad = img[..., :3].copy()
+        dr.eval(aovs)
+        depth, normals, albedo, spec, direct = self._gt_unpack(self._gt_to_numpy(aovs))
         return RenderOutput(rad, spec, depth, normals, albedo, direct)
 
     def bare_render(self, T_wc: np.ndarray, seed: int = 0) -> np.ndarray:
