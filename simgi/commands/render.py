@@ -1,15 +1,24 @@
-"""``simgi render SCENE.toml -o DIR``: render a scene into a dataset folder (format v1), resumable."""
+"""``simgi render SCENE.toml -o DIR``: render a scene into a dataset folder (format v1), resumable.
+
+``--workers N`` renders the frames in N local worker processes, ``--scheduler tcp://host:port`` on the
+workers of an existing Dask cluster (``dask scheduler`` / ``dask worker``, each worker with the same simgi
+and Mitsuba installed). Frames are independent, retried tasks (``--retries``); the files are the same bytes
+as a serial render's, manifest included, and ``--resume`` continues an interrupted render with any engine.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
+from simgi import parallel
 from simgi.commands._common import add_scene_arguments
 from simgi.config import load_scene
 from simgi.dataset.writer import render_dataset
 
 NAME = "render"
-HELP = "render a scene into a dataset folder (format v1); --resume continues an interrupted render"
+HELP = ("render a scene into a dataset folder (format v1); --workers N / --scheduler ADDRESS render frames in "
+        "parallel with the same bytes; --resume continues an interrupted render")
 
 #: Replacements for the sequence/renderer factories of :func:`render_dataset` (tests only; ``None`` = real).
 SEQUENCE_FACTORY = None
@@ -55,6 +64,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="delete the dataset in DIR first (refused if DIR holds anything that is not part of a "
                         "simgi dataset, so a mistyped -o never deletes other files)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
+    parallel.add_arguments(p)
+    p.epilog = ("Parallel rendering: --workers N starts N local worker processes (each renders whole frames with "
+                "cores/N threads; the scene is built once per worker); --scheduler tcp://HOST:PORT uses the "
+                "workers of a running Dask cluster instead (same simgi version and Mitsuba variant on every "
+                "worker; the files travel back to this process, no shared filesystem needed). A frame whose "
+                "task fails or whose worker dies is re-run up to --retries times. Output bytes (manifest "
+                "included) equal a serial render's; --resume works whichever engine was interrupted.")
 
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
@@ -69,13 +85,19 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    opts = parallel.options_from_args(args)  # bad --workers/--scheduler/--retries fail before any work
     cfg = load_scene(args.scene, overrides_from_args(args))
-    s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
-                       quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
-                       renderer_factory=RENDERER_FACTORY)
+    try:
+        s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
+                           quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
+                           renderer_factory=RENDERER_FACTORY, **opts)
+    except parallel.TasksFailed as e:
+        print(f"simgi: error: {args.out}: {e}; the {len(e.results)} frames that finished are kept: run the same "
+              "command with --resume to render the rest", file=sys.stderr)
+        return 1
     if not args.quiet:
         rate = (f" ({s.rendered / s.render_seconds:.2f} frames/s after {s.seconds - s.render_seconds:.1f} s "
                 "of set-up)" if s.rendered and s.render_seconds > 0 else "")
         print(f"wrote {s.out}: {s.n_frames} frames ({s.rendered} rendered, {s.reused} kept from before) in "
-              f"{s.seconds:.1f} s{rate}, variant {s.variant}")
+              f"{s.seconds:.1f} s{rate}, variant {s.variant}, {s.engine}")
     return 0

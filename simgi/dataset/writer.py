@@ -16,13 +16,31 @@ Guarantees
 The integration with the geometry and rendering rooms is :func:`open_sequence` and :func:`make_renderer`;
 :func:`render_dataset` accepts replacements for both (tests use the exact analytic scene of
 :mod:`simgi.dataset.analytic`).
+
+Parallel and distributed rendering (``workers > 1`` or ``scheduler``)
+----------------------------------------------------------------------
+Frames are independent, retryable tasks of :func:`simgi.parallel.run_tasks`. The task is
+:func:`frame_task` (``functools.partial`` of it, so it pickles): in a worker process it builds the
+sequence and the renderer once (:func:`simgi.parallel.process_cache`), renders frame ``i`` and returns its
+encoded files ``{relative path: bytes}`` (:func:`encode_frame_files`, the very function the serial path
+uses). The parent alone writes files and the manifest, as results arrive (no shared filesystem needed), so
+a task that runs twice (its worker died after rendering) is still recorded once, and the folder is
+resumable at any moment exactly as in a serial render. The parent resolves the Mitsuba variant once (it
+builds its own renderer for the manifest header) and pins it into the config sent to the workers
+(``render.variant``); a worker whose renderer reports another variant or another simgi version fails its
+task instead of writing different bytes. The manifest keeps the config as given (``auto``), so serial,
+parallel and resumed-either-way renders give the same bytes.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
+import os
 import re
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -35,6 +53,7 @@ import simgi
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
 from simgi.io import atomic_write_bytes
+from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
 
 #: Entries of a dataset folder that ``--force`` may delete (anything else makes it refuse).
 DATASET_ENTRIES = frozenset({"manifest.json", "camera.json", "poses.txt", "vignetting.png", "mesh",
@@ -57,6 +76,8 @@ class RenderSummary:
     render_seconds: float
     """Wall time of the frame loop alone (rendering, encoding, writing)."""
     variant: str
+    engine: str = "serial"
+    """Who rendered the frames: ``serial``, ``N local workers`` or ``cluster ADDRESS``."""
 
 
 # ---- integration points -------------------------------------------------------------------------------------
@@ -200,7 +221,7 @@ class DatasetWriter:
 
     def frame_files(self, i: int) -> list[str]:
         """Relative paths of frame ``i``'s files."""
-        return [fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for k in self.kinds]
+        return frame_files(self.kinds, i)
 
     def _adopt(self, old: dict) -> None:
         diffs = []
@@ -260,33 +281,8 @@ class DatasetWriter:
         self.write_manifest()
 
     def encode_frame(self, i: int, truth, mesh=None, bit_depth: int = 10) -> dict[str, bytes]:
-        """All files of frame ``i`` as bytes (pure: nothing is written).
-
-        Parameters
-        ----------
-        truth : FrameTruth-like
-            ``rgb``, ``clean`` (h, w, 3) uint16 sensor codes; ``depth_mm`` (h, w) float mm (0 = none);
-            ``normals`` (h, w, 3) float camera frame (0 = none); ``specular`` (h, w) bool; ``albedo``
-            (h, w, 3) float linear (needed only when the dataset has albedo).
-        mesh : trimesh.Trimesh or None
-            The deformed mesh at this frame (needed only when the dataset has per-frame meshes).
-        """
-        enc = {"rgb": lambda: fmt.encode_rgb(truth.rgb, bit_depth),
-               "clean": lambda: fmt.encode_rgb(truth.clean, bit_depth),
-               "depth": lambda: fmt.encode_depth(truth.depth_mm),
-               "normal": lambda: fmt.encode_normals(truth.normals),
-               "specular": lambda: fmt.encode_mask(truth.specular),
-               "albedo": lambda: fmt.encode_unit(truth.albedo)}
-        out = {}
-        for kind, rel in zip(self.kinds, self.frame_files(i), strict=True):
-            if kind == "mesh":
-                out[rel] = fmt.ply_bytes(mesh.vertices, mesh.faces)
-            else:
-                try:
-                    out[rel] = fmt.png_bytes(enc[kind]())
-                except ValueError as e:
-                    raise UserError(f"frame {i}: cannot store {kind}: {e}") from None
-        return out
+        """All files of frame ``i`` as bytes (pure: nothing is written); see :func:`encode_frame_files`."""
+        return encode_frame_files(self.kinds, i, truth, mesh, bit_depth)
 
     def write_frame(self, i: int, files: dict[str, bytes]) -> None:
         """Write frame ``i``'s files, then mark it done in the manifest (in that order)."""
@@ -295,6 +291,140 @@ class DatasetWriter:
         self.manifest["frames"][i]["status"] = "done"
         self.manifest["complete"] = all(fr["status"] == "done" for fr in self.manifest["frames"])
         self.write_manifest()
+
+
+def frame_files(kinds, i: int) -> list[str]:
+    """Relative paths of frame ``i``'s files for the dataset's ``frame_kinds``."""
+    return [fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for k in kinds]
+
+
+def encode_frame_files(kinds, i: int, truth, mesh=None, bit_depth: int = 10) -> dict[str, bytes]:
+    """All files of frame ``i`` as bytes (pure: nothing is written; deterministic bytes).
+
+    Parameters
+    ----------
+    kinds : list of str
+        The dataset's ``frame_kinds`` (manifest order), e.g. ``["rgb", "clean", "depth", ...]``.
+    i : frame index.
+    truth : FrameTruth-like
+        ``rgb``, ``clean`` (h, w, 3) uint16 sensor codes; ``depth_mm`` (h, w) float mm (0 = none);
+        ``normals`` (h, w, 3) float camera frame (0 = none); ``specular`` (h, w) bool; ``albedo``
+        (h, w, 3) float linear (needed only when the dataset has albedo).
+    mesh : trimesh.Trimesh or None
+        The deformed mesh at this frame (needed only when the dataset has per-frame meshes).
+    bit_depth : the sensor's bit depth (rgb/clean codes).
+
+    Returns
+    -------
+    dict
+        ``relative path -> file bytes``, in ``kinds`` order.
+    """
+    enc = {"rgb": lambda: fmt.encode_rgb(truth.rgb, bit_depth),
+           "clean": lambda: fmt.encode_rgb(truth.clean, bit_depth),
+           "depth": lambda: fmt.encode_depth(truth.depth_mm),
+           "normal": lambda: fmt.encode_normals(truth.normals),
+           "specular": lambda: fmt.encode_mask(truth.specular),
+           "albedo": lambda: fmt.encode_unit(truth.albedo)}
+    out = {}
+    for kind, rel in zip(kinds, frame_files(kinds, i), strict=True):
+        if kind == "mesh":
+            out[rel] = fmt.ply_bytes(mesh.vertices, mesh.faces)
+        else:
+            try:
+                out[rel] = fmt.png_bytes(enc[kind]())
+            except ValueError as e:
+                raise UserError(f"frame {i}: cannot store {kind}: {e}") from None
+    return out
+
+
+def _is_deforming(seq) -> bool:
+    return bool(getattr(seq, "deforming", getattr(seq, "wave", None) is not None))
+
+
+def _cap_render_threads(threads: int | None) -> None:
+    """Limit Dr.Jit's CPU thread pool in this worker process (``None`` = leave it).
+
+    Only touches Dr.Jit when the renderer has already loaded it (this module never imports it; the
+    analytic scene never loads it). Measured here: the thread count does not change a frame's bytes.
+    """
+    dr = sys.modules.get("drjit")
+    if threads is not None and dr is not None and hasattr(dr, "set_thread_count"):
+        dr.set_thread_count(int(threads))
+
+
+def _build_frame_renderer(cfg_dict: dict, frames: int | None, sequence_factory, renderer_factory):
+    from simgi.config import scene_from_dict
+
+    cfg = scene_from_dict(cfg_dict, "<render task>")
+    seq = (sequence_factory or open_sequence)(cfg, frames)
+    return seq, (renderer_factory or make_renderer)(seq)
+
+
+def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_depth: int, variant: str,
+               version: str, cache_key: str, sequence_factory: Callable | None = None,
+               renderer_factory: Callable | None = None, threads: int | None = None) -> dict[str, bytes]:
+    """Render and encode frame ``i`` in a worker process (the task of a parallel ``simgi render``).
+
+    The sequence and renderer are built once per worker process and ``cache_key``
+    (:func:`simgi.parallel.process_cache`); the frame's files come back as bytes for the parent to write.
+
+    Parameters
+    ----------
+    i : frame index.
+    cfg : the resolved scene config as a dict (``SceneConfig.to_dict()``), ``render.variant`` pinned to
+        the parent's variant.
+    frames : frame count given to the sequence factory (``None`` = the sequence decides).
+    kinds : the dataset's ``frame_kinds``.
+    bit_depth : the camera's bit depth.
+    variant : the variant the parent's renderer uses (written in the manifest).
+    version : the parent's ``simgi.__version__``.
+    cache_key : identity of (config, frames, factories) for the per-process cache.
+    sequence_factory, renderer_factory : as in :func:`render_dataset` (picklable; ``None`` = real).
+    threads : Dr.Jit CPU threads in this worker (``None`` = Dr.Jit's default, all cores).
+
+    Returns
+    -------
+    dict
+        ``relative path -> bytes`` of frame ``i`` (:func:`encode_frame_files`).
+
+    Raises
+    ------
+    UserError
+        The worker runs another simgi version, or its renderer picked another variant than the parent's.
+    """
+    if simgi.__version__ != version:
+        raise UserError(f"worker runs simgi {simgi.__version__}, the render was started with simgi {version}; "
+                        "install the same version on every worker")
+    seq, renderer = process_cache(("simgi-frame-renderer", cache_key),
+                                  lambda: _build_frame_renderer(cfg, frames, sequence_factory, renderer_factory))
+    if str(renderer.variant) != variant:
+        raise UserError(f"worker renders with Mitsuba variant {renderer.variant!r}, the manifest says {variant!r}: "
+                        "the frames would differ; make the variant available on every worker")
+    _cap_render_threads(threads)
+    truth = renderer.render(i)
+    mesh = seq.mesh_at(i) if _is_deforming(seq) else None
+    return encode_frame_files(kinds, i, truth, mesh, bit_depth)
+
+
+def _factories_token(sequence_factory, renderer_factory) -> str:
+    """A stable name for the factories (part of the worker cache key): sha256 of their pickle."""
+    if sequence_factory is None and renderer_factory is None:
+        return "default"
+    try:
+        import cloudpickle
+
+        blob = cloudpickle.dumps((sequence_factory, renderer_factory))
+    except Exception:  # noqa: BLE001 - unpicklable: the run itself will say so; any token will do
+        blob = repr((sequence_factory, renderer_factory)).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _local_threads(workers: int) -> int:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, workers))
 
 
 def manifest_header(cfg, *, n_frames: int, variant: str, camera, peristalsis: bool, albedo: bool) -> dict:
@@ -354,7 +484,8 @@ def describe_renderer(renderer) -> dict:
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
                    force: bool = False, quiet: bool = False, albedo: bool = True, overlap: bool = True,
                    sequence_factory: Callable | None = None,
-                   renderer_factory: Callable | None = None) -> RenderSummary:
+                   renderer_factory: Callable | None = None, workers: int = 1, scheduler=None,
+                   retries: int = DEFAULT_RETRIES) -> RenderSummary:
     """Render a scene into a dataset folder (``simgi render``).
 
     Parameters
@@ -372,6 +503,14 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     overlap : encode and write frame ``i`` in a worker thread while frame ``i + 1`` renders.
     sequence_factory : ``(cfg, frames) -> sequence``; default :func:`open_sequence`.
     renderer_factory : ``sequence -> renderer``; default :func:`make_renderer`.
+        With ``workers > 1`` or ``scheduler`` both factories are pickled (cloudpickle) to the workers,
+        which call them again there.
+    workers : 1 = render in this process; N > 1 = N local worker processes (Dask ``LocalCluster`` on
+        127.0.0.1), each with ``cores // N`` Dr.Jit threads. Same bytes either way.
+    scheduler : ``"tcp://host:port"`` of an existing Dask scheduler (or a ``distributed.Client``); its
+        workers need the same simgi version and Mitsuba variant. Overrides ``workers``.
+    retries : re-runs of a frame whose task raised or whose worker died (parallel only; serial renders
+        stop at the first error and are continued with ``resume``).
 
     Returns
     -------
@@ -392,7 +531,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     n = int(seq.n_frames)
     times = np.asarray(seq.times, np.float64)
     poses = np.asarray(seq.poses, np.float64)
-    peristalsis = bool(getattr(seq, "deforming", getattr(seq, "wave", None) is not None))
+    peristalsis = _is_deforming(seq)
     header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
                              peristalsis=peristalsis, albedo=albedo)
     header["renderer"] = describe_renderer(renderer)
@@ -407,8 +546,55 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
                dynamic_ncols=True, smoothing=0.1)
 
+    parallel = scheduler is not None or int(workers) > 1
+    if parallel:
+        engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
+            "cluster" if scheduler is not None else f"{int(workers)} local workers")
+        try:
+            _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, str(renderer.variant),
+                             sequence_factory, renderer_factory, workers, scheduler, retries)
+        finally:
+            bar.close()
+    else:
+        engine = "serial"
+        _render_serial(writer, todo, bar, renderer, seq, peristalsis, camera.bit_depth, overlap)
+    if not todo:  # nothing to render: still make sure the manifest says complete
+        writer.manifest["complete"] = True
+        writer.write_manifest()
+    t1 = time.perf_counter()
+    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
+                         render_seconds=t1 - t_loop, variant=str(renderer.variant), engine=engine)
+
+
+def _render_parallel(writer: DatasetWriter, todo: list[int], bar, cfg, frames, bit_depth: int, variant: str,
+                     sequence_factory, renderer_factory, workers: int, scheduler, retries: int) -> None:
+    """Frames ``todo`` as :func:`frame_task` tasks; this process writes each frame as its bytes arrive."""
+    cfg_dict = json.loads(json.dumps(cfg.to_dict()))
+    if variant in ("scalar_rgb", "llvm_ad_rgb", "cuda_ad_rgb"):  # the parent's choice, for every worker
+        cfg_dict["render"]["variant"] = variant
+    pinned_hash = hashlib.sha256(json.dumps(cfg_dict, sort_keys=True).encode()).hexdigest()
+    key = f"{pinned_hash}-{frames}-{_factories_token(sequence_factory, renderer_factory)}"
+    fn = functools.partial(frame_task, cfg=cfg_dict, frames=frames, kinds=list(writer.kinds),
+                           bit_depth=int(bit_depth), variant=variant, version=simgi.__version__, cache_key=key,
+                           sequence_factory=sequence_factory, renderer_factory=renderer_factory,
+                           threads=None if scheduler is not None else _local_threads(workers))
+
+    def on_result(i: int, files: dict[str, bytes]) -> None:
+        expected = writer.frame_files(i)
+        if sorted(files) != sorted(expected):  # a worker of another simgi would be caught before; be sure
+            raise RuntimeError(f"frame {i}: task returned files {sorted(files)}, expected {expected}")
+        writer.write_frame(i, {rel: files[rel] for rel in expected})
+        bar.update(1)
+
+    run_tasks(fn, todo, workers=int(workers), scheduler=scheduler, retries=int(retries), on_result=on_result,
+              progress=False, desc="frames")
+
+
+def _render_serial(writer: DatasetWriter, todo: list[int], bar, renderer, seq, peristalsis: bool,
+                   bit_depth: int, overlap: bool) -> None:
+    """Frames ``todo`` rendered in this process (encoding and writing overlapped with the next render)."""
     def store(i: int, truth, mesh) -> None:
-        writer.write_frame(i, writer.encode_frame(i, truth, mesh, camera.bit_depth))
+        writer.write_frame(i, writer.encode_frame(i, truth, mesh, bit_depth))
 
     # Frame i is encoded and written by one worker thread while frame i + 1 renders (OpenCV's PNG encoder
     # releases the GIL). At most one frame waits; leaving the ``with`` (also on an error or Ctrl-C) waits for
@@ -432,9 +618,3 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
                 bar.update(1)
     finally:
         bar.close()
-    if not todo:  # nothing to render: still make sure the manifest says complete
-        writer.manifest["complete"] = True
-        writer.write_manifest()
-    t1 = time.perf_counter()
-    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
-                         render_seconds=t1 - t_loop, variant=str(renderer.variant))
