@@ -534,7 +534,7 @@ def _register_plugins() -> None:
             return total, spec
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            si = scene.ray_intersect(ray, active)
+            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent: primary rays
             valid = active & si.is_valid()
             if scalar and not valid:
                 return mi.Spectrum(0.0), False, [0.0] * len(self.aov_names())
