@@ -71,7 +71,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="small sizes only")
     a = p.parse_args(argv)
     rows = []
-    for n, ms in ([(64, None), (128, None)] if a.quick else [(64, None), (128, None), (250, 128), (250, None)]):
+    cases = [(64, None), (128, None)] if a.quick else [(64, None), (128, None), (250, 64), (250, 128), (250, None)]
+    for n, ms in cases:
         dt, err = _near_light_case(n, ms)
         rows.append(("near-light", f"{n}x{n}", "full" if ms is None else f"solve <= {ms}", dt, dt / (n * n / 1e6),
                      f"{100 * err:.2f} % of mean depth, no fit"))

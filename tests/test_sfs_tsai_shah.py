@@ -48,8 +48,8 @@ def test_shallow_bump_recovered_without_fit(tilt_deg):
     assert np.sqrt(np.mean((Z - h) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
 
 
-@pytest.mark.xfail(strict=True, reason="Tsai-Shah misses the brief's 3 % on a full sphere (measured ~20 %: the "
-                   "Jacobi update is unstable on steep slopes); reported, not hidden")
+@pytest.mark.xfail(strict=True, reason="Tsai-Shah misses the brief's 3 % on a full sphere (measured 15.8 %, "
+                   "bench/bench_sfs.py: the Jacobi update is unstable on steep slopes); reported, not hidden")
 def test_sphere_shape_to_three_percent_of_radius():
     """Height of a sphere (radius 50 px, slant 30, tilt 45 deg), RMS after fitting a*Z + b, over r < 0.9 R."""
     E, h, inside = sphere_image(50.0, np.radians(30), np.radians(45))

@@ -241,7 +241,8 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         return wt
 
     def cost(r, wt):
-        return 0.5 * float(np.sum((wt * r) ** 2))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return 0.5 * float(np.sum((wt * r) ** 2))
 
     lam = 1e-3
     eps = 1e-6
