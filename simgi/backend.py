@@ -524,7 +524,7 @@ def _register_plugins() -> None:
                     prof = dr.select(cos_led > 0, dr.power(dr.maximum(cos_led, 1e-20), self.mu), 0.0)
                 act = active & (prof > 0)
                 shadow = si.spawn_ray_to(lp)
-                occ = scene.ray_test(shadow, act)
+                occ = scene.ray_test(shadow, True, act)  # coherent: all converge on the capsule
                 vis = act & ((not occ) if scalar else ~occ)
                 e = self.intensity * weight * prof / r2
                 wo = si.to_local(wl)
