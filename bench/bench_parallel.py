@@ -17,7 +17,12 @@ serial run's. Mitsuba's LLVM backend already spreads one render over all cores, 
 two processes mostly compete for the same cores; the gain from workers is expected on machines with many
 cores or nodes.
 
-Run: ``python bench/bench_parallel.py [--frames N]`` (prints markdown on stdout).
+A last table times the command itself, ``simgi render scenes/stomach.toml --workers 1`` against
+``--workers 2`` (each a fresh ``python -m simgi.cli`` process: scene set-up, cluster start, rendering,
+encoding and writing the dataset, all included), and checks that the two datasets are byte-identical.
+
+Run: ``python bench/bench_parallel.py [--frames N]`` (prints markdown on stdout);
+``--cli-only`` times the ``simgi render`` rows alone.
 """
 
 from __future__ import annotations
@@ -213,6 +218,52 @@ def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
     return {"variant": r.variant, **{rel: fmt.sha256(data) for rel, data in files.items()}}
 
 
+def measure_cli(frames: int, tmp: Path, workers=(1, 2), scene: Path = SCENE) -> list[dict]:
+    """Rows for ``simgi render SCENE --frames N --workers W``, each run in its own fresh process."""
+    import json
+    import re
+    import subprocess
+
+    rows, ref = [], None
+    for w in workers:
+        out = tmp / f"cli-w{w}"
+        load = _load()
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "simgi.cli", "render", str(scene), "-o", str(out), "--frames",
+                            str(frames), "--workers", str(w)], capture_output=True, text=True, timeout=3600)
+        wall = time.perf_counter() - t0
+        if r.returncode != 0:
+            raise RuntimeError(f"simgi render --workers {w} failed: {r.stderr[-2000:]}")
+        m = re.search(r"\(([\d.]+) frames/s after ([\d.]+) s of set-up\)", r.stdout)
+        tree = _tree(out)
+        identical = "reference" if ref is None else ("yes" if tree == ref else "NO")
+        ref = tree if ref is None else ref
+        variant = json.loads((out / "manifest.json").read_text())["variant"]
+        rows.append({"workers": w, "frames": frames, "wall": wall, "fps": frames / wall,
+                     "loop_fps": float(m.group(1)) if m else float("nan"),
+                     "setup": float(m.group(2)) if m else float("nan"), "identical": identical,
+                     "variant": variant, "load": f"{load} -> {_load()}"})
+    for r in rows:
+        r["speedup"] = r["fps"] / rows[0]["fps"]
+    return rows
+
+
+def _print_cli(rows: list[dict], cores: int) -> None:
+    print(f"### `simgi render scenes/stomach.toml --workers W` (whole command, {cores} usable cores)\n")
+    print("| workers | frames | wall (s) | frames/s (whole command) | vs --workers 1 | frames/s after set-up | "
+          "set-up (s) | variant | load average (before -> after) | dataset identical |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---|---|---|")
+    for r in rows:
+        print(f"| {r['workers']} | {r['frames']} | {r['wall']:.1f} | {r['fps']:.2f} | {r['speedup']:.2f}x | "
+              f"{r['loop_fps']:.2f} | {r['setup']:.1f} | {r['variant']} | {r['load']} | {r['identical']} |")
+    print()
+    print("Each row is a fresh `python -m simgi.cli render` process (the same process tree for both: the")
+    print("command, plus for W > 1 its Dask LocalCluster of W worker processes with cores // W Dr.Jit threads")
+    print("each). `frames/s after set-up` is the command's own figure: the frame loop, which for W > 1")
+    print("includes starting the cluster and building the scene in every worker; `set-up` is the parent's")
+    print("scene set-up before it. `dataset identical` compares every file's bytes, manifest included.")
+
+
 def _load() -> str:
     return "/".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
 
@@ -221,9 +272,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=16, help="frames per run (default 16)")
     ap.add_argument("--skip-mitsuba", action="store_true", help="fake workload only")
+    ap.add_argument("--cli-only", action="store_true", help="only the simgi render --workers 1 vs 2 rows")
     args = ap.parse_args(argv)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
-    rows, notes = [], []
+    if args.cli_only:
+        with tempfile.TemporaryDirectory(prefix="bench_parallel_") as d:
+            cli_rows = measure_cli(args.frames, Path(d))
+        _print_cli(cli_rows, cores)
+        return 0 if all(r["identical"] in ("reference", "yes") for r in cli_rows) else 1
+
+    rows, notes, cli_rows = [], [], []
     load0 = _load()
     with tempfile.TemporaryDirectory(prefix="bench_parallel_") as d:
         tmp = Path(d)
@@ -249,8 +308,8 @@ def main(argv: list[str] | None = None) -> int:
                              f"{cfg.render.spp} spp), {variant}")
                     rows += measure(functools.partial(scene_frame, cfg=cfg.to_dict(), frames=args.frames),
                                     args.frames, tmp, label)
+                    cli_rows = measure_cli(args.frames, tmp)
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"### Parallel frame rendering (`simgi.parallel.run_tasks`), {cores} usable cores\n")
     print("| workload | engine | workers | frames | wall (s) | frames/s | speed-up vs serial | "
           "CPU s/frame in tasks | files identical |")
@@ -268,9 +327,12 @@ def main(argv: list[str] | None = None) -> int:
     print("scene set-up counts in it for the cold rows. Mitsuba's LLVM backend already spreads one render over")
     print(f"all cores, and this machine has {cores} cores shared with other work (load average {load0} before,")
     print(f"{_load()} after), so process-level workers pay off mainly with many cores or many machines.")
+    if cli_rows:
+        print()
+        _print_cli(cli_rows, cores)
     for n in notes:
         print(f"\n_{n}_")
-    return 0 if all(r["identical"] in ("reference", "yes") for r in rows) else 1
+    return 0 if all(r["identical"] in ("reference", "yes") for r in rows + cli_rows) else 1
 
 
 if __name__ == "__main__":
