@@ -173,6 +173,22 @@ def test_bad_parallel_options_are_user_errors(capsys, scene, tmp_path):
     assert not (tmp_path / "o").exists()  # refused before any work
 
 
+def test_frames_failing_after_retries_exit_1_and_point_to_resume(capsys, scene, tmp_path, monkeypatch):
+    from simgi.parallel import TasksFailed
+
+    def fails(*a, **kw):
+        assert (kw["workers"], kw["scheduler"], kw["retries"]) == (3, None, 4)  # the options reach the writer
+        raise TasksFailed({7: RuntimeError("boom")}, {0: {}, 1: {}})
+
+    monkeypatch.setattr(render_cmd, "render_dataset", fails)
+    out = tmp_path / "o"
+    assert main(["render", str(scene), "-o", str(out), "--workers", "3", "--retries", "4"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert f"simgi: error: {out}: 1 of 3 tasks failed after retries (first: item 7: RuntimeError: boom)" in err
+    assert "the 2 frames that finished are kept: run the same command with --resume" in err
+
+
 def test_help_describes_parallel_rendering(capsys):
     with pytest.raises(SystemExit):
         main(["render", "--help"])
@@ -268,3 +284,45 @@ def test_real_naneye_preview_two_workers_equal_serial(tmp_path):
     assert "2 local workers" in r.stdout, r.stdout
     assert json.loads((b / "manifest.json").read_text())["variant"] in ("llvm_ad_rgb", "scalar_rgb", "cuda_ad_rgb")
     assert tree_bytes(b) == tree_bytes(a)
+
+
+# ---- per-frame meshes and frames that keep failing (in process; the workers import this module) ----------
+class FailingRenderer:
+    """The analytic renderer, except that frame ``bad`` always raises (picklable: module level)."""
+
+    def __init__(self, seq, bad: int):
+        self.inner, self.bad = analytic.PlaneRenderer(seq), bad
+        self.variant = self.inner.variant
+
+    def describe(self) -> dict:
+        return self.inner.describe()
+
+    def render(self, i: int):
+        if i == self.bad:
+            raise RuntimeError(f"frame {i} cannot be rendered")
+        return self.inner.render(i)
+
+
+@pytest.mark.slow
+def test_moving_plane_meshes_and_a_failing_frame_with_workers(scene, tmp_path):
+    """Per-frame meshes come back from the workers like the images; a frame that fails after its retries
+    stops the command with exit 1 naming it, keeps every other frame, and ``--resume`` completes the
+    dataset to the serial bytes."""
+    from simgi.config import load_scene
+    from simgi.dataset.writer import render_dataset
+    from simgi.parallel import TasksFailed
+
+    cfg = load_scene(scene)
+    sf, rf = analytic.factories(moving_plane=True)
+    ref, par = tmp_path / "ref", tmp_path / "par"
+    render_dataset(cfg, ref, frames=6, quiet=True, sequence_factory=sf, renderer_factory=rf)
+    assert (ref / "mesh" / "000005.ply").is_file()
+    with pytest.raises(TasksFailed) as e:
+        render_dataset(cfg, par, frames=6, quiet=True, sequence_factory=sf, workers=2, retries=1,
+                       renderer_factory=functools.partial(FailingRenderer, bad=4))
+    assert list(e.value.failed) == [4] and sorted(e.value.results) == [0, 1, 2, 3, 5]
+    assert _done_frames(par) == 5
+    s = render_dataset(cfg, par, frames=6, quiet=True, resume=True, sequence_factory=sf, renderer_factory=rf,
+                       workers=2)
+    assert (s.rendered, s.reused, s.engine) == (1, 5, "serial")  # one frame left: no cluster for it
+    assert tree_bytes(par) == tree_bytes(ref)

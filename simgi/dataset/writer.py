@@ -546,7 +546,9 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
                dynamic_ncols=True, smoothing=0.1)
 
-    parallel = scheduler is not None or int(workers) > 1
+    # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
+    workers = min(int(workers), max(1, len(todo)))
+    parallel = scheduler is not None or workers > 1
     if parallel:
         engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
             "cluster" if scheduler is not None else f"{int(workers)} local workers")
