@@ -173,6 +173,19 @@ def test_bad_parallel_options_are_user_errors(capsys, scene, tmp_path):
     assert not (tmp_path / "o").exists()  # refused before any work
 
 
+def test_unreachable_scheduler_fails_before_any_work(capsys, scene, tmp_path):
+    import socket
+
+    with socket.socket() as sock:  # a port that nothing listens on (bound, never listening)
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        out = tmp_path / "o"
+        assert main(["render", str(scene), "-o", str(out), "--scheduler", f"tcp://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert f"--scheduler: 'tcp://127.0.0.1:{port}': nothing accepts connections at 127.0.0.1:{port}" in err, err
+    assert "Traceback" not in err and not out.exists()
+
+
 def test_frames_failing_after_retries_exit_1_and_point_to_resume(capsys, scene, tmp_path, monkeypatch):
     from simgi.parallel import TasksFailed
 

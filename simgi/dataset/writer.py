@@ -419,6 +419,33 @@ def _factories_token(sequence_factory, renderer_factory) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+#: Seconds to wait for a TCP connection to ``--scheduler`` before any work (a mistyped address fails fast).
+SCHEDULER_PROBE_TIMEOUT_S = 10.0
+
+
+def check_scheduler_reachable(scheduler) -> None:
+    """Raise :class:`UserError` unless a ``tcp://host[:port]`` scheduler accepts a TCP connection.
+
+    Run before the output folder is touched, so a mistyped address leaves nothing behind. Other schemes
+    (tls, ucx...) and ``distributed.Client`` objects are not probed; :func:`simgi.parallel.run_tasks`
+    reports their connection errors.
+    """
+    import socket
+    from urllib.parse import urlsplit
+
+    if not isinstance(scheduler, str) or not scheduler.startswith("tcp://"):
+        return
+    u = urlsplit(scheduler)
+    host, port = u.hostname, u.port or 8786
+    try:
+        with socket.create_connection((host, port), timeout=SCHEDULER_PROBE_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise UserError(f"--scheduler: {scheduler!r}: nothing accepts connections at {host}:{port} "
+                        f"({e.strerror or e}); start one with `dask scheduler` (and `dask worker {scheduler}` "
+                        "on each machine) or check the address") from None
+
+
 def _local_threads(workers: int) -> int:
     try:
         cores = len(os.sched_getaffinity(0))
@@ -520,6 +547,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
 
     out = Path(out)
     t0 = time.perf_counter()
+    check_scheduler_reachable(scheduler)
     existing = prepare_output(out, resume=resume, force=force)
     if existing is not None and existing.get("config_hash") != cfg.hash():
         diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
