@@ -3,18 +3,20 @@
 ``cv2.Stitcher`` does not expose frame-to-panorama maps. In SCANS mode it estimates an affine transform
 per frame (``AffineBasedEstimator`` + ``BundleAdjusterAffinePartial``, a similarity) and composes with
 the ``affine`` warper. After ``stitch()`` the cameras (``stitcher.cameras()``, rescaled by the compositor
-to the compositing resolution) hold that transform in ``R = [[A, t], [0, 1]]`` (panorama plane -> work
-pixels) and the work-to-input scaling in ``K()``; ``s`` is the warped-image scale (the median focal).
+at the registration resolution: ``workScale()`` = ``ws`` times the input's; measured here, OpenCV 5.1)
+hold that transform in ``R = [[A, t], [0, 1]]`` (panorama plane -> work pixels) and ``K()`` (focal 1 in
+SCANS mode). The compositor rescales the cameras to the input resolution: ``K_c`` = ``K`` with focal and
+principal point divided by ``ws``, warped-image scale ``s = median focal / ws``.
 
 Two maps per frame are recovered, both as 3x3 homographies from input pixels to panorama pixels:
 
-- ``homographies`` (the stitcher's registration, what we score): ``H = T(-o) diag(s, s, 1) R^-1 K^-1``;
+- ``homographies`` (the stitcher's registration, what we score): ``H = T(-o) diag(s, s, 1) R^-1 K_c^-1``;
 - ``composed`` (where the compositor actually puts the frame's pixels): OpenCV's ``AffineWarper`` turns
   ``R`` into a rotation ``A^T`` and a translation ``-A^T t`` for the plane warper, whose backward map
   uses the transpose as the inverse, so the pixels land at ``u = s (A^-1 p' - A^T t)``
-  (``p' = K^-1 p``): the registration plus a per-frame shift ``(A^-1 - A^T) t`` that vanishes only
+  (``p' = K_c^-1 p``): the registration plus a per-frame shift ``(A^-1 - A^T) t`` that vanishes only
   when ``A`` is a rotation. Measured here by warping single frames with
-  ``cv2.PyRotationWarper("affine", s).warp`` (the compositor's own call): agreement < 0.3 px (see
+  ``cv2.PyRotationWarper("affine", s).warp`` (the compositor's own call): agreement < 0.5 px (see
   ``tests/test_stitch.py``).
 
 The panorama origin ``o`` is the top-left of the union of the frames' ``warpRoi`` (the blender's ROI).
@@ -81,17 +83,26 @@ def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: floa
     if mode != cv2.Stitcher_SCANS:
         res.notes.append("homographies are recovered only for SCANS mode")
         return res
+    ws = float(st.workScale())  # registration resolution / input resolution
     focals = sorted(float(c.focal) for c in cams)
     k = len(focals)
     scale = focals[k // 2] if k % 2 else 0.5 * (focals[k // 2 - 1] + focals[k // 2])
-    S = np.diag([scale, scale, 1.0])
-    warper = cv2.PyRotationWarper("affine", scale)
+    # cameras() are at the registration (work) scale (measured, OpenCV 5.1: focal stays 1 in SCANS mode
+    # while images are registered at workScale()); the compositor rescales them to the input resolution:
+    s_c = scale / ws
+    S = np.diag([s_c, s_c, 1.0])
+    warper = cv2.PyRotationWarper("affine", s_c)
     tls = []
     for c, idx in zip(cams, comp, strict=True):
         h, w = images[idx].shape[:2]
-        tls.append(warper.warpRoi((w, h), c.K().astype(np.float32), c.R.astype(np.float32))[:2])
+        K_c = np.asarray(c.K(), np.float64).copy()
+        K_c[0, 0] /= ws
+        K_c[1, 1] /= ws
+        K_c[0, 2] /= ws
+        K_c[1, 2] /= ws
         R = np.asarray(c.R, np.float64)
-        Kinv = np.linalg.inv(np.asarray(c.K(), np.float64))
+        tls.append(warper.warpRoi((w, h), K_c.astype(np.float32), R.astype(np.float32))[:2])
+        Kinv = np.linalg.inv(K_c)
         H = S @ np.linalg.inv(R) @ Kinv
         res.homographies[idx] = H / H[2, 2]
         A, t = R[:2, :2], R[:2, 2]

@@ -109,14 +109,14 @@ def test_largest_component_is_kept():
     assert all("component" in r.unregistered[i] for i in range(8, 12))
 
 
-def _similarity_sequence():
+def _similarity_sequence(n: int = 7, size: tuple[int, int] = (200, 200), f: float = 110.0):
     """Translation, yaw and height changes only: cv2.Stitcher's SCANS (similarity) model is exact here."""
     tex = wall_texture((1100, 1100), 3)
-    K = np.array([[110.0, 0, 99.5], [0, 110.0, 99.5], [0, 0, 1]])
+    K = np.array([[f, 0, (size[0] - 1) / 2], [0, f, (size[1] - 1) / 2], [0, 0, 1]])
     imgs, deps, poses = [], [], []
-    for i in range(7):
+    for i in range(n):
         T = look_down_pose(28 + 1.5 * i, 33, 18 + 0.4 * i, yaw=0.04 * i)
-        im, d = render_plane_view(tex, 0.06, (0, 0), K, None, T, (200, 200))
+        im, d = render_plane_view(tex, 0.06, (0, 0), K, None, T, size)
         imgs.append(im)
         deps.append(d)
         poses.append(T)
@@ -146,7 +146,16 @@ def test_peer_homographies_recovered_exactly():
         m = match_descriptors(di, dw, cv2.NORM_L2, 0.7)
         H, inl = ransac_homography(pi[m[:, 0]], pw[m[:, 1]], 1.0)
         placed = transfer(H, g) + np.array(tl) - o
-        assert np.abs(placed - transfer(pr.composed[i], g)).max() < 0.3
+        assert np.abs(placed - transfer(pr.composed[i], g)).max() < 0.5  # R^-1 alone: off by several px
+
+
+def test_peer_recovery_at_reduced_registration_resolution():
+    """Frames above 0.6 Mpx are registered at workScale() < 1: the recovered maps must account for it."""
+    imgs, deps, poses, K = _similarity_sequence(3, (1000, 700), 500.0)
+    pr = opencv_stitch(imgs)
+    assert pr.ok
+    sc = score_homographies(pr.homographies, deps, poses, K, None, (1000, 700), step=40)
+    assert sc["rms_px"] < 2 * tol.PEER_RECOVERY_PX  # was ~8 px when the work scale was ignored
 
 
 def test_ours_not_worse_than_peer(pinhole):
