@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from simgi.errors import UserError
 
 @dataclass(frozen=True)
 class PreprocessParams:
-    """Switches and parameters of the chain (defaults: everything on, the seed paper's detector)."""
+    """Switches and parameters of the chain (defaults: everything on, the intensity-ratio detector)."""
 
     undistort: bool = True
     """Remap to the undistorted pinhole camera."""
@@ -47,12 +47,16 @@ class PreprocessParams:
     """Unsharp-mask the output."""
     alpha: float = 1.0
     """Undistortion field of view in [0, 1]: 1 keeps the whole distorted image, 0 crops to valid pixels."""
-    detector: str = "turan"
-    """Specular detector: ``"turan"`` (the seed paper's) or ``"arnold"`` (Arnold et al. 2010)."""
+    detector: str = "ratio"
+    """Specular detector: ``"ratio"`` (intensity ratio on linear colour, Shen & Zheng 2013; F1 0.7 against the
+    renderer's masks where the paper's reaches 0.1-0.3, see :class:`recon.specular.RatioParams`), ``"turan"``
+    (the seed paper's) or ``"arnold"`` (Arnold et al. 2010)."""
     turan: spec.TuranParams = field(default_factory=spec.TuranParams)
     """Parameters of the ``turan`` detector."""
     arnold: spec.ArnoldParams = field(default_factory=spec.ArnoldParams)
     """Parameters of the ``arnold`` detector."""
+    ratio: spec.RatioParams = field(default_factory=spec.RatioParams)
+    """Parameters of the ``ratio`` detector (its ``gamma`` is replaced by the chain's ``gamma`` argument)."""
     inpaint_method: str = "telea"
     """``cv2.inpaint`` method: ``"telea"`` or ``"ns"``."""
     inpaint_radius_px: float = 3.0
@@ -68,7 +72,7 @@ class PreprocessParams:
     ``"bgr"`` as ``cv2.imread`` does); outputs keep it."""
 
     def detector_params(self):
-        return self.turan if self.detector == "turan" else self.arnold
+        return {"turan": self.turan, "arnold": self.arnold, "ratio": self.ratio}.get(self.detector)
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,8 @@ def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: 
     t: dict[str, float] = {}
     t0 = time.perf_counter()
     if p.specular:
-        m = detect(img, p) if mask is None else np.asarray(mask, bool)
+        pg = replace(p, ratio=replace(p.ratio, gamma=float(gamma))) if p.detector == "ratio" else p
+        m = detect(img, pg) if mask is None else np.asarray(mask, bool)
     else:
         m = np.zeros((h, w), bool)
     t["specular_detect"] = time.perf_counter() - t0

@@ -21,6 +21,18 @@ specular where its contrast ratio ``max_i tau_i c_i / ref_i`` over the channels 
 with the contrast coefficients ``tau_i = mean_i / (mean_i + std_i)`` (high-contrast channels count less);
 the union of both modules is dilated.
 
+``ratio`` (intensity ratio, Shen & Zheng 2013, "Real-time highlight removal using intensity ratio", Applied
+Optics 52(19):4483-4493; dichromatic model as in Tan & Ikeuchi 2005): on LINEAR colour, a diffuse pixel is
+``I_c = m_d Lambda_c`` and a specular one adds a neutral ``m_s`` to every channel (white film lobe under
+white LEDs). The range ``I_max - I_min`` is then free of the specular term, and the diffuse ratio
+``rho_d = Lambda_min / (Lambda_max - Lambda_min)`` depends on chromaticity alone, so
+``m_s = I_min - rho_d (I_max - I_min)``. Shen & Zheng estimate ``rho_d`` per chromaticity cluster; here it is
+the range-weighted mean of ``rho`` over a local window (the mucosa's chromaticity drifts smoothly with
+interreflections and albedo), re-estimated ``iterations`` times without the pixels found specular. A pixel
+is a highlight where ``m_s`` exceeds ``rel_threshold`` of its luminance and an absolute floor (the
+renderer's criterion is the glossy share of the pixel's light). Vignetting multiplies all channels alike,
+so the vignetted linear image serves.
+
 Inpainting: ``cv2.inpaint`` (Telea or Navier-Stokes) per channel (Telea through a 16-bit copy).
 """
 
@@ -34,7 +46,7 @@ import numpy as np
 from simgi.errors import UserError
 
 #: Detector names understood by :func:`detect_specular`.
-DETECTORS = ("turan", "arnold")
+DETECTORS = ("ratio", "turan", "arnold")
 
 
 @dataclass(frozen=True)
@@ -91,6 +103,38 @@ class ArnoldParams:
     they are not replaced in the reference image (so they are not detected as relatively bright)."""
     dilate_px: int = 1
     """Final dilation of the mask (px), as Arnold et al. do."""
+
+
+@dataclass(frozen=True)
+class RatioParams:
+    """Parameters of the intensity-ratio detector (Shen & Zheng 2013 on linear colour, see the module docstring).
+
+    Defaults chosen on renders generated for the purpose, never the scoring scenes: stomach anatomy seed 3,
+    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.70; Voyager 2 frames 8 spp: 0.75; the paper's
+    detector 0.26 / 0.13 on the same frames), grid over ``window_frac``, ``rel_threshold``,
+    ``min_specular`` and ``iterations`` (bench/bench_specular.py scores the other seed).
+    """
+
+    gamma: float = 2.2
+    """Camera response exponent, ``L = y ** gamma`` (camera.json ``response.gamma``; 2.2 for every preset)."""
+    pre_sigma: float = 1.0
+    """Gaussian smoothing of the linear image before the ratio (px): the min channel is the noisiest."""
+    window_frac: float = 0.165
+    """Side of the square window of the local diffuse-ratio estimate, as a fraction of the smaller image side
+    (41 px on NanEye, 79 px on Voyager)."""
+    iterations: int = 3
+    """Re-estimations of the diffuse ratio with the pixels found specular left out."""
+    rel_threshold: float = 0.15
+    """A pixel is specular where ``m_s > rel_threshold * lum(I)`` (linear luminance of the pixel)."""
+    min_specular: float = 0.003
+    """... and ``m_s`` exceeds this absolute linear signal (full scale 1)."""
+    min_signal: float = 0.01
+    """Pixels whose brightest linear channel is below this carry no chromaticity and are never specular."""
+    min_area_frac: float = 2e-4
+    """Detected components smaller than this fraction of the image are dropped (12 px on NanEye): the
+    albedo texture's chromaticity varies pixel to pixel, highlights are coherent blobs."""
+    dilate_px: int = 0
+    """Final dilation of the mask (px)."""
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -269,6 +313,61 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
     return dilate_mask(m1 | m2, p.dilate_px) & ok
 
 
+def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
+                       valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The neutral (specular) component ``m_s`` of each pixel by the intensity ratio, and the detected mask.
+
+    Parameters
+    ----------
+    image : (h, w, 3) BGR float in [0, 1], display values.
+    params : RatioParams.
+    valid : (h, w) bool, pixels that take part (default :func:`field_of_view`).
+
+    Returns
+    -------
+    m_s : (h, w) float32, linear specular signal (full scale 1; can be negative where noise wins).
+    mask : (h, w) bool specular mask.
+    """
+    p = params
+    img = np.asarray(image, np.float32)
+    if img.ndim != 3 or img.shape[2] < 3:
+        raise UserError(f"ratio specular detector: expected an (h, w, 3) colour image, got shape {img.shape}")
+    ok = _valid(img, valid)
+    lin = np.clip(img[..., :3], 0.0, 1.0) ** np.float32(p.gamma)
+    if p.pre_sigma > 0:
+        lin = cv2.GaussianBlur(lin, (0, 0), p.pre_sigma)
+    mx, mn = lin.max(-1), lin.min(-1)
+    rng_ = np.maximum(mx - mn, 1e-6)
+    rho = mn / rng_
+    ok = ok & (mx > p.min_signal)
+    lum = lin @ np.float32([0.0722, 0.7152, 0.2126])  # BGR Rec. 709 luminance
+    win = max(3, int(round(p.window_frac * min(mn.shape))))
+    mask = np.zeros(mn.shape, bool)
+    m_s = np.zeros(mn.shape, np.float32)
+    for _ in range(max(0, int(p.iterations)) + 1):
+        w = (rng_ * (ok & ~mask)).astype(np.float32)
+        num = cv2.blur(rho * w, (win, win), borderType=cv2.BORDER_REFLECT)
+        den = cv2.blur(w, (win, win), borderType=cv2.BORDER_REFLECT)
+        glob = float((rho * w).sum() / max(float(w.sum()), 1e-12))
+        enough = den > 1e-2 * max(float(w.max()), 1e-12)  # box sums carry float32 rounding: no 0 test
+        rho_d = np.where(enough, num / np.maximum(den, 1e-12), glob)
+        m_s = (mn - rho_d * rng_).astype(np.float32)
+        mask = (m_s > p.rel_threshold * lum) & (m_s > p.min_specular) & ok
+    mask = _drop_small(mask, int(round(p.min_area_frac * mask.size)))
+    return m_s, dilate_mask(mask, p.dilate_px) & ok
+
+
+def detect_ratio(image: np.ndarray, params: RatioParams = RatioParams(),
+                 valid: np.ndarray | None = None) -> np.ndarray:
+    """Intensity-ratio specular detector (Shen & Zheng 2013 on linear colour); see :func:`specular_component`.
+
+    Returns
+    -------
+    (h, w) bool specular mask.
+    """
+    return specular_component(image, params, valid)[1]
+
+
 def detect_specular(image: np.ndarray, detector: str = "turan", params=None,
                     valid: np.ndarray | None = None) -> np.ndarray:
     """Detect specular highlights with the named detector.
@@ -276,8 +375,8 @@ def detect_specular(image: np.ndarray, detector: str = "turan", params=None,
     Parameters
     ----------
     image : (h, w, 3) BGR float in [0, 1].
-    detector : ``"turan"`` (default, the seed paper's) or ``"arnold"``.
-    params : TuranParams or ArnoldParams (default: the detector's defaults).
+    detector : ``"turan"`` (the seed paper's), ``"arnold"`` or ``"ratio"`` (intensity ratio, linear colour).
+    params : TuranParams, ArnoldParams or RatioParams (default: the detector's defaults).
     valid : (h, w) bool or None.
 
     Returns
@@ -288,6 +387,8 @@ def detect_specular(image: np.ndarray, detector: str = "turan", params=None,
         return detect_turan(image, params or TuranParams(), valid)
     if detector == "arnold":
         return detect_arnold(image, params or ArnoldParams(), valid)
+    if detector == "ratio":
+        return detect_ratio(image, params or RatioParams(), valid)
     raise UserError(f"specular detector '{detector}': expected one of {', '.join(DETECTORS)}")
 
 

@@ -56,3 +56,11 @@ ILLUMINANT_SLANT_RAD = 0.10
 FUSION_EXACT_RMS_MM = 0.05
 #: ICP must recover a known rigid offset of a sampled surface to this RMS residual (mm).
 ICP_RMS_MM = 0.05
+#: Intensity-ratio specular detector: share of the faint synthetic highlights' pixels (amplitude <= 0.12
+#: linear, tests/test_specular.py dichromatic_frame) it must find.
+SPECULAR_RATIO_FAINT_RECALL_MIN = 0.7
+#: Intensity-ratio detector on a rendered NanEye preview frame (film on): F1 floor against the renderer's mask.
+SPECULAR_RATIO_RENDER_F1_MIN = 0.6
+#: Intensity-ratio detector on a rendered frame with the film OFF: largest detected fraction of the field
+#: (pale albedo patches look like faint neutral sheen; measured 0.9 % on the test's NanEye preview frame).
+SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.02

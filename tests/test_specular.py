@@ -204,3 +204,126 @@ def test_circular_field_stop(detector):
         tp, fp, fn = tp + s["tp"], fp + s["fp"], fn + s["fn"]
     s = scores_from_counts(tp, fp, fn)
     assert s["f1"] >= tol.SPECULAR_F1_MIN, s
+
+
+# --- intensity-ratio detector (Shen & Zheng 2013 on linear colour) ---------------------------------------
+
+#: Specular amplitudes (linear) of the blobs of :func:`dichromatic_frame`, strong to faint.
+BLOB_AMPS = (1.2, 0.4, 0.12, 0.06)
+
+
+def dichromatic_frame(rng=0, noise=0.004):
+    """Diffuse mucosa texture (as :func:`synthetic_frame`) plus 16 white specular blobs on a 4 x 4 grid with
+    known amplitudes cycling through :data:`BLOB_AMPS` (radius 5 px, flat top, 2 px soft edge).
+
+    The ground truth follows the renderer's criterion: ``lum(S) > 0.25 lum(D + S)`` (linear).
+
+    Returns
+    -------
+    display : (250, 250, 3) float32 BGR display values (gamma 2.2, noisy, 10-bit).
+    gt : (250, 250) bool.
+    amp_map : (250, 250) float32, the amplitude of the blob each pixel belongs to (0 outside blobs).
+    """
+    rng = np.random.default_rng(rng)
+    _, _, diffuse = synthetic_frame(n_blobs=0, rng=rng, noise=0.0)
+    h, w = diffuse.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    spec = np.zeros((h, w), np.float32)
+    amp_map = np.zeros((h, w), np.float32)
+    for i in range(16):
+        cy, cx = 35 + 60 * (i // 4) + rng.uniform(-5, 5), 35 + 60 * (i % 4) + rng.uniform(-5, 5)
+        a = BLOB_AMPS[i % 4]
+        prof = np.clip((7.0 - np.hypot(xx - cx, yy - cy)) / 2.0, 0, 1)
+        spec = np.maximum(spec, a * prof)
+        amp_map[prof > 0] = a
+    lin = diffuse + spec[..., None]
+    lum_w = np.array([0.0722, 0.7152, 0.2126], np.float32)  # BGR
+    gt = spec > 0.25 * (lin @ lum_w)
+    disp = np.clip(lin, 0, 1) ** (1 / 2.2) + rng.normal(0, noise, lin.shape)
+    disp = np.round(np.clip(disp, 0, 1) * 1023) / 1023
+    return disp.astype(np.float32), gt, amp_map
+
+
+def test_ratio_recovers_faint_highlights_that_mean_std_misses():
+    """Known answer: the ratio detector finds the faint blobs (amplitude <= 0.12 linear, far below the
+    paper's ``mean + std`` brightness threshold) and scores well overall; the paper's detector does not."""
+    faint_tp = {"ratio": 0, "turan": 0}
+    faint_gt = 0
+    counts = [0, 0, 0]
+    for seed in (500, 501, 502):
+        img, gt, amp = dichromatic_frame(rng=seed)
+        faint = gt & (amp > 0) & (amp <= 0.12)
+        faint_gt += int(faint.sum())
+        for det in faint_tp:
+            m = detect_specular(img, det)
+            faint_tp[det] += int((m & faint).sum())
+            if det == "ratio":
+                s = mask_scores(m, gt)
+                counts = [counts[0] + s["tp"], counts[1] + s["fp"], counts[2] + s["fn"]]
+    rec = {d: v / faint_gt for d, v in faint_tp.items()}
+    s = scores_from_counts(*counts)
+    assert faint_gt > 500
+    assert rec["ratio"] >= tol.SPECULAR_RATIO_FAINT_RECALL_MIN, rec
+    assert rec["turan"] < 0.2, rec  # eq. 2 cannot see them: that is what the ratio detector adds
+    assert s["f1"] >= tol.SPECULAR_F1_MIN, s
+
+
+def test_ratio_specular_component_known_value():
+    """On a noise-free uniform diffuse colour with a flat white patch of known amplitude, ``m_s`` recovers the
+    amplitude inside the patch and 0 outside (the diffuse ratio is estimated from the surround; the patch is
+    smaller than the 20 px estimation window, as highlights must be)."""
+    from recon.specular import RatioParams, specular_component
+
+    lin = np.ones((120, 120, 3), np.float32) * np.array([0.08, 0.12, 0.40], np.float32)  # BGR
+    lin[55:65, 55:65] += 0.05
+    disp = lin ** (1 / 2.2)
+    m_s, mask = specular_component(disp, RatioParams(pre_sigma=0.0, min_area_frac=0.0))
+    np.testing.assert_allclose(m_s[55:65, 55:65], 0.05, atol=1e-3)
+    np.testing.assert_allclose(m_s[:40], 0.0, atol=1e-3)
+    assert mask[55:65, 55:65].all() and mask.sum() == 100
+
+
+def test_ratio_needs_colour():
+    with pytest.raises(UserError, match="colour image"):
+        detect_specular(np.zeros((8, 8), np.float32), "ratio")
+
+
+def test_ratio_finds_nothing_without_highlights():
+    img, gt, _ = synthetic_frame(n_blobs=0, rng=7)
+    assert not gt.any()
+    m = detect_specular(img, "ratio")
+    assert m.mean() < tol.SPECULAR_FP_FRAC_MAX, m.mean()
+
+
+@pytest.fixture(scope="module")
+def naneye_film_frames():
+    """A NanEye preview frame of the stomach (anatomy seed 5, seed 7: neither tuning nor scoring data),
+    film on and film off. Returns [(display BGR (h, w, 3) float32, gt mask (h, w) bool)] for on, off."""
+    from simgi.backend import available_variants
+    from simgi.config import load_scene
+    from simgi.render import Renderer
+    from simgi.sequence import Sequence
+
+    variant = "llvm_ad_rgb" if "llvm_ad_rgb" in available_variants() else "scalar_rgb"
+    out = []
+    for film in ("true", "false"):
+        cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "seed=7", "anatomy.seed=5",
+                                                 "peristalsis.enabled=false", f"material.film={film}",
+                                                 f"render.variant={variant}"])
+        fr = Renderer(Sequence.from_config(cfg, frames=1)).render(0)
+        img = (fr.rgb.astype(np.float32) / 1023.0)[..., ::-1]
+        out.append((np.ascontiguousarray(img), fr.specular))
+    return out
+
+
+def test_ratio_on_rendered_frame(naneye_film_frames):
+    """Rendered NanEye frame, film on: F1 against the renderer's mask above the floor (and above the paper's
+    detector); film off: (almost) nothing detected."""
+    (on, gt_on), (off, gt_off) = naneye_film_frames
+    assert gt_on.mean() > 0.01 and not gt_off.any()
+    s = mask_scores(detect_specular(on, "ratio"), gt_on)
+    s_t = mask_scores(detect_specular(on, "turan"), gt_on)
+    print("ratio", s, "turan", s_t)
+    assert s["f1"] >= tol.SPECULAR_RATIO_RENDER_F1_MIN, s
+    assert s["f1"] > s_t["f1"]
+    assert detect_specular(off, "ratio").mean() < tol.SPECULAR_RATIO_FILM_OFF_FRAC_MAX
