@@ -320,7 +320,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
                md_table(FIG10_HEADER, fig10_rows(summary)), ""]
         errs = sorted({e for r in summary["fig9"] + summary["fig10"] for e in r.get("errors", [])})
         if errs:
-            md += ["Runs that produced no map (counted as missing, not as zero error):", ""]
+            md += ["Runs that produced no map (counted as missing, not as zero error; a 1-frame group cannot be "
+                   "stitched: the stitcher registers frames by pairs):", ""]
             md += [f"- {e}" for e in errs] + [""]
     if overlays:
         md += ["## Reconstruction on the true mesh", ""]
@@ -332,7 +333,9 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
                f"Closed stomach, {sweep['camera']}, {sweep['n_frames']} frames, seed {sweep['seed']}: static and "
                "`peristalsis.amplitude` swept (peristalsis on). Map scored against the true mesh at the group's "
                "first frame after a rigid ICP; a frame is *usable in fusion* when the median distance of its "
-               "aligned points to that mesh is at most 2 mm; *stitched* = frames the stitcher registers.", "",
+               "aligned points to that mesh is at most 5 % of the frame's mean true depth; *stitched* = frames the "
+               "stitcher registers (registration only, as `recon stitch` prepares them). A contraction brings the "
+               "wall closer to the camera, so errors in mm shrink with it; compare the % columns.", "",
                "![stress](stress.png)", "", md_table(STRESS_HEADER, stress_rows(sweep)), "",
                f"Amplitude 0 equals the static result: **{sweep['amplitude0_equals_static']}** (largest difference "
                f"over {', '.join(sweep['compared'])}: {sweep['amplitude0_max_abs_diff']}).", ""]

@@ -11,8 +11,9 @@ camera and frames. On each sequence:
 - the stitcher (:func:`recon.stitch.stitch`, registration only, on the undistorted frames exactly as
   ``recon stitch`` prepares them): the share of frames it still registers;
 - the share of frames still usable in fusion: frames whose own points (near-light depth, true pose, the
-  map's ICP alignment) lie within a median :data:`FUSION_CONSISTENT_MM` of the mesh the map is scored
-  against (the group's first frame); a frame of a moving wall fails it.
+  map's ICP alignment) lie within a median :data:`FUSION_CONSISTENT_REL` of that frame's mean true depth
+  of the mesh the map is scored against (the group's first frame); a frame of a moving wall fails it.
+  (Relative, because a contraction brings the wall closer and shrinks every error in mm.)
 
 Amplitude 0 is the identity deformation (:mod:`simgi.peristalsis`), so its sequence and every figure equal
 the static ones; the sweep checks it and records ``amplitude0_equals_static``.
@@ -30,8 +31,9 @@ from recon.validate.experiments import Plan, scene_config
 from recon.validate.pipeline import PipelineConfig, reconstruct_and_score
 
 AMPLITUDES = (0.0, 0.1, 0.2, 0.4)
-#: A frame counts as usable in fusion when the median distance of its points to the scored mesh is below (mm).
-FUSION_CONSISTENT_MM = 2.0
+#: A frame counts as usable in fusion when the median distance of its points to the scored mesh is at most this
+#: fraction of the frame's mean true depth.
+FUSION_CONSISTENT_REL = 0.05
 #: Figures compared between amplitude 0 and the static sequence.
 COMPARED = ("map_rms_mm", "depth_rms_mm", "ts_depth_rms_pct", "stitch_registered", "fusion_used")
 
@@ -95,14 +97,14 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
         r_nl = reconstruct_and_score(path, frames, nl, work / "nl", quiet=quiet)
         r_ts = reconstruct_and_score(path, frames, ts, work / "ts", quiet=quiet)
         med = _frame_medians(path, work / "nl", frames, r_nl.get("map_T"))
-        used = int(sum(m <= FUSION_CONSISTENT_MM for m in med))
+        used = int(sum(m <= FUSION_CONSISTENT_REL for m in med))
         reg, of = stitch_share(path, frames)
         rows.append({"case": name, "amplitude": a, "dataset": str(path),
                      "map_rms_mm": r_nl["map_rms_mm"], "map_rms_pct": r_nl["map_rms_pct"],
                      "map_alignment": r_nl["map_alignment"], "depth_rms_mm": r_nl["depth_rms_mm"],
                      "depth_rms_pct": r_nl["depth_rms_pct"], "ts_depth_rms_pct": r_ts["depth_rms_pct"],
                      "stitch_registered": reg, "stitch_share": reg / of, "fusion_used": used,
-                     "fusion_share": used / len(frames), "fusion_frame_median_mm": med, "n_frames": len(frames),
+                     "fusion_share": used / len(frames), "fusion_frame_median_rel": med, "n_frames": len(frames),
                      "seconds": time.perf_counter() - t0})
         if not quiet:
             print(f"[stress] {name}: map {r_nl['map_rms_mm']:.3f} mm, depth {r_nl['depth_rms_pct']:.2f} %, "
@@ -121,7 +123,8 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
 
 def _frame_medians(ds_dir: Path, run_dir: Path, frames: list[int], T, n_sample: int = 2000,
                    max_depth_mm: float = PipelineConfig.max_depth_mm) -> list[float]:
-    """Per frame: median distance (mm) of its aligned points to the true mesh at the group's first frame."""
+    """Per frame: median distance of its aligned points to the true mesh at the group's first frame, as a
+    fraction of the frame's mean true depth."""
     import trimesh
 
     import simgi.dataset
@@ -144,5 +147,6 @@ def _frame_medians(ds_dir: Path, run_dir: Path, frames: list[int], T, n_sample: 
             continue
         P = P[rng.choice(len(P), min(n_sample, len(P)), replace=False)]
         _, d, _ = trimesh.proximity.closest_point(mesh, transform(P, np.asarray(T)))
-        out.append(float(np.median(d)))
+        gt = ds[i].depth
+        out.append(float(np.median(d)) / float(gt[gt > 0].mean()))
     return out
