@@ -334,7 +334,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
                "`peristalsis.amplitude` swept (peristalsis on). Map scored against the true mesh at the group's "
                "first frame after a rigid ICP; a frame is *usable in fusion* when the median distance of its "
                "aligned points to that mesh is at most 5 % of the frame's mean true depth; *stitched* = frames the "
-               "stitcher registers (registration only, as `recon stitch` prepares them). A contraction brings the "
+               "stitcher registers (registration only, as `recon stitch` prepares them; registered is not the same as "
+               "correctly placed: the stitcher's plane model does not hold for a lumen view). A contraction brings the "
                "wall closer to the camera, so errors in mm shrink with it; compare the % columns.", "",
                "![stress](stress.png)", "", md_table(STRESS_HEADER, stress_rows(sweep)), "",
                f"Amplitude 0 equals the static result: **{sweep['amplitude0_equals_static']}** (largest difference "
