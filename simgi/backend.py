@@ -593,6 +593,17 @@ def _register_plugins() -> None:
             self.mean_value = float(props.get("mean_value", 0.5))
             self.mesh = None
 
+        # The mesh is held behind a closure, not as an attribute: the mesh's BSDF holds this texture, and
+        # dr.freeze traverses plugin attributes, so a plain attribute would make a cycle (runaway recursion).
+        @property
+        def mesh(self):
+            get = self.__dict__.get("_mesh_get")
+            return get() if get is not None else None
+
+        @mesh.setter
+        def mesh(self, m):
+            self.__dict__["_mesh_get"] = lambda: m
+
         def eval(self, si, active=True):
             p = self.mesh.eval_attribute_3("vertex_rest", si, active)
             n = self.mesh.eval_attribute_3("vertex_restn", si, active)
@@ -814,6 +825,7 @@ class MitsubaScene:
         for sen in (self.sensor, self.gt_sensor):
             sen.set_lens(K, dist, rays)
         self._gt_dirs = None
+        self._frozen = None
         if not _is_scalar():  # camera-frame unit directions of the exact pixel-centre rays (row-major)
             import drjit as dr
 
@@ -822,6 +834,7 @@ class MitsubaScene:
             inv = dr.rsqrt(x * x + y * y + 1)
             self._gt_dirs = (x * inv, y * inv, inv)
             dr.eval(self._gt_dirs)
+            self._frozen = dr.freeze(self._frame_kernels, limit=4)  # LRU: a few layouts (first frames)
         if lvl is not None:
             mi.set_log_level(lvl)
 
@@ -845,6 +858,7 @@ class MitsubaScene:
             raise ValueError(f"set_vertices: expected {len(self._scene_params[key]) // 3} vertices, got {v.size // 3}")
         self._scene_params[key] = v.tolist() if _is_scalar() else mi.Float(v)
         self._scene_params.update()
+        self._frozen = None  # the geometry changes: no frozen replay (see :meth:`render`)
 
     def _set_pose(self, T_wc: np.ndarray) -> None:
         T = np.asarray(T_wc, np.float64)
@@ -923,25 +937,44 @@ class MitsubaScene:
                                  spp=1), dtype=np.float32)
         return self._gt_unpack(img)
 
-    def render(self, T_wc: np.ndarray, seed: int) -> RenderOutput:
+    def _frame_kernels(self, scene, sensor, gt_sensor, integrator, gt_integrator, gt_dirs, seed):
+        """Both passes of one frame (JIT variants): radiance image and the 13 GT AOV arrays, evaluated.
+
+        Every JIT input is reachable from the arguments (the pose and LEDs are opaque attributes of the
+        plugins, the mesh data belong to the scene), so this function can be frozen (``dr.freeze``): after
+        the first frame it is replayed without re-tracing the Python plugins."""
+        import drjit as dr
+
+        mi = _mi()
+        aovs = self._gt_launch()
+        dr.schedule(aovs)
+        img = mi.render(scene, sensor=sensor, integrator=integrator, seed=seed, spp=int(self.settings.spp))
+        dr.eval(img, aovs)
+        return img, aovs
+
+    def render(self, T_wc: np.ndarray, seed: int, frozen: bool = True) -> RenderOutput:
         """Radiance and ground truth of one view.
 
         JIT variants: the ground-truth arrays are scheduled before the radiance ``mi.render``, so both
-        passes are compiled and launched by the same evaluation (no second film, sampler or render call)."""
+        passes are compiled and launched by the same evaluation (no second film, sampler or render call).
+        With ``frozen`` (default) and a static geometry, the two passes run as a frozen function
+        (``dr.freeze``; the seed is an opaque ``UInt32``), so frames after the first replay the recorded
+        kernels without tracing Python again: bit-identical output, less CPU per frame. After
+        :meth:`set_vertices` the unfrozen path is used (the recording would hold the old geometry)."""
         if self._gt_dirs is None:
             rad = self.render_radiance(T_wc, seed)
             depth, normals, albedo, spec, direct = self.render_gt(T_wc)
             return RenderOutput(rad, spec, depth, normals, albedo, direct)
-        import drjit as dr
-
         mi = self._activate()
         self._set_pose(T_wc)
-        aovs = self._gt_launch()
-        dr.schedule(aovs)
-        img = np.array(mi.render(self.scene, sensor=self.sensor, integrator=self.integrator,
-                                 seed=int(seed) & 0x7FFFFFFF, spp=int(self.settings.spp)), dtype=np.float32)
-        rad = img[..., :3].copy()
-        dr.eval(aovs)
+        seed = int(seed) & 0x7FFFFFFF
+        if frozen and self._frozen is not None:
+            img, aovs = self._frozen(self.scene, self.sensor, self.gt_sensor, self.integrator, self.gt_integrator,
+                                     self._gt_dirs, mi.UInt32(seed))
+        else:
+            img, aovs = self._frame_kernels(self.scene, self.sensor, self.gt_sensor, self.integrator,
+                                            self.gt_integrator, self._gt_dirs, seed)
+        rad = np.array(img, dtype=np.float32)[..., :3].copy()
         depth, normals, albedo, spec, direct = self._gt_unpack(self._gt_to_numpy(aovs))
         return RenderOutput(rad, spec, depth, normals, albedo, direct)
 

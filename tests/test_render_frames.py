@@ -230,3 +230,31 @@ def test_scenes_of_two_variants_interleave():
     np.testing.assert_allclose(ra.depth_mm, rb.depth_mm, atol=1e-4)
     assert ra.radiance.tobytes() == ra2.radiance.tobytes()
     np.testing.assert_allclose(ra.radiance.mean(), rb.radiance.mean(), rtol=0.02)
+
+
+def test_frozen_frames_replay_bit_identical_to_traced_frames():
+    """JIT variants freeze the two render passes (dr.freeze): after the first frames they are replayed, not
+    re-traced, and every output equals the traced (unfrozen) render of the same pose and seed, bit for bit;
+    the GT pass without mi.render equals the mi.render GT pass through the centre-only camera."""
+    seq, mesh = _fake_sequence(False, n=6)
+    sc = Renderer(seq).view.scene
+    if sc._frozen is None:
+        pytest.skip("no JIT variant")
+    names = ("radiance", "specular", "depth_mm", "normals", "albedo", "direct")
+    for i in range(6):
+        a = sc.render(seq.poses[i], 10 + i)
+        b = sc.render(seq.poses[i], 10 + i, frozen=False)
+        for name in names:
+            assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), (i, name)
+    n_rec = sc._frozen.n_recordings
+    for i in range(3):
+        sc.render(seq.poses[i], 20 + i)
+    assert sc._frozen.n_recordings == n_rec  # replayed
+    assert a.depth_mm.max() > 0 and a.radiance.max() > 0
+    # the direct GT arrays vs Mitsuba's film path (mi.render with the centre-only sensor)
+    import mitsuba as mi
+
+    sc._set_pose(seq.poses[5])
+    img = np.array(mi.render(sc.scene, sensor=sc.gt_sensor, integrator=sc.gt_integrator, seed=0, spp=1), np.float32)
+    for got, want in zip(sc.render_gt(seq.poses[5]), sc._gt_unpack(img), strict=True):
+        np.testing.assert_array_equal(got, want)
