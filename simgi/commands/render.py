@@ -70,7 +70,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                 "workers of a running Dask cluster instead (same simgi version and Mitsuba variant on every "
                 "worker; the files travel back to this process, no shared filesystem needed). A frame whose "
                 "task fails or whose worker dies is re-run up to --retries times. Output bytes (manifest "
-                "included) equal a serial render's; --resume works whichever engine was interrupted.")
+                "included) equal a serial render's; --resume works whichever engine was interrupted. Mitsuba "
+                "already spreads one frame over every core, so workers pay off with many cores or machines; "
+                "on a 2-core machine they mostly add the cluster start and one scene set-up per worker.")
 
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
