@@ -44,7 +44,7 @@ What is rendered (all exact, no resampling)
 * ``quality = "preview"``: direct light only (max_depth 1). ``production``: a path tracer (BSDF sampling,
   next-event estimation of every LED at every vertex, no Russian roulette) with ``max_depth`` surface
   interactions.
-* Ground truth (a second pass, 1 ray per pixel through the exact pixel centre): z-depth of the hit point in
+* Ground truth (a second set of rays, 1 per pixel through the exact pixel centre): z-depth of the hit point in
   the camera frame (mm), the geometric face normal in the camera frame flipped towards the camera, the
   diffuse albedo (``bsdf.eval_diffuse_reflectance``).
 * Specular part (ground-truth pass): the direct radiance through the exact pixel centre from every LED,
@@ -52,6 +52,19 @@ What is rendered (all exact, no resampling)
   DeltaReflection``), both without sampling noise. The glossy part is 0 everywhere when the film is off.
 * Emission mode (calibration targets): every hit returns ``L0 * albedo`` (a uniformly self-lit
   Lambertian target, like a light box); no LEDs. Used by :mod:`simgi.calib`.
+
+Per-frame cost (JIT variants; measured with ``bench/bench_render.py``)
+--------------------------------------------------------------------
+* The GT pass is plain array code (:meth:`MitsubaScene._gt_launch`: the fixed camera-frame pixel-centre
+  directions rotated by the opaque pose, handed to the GT integrator's ``sample``), scheduled so that the
+  radiance ``mi.render`` evaluates both passes together: no second film, sampler or render call.
+* Primary and shadow rays are traced as coherent (Embree packets), as Mitsuba's own integrators do for
+  camera rays: NanEye preview radiance pass 66 -> 40 ms CPU, same hits.
+* For a static geometry the two passes run as a frozen function (``dr.freeze``, opaque ``UInt32`` seed):
+  after the first frames they are replayed without tracing the Python plugins again (bit-identical).
+  :meth:`MitsubaScene.set_vertices` turns this off for the scene.
+* What remains over a bare ``mi.render`` is the GT pass itself (one more ray per pixel and a shadow ray
+  plus two BSDF evaluations per LED and pixel) and the numpy sensor model.
 """
 
 from __future__ import annotations
