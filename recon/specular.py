@@ -110,22 +110,31 @@ class RatioParams:
     """Parameters of the intensity-ratio detector (Shen & Zheng 2013 on linear colour, see the module docstring).
 
     Defaults chosen on renders generated for the purpose, never the scoring scenes: stomach anatomy seed 3,
-    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.70; Voyager 2 frames 8 spp: 0.75; the paper's
-    detector 0.26 / 0.13 on the same frames), grid over ``window_frac``, ``rel_threshold``,
-    ``min_specular`` and ``iterations`` (bench/bench_specular.py scores the other seed).
+    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.72; Voyager 2 frames 8 spp: 0.75; Potensic
+    1 frame 4 spp: 0.80; the paper's detector 0.26 / 0.13 / 0.09 on the same frames), grids over
+    ``window_frac``, ``rel_threshold``, ``min_specular``, ``iterations``, ``pre_sigma``, ``median_px`` and
+    ``min_area_frac``; film-off false positives checked on a NanEye preview frame of anatomy seed 5, seed 7
+    (0.7 % of the field). Scored by ``bench/bench_specular.py`` on the default scene (anatomy seed 0, seed 0),
+    production quality: F1 0.63 NanEye (6 frames, 16 spp), 0.81 Voyager (3, 8 spp), 0.84 Potensic (3, 4 spp);
+    the paper's detector 0.36 / 0.24 / 0.18. NanEye falls short of 0.7: its small full well (2000 e-) makes
+    the min channel, hence ``m_s``, the noisiest, and its highlights are only a few pixels wide (the
+    median and the 1 px blur eat their rims).
     """
 
     gamma: float = 2.2
     """Camera response exponent, ``L = y ** gamma`` (camera.json ``response.gamma``; 2.2 for every preset)."""
-    pre_sigma: float = 1.0
+    pre_sigma: float = 0.7
     """Gaussian smoothing of the linear image before the ratio (px): the min channel is the noisiest."""
     window_frac: float = 0.165
     """Side of the square window of the local diffuse-ratio estimate, as a fraction of the smaller image side
     (41 px on NanEye, 79 px on Voyager)."""
     iterations: int = 3
     """Re-estimations of the diffuse ratio with the pixels found specular left out."""
+    median_px: int = 3
+    """Median filter (1 = none, 3 or 5) of the specular share ``m_s / lum(I)`` before the threshold: removes
+    isolated noise pixels and keeps the highlights' edges."""
     rel_threshold: float = 0.15
-    """A pixel is specular where ``m_s > rel_threshold * lum(I)`` (linear luminance of the pixel)."""
+    """A pixel is specular where the share ``m_s / lum(I)`` exceeds this (linear luminance of the pixel)."""
     min_specular: float = 0.003
     """... and ``m_s`` exceeds this absolute linear signal (full scale 1)."""
     min_signal: float = 0.01
@@ -334,6 +343,8 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
         raise UserError(f"ratio specular detector: expected an (h, w, 3) colour image, got shape {img.shape}")
     ok = _valid(img, valid)
     lin = np.clip(img[..., :3], 0.0, 1.0) ** np.float32(p.gamma)
+    if p.median_px not in (1, 3, 5):
+        raise UserError(f"RatioParams.median_px = {p.median_px}: expected 1, 3 or 5")
     if p.pre_sigma > 0:
         lin = cv2.GaussianBlur(lin, (0, 0), p.pre_sigma)
     mx, mn = lin.max(-1), lin.min(-1)
@@ -352,7 +363,10 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
         enough = den > 1e-2 * max(float(w.max()), 1e-12)  # box sums carry float32 rounding: no 0 test
         rho_d = np.where(enough, num / np.maximum(den, 1e-12), glob)
         m_s = (mn - rho_d * rng_).astype(np.float32)
-        mask = (m_s > p.rel_threshold * lum) & (m_s > p.min_specular) & ok
+        share = (m_s / np.maximum(lum, 1e-6)).astype(np.float32)
+        if p.median_px > 1:
+            share = cv2.medianBlur(share, int(p.median_px))
+        mask = (share > p.rel_threshold) & (m_s > p.min_specular) & ok
     mask = _drop_small(mask, int(round(p.min_area_frac * mask.size)))
     return m_s, dilate_mask(mask, p.dilate_px) & ok
 
