@@ -577,11 +577,13 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
     workers = min(int(workers), max(1, len(todo)))
     parallel = scheduler is not None or workers > 1
+    variant = str(renderer.variant)
     if parallel:
         engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
             "cluster" if scheduler is not None else f"{int(workers)} local workers")
+        renderer = None  # the workers render: free this process's scene (it only served the manifest header)
         try:
-            _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, str(renderer.variant),
+            _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, variant,
                              sequence_factory, renderer_factory, workers, scheduler, retries)
         finally:
             bar.close()
@@ -593,7 +595,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
         writer.write_manifest()
     t1 = time.perf_counter()
     return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
-                         render_seconds=t1 - t_loop, variant=str(renderer.variant), engine=engine)
+                         render_seconds=t1 - t_loop, variant=variant, engine=engine)
 
 
 def _render_parallel(writer: DatasetWriter, todo: list[int], bar, cfg, frames, bit_depth: int, variant: str,
