@@ -20,7 +20,11 @@ quality) is re-run for frame 0 at preview quality, and for the ground-truth pixe
   noise of that pixel (Poisson-Gaussian, camera.json), per pixel and after the detector's 1 px Gaussian;
 - ``share < t``: the share whose specular part of ALL the light the pixel delivers (production includes the
   interreflected light, which the mask criterion leaves out) is below the ratio detector's ``rel_threshold``:
-  the mask says specular (``S > 0.25 D``) but the image holds less than ``t`` of neutral light there.
+  the mask says specular (``S > 0.25 D``) but the image holds less than ``t`` of neutral light there;
+- ``within 2 sigma of t``: the share whose specular share lies within 2 sigma (sensor noise after the
+  pre-blur, propagated through ``m_s = (1 + rho) I_min - rho I_max``) of the threshold: coin flips;
+- oracle F1: the ratio detector's threshold applied with every pixel's TRUE diffuse ratio, on the clean and
+  on the delivered image (what sensor noise costs, and what estimating the ratio locally costs).
 """
 
 from __future__ import annotations
@@ -106,11 +110,33 @@ def recall_floor(ds, preset: str) -> dict:
     fw, rd = float(cam.full_well_e), float(cam.read_noise_e)
     lmin = total.min(-1) * vig  # delivered min channel (the ratio detector's noisiest input)
     sigma = np.sqrt(np.maximum(lmin, 0) * fw + rd ** 2) / fw
-    g_gain = 1.0 / (2.0 * np.sqrt(np.pi) * spec.RatioParams().pre_sigma)  # noise std factor of a 2-D Gaussian
+    rp = spec.RatioParams(gamma=float(cam.gamma))
+    g_gain = 1.0 / (2.0 * np.sqrt(np.pi) * rp.pre_sigma)  # noise std factor of a 2-D Gaussian
     share = (fr.specular_radiance.astype(np.float64) @ _LUMA) * expo / np.maximum(t_lum, 1e-9)
-    t = spec.RatioParams().rel_threshold
+    t = rp.rel_threshold
     n = max(int(gt.sum()), 1)
+    # oracle: the ratio detector's threshold with the TRUE diffuse ratio of every pixel (from the clean light
+    # less its direct glossy part), on the clean and on the delivered image: what noise alone costs
+    diff = np.maximum(total - fr.specular_radiance.astype(np.float64) * expo, 0)
+    rho_true = diff.min(-1) / np.maximum(diff.max(-1) - diff.min(-1), 1e-9)
+    ok = f.depth > 0
+
+    def oracle(lin):
+        ms = lin.min(-1) - rho_true * (lin.max(-1) - lin.min(-1))
+        return spec.mask_scores((ms > t * (lin @ _LUMA)) & (ms > rp.min_specular) & ok, gt)["f1"]
+
+    # noise of the share estimate m_s / lum after the pre-blur: m_s = (1 + rho) min - rho max
+    lmax = total.max(-1) * vig
+    s_max = np.sqrt(np.maximum(lmax, 0) * fw + rd ** 2) / fw
+    s_ms = g_gain * np.sqrt((1 + rho_true) ** 2 * sigma ** 2 + rho_true ** 2 * s_max ** 2)
+    s_share = s_ms / np.maximum(t_lum * vig, 1e-9)
+    near = np.abs(share - t) < 2 * s_share
+    deliv = cv2.GaussianBlur(np.clip(f.image.astype(np.float32), 0, 1) ** np.float32(cam.gamma), (0, 0),
+                             rp.pre_sigma).astype(np.float64)
     return {"gt_px": int(gt.sum()), "mask_match": float((fr.specular == gt).mean()),
+            "near_t": float(near[gt].sum() / n),
+            "oracle_clean": oracle(total), "oracle_delivered": oracle(deliv),
+            "ratio_f0": spec.mask_scores(spec.detect_ratio(np.ascontiguousarray(f.image[..., ::-1]), rp), gt)["f1"],
             "below_3sigma_px": float((s_lum[gt] < 3 * sigma[gt]).sum() / n),
             "below_3sigma_smooth": float((s_lum[gt] < 3 * g_gain * sigma[gt]).sum() / n),
             "share_below_t": float((share[gt] < t).sum() / n), "t": t,
@@ -144,12 +170,17 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(rows))
     if floors:
         print("\nWhat limits recall (frame 0; GT pixels = the renderer's mask):\n")
-        print("| preset | GT px | V lum(S) < 3 sigma (pixel) | < 3 sigma (after 1 px Gaussian) | "
-              "specular share of delivered light < t | median share |")
-        print("|---|---|---|---|---|---|")
+        print("| preset | GT px | V lum(S) < 3 sigma (pixel) | < 3 sigma (after the pre-blur) | "
+              "specular share of delivered light < t | median share | share within 2 sigma of t | "
+              "oracle F1 clean | oracle F1 delivered | ratio F1 (frame 0) |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for preset, fl in floors:
             print(f"| {preset} | {fl['gt_px']} | {fl['below_3sigma_px']:.3f} | {fl['below_3sigma_smooth']:.3f} | "
-                  f"{fl['share_below_t']:.3f} (t = {fl['t']}) | {fl['share_median']:.3f} |")
+                  f"{fl['share_below_t']:.3f} (t = {fl['t']}) | {fl['share_median']:.3f} | {fl['near_t']:.3f} | "
+                  f"{fl['oracle_clean']:.3f} | {fl['oracle_delivered']:.3f} | {fl['ratio_f0']:.3f} |")
+        print("\n(oracle = the ratio threshold with every pixel's true diffuse ratio, no median or area filter: "
+              "'clean' on the noise- and vignetting-free image, 'delivered' on the sensor image; the gap between "
+              "them is what sensor noise costs, the gap to the detector what estimating the ratio costs)")
     return 0
 
 
