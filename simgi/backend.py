@@ -502,7 +502,8 @@ def _register_plugins() -> None:
 
             ``all_lights``: every LED, one shadow ray each; else one LED chosen uniformly per sample and
             weighted by the LED count (unbiased; the LEDs are millimetres apart, so the estimate is
-            nearly noise-free). With ``ctx_spec``, also returns the glossy-lobe part (same shadow rays).
+            nearly noise-free). With ``ctx_spec``, also returns the glossy-lobe part (same shadow rays);
+            ``ctx`` must then select the remaining (diffuse) lobe, and the total is their sum.
             """
             total = mi.Spectrum(0.0)
             spec = mi.Spectrum(0.0)
@@ -541,9 +542,12 @@ def _register_plugins() -> None:
                 vis = act & ((not occ) if scalar else ~occ)
                 e = self.intensity * weight * prof / r2
                 wo = si.to_local(wl)
-                total += dr.select(vis, bsdf.eval(ctx, si, wo, vis) * e, 0.0)
-                if ctx_spec is not None:
-                    spec += dr.select(vis, bsdf.eval(ctx_spec, si, wo, vis) * e, 0.0)
+                if ctx_spec is None:
+                    total += dr.select(vis, bsdf.eval(ctx, si, wo, vis) * e, 0.0)
+                else:  # ctx: the diffuse lobe only; each lobe evaluated once, total = diffuse + glossy
+                    s_k = dr.select(vis, bsdf.eval(ctx_spec, si, wo, vis) * e, 0.0)
+                    spec += s_k
+                    total += dr.select(vis, bsdf.eval(ctx, si, wo, vis) * e, 0.0) + s_k
             return total, spec
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -565,6 +569,8 @@ def _register_plugins() -> None:
                 ctx = mi.BSDFContext()
                 ctx_spec = mi.BSDFContext()
                 ctx_spec.type_mask = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DeltaReflection
+                if self.has_glossy:  # _nee adds the glossy lobe to the diffuse one (no lobe evaluated twice)
+                    ctx.type_mask = mi.BSDFFlags.DiffuseReflection
                 direct, spec = self._nee(scene, sampler, si, bsdf, ctx, valid, ctx_spec if self.has_glossy else None)
                 aovs += [spec[0], spec[1], spec[2], direct[0], direct[1], direct[2]]
                 return mi.Spectrum(0.0), valid, aovs
