@@ -125,6 +125,9 @@ def _run_mosaic(ds_dir: Path, frames: list[int], cfg: PipelineConfig, out: Path,
     ns = parser.parse_args([str(ds_dir), "-o", str(out), "--sfs", "tsai-shah", "--map", "mosaic",
                             "--frames", f"{frames[0]}:{frames[-1] + 1}", "--channel", cfg.channel,
                             "--iterations", str(cfg.iterations), "-q"])
+    import cv2
+
+    cv2.setRNGSeed(0)  # OpenCV's global RNG is not seeded by the stitcher (see recon.validate.stress.stitch_share)
     run_cmd.run(ns)
 
 
