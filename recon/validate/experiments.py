@@ -25,9 +25,10 @@ Design (also written into the report):
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -199,15 +200,26 @@ def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: i
     jobs = [Job(c, r, plan, str(cache_dir), str(work_dir), quiet,
                 str(overlay_dir) if (overlay_dir is not None and r == 0) else None)
             for c in plan.cameras for r in range(plan.repeats)]
+    partial = None if overlay_dir is None else Path(overlay_dir) / "records.partial.json"
+    recs: list[dict] = []
+
+    def keep(part: list[dict]) -> None:  # finished jobs survive an interrupted run
+        recs.extend(part)
+        if partial is not None:
+            from simgi.io import atomic_write_text
+
+            atomic_write_text(partial, json.dumps(recs, indent=1, default=str))
+
     if workers <= 1 or len(jobs) == 1:
-        recs = []
         for j in jobs:
             if not quiet:
                 print(f"[validate] {j.camera}, repeat {j.repeat} ...", flush=True)
-            recs.extend(run_job(j))
+            keep(run_job(j))
         return recs
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return [rec for part in pool.map(run_job, jobs) for rec in part]
+        for fut in as_completed([pool.submit(run_job, j) for j in jobs]):
+            keep(fut.result())
+    return recs
 
 
 def mean_std(values) -> tuple[float, float, int]:
