@@ -29,9 +29,10 @@ white LEDs). The range ``I_max - I_min`` is then free of the specular term, and 
 ``m_s = I_min - rho_d (I_max - I_min)``. Shen & Zheng estimate ``rho_d`` per chromaticity cluster; here it is
 the range-weighted mean of ``rho`` over a local window (the mucosa's chromaticity drifts smoothly with
 interreflections and albedo), re-estimated ``iterations`` times without the pixels found specular. A pixel
-is a highlight where ``m_s`` exceeds ``rel_threshold`` of its luminance and an absolute floor (the
-renderer's criterion is the glossy share of the pixel's light). Vignetting multiplies all channels alike,
-so the vignetted linear image serves.
+is a highlight where ``m_s`` (its share of the pixel's luminance median-filtered over 3 x 3 px) exceeds
+``rel_threshold`` and an absolute floor (the renderer's criterion is the glossy share of the pixel's light),
+with hysteresis: a connected region counts only where part of it exceeds ``seed_threshold``. Vignetting
+multiplies all channels alike, so the vignetted linear image serves.
 
 Inpainting: ``cv2.inpaint`` (Telea or Navier-Stokes) per channel (Telea through a 16-bit copy).
 """
@@ -110,15 +111,15 @@ class RatioParams:
     """Parameters of the intensity-ratio detector (Shen & Zheng 2013 on linear colour, see the module docstring).
 
     Defaults chosen on renders generated for the purpose, never the scoring scenes: stomach anatomy seed 3,
-    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.72; Voyager 2 frames 8 spp: 0.75; Potensic
-    1 frame 4 spp: 0.80; the paper's detector 0.26 / 0.13 / 0.09 on the same frames), grids over
-    ``window_frac``, ``rel_threshold``, ``min_specular``, ``iterations``, ``pre_sigma``, ``median_px`` and
-    ``min_area_frac``; film-off false positives checked on a NanEye preview frame of anatomy seed 5, seed 7
-    (0.7 % of the field). Scored by ``bench/bench_specular.py`` on the default scene (anatomy seed 0, seed 0),
-    production quality: F1 0.63 NanEye (6 frames, 16 spp), 0.81 Voyager (3, 8 spp), 0.84 Potensic (3, 4 spp);
-    the paper's detector 0.36 / 0.24 / 0.18. NanEye falls short of 0.7: its small full well (2000 e-) makes
-    the min channel, hence ``m_s``, the noisiest, and its highlights are only a few pixels wide (the
-    median and the 1 px blur eat their rims).
+    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.71; Voyager 2 frames 8 spp: 0.76; Potensic
+    1 frame 4 spp: 0.82; the paper's detector 0.26 / 0.13 / 0.09 on the same frames), grids over
+    ``window_frac``, ``rel_threshold``, ``min_specular``, ``iterations``, ``pre_sigma``, ``median_px``,
+    ``seed_threshold`` and ``min_area_frac``; film-off false positives checked on a NanEye preview frame of
+    anatomy seed 5, seed 7 (0.24 % of the field; F1 0.69 with the film on). Scored by
+    ``bench/bench_specular.py`` on the default scene (anatomy seed 0, seed 0), production quality: see that
+    script's output (NanEye falls short of 0.7: its small full well, 2000 e-, makes the min channel, hence
+    ``m_s``, the noisiest; 15 % of its ground-truth pixels have a specular share within 2 sigma of noise of
+    the threshold).
     """
 
     gamma: float = 2.2
@@ -139,9 +140,11 @@ class RatioParams:
     """... and ``m_s`` exceeds this absolute linear signal (full scale 1)."""
     min_signal: float = 0.01
     """Pixels whose brightest linear channel is below this carry no chromaticity and are never specular."""
-    min_area_frac: float = 2e-4
-    """Detected components smaller than this fraction of the image are dropped (12 px on NanEye): the
-    albedo texture's chromaticity varies pixel to pixel, highlights are coherent blobs."""
+    seed_threshold: float = 0.25
+    """Hysteresis: a connected region above ``rel_threshold`` is kept only where some of its pixels exceed
+    this share (pale albedo patches reach a small neutral share, highlights a large one at their core)."""
+    min_area_frac: float = 0.0
+    """Detected components smaller than this fraction of the image are dropped (0 = keep all)."""
     dilate_px: int = 0
     """Final dilation of the mask (px)."""
 
@@ -367,6 +370,12 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
         if p.median_px > 1:
             share = cv2.medianBlur(share, int(p.median_px))
         mask = (share > p.rel_threshold) & (m_s > p.min_specular) & ok
+    if p.seed_threshold > p.rel_threshold and mask.any():
+        n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+        keep = np.zeros(n, bool)
+        keep[np.unique(lab[mask & (share > p.seed_threshold)])] = True
+        keep[0] = False
+        mask = keep[lab]
     mask = _drop_small(mask, int(round(p.min_area_frac * mask.size)))
     return m_s, dilate_mask(mask, p.dilate_px) & ok
 

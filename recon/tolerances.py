@@ -62,5 +62,5 @@ SPECULAR_RATIO_FAINT_RECALL_MIN = 0.7
 #: Intensity-ratio detector on a rendered NanEye preview frame (film on): F1 floor against the renderer's mask.
 SPECULAR_RATIO_RENDER_F1_MIN = 0.6
 #: Intensity-ratio detector on a rendered frame with the film OFF: largest detected fraction of the field
-#: (pale albedo patches look like faint neutral sheen; measured 0.9 % on the test's NanEye preview frame).
+#: (pale albedo patches look like faint neutral sheen; measured 0.24 % on the test's NanEye preview frame).
 SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.02

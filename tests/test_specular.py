@@ -277,7 +277,7 @@ def test_ratio_specular_component_known_value():
     lin = np.ones((120, 120, 3), np.float32) * np.array([0.08, 0.12, 0.40], np.float32)  # BGR
     lin[55:65, 55:65] += 0.05
     disp = lin ** (1 / 2.2)
-    m_s, mask = specular_component(disp, RatioParams(pre_sigma=0.0, median_px=1, min_area_frac=0.0))
+    m_s, mask = specular_component(disp, RatioParams(pre_sigma=0.0, median_px=1, seed_threshold=0.0))
     np.testing.assert_allclose(m_s[55:65, 55:65], 0.05, atol=1e-3)
     np.testing.assert_allclose(m_s[:40], 0.0, atol=1e-3)
     assert mask[55:65, 55:65].all() and mask.sum() == 100
