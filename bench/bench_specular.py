@@ -170,12 +170,14 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(rows))
     if floors:
         print("\nWhat limits recall (frame 0; GT pixels = the renderer's mask):\n")
-        print("| preset | GT px | V lum(S) < 3 sigma (pixel) | < 3 sigma (after the pre-blur) | "
+        print("| preset | GT px | mask re-rendered = stored | V lum(S) < 3 sigma (pixel) | "
+              "< 3 sigma (after the pre-blur) | "
               "specular share of delivered light < t | median share | share within 2 sigma of t | "
               "oracle F1 clean | oracle F1 delivered | ratio F1 (frame 0) |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for preset, fl in floors:
-            print(f"| {preset} | {fl['gt_px']} | {fl['below_3sigma_px']:.3f} | {fl['below_3sigma_smooth']:.3f} | "
+            print(f"| {preset} | {fl['gt_px']} | {fl['mask_match']:.4f} | "
+                  f"{fl['below_3sigma_px']:.3f} | {fl['below_3sigma_smooth']:.3f} | "
                   f"{fl['share_below_t']:.3f} (t = {fl['t']}) | {fl['share_median']:.3f} | {fl['near_t']:.3f} | "
                   f"{fl['oracle_clean']:.3f} | {fl['oracle_delivered']:.3f} | {fl['ratio_f0']:.3f} |")
         print("\n(oracle = the ratio threshold with every pixel's true diffuse ratio, no median or area filter: "

@@ -63,4 +63,4 @@ SPECULAR_RATIO_FAINT_RECALL_MIN = 0.7
 SPECULAR_RATIO_RENDER_F1_MIN = 0.6
 #: Intensity-ratio detector on a rendered frame with the film OFF: largest detected fraction of the field
 #: (pale albedo patches look like faint neutral sheen; measured 0.24 % on the test's NanEye preview frame).
-SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.02
+SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.01
