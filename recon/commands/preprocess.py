@@ -46,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-vignetting", action="store_true", help="no vignetting correction")
     p.add_argument("--no-unsharp", action="store_true", help="no unsharp masking")
     p.add_argument("--alpha", type=float, default=1.0, help="undistortion view: 1 = full (default), 0 = cropped")
-    p.add_argument("--detector", choices=spec.DETECTORS, default="turan", help="specular detector (default turan)")
+    p.add_argument("--detector", choices=spec.DETECTORS, default="ratio",
+                   help="specular detector (default ratio: Shen & Zheng 2013; turan = the seed paper's)")
     p.add_argument("--inpaint", choices=("telea", "ns"), default="telea", help="inpainting method")
     p.add_argument("--unsharp-sigma", type=float, default=None, help="unsharp-mask blur sigma, px (default 1.5)")
     p.add_argument("--unsharp-amount", type=float, default=None, help="unsharp-mask amount (default 0.6)")

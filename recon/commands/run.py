@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-side", type=int, default=64,
                    help="near-light SfS solves at most at this resolution, then upsamples (default 64: as accurate "
                         "as 128 on NanEye frames, 10x faster)")
-    p.add_argument("--specular", default="turan", choices=("turan", "arnold", "saturation", "none"),
+    p.add_argument("--specular", default="turan", choices=("turan", "ratio", "arnold", "saturation", "none"),
                    help="specular-highlight detector whose pixels SfS ignores (default turan, the seed paper's)")
     p.add_argument("--smoothness", type=float, default=None, help="near-light SfS smoothness weight")
     p.add_argument("--voxel", type=float, default=0.5, help="fusion voxel edge, mm (default 0.5)")
