@@ -903,9 +903,9 @@ class MitsubaScene:
         """JIT variants: the ground-truth pass as plain array code (no film, no sampler, no block accumulation).
 
         The exact pixel-centre rays (fixed in the camera frame, :attr:`_gt_dirs`) are rotated by the current
-        (opaque) pose and handed to the GT integrator's ``sample`` directly. Returns the 13 lazy AOV arrays
-        (``aov_names`` order), each (H * W,) row-major, not yet evaluated, so the caller can evaluate them in
-        the same launch as the radiance pass."""
+        (opaque) pose and handed to the GT integrator's ``sample`` directly. Returns the lazy
+        :meth:`_gt_pack` arrays, not yet evaluated, so the caller can evaluate them in the same launch as the
+        radiance pass."""
         mi = self._activate()
         R, o = self.gt_sensor.R, self.gt_sensor.o
         dc = self._gt_dirs
@@ -914,7 +914,32 @@ class MitsubaScene:
                         R[2][0] * dc[0] + R[2][1] * dc[1] + R[2][2] * dc[2])
         ray = mi.RayDifferential3f(mi.Ray3f(mi.Point3f(o[0], o[1], o[2]), d, 0.0, []))
         _, _, aovs = self.gt_integrator.sample(self.scene, None, ray, None, mi.Bool(True))
-        return aovs
+        return self._gt_pack(aovs)
+
+    def _gt_pack(self, aovs):
+        """The 13 GT AOVs as the final arrays, masked (0 where no surface: depth <= 0) and with the normals
+        normalised on the JIT side: 13 arrays (N,) (``aov_names`` order), N = H * W row-major, so that numpy
+        only stacks the vector quantities (writing 13 strided channels into one (H, W, 16) array and masking
+        them in numpy cost about as much as the GT kernel at 720x480)."""
+        import drjit as dr
+
+        mi = _mi()
+        n_px = self.settings.width * self.settings.height
+        depth = aovs[0]
+        hit = depth > 0
+        nv = mi.Vector3f(aovs[1], aovs[2], aovs[3])
+        nv = nv / dr.maximum(dr.norm(nv), 1e-12)
+        out = [dr.select(hit, depth, 0.0)]
+        for x in (nv.x, nv.y, nv.z, *aovs[4:13]):
+            out.append(dr.select(hit, x, 0.0) + dr.zeros(mi.Float, n_px))  # full width even for literals
+        return out
+
+    def _gt_arrays(self, packed) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """numpy copies of the evaluated :meth:`_gt_pack` arrays: depth (H, W), normals, albedo, specular,
+        direct (H, W, 3), float32."""
+        h, w = self.settings.height, self.settings.width
+        ch = [np.asarray(b, dtype=np.float32).reshape(h, w) for b in packed]
+        return (ch[0].copy(), *(np.stack(ch[k:k + 3], axis=-1) for k in (1, 4, 7, 10)))
 
     def _gt_unpack(self, img: np.ndarray):
         depth = img[..., 3].copy()
@@ -931,15 +956,6 @@ class MitsubaScene:
         direct[~hit] = 0
         return depth, normals, albedo, spec, direct
 
-    def _gt_to_numpy(self, aovs) -> np.ndarray:
-        """(H, W, 16) float32 in the film's channel layout (RGBA, then the 13 AOVs) from evaluated AOV arrays."""
-        s = self.settings
-        img = np.zeros((s.height, s.width, 16), np.float32)
-        for k, a in enumerate(aovs):
-            v = np.asarray(a, np.float32).ravel()  # a literal (e.g. no glossy part: 0) has one entry
-            img[..., 3 + k] = v.reshape(s.height, s.width) if v.size > 1 else v[0]
-        return img
-
     def render_gt(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ground truth at the exact pixel centres, float32: depth (H, W), normals (H, W, 3), albedo (H, W, 3),
         specular (H, W, 3) = direct glossy (film) radiance, direct (H, W, 3) = direct radiance (every LED,
@@ -949,15 +965,15 @@ class MitsubaScene:
         if self._gt_dirs is not None:
             import drjit as dr
 
-            aovs = self._gt_launch()
-            dr.eval(aovs)
-            return self._gt_unpack(self._gt_to_numpy(aovs))
+            packed = self._gt_launch()
+            dr.eval(packed)
+            return self._gt_arrays(packed)
         img = np.array(mi.render(self.scene, sensor=self.gt_sensor, integrator=self.gt_integrator, seed=0,
                                  spp=1), dtype=np.float32)
         return self._gt_unpack(img)
 
     def _frame_kernels(self, scene, sensor, gt_sensor, integrator, gt_integrator, gt_dirs, seed):
-        """Both passes of one frame (JIT variants): radiance image and the 13 GT AOV arrays, evaluated.
+        """Both passes of one frame (JIT variants): radiance image and the packed GT arrays, evaluated.
 
         Every JIT input is reachable from the arguments (the pose and LEDs are opaque attributes of the
         plugins, the mesh data belong to the scene), so this function can be frozen (``dr.freeze``): after
@@ -994,7 +1010,7 @@ class MitsubaScene:
             img, aovs = self._frame_kernels(self.scene, self.sensor, self.gt_sensor, self.integrator,
                                             self.gt_integrator, self._gt_dirs, seed)
         rad = np.array(img, dtype=np.float32)[..., :3].copy()
-        depth, normals, albedo, spec, direct = self._gt_unpack(self._gt_to_numpy(aovs))
+        depth, normals, albedo, spec, direct = self._gt_arrays(aovs)
         return RenderOutput(rad, spec, depth, normals, albedo, direct)
 
     def bare_render(self, T_wc: np.ndarray, seed: int = 0) -> np.ndarray:
