@@ -40,8 +40,11 @@ FEATURES_BEST_TRUE_PX = 0.5
 #: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit (brief: 2 %).
 SFS_NEAR_LIGHT_REL = 0.02
 #: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset
-#: fit, as a fraction of the radius (brief: 3 %; NOT met: 15.8 %, see tests/test_sfs_tsai_shah.py).
+#: fit, as a fraction of the radius, over r < 0.9 R and lit pixels (brief: 3 %; met by scheme="upwind" at
+#: slant <= 30 deg, 0.08-0.6 %; NOT met by the paper's scheme, 15.5 %; see tests/test_sfs_tsai_shah.py).
 SFS_TSAI_SHAH_SPHERE_REL = 0.03
+#: Tsai-Shah height is in pixels: on that sphere the fitted scale must be within this of 1 (measured 0.975-0.99).
+SFS_TSAI_SHAH_SPHERE_SCALE = 0.05
 #: Tsai-Shah on a shallow bump (slopes <= 0.15) under an oblique distant light: RMS height error, no fit,
 #: as a fraction of the bump's amplitude.
 SFS_TSAI_SHAH_BUMP_REL = 0.10

@@ -48,16 +48,67 @@ def test_shallow_bump_recovered_without_fit(tilt_deg):
     assert np.sqrt(np.mean((Z - h) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
 
 
-@pytest.mark.xfail(strict=True, reason="Tsai-Shah misses the brief's 3 % on a full sphere (measured 15.8 %, "
-                   "bench/bench_sfs.py: the Jacobi update is unstable on steep slopes); reported, not hidden")
-def test_sphere_shape_to_three_percent_of_radius():
-    """Height of a sphere (radius 50 px, slant 30, tilt 45 deg), RMS after fitting a*Z + b, over r < 0.9 R."""
-    E, h, inside = sphere_image(50.0, np.radians(30), np.radians(45))
-    Z = tsai_shah(E, np.radians(30), np.radians(45), mask=inside, iterations=300)
-    m = inside & (np.hypot(*(np.mgrid[0:N, 0:N] - (N - 1) / 2)) < 45)
+def sphere_error(Z, h, E, radius):
+    """RMS of ``a Z + b - h`` (least-squares a, b) over the scored region / radius, and the fitted scale a.
+
+    Scored region: r < 0.9 R (the near-vertical rim, slope > 2, is excluded: a one-sided difference of one
+    pixel cannot follow it) and E > 0 (pixels in attached shadow carry no shading information).
+    """
+    rr = np.hypot(*(np.mgrid[0:N, 0:N] - (N - 1) / 2))
+    m = (rr < 0.9 * radius) & (E > 0)
     A = np.stack([Z[m], np.ones(m.sum())], 1)
     coef, *_ = np.linalg.lstsq(A, h[m], rcond=None)
-    assert np.sqrt(np.mean((A @ coef - h[m]) ** 2)) / 50.0 < tol.SFS_TSAI_SHAH_SPHERE_REL
+    return float(np.sqrt(np.mean((A @ coef - h[m]) ** 2)) / radius), float(coef[0])
+
+
+@pytest.mark.parametrize("slant_deg, tilt_deg", [(0, 0), (5, 45), (30, 45), (30, -120), (20, 135)])
+def test_sphere_shape_to_three_percent_of_radius_upwind(slant_deg, tilt_deg):
+    """Orthographic Lambertian sphere (exact per-pixel render, radius 50 px) under a distant light, upwind scheme:
+    height RMS after a scale-and-offset fit < 3 % of the radius; the height is in pixels, so the scale is ~1."""
+    slant, tilt = np.radians(slant_deg), np.radians(tilt_deg)
+    E, h, inside = sphere_image(50.0, slant, tilt)
+    Z = tsai_shah(E, slant, tilt, mask=inside, iterations=300, scheme="upwind")
+    err, scale = sphere_error(Z, h, E, 50.0)
+    assert err < tol.SFS_TSAI_SHAH_SPHERE_REL
+    assert abs(scale - 1) < tol.SFS_TSAI_SHAH_SPHERE_SCALE
+
+
+@pytest.mark.xfail(strict=True, reason="the paper's fixed one-sided differences and one Newton step per sweep miss "
+                   "3 % on a sphere: measured 15.5 % (slant 30, tilt 45) and 15.8 % (slant 5), fitted scale ~0.05: "
+                   "the update has negative weights in wedges around the brightest point (recon/sfs/tsai_shah.py)")
+@pytest.mark.parametrize("slant_deg", [5, 30])
+def test_sphere_shape_to_three_percent_of_radius_paper_scheme(slant_deg):
+    """Same sphere, the paper's scheme (the default, kept for the seed paper's pipeline)."""
+    slant, tilt = np.radians(slant_deg), np.radians(45)
+    E, h, inside = sphere_image(50.0, slant, tilt)
+    Z = tsai_shah(E, slant, tilt, mask=inside, iterations=300)
+    assert sphere_error(Z, h, E, 50.0)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+@pytest.mark.xfail(strict=True, reason="upwind scheme on a Gaussian bump diverges (its brighter-neighbour rule is the "
+                   "unstable direction on the bump's convex skirt); the paper's scheme recovers it (test above)")
+def test_upwind_on_shallow_bump():
+    y, x = np.mgrid[0:N, 0:N] - (N - 1) / 2
+    h = 5.0 * np.exp(-(x * x + y * y) / (2 * 20.0 ** 2))
+    slant, tilt = np.radians(30), np.radians(45)
+    with np.errstate(all="ignore"):
+        Z = tsai_shah(shade(h, slant, tilt), slant, tilt, iterations=300, scheme="upwind")
+    assert np.sqrt(np.mean((Z - h) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
+
+
+@pytest.mark.xfail(strict=True, reason="upwind scheme diverges on the sphere at slant >= 40 deg (measured at 40, 45, "
+                   "60 deg; error ~77 % of the radius, heights overflow): cause not found")
+def test_upwind_sphere_strongly_oblique_light():
+    slant, tilt = np.radians(45), np.radians(160)
+    E, h, inside = sphere_image(50.0, slant, tilt)
+    with np.errstate(all="ignore"):
+        Z = tsai_shah(E, slant, tilt, mask=inside, iterations=300, scheme="upwind")
+    assert sphere_error(np.nan_to_num(Z), h, E, 50.0)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+def test_unknown_scheme_is_refused():
+    with pytest.raises(ValueError, match="scheme"):
+        tsai_shah(np.ones((4, 4)), 0.1, 0.0, scheme="jacobi")
 
 
 @pytest.mark.parametrize("slant", [0.8, 1.0])

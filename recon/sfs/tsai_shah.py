@@ -15,16 +15,51 @@ angle between the light and the viewing direction, ``tilt`` the angle of the lig
 component measured from +x towards +y (image rows, i.e. clockwise on screen). In the OpenCV camera frame
 (z forward) the light direction is ``(cos(tilt) sin(slant), sin(tilt) sin(slant), -cos(slant))``.
 
-Discretisation (the paper's): forward differences ``p = Z(x, y) - Z(x-1, y)``, ``q = Z(x, y) - Z(x, y-1)``
+Discretisation (the paper's): one-sided differences ``p = Z(x, y) - Z(x-1, y)``, ``q = Z(x, y) - Z(x, y-1)``
 (pixel units), so ``f(Z) = E - R(p, q) = 0`` at every pixel depends on ``Z(x, y)`` with
 ``dp/dZ(x, y) = dq/dZ(x, y) = 1``. Linearised around ``Z^{n-1}`` this gives the per-pixel Newton update
 
     Z^n = Z^{n-1} + (-f(Z^{n-1})) / (df/dZ),    df/dZ = -(dR/dp + dR/dq),
 
-applied to all pixels at once (Jacobi), from ``Z^0 = 0``. Where ``df/dZ`` vanishes (at ``Z = 0`` under a
-frontal light, ``slant = 0``, it does everywhere) the plain Newton step is undefined; Tsai and Shah
-regularise it with a Kalman-style gain, ``K = S df / (W + S df^2)``; with a constant ``S = 1`` this is the
-damped Newton step ``-f df / (df^2 + W)`` used here (``damping = W``; ``W -> 0`` is the plain Newton step).
+applied to all pixels at once (Jacobi; Tsai and Shah's own C code also reads ``Z^{n-1}`` only), from
+``Z^0 = 0``. Where ``df/dZ`` vanishes the plain Newton step is undefined; Tsai and Shah regularise it with a
+Kalman-style gain, ``K = S df / (W + S df^2)``; with a constant ``S = 1`` this is the damped Newton step
+``-f df / (df^2 + W)`` (``damping = W``). This is ``scheme="paper"`` (default).
+
+Why the paper's scheme fails on steep surfaces (measured in tests/test_sfs_tsai_shah.py). Linearising the
+per-pixel equation in the neighbours, an error propagates as
+``dZ(x, y) = w_p dZ(x-1, y) + w_q dZ(x, y-1)`` with ``w_p = R_p / (R_p + R_q)``, ``w_q = R_q / (R_p + R_q)``.
+Where ``R_p`` and ``R_q`` have opposite signs one weight exceeds 1 and the other is negative: a checkerboard
+error grows by ``|w_p - w_q| > 1`` per pixel, and on the curve ``R_p + R_q = 0`` the update is singular.
+``(R_p, R_q)`` is, up to a positive factor, minus the image projection of the light's component tangent to the
+surface, so on a sphere these unstable wedges fan out from the brightest point over about half of the
+visible surface, whatever the light. Even started from the true sphere, with the true heights held outside
+0.9 of its radius, the paper's update drifts away from it (radius 50 px, slant 30, tilt 45 deg: 8.2 % of
+the radius after 50 sweeps, 15.7 % after 300, after a scale-and-offset fit; the upwind scheme below, started
+from the truth, stays at 0.3 %). A fixed orientation cannot fix this
+(``orient``); Gauss-Seidel ordering does not either (same weights).
+
+``scheme="upwind"`` keeps Tsai and Shah's per-pixel equation ``f(Z(x, y)) = 0`` with one-sided
+differences and Jacobi sweeps from ``Z^0 = 0``, with two changes:
+
+1. each axis's one-sided difference is taken towards the *brighter* of the two neighbours
+   (``p = Z(x, y) - Z(x-1, y)`` if ``E(x-1, y) > E(x+1, y)``, else ``p = Z(x+1, y) - Z(x, y)``; the same for
+   ``q``), so information flows outwards from the brightest point, the singular point of the image, as in
+   characteristic-strip methods: the weights ``w_p, w_q`` are then both in [0, 1] (a monotone scheme);
+2. the per-pixel equation is solved exactly on its upwind branch (the root where ``R`` increases with
+   ``Z(x, y)``, lit side), instead of taking one Newton step of it: for a Lambertian ``R`` it is a quadratic in
+   ``Z(x, y)`` (closed form). One Newton step, the paper's, jumps between the quadratic's two roots on steep
+   slopes (it reaches the wrong one on the far side of the sphere). Where the quadratic has no root on that
+   branch (the image is brighter than any slope allows, near the brightest point), the vertex of the
+   quadratic is used.
+
+Where the upwind rule holds and where it does not (measured in tests/test_sfs_tsai_shah.py). The stable
+direction is, per pixel, the sign of ``(R_p, R_q)`` at the *true* slope; "towards the brighter neighbour"
+equals it where the surface is a dome (negative curvature, ``grad E = Hess(Z) (R_p, R_q)``), e.g. a sphere,
+and is its opposite on convex (cup-like) parts. So the upwind scheme recovers an orthographic Lambertian
+sphere (0.3 % of the radius at slant 30 deg, module tests) but diverges on the convex skirt of a shallow
+Gaussian bump, which the paper's scheme recovers; and it also diverged at slant 45 deg and above in our
+runs (not investigated further). Neither scheme is a general solver; the paper's stays the default.
 
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
@@ -63,9 +98,58 @@ def _gradients(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
+SCHEMES = ("paper", "upwind")
+
+
+def _upwind_root(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
+                 a: float, b: float, c: float) -> np.ndarray:
+    """Solve ``E = R(p, q)`` for the pixel's own height on the upwind branch (``scheme="upwind"``, step 2).
+
+    Parameters
+    ----------
+    E : (n,) float, reflectance in [0, 1].
+    Zx, Zy : (n,) float, pixel units, heights of the x and y neighbours the differences are taken towards.
+    sx, sy : (n,) int, +1 where the neighbour is at ``x-1`` (``p = Z - Zx``), -1 where at ``x+1``
+        (``p = Zx - Z``); the same for ``y``.
+    a, b, c : float, light direction components (module docstring).
+
+    Returns
+    -------
+    (n,) float64 height, pixel units: the root of ``E^2 (1 + p^2 + q^2) = (c - a p - b q)^2`` with
+    ``c - a p - b q >= 0`` and ``dR/dZ >= 0``; where there is none (the image is brighter than any slope
+    allows), the vertex of that quadratic, i.e. the height that minimises ``E^2 (1 + p^2 + q^2) - (c - a p - b q)^2``
+    (the exact maximiser of ``R`` along the update was tried and diverges).
+    """
+    # p = sx u + p0, q = sy u + q0 with u the unknown height.
+    p0, q0 = -sx * Zx, -sy * Zy
+    al = c - a * p0 - b * q0
+    be = a * sx + b * sy
+    ga = sx * p0 + sy * q0
+    de = 1.0 + p0 * p0 + q0 * q0
+    E2 = E * E
+    qa = 2.0 * E2 - be * be
+    qb = 2.0 * (E2 * ga + al * be)
+    qc = E2 * de - al * al
+    disc = qb * qb - 4.0 * qa * qc
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        half = -0.5 * (qb + np.where(qb >= 0, sq, -sq))      # stable quadratic formula
+        roots = (half / qa, qc / half)
+        out = np.full(E.shape, np.nan)
+        for u in roots:
+            p, q = sx * u + p0, sy * u + q0
+            N = np.sqrt(1.0 + p * p + q * q)
+            A = c - a * p - b * q
+            dR = sx * (-a / N - A * p / N ** 3) + sy * (-b / N - A * q / N ** 3)
+            ok = (disc >= 0) & np.isfinite(u) & (A >= 0) & (dR >= 0) & np.isnan(out)
+            out = np.where(ok, u, out)
+        peak = np.where(qa != 0, -qb / (2.0 * qa), 0.5 * (Zx + Zy))
+    return np.where(np.isnan(out), np.where(np.isfinite(peak), peak, 0.5 * (Zx + Zy)), out)
+
+
 def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0, mask: np.ndarray | None = None,
               iterations: int = 300, damping: float = DEFAULT_DAMPING, tol: float = 0.0,
-              orient: bool = True) -> np.ndarray:
+              orient: bool = True, scheme: str = "paper") -> np.ndarray:
     """Height from a single shaded image by Tsai & Shah's linear method.
 
     Parameters
@@ -74,25 +158,31 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     slant, tilt : float, radians, light direction (module docstring); estimate them with
         :func:`recon.sfs.illuminant.estimate_illuminant` when unknown.
     albedo : float, so that ``image / albedo`` is the reflectance ``R`` in [0, 1] (light strength folded in).
-    mask : (h, w) bool or None, pixels to reconstruct; outside it ``Z`` is held at 0 (the differences
-        at the border of the mask use that 0, a Dirichlet boundary).
-    iterations : int, Newton iterations (Jacobi sweeps); information travels one pixel per sweep, so use
-        at least ``h + w`` for the solution to reach the whole image.
-    damping : float >= 0, ``W`` of the damped step ``-f df / (df^2 + W)``.
-    tol : float, stop early when the largest height change of an iteration is below this (pixels).
-    orient : bool, choose the direction of the one-sided differences against the light (mirror the image
-        so that the light's image-plane component points towards -x and -y, solve, mirror back). The
-        Jacobi update transports errors along the difference direction; pointing it away from the light
-        is what makes the iteration converge on surfaces it can represent (measured in
-        tests/test_sfs_tsai_shah.py). ``False`` is the paper's fixed ``x-1, y-1`` choice.
+    mask : (h, w) bool or None, pixels to reconstruct; outside it ``Z`` is held at 0 (a difference that
+        reaches outside the mask uses that 0, a Dirichlet boundary).
+    iterations : int, Jacobi sweeps; information travels one pixel per sweep, so use at least ``h + w``
+        for the solution to reach the whole image.
+    damping : float >= 0, ``W`` of the damped Newton step ``-f df / (df^2 + W)`` (``scheme="paper"`` only).
+    tol : float, stop early when the largest height change of a sweep is below this (pixels).
+    orient : bool, ``scheme="paper"`` only: choose the direction of the one-sided differences towards the
+        light (mirror the image so that the light's image-plane component points towards -x and -y, solve,
+        mirror back); ``False`` is the paper's fixed ``x-1, y-1`` choice.
+    scheme : ``"paper"`` (default: Tsai and Shah's fixed differences and one damped Newton step per sweep) or
+        ``"upwind"`` (differences towards the brighter neighbour, per-pixel equation solved on its upwind
+        branch); see the module docstring for why the paper's scheme fails on steep slopes and where the
+        upwind scheme's rule fails (convex surfaces, strongly oblique light).
 
     Returns
     -------
     (h, w) float64 height ``Z`` towards the viewer, pixel units, 0 outside ``mask``.
     """
+    if scheme not in SCHEMES:
+        raise ValueError(f"tsai_shah: scheme '{scheme}': expected one of {', '.join(SCHEMES)}")
     E = np.clip(np.asarray(image, np.float64) / float(albedo), 0.0, 1.0)
     m = np.ones(E.shape, bool) if mask is None else np.asarray(mask, bool)
     a, b, c = np.cos(tilt) * np.sin(slant), np.sin(tilt) * np.sin(slant), np.cos(slant)
+    if scheme == "upwind":
+        return _tsai_shah_upwind(E, m, a, b, c, int(iterations), tol)
     flip_x = bool(orient and a > 0)
     flip_y = bool(orient and b > 0)
     if flip_x:
@@ -119,3 +209,30 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     if flip_x:
         Z = Z[:, ::-1]
     return np.ascontiguousarray(Z)
+
+
+def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, iterations: int,
+                      tol: float) -> np.ndarray:
+    """``scheme="upwind"`` Jacobi sweeps (module docstring); ``E`` (h, w) reflectance, ``m`` (h, w) bool mask.
+
+    Pixels in attached shadow (``E = 0``) carry no slope information: they take the mean height of their two
+    upwind neighbours.
+    """
+    Em = np.pad(np.where(m, E, 0.0), 1)
+    # +1: the brighter neighbour is at x-1 (y-1); -1: at x+1 (y+1). Pixels outside the mask count as dark.
+    sx = np.where(Em[1:-1, :-2] > Em[1:-1, 2:], 1, -1)[m]
+    sy = np.where(Em[:-2, 1:-1] > Em[2:, 1:-1], 1, -1)[m]
+    ii, jj = np.nonzero(m)
+    jx, iy = jj + 1 - sx, ii + 1 - sy                   # neighbour indices in the padded array
+    Ev = E[m]
+    Zp = np.zeros((E.shape[0] + 2, E.shape[1] + 2))
+    lit = Ev > 0
+    for _ in range(iterations):
+        Zx, Zy = Zp[ii + 1, jx], Zp[iy, jj + 1]
+        with np.errstate(all="ignore"):
+            new = np.where(lit, _upwind_root(Ev, Zx, Zy, sx, sy, a, b, c), 0.5 * (Zx + Zy))
+        change = np.abs(new - Zp[ii + 1, jj + 1]).max() if new.size else 0.0
+        Zp[ii + 1, jj + 1] = new
+        if tol > 0 and change < tol:
+            break
+    return np.ascontiguousarray(Zp[1:-1, 1:-1])
