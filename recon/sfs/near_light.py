@@ -30,6 +30,16 @@ fronto-parallel closed form
 (all LEDs at the optical centre, surface facing the camera). The log residual makes the error relative,
 and an optional soft-L1 refinement limits the pull of specular highlights and albedo texture.
 
+Depth discontinuities (the lumen's occluding folds, far wall behind near wall): the normals inside the
+data term use edge-aware differences (WENO-like blend of the one-sided differences, Liu, Osher & Chan
+1994, :func:`_masked_diff`), so a jump does not tilt the normals beside it; the solved (coarse) depth is
+brought to full resolution by joint bilateral upsampling guided by the image's log radiance (Kopf et al.
+2007, :func:`joint_bilateral_upsample`) instead of bilinear interpolation, so it does not bleed across
+the fold. Measured on the NanEye preview stomach (default seed, frames 0/5/10/15, ``--max-side 64``):
+depth RMS 10.2 % -> 8.7 % of mean depth, no fit; an optional Cauchy penalty on the curvature
+(``smooth_scale``) did not help there (the far side of a fold is fitted by a tilted nearer ramp about as
+well as by the true far wall: the near-light ambiguity, not the smoothness term, holds it near).
+
 Albedo: a single known mean albedo (from the scene description; in vivo from a colour chart or literature
 values) or a per-pixel map. Where the true albedo varies around the mean, depth errs locally by about half
 the relative albedo deviation (z ~ sqrt(rho)); interreflections, which add light the model does not have,
@@ -45,6 +55,11 @@ from scipy.sparse import linalg as splinalg
 
 #: Default weight of the inverse-depth curvature term.
 DEFAULT_SMOOTHNESS = 0.5
+#: Edge-aware normals: ``eps`` of the one-sided difference weights (relative depth change squared; 0.01 =
+#: 10 % per pixel), see :func:`_masked_diff`. Tuned on a stomach sequence of seed 7 / anatomy seed 5.
+DEFAULT_EDGE_EPS = 0.01
+#: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
+DEFAULT_SIGMA_R = 0.3
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
 #: noisy, or shadowed pixels).
 DARK_FRACTION = 0.02
@@ -77,8 +92,15 @@ def radiance_from_codes(png: np.ndarray, bit_depth: int, gain: float, gamma: flo
     return L
 
 
-def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int) -> np.ndarray:
-    """Derivative of ``X`` along ``axis`` from neighbours inside ``m`` only (central, else one-sided)."""
+def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None = None) -> np.ndarray:
+    """Derivative of ``X`` along ``axis`` from neighbours inside ``m`` only (central, else one-sided).
+
+    With ``edge_eps`` the central difference becomes a blend of the two one-sided ones weighted by
+    ``1 / (edge_eps + beta)^2``, ``beta`` the squared relative change of the depth (``X[..., 2]``) on that
+    side (the smoothness indicator of WENO schemes, Liu, Osher & Chan 1994): equal on smooth surfaces,
+    the one-sided difference away from a depth discontinuity (an occluding fold), so a jump does not tilt
+    the normals of the pixels beside it. Any blend of tangents of a plane lies in it: planes stay exact.
+    """
     Xa = np.moveaxis(X, axis, 0)
     ma = np.moveaxis(m, axis, 0)
     fwd = np.zeros_like(Xa)
@@ -90,11 +112,20 @@ def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int) -> np.ndarray:
     bwd[1:] = Xa[1:] - Xa[:-1]
     vb[1:] = ma[1:] & ma[:-1]
     both = vf & vb
-    d = np.where(both[..., None], 0.5 * (fwd + bwd), np.where(vf[..., None], fwd, np.where(vb[..., None], bwd, 0)))
+    if edge_eps is None:
+        central = 0.5 * (fwd + bwd)
+    else:
+        zc = np.maximum(np.abs(Xa[..., 2]), 1e-300)
+        wf = 1.0 / (edge_eps + (fwd[..., 2] / zc) ** 2) ** 2
+        wb = 1.0 / (edge_eps + (bwd[..., 2] / zc) ** 2) ** 2
+        a = (wf / (wf + wb))[..., None]
+        central = a * fwd + (1.0 - a) * bwd
+    d = np.where(both[..., None], central, np.where(vf[..., None], fwd, np.where(vb[..., None], bwd, 0)))
     return np.moveaxis(d, 0, axis)
 
 
-def surface_normals(points: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+def surface_normals(points: np.ndarray, mask: np.ndarray | None = None,
+                    edge_eps: float | None = None) -> np.ndarray:
     """Unit normals of a depth map's points, oriented towards the camera (``n . X < 0``).
 
     Parameters
@@ -102,14 +133,15 @@ def surface_normals(points: np.ndarray, mask: np.ndarray | None = None) -> np.nd
     points : (h, w, 3) float, mm, camera frame.
     mask : (h, w) bool or None; differences use only neighbours inside it (central where both are,
         one-sided at its border and at the image border), so a silhouette does not bend the normals.
+    edge_eps : float or None, edge-aware differences (:func:`_masked_diff`); None = central.
 
     Returns
     -------
     (h, w, 3) float64 unit normals; where no tangent exists (isolated pixel) the normal faces the camera.
     """
     m = np.ones(points.shape[:2], bool) if mask is None else np.asarray(mask, bool)
-    du = _masked_diff(points, m, 1)
-    dv = _masked_diff(points, m, 0)
+    du = _masked_diff(points, m, 1, edge_eps)
+    dv = _masked_diff(points, m, 0, edge_eps)
     n = np.cross(du, dv)
     norm = np.linalg.norm(n, axis=2, keepdims=True)
     bad = norm[..., 0] <= 1e-300
@@ -122,7 +154,7 @@ def surface_normals(points: np.ndarray, mask: np.ndarray | None = None) -> np.nd
 
 def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
                     mu: float, albedo: float | np.ndarray, normals: np.ndarray | None = None,
-                    mask: np.ndarray | None = None) -> np.ndarray:
+                    mask: np.ndarray | None = None, edge_eps: float | None = None) -> np.ndarray:
     """Radiance the near-light model predicts for a depth map (the forward model of this module).
 
     Parameters
@@ -135,13 +167,14 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
     albedo : float or (h, w) float.
     normals : (h, w, 3) float or None, unit normals towards the camera; None = from ``depth``.
     mask : (h, w) bool or None, the surface's pixels (see :func:`surface_normals`).
+    edge_eps : float or None, edge-aware normals (see :func:`surface_normals`).
 
     Returns
     -------
     (h, w) float64 radiance.
     """
     X = rays * np.asarray(depth, np.float64)[..., None]
-    n = surface_normals(X, mask) if normals is None else normals
+    n = surface_normals(X, mask, edge_eps) if normals is None else normals
     L = np.zeros(X.shape[:2])
     for P in np.asarray(light_positions, np.float64).reshape(-1, 3):
         d = P - X
@@ -208,7 +241,7 @@ def _stencil(h: int, w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
-                 f_scale):
+                 f_scale, edge_eps=None, smooth_scale=None):
     """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse direct solves."""
     h, w = L_obs.shape
     n = h * w
@@ -220,7 +253,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
 
     def residuals(u):
         z = np.exp(u.reshape(h, w))
-        pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid)
+        pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid, edge_eps=edge_eps)
         rd = np.where(valid, np.log(np.maximum(pred, 1e-300)) - logL, 0.0)
         rd = rd.ravel() * wnoise
         inv = z_ref / z
@@ -238,6 +271,9 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         wt = np.ones_like(r)
         if robust:
             wt[:n] = 1.0 / np.sqrt(np.sqrt(1.0 + (r[:n] / f_scale) ** 2))  # sqrt of the soft-L1 IRLS weight
+        if smooth_scale is not None:
+            # Cauchy penalty on the curvature residuals: sqrt of its IRLS weight 1 / (1 + (s / c)^2)
+            wt[n:] = 1.0 / np.sqrt(1.0 + (r[n:] / smooth_scale) ** 2)
         return wt
 
     def cost(r, wt):
@@ -282,11 +318,70 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     return np.exp(u.reshape(h, w))
 
 
+def joint_bilateral_upsample(values: np.ndarray, guide_coarse: np.ndarray, guide: np.ndarray,
+                             valid_coarse: np.ndarray | None = None, sigma_s: float = 1.0, sigma_r: float = 0.3,
+                             radius: int = 2) -> np.ndarray:
+    """Upsample a coarse map with weights from a full-resolution guide image (joint bilateral upsampling).
+
+    Kopf, Cohen, Lischinski & Uyttendaele, "Joint bilateral upsampling", SIGGRAPH 2007: each fine pixel
+    ``p`` averages the coarse samples ``q`` around it with weights
+    ``exp(-|p - q|^2 / (2 sigma_s^2)) exp(-(g(p) - g_c(q))^2 / (2 sigma_r^2))``, so a coarse sample on the
+    other side of an edge of the guide (here log radiance: the near fold bright, the far lumen behind it
+    dark) does not leak across it, as bilinear interpolation does.
+
+    Parameters
+    ----------
+    values : (hc, wc) float, the coarse map (e.g. log depth).
+    guide_coarse : (hc, wc) float, the guide at the coarse samples.
+    guide : (h, w) float, the guide at full resolution (nan = no guide there: spatial weights only).
+    valid_coarse : (hc, wc) bool or None, coarse samples that may be used (None: all).
+    sigma_s : float, spatial standard deviation, coarse pixels.
+    sigma_r : float, range standard deviation, guide units.
+    radius : int, window half-size around the nearest coarse sample, coarse pixels.
+
+    Returns
+    -------
+    (h, w) float64; where no valid sample lies in the window, the bilinear interpolation of ``values``.
+    """
+    hc, wc = values.shape
+    h, w = guide.shape
+    cy = (np.arange(h) + 0.5) * hc / h - 0.5
+    cx = (np.arange(w) + 0.5) * wc / w - 0.5
+    iy0 = np.rint(cy).astype(int)
+    ix0 = np.rint(cx).astype(int)
+    vc = np.ones((hc, wc), bool) if valid_coarse is None else np.asarray(valid_coarse, bool)
+    g = np.asarray(guide, np.float64)
+    g_ok = np.isfinite(g)
+    num = np.zeros((h, w))
+    den = np.zeros((h, w))
+    for dy in range(-radius, radius + 1):
+        iy = np.clip(iy0 + dy, 0, hc - 1)
+        wy = np.exp(-((iy - cy) ** 2) / (2 * sigma_s ** 2))
+        for dx in range(-radius, radius + 1):
+            ix = np.clip(ix0 + dx, 0, wc - 1)
+            wx = np.exp(-((ix - cx) ** 2) / (2 * sigma_s ** 2))
+            q_val = values[np.ix_(iy, ix)]
+            q_g = guide_coarse[np.ix_(iy, ix)]
+            q_ok = vc[np.ix_(iy, ix)] & np.isfinite(q_val)
+            with np.errstate(invalid="ignore"):
+                wr = np.where(g_ok, np.exp(-((g - q_g) ** 2) / (2 * sigma_r ** 2)), 1.0)
+            wt = np.where(q_ok, np.outer(wy, wx) * np.nan_to_num(wr), 0.0)
+            num += wt * np.where(q_ok, q_val, 0.0)
+            den += wt
+    fallback = cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = num / den
+    return np.where(den > 1e-12, out, fallback)
+
+
 def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
                    mu: float, albedo: float | np.ndarray, mask: np.ndarray | None = None,
                    smoothness: float = DEFAULT_SMOOTHNESS, levels: int = 4, max_iter: int = 30, refine_iter: int = 6,
                    max_side: int | None = None, fill_px: int = 4,
-                   robust: bool = False, f_scale: float = 0.1, min_size: int = 16) -> np.ndarray:
+                   robust: bool = False, f_scale: float = 0.1, min_size: int = 16,
+                   edge_eps: float | None = DEFAULT_EDGE_EPS, smooth_scale: float | None = None,
+                   upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
+                   guide_blur: float = 1.0) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -310,11 +405,17 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     f_scale : float, soft-L1 scale of the log-radiance residual (0.1 = 10 %).
     min_size : int, smallest pyramid level side (pixels).
     max_side : int or None, solve only on pyramid levels whose longer side is at most this and resize
-        the result to full resolution bilinearly (None: solve at full resolution). Trades detail for time.
-
+        the result to full resolution (``upsample``; None: solve at full resolution). Trades detail for time.
     fill_px : int, also return depth in holes of the data mask that a closing with a ``2 fill_px + 1``
         square fills (specular spots); elsewhere outside the data mask (dark borders, masked regions) the
         depth is an extrapolation of the smoothness term and is not returned.
+    edge_eps : float or None, edge-aware normals in the data term (:func:`_masked_diff`); None = central
+        differences (the previous behaviour).
+    smooth_scale : float or None, Cauchy scale of the curvature residuals (IRLS); None = quadratic.
+    upsample : ``"joint-bilateral"`` (guided by the image's log radiance, :func:`joint_bilateral_upsample`)
+        or ``"bilinear"``, from the solve level to full resolution.
+    sigma_r : float, range standard deviation of the joint bilateral upsampling, log radiance.
+    guide_blur : float, Gaussian blur of the full-resolution guide, in solve-level pixels (x 1/2).
 
     Returns
     -------
@@ -360,12 +461,27 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         else:
             z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
         iters = max_iter if level == 0 else refine_iter
-        z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale)
+        z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
+                         edge_eps, smooth_scale)
     if robust:
         Lc, rc, vc, ac = pyr[0]
-        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale)
+        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
+                         edge_eps, smooth_scale)
     if z.shape != (h, w):
-        z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
+        if upsample == "joint-bilateral":
+            Lc, vc = pyr[0][0], pyr[0][2]
+            gc = np.where(vc & (Lc > 0), np.log(np.maximum(Lc, 1e-300)), np.nan)
+            gf = np.log(np.where(valid, L, np.nan))
+            if guide_blur > 0:
+                # blur the guide at the solve level's scale: noise and fine texture do not select samples
+                sig = guide_blur * w / z.shape[1] / 2
+                num = cv2.GaussianBlur(np.nan_to_num(gf), (0, 0), sig)
+                den = cv2.GaussianBlur(np.isfinite(gf).astype(np.float64), (0, 0), sig)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    gf = np.where(valid & (den > 1e-6), num / den, np.nan)
+            z = np.exp(joint_bilateral_upsample(np.log(z), gc, gf, vc, sigma_r=sigma_r))
+        else:
+            z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
     if fill_px > 0:
         k = np.ones((2 * fill_px + 1, 2 * fill_px + 1), np.uint8)
         keep = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
