@@ -41,7 +41,8 @@ FEATURES_BEST_TRUE_PX = 0.5
 SFS_NEAR_LIGHT_REL = 0.02
 #: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset
 #: fit, as a fraction of the radius, over r < 0.9 R and lit pixels (brief: 3 %; met by scheme="upwind" at
-#: slant <= 30 deg, 0.08-0.6 %; NOT met by the paper's scheme, 15.5 %; see tests/test_sfs_tsai_shah.py).
+#: slant <= 45 deg, 0.08-0.53 %, not at 60 deg, 6.9 %; NOT met by the paper's scheme, 15.5 %; see
+#: tests/test_sfs_tsai_shah.py).
 SFS_TSAI_SHAH_SPHERE_REL = 0.03
 #: Tsai-Shah height is in pixels: on that sphere the fitted scale must be within this of 1 (measured 0.975-0.99).
 SFS_TSAI_SHAH_SPHERE_SCALE = 0.05

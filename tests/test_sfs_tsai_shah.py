@@ -61,7 +61,7 @@ def sphere_error(Z, h, E, radius):
     return float(np.sqrt(np.mean((A @ coef - h[m]) ** 2)) / radius), float(coef[0])
 
 
-@pytest.mark.parametrize("slant_deg, tilt_deg", [(0, 0), (5, 45), (30, 45), (30, -120), (20, 135)])
+@pytest.mark.parametrize("slant_deg, tilt_deg", [(0, 0), (5, 45), (30, 45), (30, -120), (20, 135), (40, 45), (45, 160)])
 def test_sphere_shape_to_three_percent_of_radius_upwind(slant_deg, tilt_deg):
     """Orthographic Lambertian sphere (exact per-pixel render, radius 50 px) under a distant light, upwind scheme:
     height RMS after a scale-and-offset fit < 3 % of the radius; the height is in pixels, so the scale is ~1."""
@@ -96,10 +96,10 @@ def test_upwind_on_shallow_bump():
     assert np.sqrt(np.mean((Z - h) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
 
 
-@pytest.mark.xfail(strict=True, reason="upwind scheme diverges on the sphere at slant >= 40 deg (measured at 40, 45, "
-                   "60 deg; error ~77 % of the radius, heights overflow): cause not found")
+@pytest.mark.xfail(strict=True, reason="upwind scheme misses 3 % on the sphere at slant 60 deg (measured 6.9 %, "
+                   "fitted scale 0.76, with the default slope bound 5)")
 def test_upwind_sphere_strongly_oblique_light():
-    slant, tilt = np.radians(45), np.radians(160)
+    slant, tilt = np.radians(60), np.radians(45)
     E, h, inside = sphere_image(50.0, slant, tilt)
     with np.errstate(all="ignore"):
         Z = tsai_shah(E, slant, tilt, mask=inside, iterations=300, scheme="upwind")

@@ -59,7 +59,12 @@ equals it where the surface is a dome (negative curvature, ``grad E = Hess(Z) (R
 and is its opposite on convex (cup-like) parts. So the upwind scheme recovers an orthographic Lambertian
 sphere (0.3 % of the radius at slant 30 deg, module tests) but diverges on the convex skirt of a shallow
 Gaussian bump, which the paper's scheme recovers; and it also diverged at slant 45 deg and above in our
-runs (not investigated further). Neither scheme is a general solver; the paper's stays the default.
+runs without a bound on the slopes: from ``Z = 0`` the near-terminator pixels (E ~ 0) of the rim reach
+heights of 1e3-1e4 px within 10 sweeps and spread, although the true sphere is a stable fixed point (0.6 %
+at slant 40 deg started from the truth). Keeping each pixel's one-sided differences within ``max_slope`` of
+its neighbours (a safeguard, not in the paper; the scored region's true slopes are <= 2.1) removes that up
+to slant 45 deg; at slant 60 deg it still misses (measured 6.9 %). Neither scheme is a general solver; the
+paper's stays the default.
 
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
@@ -71,6 +76,9 @@ import numpy as np
 
 #: Default damping W of the Newton step (Tsai & Shah's Kalman gain with S = 1).
 DEFAULT_DAMPING = 1e-2
+#: Default bound on the one-sided slopes of ``scheme="upwind"`` (pixels per pixel; 5 = 79 deg from the view
+#: axis). Chosen among 5, 10, 20 on the test sphere (slant 45 deg: 0.5, 0.9, 4.4 % of the radius).
+DEFAULT_MAX_SLOPE = 5.0
 
 
 def reflectance(p: np.ndarray, q: np.ndarray, slant: float, tilt: float) -> np.ndarray:
@@ -149,7 +157,7 @@ def _upwind_root(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: np.ndarray, 
 
 def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0, mask: np.ndarray | None = None,
               iterations: int = 300, damping: float = DEFAULT_DAMPING, tol: float = 0.0,
-              orient: bool = True, scheme: str = "paper") -> np.ndarray:
+              orient: bool = True, scheme: str = "paper", max_slope: float = DEFAULT_MAX_SLOPE) -> np.ndarray:
     """Height from a single shaded image by Tsai & Shah's linear method.
 
     Parameters
@@ -171,6 +179,8 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
         ``"upwind"`` (differences towards the brighter neighbour, per-pixel equation solved on its upwind
         branch); see the module docstring for why the paper's scheme fails on steep slopes and where the
         upwind scheme's rule fails (convex surfaces, strongly oblique light).
+    max_slope : float > 0, ``scheme="upwind"`` only: each pixel's one-sided differences are kept within
+        ``+-max_slope`` (pixels per pixel) of both neighbours (a safeguard; see the module docstring).
 
     Returns
     -------
@@ -182,7 +192,7 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     m = np.ones(E.shape, bool) if mask is None else np.asarray(mask, bool)
     a, b, c = np.cos(tilt) * np.sin(slant), np.sin(tilt) * np.sin(slant), np.cos(slant)
     if scheme == "upwind":
-        return _tsai_shah_upwind(E, m, a, b, c, int(iterations), tol)
+        return _tsai_shah_upwind(E, m, a, b, c, int(iterations), tol, float(max_slope))
     flip_x = bool(orient and a > 0)
     flip_y = bool(orient and b > 0)
     if flip_x:
@@ -212,7 +222,7 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
 
 
 def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, iterations: int,
-                      tol: float) -> np.ndarray:
+                      tol: float, max_slope: float) -> np.ndarray:
     """``scheme="upwind"`` Jacobi sweeps (module docstring); ``E`` (h, w) reflectance, ``m`` (h, w) bool mask.
 
     Pixels in attached shadow (``E = 0``) carry no slope information: they take the mean height of their two
@@ -231,6 +241,7 @@ def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float
         Zx, Zy = Zp[ii + 1, jx], Zp[iy, jj + 1]
         with np.errstate(all="ignore"):
             new = np.where(lit, _upwind_root(Ev, Zx, Zy, sx, sy, a, b, c), 0.5 * (Zx + Zy))
+        new = np.clip(new, np.maximum(Zx, Zy) - max_slope, np.minimum(Zx, Zy) + max_slope)
         change = np.abs(new - Zp[ii + 1, jj + 1]).max() if new.size else 0.0
         Zp[ii + 1, jj + 1] = new
         if tol > 0 and change < tol:
