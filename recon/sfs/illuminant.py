@@ -15,7 +15,8 @@ direction of the mean unit image gradient, ``tilt = atan2(E[I_y / |grad I|], E[I
 factor that maps the reflectance ``cos(incidence)`` to the image.
 
 The moment model is exact only for its normal distribution; on an orthographic sphere it is biased (the
-bias is measured in tests/test_sfs_illuminant.py). A light at the viewer (``slant = 0``, the capsule's
+bias is measured in tests/test_sfs_tsai_shah.py, test_zheng_chellappa_on_sphere: radius 50 px, albedo 0.8,
+slant 30 deg is estimated as 39.4, slant 5 as 23.1). A light at the viewer (``slant = 0``, the capsule's
 case) leaves the tilt undefined; it is then returned as 0.
 """
 
