@@ -184,3 +184,42 @@ def test_mitsuba_plane_through_the_full_sensor_path(mitsuba):
     assert ok.mean() > 0.97  # the darkest corner (codes near 0) gets no estimate
     rel = np.sqrt(np.mean((ze - z)[ok] ** 2)) / z[ok].mean()
     assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+
+
+# ---- depth discontinuities: edge-aware normals, joint bilateral upsampling (known answers) ---------------
+def test_edge_aware_normals_exact_beside_a_depth_step():
+    """Two walls facing the camera at 30 and 80 mm (an occluding fold): the normals of the pixels on both
+    sides of the step are exactly fronto-parallel with edge-aware differences; central ones tilt them."""
+    rays = pinhole_rays(32, 30.0)
+    z = np.where(np.arange(32)[None, :] < 16, 30.0, 80.0) * np.ones((32, 1))
+    X = rays * z[..., None]
+    n_edge = surface_normals(X, edge_eps=0.01)
+    np.testing.assert_allclose(n_edge[:, 14:18], np.broadcast_to([0, 0, -1.0], (32, 4, 3)), atol=0.02)
+    n_central = surface_normals(X)
+    assert np.abs(n_central[:, 15:17, 0]).min() > 0.5  # central differences tilt them by > 30 deg
+
+
+def test_edge_aware_normals_keep_planes_exact():
+    rays = pinhole_rays(32, 30.0)
+    nrm = np.array([0.4, -0.2, -1.0]) / np.linalg.norm([0.4, -0.2, -1.0])
+    z, n = plane(rays, nrm, np.array([0.0, 0.0, 20.0]))
+    np.testing.assert_allclose(surface_normals(rays * z[..., None], edge_eps=0.01), n, atol=1e-12)
+
+
+def test_joint_bilateral_upsampling_keeps_a_guided_step():
+    """A step in a coarse map (on a coarse pixel boundary) with the same step in the fine guide: joint
+    bilateral upsampling reproduces the step at full resolution, bilinear smears it over 2 coarse pixels."""
+    import cv2
+
+    from recon.sfs.near_light import joint_bilateral_upsample
+
+    h = w = 64
+    fine = np.where(np.arange(w)[None, :] < 28, 3.4, 4.4) * np.ones((h, 1))  # log depth: 30 and 80 mm
+    guide = np.where(fine < 4, 0.0, -2.0)  # the far wall is darker
+    coarse = cv2.resize(fine, (16, 16), interpolation=cv2.INTER_AREA)
+    guide_c = cv2.resize(guide, (16, 16), interpolation=cv2.INTER_AREA)
+    up = joint_bilateral_upsample(coarse, guide_c, guide, sigma_r=0.3)
+    bil = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    err_jbu = np.abs(up - fine).max()
+    assert err_jbu < 1e-3, err_jbu
+    assert np.abs(bil - fine).max() > 0.3
