@@ -15,9 +15,9 @@ direction of the mean unit image gradient, ``tilt = atan2(E[I_y / |grad I|], E[I
 factor that maps the reflectance ``cos(incidence)`` to the image.
 
 The moment model is exact only for its normal distribution; on an orthographic sphere it is biased (the
-bias is measured in tests/test_sfs_tsai_shah.py, test_zheng_chellappa_on_sphere: radius 50 px, albedo 0.8,
-slant 30 deg is estimated as 39.4, slant 5 as 23.1). A light at the viewer (``slant = 0``, the capsule's
-case) leaves the tilt undefined; it is then returned as 0.
+bias is bounded in tests/test_sfs_tsai_shah.py, test_zheng_chellappa_on_sphere, at slants 0.8 and 1.0 rad;
+on a 50 px sphere, albedo 0.8, slant 30 deg is estimated as 39.4 deg and slant 5 as 23.1 deg). A light at
+the viewer (``slant = 0``, the capsule's case) leaves the tilt undefined; it is then returned as 0.
 """
 
 from __future__ import annotations
