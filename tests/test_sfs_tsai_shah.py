@@ -7,7 +7,14 @@ import pytest
 
 from recon import tolerances as tol
 from recon.sfs.illuminant import estimate_illuminant
-from recon.sfs.tsai_shah import reflectance, tsai_shah
+from recon.sfs.tsai_shah import (
+    DEFAULT_DAMPING,
+    DEFAULT_MAX_SLOPE,
+    _paper_sweeps,
+    _tsai_shah_upwind,
+    reflectance,
+    tsai_shah,
+)
 
 N = 128
 
@@ -104,6 +111,20 @@ def test_upwind_sphere_strongly_oblique_light():
     with np.errstate(all="ignore"):
         Z = tsai_shah(E, slant, tilt, mask=inside, iterations=300, scheme="upwind")
     assert sphere_error(np.nan_to_num(Z), h, E, 50.0)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+def test_true_sphere_is_unstable_under_the_paper_update():
+    """The diagnosis: started from the true sphere with the true heights held outside 0.9 R, the paper's update
+    drifts away (its error weights are negative in wedges around the brightest point); the upwind update stays."""
+    slant, tilt = np.radians(30), np.radians(225)           # light towards -x, -y: the paper's x-1, y-1 as is
+    a, b, c = light(slant, tilt)
+    E, h, inside = sphere_image(50.0, slant, tilt)
+    inner = np.hypot(*(np.mgrid[0:N, 0:N] - (N - 1) / 2)) < 45
+    paper = _paper_sweeps(E, inner, a, b, c, h, 300, DEFAULT_DAMPING, 0.0)
+    with np.errstate(all="ignore"):
+        upwind = _tsai_shah_upwind(E, inner, a, b, c, 300, 0.0, DEFAULT_MAX_SLOPE, Z0=h)
+    assert sphere_error(paper, h, E, 50.0)[0] > 3 * tol.SFS_TSAI_SHAH_SPHERE_REL
+    assert sphere_error(upwind, h, E, 50.0)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL / 3
 
 
 def test_unknown_scheme_is_refused():

@@ -35,9 +35,10 @@ error grows by ``|w_p - w_q| > 1`` per pixel, and on the curve ``R_p + R_q = 0``
 surface, so on a sphere these unstable wedges fan out from the brightest point over about half of the
 visible surface, whatever the light. Even started from the true sphere, with the true heights held outside
 0.9 of its radius, the paper's update drifts away from it (radius 50 px, slant 30, tilt 45 deg: 8.2 % of
-the radius after 50 sweeps, 15.7 % after 300, after a scale-and-offset fit; the upwind scheme below, started
-from the truth, stays at 0.3 %). A fixed orientation cannot fix this
-(``orient``); Gauss-Seidel ordering does not either (same weights).
+the radius after 50 sweeps, 15.5 % after 300, after a scale-and-offset fit; the upwind scheme below, started
+from the truth, stays at 0.3 %; test_true_sphere_is_unstable_under_the_paper_update). A fixed orientation
+cannot fix this (``orient``); Gauss-Seidel ordering does not either (same weights; measured 15.0 % from the
+truth, 15.8 % from zero).
 
 ``scheme="upwind"`` keeps Tsai and Shah's per-pixel equation ``f(Z(x, y)) = 0`` with one-sided
 differences and Jacobi sweeps from ``Z^0 = 0``, with two changes:
@@ -199,8 +200,22 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
         E, m, a = E[:, ::-1], m[:, ::-1], -a
     if flip_y:
         E, m, b = E[::-1, :], m[::-1, :], -b
-    Z = np.zeros_like(E)
-    for _ in range(int(iterations)):
+    Z = _paper_sweeps(E, m, a, b, c, np.zeros_like(E), int(iterations), damping, tol)
+    if flip_y:
+        Z = Z[::-1, :]
+    if flip_x:
+        Z = Z[:, ::-1]
+    return np.ascontiguousarray(Z)
+
+
+def _paper_sweeps(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, Z: np.ndarray, iterations: int,
+                  damping: float, tol: float) -> np.ndarray:
+    """``scheme="paper"`` Jacobi sweeps with differences towards ``x-1, y-1``, from the heights ``Z`` (h, w).
+
+    ``E`` (h, w) reflectance, ``m`` (h, w) bool mask (``Z`` is held outside it); returns the new (h, w) heights.
+    """
+    Z = np.array(Z, np.float64)
+    for _ in range(iterations):
         p, q = _gradients(Z)
         N = np.sqrt(1.0 + p * p + q * q)
         A = c - p * a - q * b
@@ -214,19 +229,15 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
         Z += step
         if tol > 0 and np.abs(step).max() < tol:
             break
-    if flip_y:
-        Z = Z[::-1, :]
-    if flip_x:
-        Z = Z[:, ::-1]
-    return np.ascontiguousarray(Z)
+    return Z
 
 
 def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, iterations: int,
-                      tol: float, max_slope: float) -> np.ndarray:
+                      tol: float, max_slope: float, Z0: np.ndarray | None = None) -> np.ndarray:
     """``scheme="upwind"`` Jacobi sweeps (module docstring); ``E`` (h, w) reflectance, ``m`` (h, w) bool mask.
 
     Pixels in attached shadow (``E = 0``) carry no slope information: they take the mean height of their two
-    upwind neighbours.
+    upwind neighbours. ``Z0`` (h, w) pixel units: starting heights (default 0; also held outside ``m``).
     """
     Em = np.pad(np.where(m, E, 0.0), 1)
     # +1: the brighter neighbour is at x-1 (y-1); -1: at x+1 (y+1). Pixels outside the mask count as dark.
@@ -236,6 +247,8 @@ def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float
     jx, iy = jj + 1 - sx, ii + 1 - sy                   # neighbour indices in the padded array
     Ev = E[m]
     Zp = np.zeros((E.shape[0] + 2, E.shape[1] + 2))
+    if Z0 is not None:
+        Zp[1:-1, 1:-1] = Z0
     lit = Ev > 0
     for _ in range(iterations):
         Zx, Zy = Zp[ii + 1, jx], Zp[iy, jj + 1]
