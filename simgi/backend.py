@@ -853,7 +853,14 @@ class MitsubaScene:
             inv = dr.rsqrt(x * x + y * y + 1)
             self._gt_dirs = (x * inv, y * inv, inv)
             dr.eval(self._gt_dirs)
-            self._frozen = dr.freeze(self._frame_kernels, limit=4)  # LRU: a few layouts (first frames)
+            import weakref
+
+            me = weakref.ref(self)  # no reference cycle scene -> frozen function -> scene
+
+            def frame(*args):
+                return me()._frame_kernels(*args)
+
+            self._frozen = dr.freeze(frame, limit=4)  # LRU: a few layouts (first frames)
         if lvl is not None:
             mi.set_log_level(lvl)
 
