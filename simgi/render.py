@@ -92,11 +92,12 @@ def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vign
     rgb = sensor.sensor_image(out.radiance, camera, vignetting, rng=noise_rng)
     clean = sensor.clean_image(out.radiance, camera)
     spec = specular_mask(out.direct, out.specular)
-    return FrameTruth(radiance=out.radiance.astype(np.float32), rgb=rgb, clean=clean,
-                      depth_mm=out.depth_mm.astype(np.float32), normals=out.normals.astype(np.float32),
-                      specular=spec, albedo=out.albedo.astype(np.float32),
-                      specular_radiance=out.specular.astype(np.float32),
-                      direct_radiance=out.direct.astype(np.float32))
+    f32 = np.float32  # the backend's arrays are float32 already: no copies (they belong to this frame)
+    return FrameTruth(radiance=out.radiance.astype(f32, copy=False), rgb=rgb, clean=clean,
+                      depth_mm=out.depth_mm.astype(f32, copy=False), normals=out.normals.astype(f32, copy=False),
+                      specular=spec, albedo=out.albedo.astype(f32, copy=False),
+                      specular_radiance=out.specular.astype(f32, copy=False),
+                      direct_radiance=out.direct.astype(f32, copy=False))
 
 
 class ViewRenderer:

@@ -19,7 +19,9 @@ import numpy as np
 
 def response(s: np.ndarray, gain: float, gamma: float) -> np.ndarray:
     """``y = clip(gain * s, 0, 1) ** (1 / gamma)``; s, y : (...) float."""
-    return np.clip(gain * np.asarray(s, np.float64), 0.0, 1.0) ** (1.0 / gamma)
+    y = gain * np.asarray(s, np.float64)
+    np.clip(y, 0.0, 1.0, out=y)  # in place: these arrays are (H, W, 3) frames, temporaries cost more than math
+    return np.power(y, 1.0 / gamma, out=y)
 
 
 def inverse_response(y: np.ndarray, gain: float, gamma: float) -> np.ndarray:
@@ -30,7 +32,10 @@ def inverse_response(y: np.ndarray, gain: float, gamma: float) -> np.ndarray:
 def quantize(y: np.ndarray, bit_depth: int) -> np.ndarray:
     """``y`` in [0, 1] to integer codes ``round(y * (2**bit_depth - 1))``, (...) uint16."""
     top = (1 << bit_depth) - 1
-    return np.clip(np.rint(np.asarray(y, np.float64) * top), 0, top).astype(np.uint16)
+    t = np.asarray(y, np.float64) * top
+    np.rint(t, out=t)
+    np.clip(t, 0, top, out=t)
+    return t.astype(np.uint16)
 
 
 def codes_to_png(codes: np.ndarray, bit_depth: int) -> np.ndarray:
@@ -64,10 +69,12 @@ def add_noise(s: np.ndarray, full_well_e: float, read_noise_e: float, rng=None) 
     """
     rng = np.random.default_rng(rng)
     e = np.asarray(s, np.float64) * full_well_e
-    noisy = rng.poisson(np.clip(e, 0, 1e12)).astype(np.float64)
+    np.clip(e, 0, 1e12, out=e)
+    noisy = rng.poisson(e).astype(np.float64)
     if read_noise_e > 0:
         noisy += rng.normal(0.0, read_noise_e, size=noisy.shape)
-    return noisy / full_well_e
+    noisy /= full_well_e
+    return noisy
 
 
 def sensor_image(radiance: np.ndarray, camera, vignetting: np.ndarray | None = None, rng=None,
@@ -87,7 +94,7 @@ def sensor_image(radiance: np.ndarray, camera, vignetting: np.ndarray | None = N
     (H, W, 3) uint16 codes in ``[0, 2**bit_depth - 1]``.
     """
     V = camera.vignetting_field() if vignetting is None else np.asarray(vignetting, np.float64)
-    s = camera.exposure * V[..., None] * np.asarray(radiance, np.float64)
+    s = (camera.exposure * V)[..., None] * np.asarray(radiance, np.float64)
     if camera.noise if noise is None else noise:
         s = add_noise(s, camera.full_well_e, camera.read_noise_e, rng)
     return quantize(response(s, camera.gain, camera.gamma), camera.bit_depth)
