@@ -223,3 +223,26 @@ def test_joint_bilateral_upsampling_keeps_a_guided_step():
     err_jbu = np.abs(up - fine).max()
     assert err_jbu < 1e-3, err_jbu
     assert np.abs(bil - fine).max() > 0.3
+
+
+def test_interreflections_inside_a_sphere_match_the_form_factor_closed_form():
+    """Camera and one isotropic LED at the centre of a sphere of radius R: the wall it sees (a cap of
+    half-angle a) is lit uniformly, E_d = I0 / R^2, and every patch's form factor to a patch of a sphere is
+    dA / (4 pi R^2), so one bounce gives E_1 = rho E_d (1 - cos a) / 2 and k bounces the geometric series
+    E_d (q + ... + q^k), q = rho (1 - cos a) / 2 (Nayar et al. 1991's forward model on a known answer)."""
+    from recon.sfs.near_light import interreflection_radiance
+
+    R, f, n = 20.0, 20.0, 48
+    rays = pinhole_rays(n, f)
+    z = R / np.linalg.norm(rays, axis=2)  # sphere around the camera: ray length R
+    # the cap of rays inside a cone (half-angle a) so the seen surface is exactly a spherical cap
+    cos_a = np.cos(np.arctan(0.9 * (n - 1) / 2 / f))
+    inside = 1.0 / np.linalg.norm(rays, axis=2) >= cos_a
+    E_d = I0 / R ** 2
+    q = RHO * (1 - cos_a) / 2
+    for k in (1, 3):
+        L_ind = interreflection_radiance(z, rays, CENTRE, I0, 0.0, RHO, mask=inside, bounces=k)
+        expect = RHO / np.pi * E_d * sum(q ** j for j in range(1, k + 1))
+        rel = np.abs(L_ind[inside] / expect - 1)
+        # median 0.9 %, worst 6.6 % (the cap's rim pixels: one-sided normals, partial pixel areas)
+        assert np.median(rel) < 0.02 and rel.max() < 0.1, (k, np.median(rel), rel.max())

@@ -318,6 +318,67 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     return np.exp(u.reshape(h, w))
 
 
+def interreflection_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
+                              mu: float, albedo: float | np.ndarray, mask: np.ndarray | None = None,
+                              bounces: int = 3, edge_eps: float | None = DEFAULT_EDGE_EPS,
+                              chunk: int = 512) -> np.ndarray:
+    """Radiance the seen surface sends to the camera by light it received from itself (interreflections).
+
+    The shape-from-interreflections forward model (Nayar, Ikeuchi & Kanade, "Shape from interreflections",
+    IJCV 6(3), 1991), restricted to the surface the camera sees: each pixel is a Lambertian patch of area
+    ``dA_j = z_j^2 |v_j| omega_j / |cos theta_view,j|`` (``omega_j`` the pixel's area on the z = 1 plane); its
+    radiosity ``B = rho / pi (E_direct + E_indirect)`` and
+
+        E_indirect,i = sum_j B_j cos(theta_i) cos(theta_j) / d_ij^2 dA_j
+
+    (no occlusion test other than both patches facing each other), iterated ``bounces`` times from
+    ``E_indirect = 0``. The unseen part of the cavity (behind the capsule) is left out, so this is a lower
+    bound of the indirect light of a closed cavity.
+
+    Parameters
+    ----------
+    depth : (h, w) float, mm, z-depth (nan = none). rays : (h, w, 3) float, z = 1.
+    light_positions : (k, 3) float, mm. intensity, mu : LED photometry. albedo : float or (h, w).
+    mask : (h, w) bool or None, patches to use (None: finite depth).
+    bounces : int >= 1. edge_eps : normals as in :func:`surface_normals`. chunk : receivers per block.
+
+    Returns
+    -------
+    (h, w) float64, radiance ``rho / pi * E_indirect`` (0 outside ``mask``).
+    """
+    z = np.asarray(depth, np.float64)
+    m = np.isfinite(z) & (z > 0) if mask is None else (np.asarray(mask, bool) & np.isfinite(z) & (z > 0))
+    zz = np.where(m, z, np.nanmedian(z[m]))
+    X = rays * zz[..., None]
+    n = surface_normals(X, m, edge_eps)
+    E_d = render_radiance(zz, rays, light_positions, intensity, mu, 1.0, normals=n) * np.pi
+    # pixel area on the z = 1 plane, from the ray differences
+    du = np.gradient(rays[..., :2], axis=1)
+    dv = np.gradient(rays[..., :2], axis=0)
+    omega = np.abs(du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0])
+    vn = np.linalg.norm(rays, axis=2)
+    cos_view = np.abs(np.sum(n * rays, axis=2)) / vn
+    area = zz ** 2 * omega / (vn * np.maximum(cos_view, 0.1))  # solid angle omega/|v|^3 times R^2/cos
+    rho = np.broadcast_to(np.asarray(albedo, np.float64), z.shape)[m]
+    P, N, A, Ed = X[m], n[m], area[m], E_d[m]
+    E_i = np.zeros(len(P))
+    for _ in range(int(bounces)):
+        B = rho / np.pi * (Ed + E_i) * A
+        new = np.empty(len(P))
+        for s0 in range(0, len(P), chunk):
+            d = P[None, :, :] - P[s0:s0 + chunk, None, :]  # receiver -> emitter
+            d2 = np.sum(d * d, axis=2)
+            np.maximum(d2, 1e-6, out=d2)
+            inv = 1.0 / np.sqrt(d2)
+            ci = np.maximum(np.einsum("rk,rek->re", N[s0:s0 + chunk], d) * inv, 0.0)
+            ce = np.maximum(-np.einsum("ek,rek->re", N, d) * inv, 0.0)
+            new[s0:s0 + chunk] = (ci * ce / d2) @ B
+        E_i = new
+    out = np.zeros(z.shape)
+    out[m] = rho / np.pi * E_i
+    return out
+
+
 def joint_bilateral_upsample(values: np.ndarray, guide_coarse: np.ndarray, guide: np.ndarray,
                              valid_coarse: np.ndarray | None = None, sigma_s: float = 1.0, sigma_r: float = 0.3,
                              radius: int = 2) -> np.ndarray:
@@ -381,7 +442,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    robust: bool = False, f_scale: float = 0.1, min_size: int = 16,
                    edge_eps: float | None = DEFAULT_EDGE_EPS, smooth_scale: float | None = None,
                    upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
-                   guide_blur: float = 1.0) -> np.ndarray:
+                   guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -416,6 +477,11 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         or ``"bilinear"``, from the solve level to full resolution.
     sigma_r : float, range standard deviation of the joint bilateral upsampling, log radiance.
     guide_blur : float, Gaussian blur of the full-resolution guide, in solve-level pixels (x 1/2).
+    interreflections : int, rounds of interreflection correction at the finest solve level: predict the
+        light the reconstructed surface sends to itself (:func:`interreflection_radiance`, ``bounces``),
+        subtract it from the image (keeping at least 20 % of it) and solve again from the current depth
+        (Nayar et al. 1991's iteration). 0 = none (direct-light model only, right for preview renders).
+    bounces : int, bounces of the interreflection estimate.
 
     Returns
     -------
@@ -463,6 +529,14 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         iters = max_iter if level == 0 else refine_iter
         z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
                          edge_eps, smooth_scale)
+    if interreflections > 0:
+        Lc, rc, vc, ac = pyr[0]
+        for _ in range(int(interreflections)):
+            L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
+            L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
+            z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
+                             edge_eps, smooth_scale)
+        pyr[0] = (L_dir, rc, vc, ac)
     if robust:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
