@@ -36,9 +36,17 @@ data term use edge-aware differences (WENO-like blend of the one-sided differenc
 brought to full resolution by joint bilateral upsampling guided by the image's log radiance (Kopf et al.
 2007, :func:`joint_bilateral_upsample`) instead of bilinear interpolation, so it does not bleed across
 the fold. Measured on the NanEye preview stomach (default seed, frames 0/5/10/15, ``--max-side 64``):
-depth RMS 10.2 % -> 8.7 % of mean depth, no fit; an optional Cauchy penalty on the curvature
+depth RMS 10.2 % -> 9.2 % of mean depth, no fit (8.7 % with ``edge_min_side=0``, which costs the
+open-wall gate at 32 px 8.4 % -> 10.7 %); an optional Cauchy penalty on the curvature
 (``smooth_scale``) did not help there (the far side of a fold is fitted by a tilted nearer ramp about as
 well as by the true far wall: the near-light ambiguity, not the smoothness term, holds it near).
+
+Interreflections (production renders, real cavities): ``interreflections=1`` predicts the light the
+reconstructed seen surface sends to itself (:func:`interreflection_radiance`, the forward model of Nayar,
+Ikeuchi & Kanade, "Shape from interreflections", IJCV 1991, 3 bounces, no occlusion test), subtracts it
+and solves again. NanEye production stomach (default seed, frames 0-2, 8 spp), no fit: 28.4 % -> 17.6 %
+(15.8 % with ``edge_min_side=0``);
+the rest is mostly light from the unseen part of the cavity (depth still ~4.6 mm too near at 20-60 mm).
 
 Albedo: a single known mean albedo (from the scene description; in vivo from a colour chart or literature
 values) or a per-pixel map. Where the true albedo varies around the mean, depth errs locally by about half
@@ -58,6 +66,10 @@ DEFAULT_SMOOTHNESS = 0.5
 #: Edge-aware normals: ``eps`` of the one-sided difference weights (relative depth change squared; 0.01 =
 #: 10 % per pixel), see :func:`_masked_diff`. Tuned on a stomach sequence of seed 7 / anatomy seed 5.
 DEFAULT_EDGE_EPS = 0.01
+#: Edge-aware normals only on pyramid levels whose longer side has at least this many pixels: on coarser
+#: ones a pixel spans millimetres and ordinary wall curvature looks like a jump (measured: the open-wall gate
+#: at 32 px, 8.4 % -> 10.7 % with them; the stomach tuning sequence at 64 px loses 7.98 -> 8.23 % by it).
+DEFAULT_EDGE_MIN_SIDE = 48
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
 DEFAULT_SIGMA_R = 0.3
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
@@ -442,7 +454,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    robust: bool = False, f_scale: float = 0.1, min_size: int = 16,
                    edge_eps: float | None = DEFAULT_EDGE_EPS, smooth_scale: float | None = None,
                    upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
-                   guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3) -> np.ndarray:
+                   guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3,
+                   edge_min_side: int = DEFAULT_EDGE_MIN_SIDE) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -472,6 +485,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         depth is an extrapolation of the smoothness term and is not returned.
     edge_eps : float or None, edge-aware normals in the data term (:func:`_masked_diff`); None = central
         differences (the previous behaviour).
+    edge_min_side : int, use ``edge_eps`` only on levels whose longer side is at least this (pixels).
     smooth_scale : float or None, Cauchy scale of the curvature residuals (IRLS); None = quadratic.
     upsample : ``"joint-bilateral"`` (guided by the image's log radiance, :func:`joint_bilateral_upsample`)
         or ``"bilinear"``, from the solve level to full resolution.
@@ -528,7 +542,9 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
         iters = max_iter if level == 0 else refine_iter
         z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
-                         edge_eps, smooth_scale)
+                         edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale)
+    if max(pyr[0][0].shape) < edge_min_side:
+        edge_eps = None
     if interreflections > 0:
         Lc, rc, vc, ac = pyr[0]
         for _ in range(int(interreflections)):
