@@ -48,6 +48,10 @@ class PipelineConfig:
     ``recon run``) or ``depth`` (per-frame depth only, no map)."""
     specular: bool = True
     """Reflection suppression (specular detection + inpainting; detected pixels left out of SfS)."""
+    detector: str = "turan"
+    """Specular detector of the suppression step: the seed paper's (``turan``), since this reproduces its
+    pipeline. ``ratio`` (recon preprocess's default, the better detector by F1) masks ~15 % of an open-patch
+    frame at the gate's exposure and the inpainted shading then costs near-light SfS ~2 points of depth error."""
     vignetting: bool = True
     """Vignetting correction with the camera's calibrated field (camera.json / vignetting.png)."""
     unsharp: bool = True
@@ -105,8 +109,8 @@ def frame_radiance(codes: np.ndarray, camera, field: np.ndarray, cfg: PipelineCo
     top = 2 ** camera.bit_depth - 1
     y = np.asarray(codes, np.float64) / top
     K = np.asarray(camera.K_array, np.float64)
-    params = PreprocessParams(undistort=False, specular=cfg.specular, vignetting=cfg.vignetting,
-                              unsharp=cfg.unsharp, channel_order="rgb")
+    params = PreprocessParams(undistort=False, specular=cfg.specular, detector=cfg.detector,
+                              vignetting=cfg.vignetting, unsharp=cfg.unsharp, channel_order="rgb")
     res = preprocess_frame(y.astype(np.float32), K, np.asarray(camera.dist_array, np.float64), camera.gamma,
                            params, field=field)
     L = res.frame[..., ch].astype(np.float64) ** camera.gamma / camera.gain / camera.exposure
