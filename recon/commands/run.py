@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-depth", type=float, default=60.0, help="fusion: ignore depth beyond this, mm")
     p.add_argument("--poses", default="gt", help="poses for fusion: 'gt' (the dataset's) or a TUM file")
     p.add_argument("--iterations", type=int, default=300, help="Tsai-Shah iterations (default 300)")
+    p.add_argument("--interreflections", type=int, default=None, metavar="N",
+                   help="near-light SfS: rounds of interreflection correction (Nayar et al. 1991); default 1 "
+                        "for production-quality (path-traced) datasets, 0 for preview (direct light only)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
@@ -134,6 +137,11 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.dataset}: manifest has no material.albedo_mean; pass --albedo") from None
     if not albedo > 0:
         raise UserError(f"--albedo {albedo}: expected a value > 0")
+    inter = args.interreflections
+    if inter is None:
+        inter = 1 if ds.config.get("render", {}).get("quality") == "production" else 0
+    if inter < 0:
+        raise UserError(f"--interreflections {inter}: expected 0 or more rounds")
     poses = None
     if args.map == "fusion":
         if args.poses == "gt":
@@ -166,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
             info["masked_px"] = int((~mask).sum())
             if args.sfs == "near-light":
                 z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
-                                   smoothness=smooth, max_side=args.max_side, robust=True)
+                                   smoothness=smooth, max_side=args.max_side, robust=True,
+                                   interreflections=inter)
             else:
                 z, info["illuminant"] = tsai_shah_depth(L, mask, args.iterations)
         t_sfs += time.perf_counter() - t1
@@ -181,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
             "channel": args.channel, "albedo": albedo,
             "depth_alignment": "scale-per-frame" if args.sfs == "tsai-shah" else "none",
             "params": {"max_side": args.max_side, "specular": args.specular, "smoothness": smooth,
+                       "interreflections": inter,
                        "voxel_mm": args.voxel,
                        "stride": args.stride, "max_depth_mm": args.max_depth, "poses": args.poses,
                        "tsai_shah_iterations": args.iterations},
