@@ -69,7 +69,10 @@ DEFAULT_EDGE_EPS = 0.01
 #: Edge-aware normals only on pyramid levels whose longer side has at least this many pixels: on coarser
 #: ones a pixel spans millimetres and ordinary wall curvature looks like a jump (measured: the open-wall gate
 #: at 32 px, 8.4 % -> 10.7 % with them; the stomach tuning sequence at 64 px loses 7.98 -> 8.23 % by it).
-DEFAULT_EDGE_MIN_SIDE = 48
+#: 96, not 48: at 64 px the edge-aware blend costs the full-sensor-path plane known answer its 2 % (measured
+#: 2.54 % on llvm_ad_rgb, the error all in the outer 6 px; 0.71 % without), so it is off at recon run's
+#: default 64-px solve (stomach preview ~10 % instead of 9.2 %) and on from ``--max-side 96`` up.
+DEFAULT_EDGE_MIN_SIDE = 96
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
 DEFAULT_SIGMA_R = 0.3
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
