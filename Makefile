@@ -28,7 +28,8 @@ demo: setup
 	$(VENV)/bin/simgi verify demo/naneye
 	$(VENV)/bin/simgi sheet demo/naneye -o demo/sheet.png
 	$(VENV)/bin/simgi preview demo/naneye -o demo/preview.png
-	@echo "demo written to demo/ (sheet.png, preview.png)"
+	$(VENV)/bin/recon validate --quick -o demo/report --cache demo/cache
+	@echo "demo written to demo/: naneye/ (dataset), sheet.png, preview.png, report/report.md"
 
 test: setup
 	$(PY) -m pytest -q
