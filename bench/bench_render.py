@@ -20,7 +20,6 @@ Usage: ``.venv/bin/python bench/bench_render.py [--spp 4] [--frames 5] [--preset
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -63,13 +62,6 @@ def _cfg(preset: str, quality: str, a, extra=()):
                        "material.texture_px_per_mm=4.0", *extra])
 
 
-def _small(cam, width: int):
-    s = width / cam.width
-    K = cam.K_array.copy()
-    K[:2] *= s
-    h = int(round(cam.height * s))
-    K[0, 2], K[1, 2] = (width - 1) / 2, (h - 1) / 2
-    return dataclasses.replace(cam, width=width, height=h, K=tuple(map(tuple, K)))
 
 
 def main(argv=None) -> int:
@@ -130,7 +122,7 @@ def main(argv=None) -> int:
     if not a.no_scalar:
         base = _cfg("naneye", "preview", a)
         seq = Sequence.from_config(base, frames=n_total)
-        cam = _small(seq.camera, a.scalar_width)
+        cam = seq.camera.resized(a.scalar_width)
         mat = material_from_config(base.material, base.seed)
         meshes = [(seq.anatomy.render_vertices, seq.anatomy.render_faces, seq.anatomy.render_uv, mat)]
         res = {}

@@ -187,6 +187,19 @@ class CameraModel:
     def frame_interval_s(self) -> float:
         return 1.0 / self.fps
 
+    def resized(self, width: int) -> CameraModel:
+        """The same camera (field of view, distortion, vignetting, photometry) at ``width`` px.
+
+        The focal lengths scale with the width, the principal point moves to the new image centre and the
+        height follows the aspect ratio; for small, fast test and benchmark renders.
+        """
+        s = width / self.width
+        K = self.K_array.copy()
+        K[:2] *= s
+        h = int(round(self.height * s))
+        K[0, 2], K[1, 2] = (width - 1) / 2, (h - 1) / 2
+        return dataclasses.replace(self, width=int(width), height=h, K=tuple(map(tuple, K.tolist())))
+
     # ---- geometry -----------------------------------------------------------------------------
     def project(self, points_cam: np.ndarray) -> np.ndarray:
         """Project camera-frame points to distorted pixels.

@@ -20,18 +20,11 @@ VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_v
 FAST = VARIANTS[-1]
 
 
-def small(cam, width: int):
-    s = width / cam.width
-    K = cam.K_array.copy()
-    K[:2] *= s
-    h = int(round(cam.height * s))
-    K[0, 2], K[1, 2] = (width - 1) / 2, (h - 1) / 2
-    return dataclasses.replace(cam, width=width, height=h, K=tuple(map(tuple, K)))
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_specular_mask_film_on_off(variant):
-    cam = small(preset("naneye"), 48 if variant == "scalar_rgb" else 128)
+    cam = preset("naneye").resized(48 if variant == "scalar_rgb" else 128)
     v, f, uv = plane_mesh(15.0, 300.0, 10.0)
     out = {}
     for film in (False, True):
@@ -57,7 +50,7 @@ def test_specular_mask_film_on_off(variant):
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_same_seed_same_bytes(variant):
-    cam = small(preset("naneye"), 40 if variant == "scalar_rgb" else 100)
+    cam = preset("naneye").resized(40 if variant == "scalar_rgb" else 100)
     v, f, uv = box_cavity((40.0, 40.0, 60.0), 1)
     mat = backend.Material(np.array([0.6, 0.3, 0.3]), film=True)
     T = np.eye(4)
@@ -79,7 +72,7 @@ def test_same_seed_same_bytes(variant):
 
 def test_production_adds_interreflections():
     """Closed cavity: path-traced radiance exceeds direct light; both agree where nothing bounces (open plane)."""
-    cam = small(preset("naneye"), 64)
+    cam = preset("naneye").resized(64)
     v, f, uv = box_cavity((30.0, 30.0, 40.0), 1)
     mat = backend.Material(np.array([0.7, 0.7, 0.7]), film=False)
     T = np.eye(4)
@@ -104,7 +97,7 @@ def _fake_sequence(deforming: bool, n: int = 3):
     poses = np.repeat(np.eye(4)[None], n, 0)
     poses[:, 2, 3] = np.linspace(-30.0, -20.0, n)
     anat = SimpleNamespace(render_vertices=v, render_faces=f, render_uv=uv, uv_extent_mm=(60.0, 60.0), kind="box")
-    seq = SimpleNamespace(config=cfg, camera=small(preset("naneye"), 100), anatomy=anat, poses=poses,
+    seq = SimpleNamespace(config=cfg, camera=preset("naneye").resized(100), anatomy=anat, poses=poses,
                           times=np.arange(n) / 44.0, n_frames=n, deforming=deforming,
                           render_vertices_at=lambda i: v + np.array([0.0, 0.0, 2.0 * i]))
     return seq, trimesh.Trimesh(v, f, process=False)
@@ -170,7 +163,7 @@ def test_stomach_scene_frame():
 
 def test_lights_follow_the_camera():
     """Moving camera and LEDs together towards a wall by d changes the centre radiance as 1/z^2 (mu = 0)."""
-    cam = dataclasses.replace(small(preset("naneye"), 32), lights=Lights(((0.0, 0.0, 0.0),), 10.0, 0.0))
+    cam = dataclasses.replace(preset("naneye").resized(32), lights=Lights(((0.0, 0.0, 0.0),), 10.0, 0.0))
     v, f, _ = plane_mesh(30.0, 300.0)
     r = ViewRenderer([(v, f, None, backend.Material(np.array([0.5] * 3), film=False))], cam, spp=1, variant=FAST)
     vals = []
@@ -203,7 +196,7 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     tile = 16.0
     tex = mucosa_albedo((tile, tile), px_per_mm=8.0, rng=0)
     mat = backend.Material(tex, film=False, triplanar_tile_mm=tile)
-    cam = small(preset("naneye"), 64)
+    cam = preset("naneye").resized(64)
     v, f, uv = plane_mesh(12.0, 40.0)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=FAST)
     depth, _, alb, _, _ = r.scene.render_gt(np.eye(4))
@@ -220,7 +213,7 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
 
 @pytest.mark.skipif(len(VARIANTS) < 2, reason="needs scalar_rgb and a JIT variant")
 def test_scenes_of_two_variants_interleave():
-    cam = small(preset("naneye"), 32)
+    cam = preset("naneye").resized(32)
     v, f, uv = plane_mesh(20.0, 100.0)
     m = backend.Material(np.array([0.5] * 3), film=False)
     a = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant=VARIANTS[-1])

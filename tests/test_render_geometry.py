@@ -32,16 +32,6 @@ class GT:
         self.depth_mm, self.normals, self.albedo = scene.render_gt(T)[:3]
 
 
-def small(cam, width: int):
-    """``cam`` scaled to ``width`` px (same field of view)."""
-    import dataclasses
-
-    s = width / cam.width
-    K = cam.K_array.copy()
-    K[:2] *= s
-    h = int(round(cam.height * s))
-    K[0, 2], K[1, 2] = (width - 1) / 2, (h - 1) / 2
-    return dataclasses.replace(cam, width=width, height=h, K=tuple(map(tuple, K)))
 
 
 def check_geometry(mesh: trimesh.Trimesh, out, cam, T_wc):
@@ -69,7 +59,7 @@ def check_geometry(mesh: trimesh.Trimesh, out, cam, T_wc):
 def test_box_cavity_depth_on_mesh(variant):
     v, f, uv = box_cavity((60.0, 50.0, 80.0), 2)
     mesh = trimesh.Trimesh(v, f, process=False)
-    cam = small(preset("naneye"), 80 if variant == "scalar_rgb" else 250)
+    cam = preset("naneye").resized(80 if variant == "scalar_rgb" else 250)
     T = look_at(np.array([5.0, -7.0, -20.0]), np.array([20.0, 10.0, 40.0]))
     mat = backend.Material(np.array([0.5, 0.3, 0.3]), film=True)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=variant)
