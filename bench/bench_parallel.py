@@ -206,13 +206,11 @@ def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
     """Frame ``i`` of scene ``cfg`` (one Renderer per process): rgb/depth/normal/specular as in format v1."""
     from simgi.config import scene_from_dict
     from simgi.dataset import format as fmt
+    from simgi.dataset.writer import encode_frame_files
 
     r = process_cache(("bench-scene", scene_from_dict(cfg).hash(), frames), lambda: _scene_renderer(cfg, frames))
     t = r.render(i)
-    files = {f"rgb/{i:06d}.png": fmt.png_bytes(fmt.encode_rgb(t.rgb, r.camera.bit_depth)),
-             f"depth/{i:06d}.png": fmt.png_bytes(fmt.encode_depth(t.depth_mm)),
-             f"normal/{i:06d}.png": fmt.png_bytes(fmt.encode_normals(t.normals)),
-             f"specular/{i:06d}.png": fmt.png_bytes(fmt.encode_mask(t.specular))}
+    files = encode_frame_files(("rgb", "depth", "normal", "specular"), i, t, bit_depth=r.camera.bit_depth)
     for rel, data in files.items():
         atomic_write_bytes(Path(out) / rel, data)
     return {"variant": r.variant, **{rel: fmt.sha256(data) for rel, data in files.items()}}

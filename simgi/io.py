@@ -6,6 +6,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from simgi.errors import UserError
+
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (same-directory temp file, fsync, ``os.replace``)."""
@@ -29,3 +31,15 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def make_output_dir(path: str | Path, what: str = "output") -> Path:
+    """Create folder ``path`` (and parents) for writing; a file in the way or an OS refusal is a UserError."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{p}: {what} path exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{p}: cannot create the {what} folder ({e.strerror or e})") from None
+    return p

@@ -504,14 +504,12 @@ def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
     """Render frame ``i`` of the scene ``cfg`` (one Renderer per process); write rgb/depth/normal/specular."""
     from simgi.config import scene_from_dict
     from simgi.dataset import format as fmt
+    from simgi.dataset.writer import encode_frame_files
 
     key = ("test-renderer", scene_from_dict(cfg).hash(), frames)
     renderer = process_cache(key, lambda: _sequence_renderer(cfg, frames))
     t = renderer.render(i)
-    files = {f"rgb/{i:06d}.png": fmt.png_bytes(fmt.encode_rgb(t.rgb, renderer.camera.bit_depth)),
-             f"depth/{i:06d}.png": fmt.png_bytes(fmt.encode_depth(t.depth_mm)),
-             f"normal/{i:06d}.png": fmt.png_bytes(fmt.encode_normals(t.normals)),
-             f"specular/{i:06d}.png": fmt.png_bytes(fmt.encode_mask(t.specular))}
+    files = encode_frame_files(("rgb", "depth", "normal", "specular"), i, t, bit_depth=renderer.camera.bit_depth)
     for rel, data in files.items():
         atomic_write_bytes(Path(out) / rel, data)
     return {"variant": renderer.variant, **{rel: fmt.sha256(data) for rel, data in files.items()}}

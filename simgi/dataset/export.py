@@ -31,7 +31,7 @@ import numpy as np
 from simgi.dataset import format as fmt
 from simgi.dataset.reader import Dataset, open_dataset
 from simgi.errors import UserError
-from simgi.io import atomic_write_text
+from simgi.io import atomic_write_text, make_output_dir
 from simgi.poses import matrix_to_quaternion
 
 FORMATS = ("tum", "colmap", "nerfstudio")
@@ -163,10 +163,5 @@ def export(root: str | Path, to: str, out: str | Path | None = None, *, verify_c
     r, o = ds.root.resolve(), out.resolve()
     if o == r or r in o.parents:
         raise UserError(f"{out}: the export folder must not be inside the dataset {ds.root}")
-    if out.exists() and not out.is_dir():
-        raise UserError(f"{out}: export path exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"{out}: cannot create the export folder ({e.strerror or e})") from None
+    make_output_dir(out, "export")
     return {"tum": export_tum, "colmap": export_colmap, "nerfstudio": export_nerfstudio}[to](ds, out)

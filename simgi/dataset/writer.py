@@ -52,7 +52,7 @@ import numpy as np
 import simgi
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
-from simgi.io import atomic_write_bytes
+from simgi.io import atomic_write_bytes, make_output_dir
 from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
 
 #: Entries of a dataset folder that ``--force`` may delete (anything else makes it refuse).
@@ -154,12 +154,7 @@ def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
     if resume and force:
         raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
                         "deletes them")
-    if out.exists() and not out.is_dir():
-        raise UserError(f"{out}: output path exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"{out}: cannot create the output folder ({e.strerror or e})") from None
+    make_output_dir(out, "output")
     if not _entries(out):
         for p in _tmp_files(out):
             p.unlink()
