@@ -3,6 +3,7 @@ and the peristalsis sweep's invariant (amplitude 0 gives exactly the static figu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -67,6 +68,31 @@ def test_plan_checks_and_scene_overrides():
     assert cfg.camera.preset == "voyager" and cfg.seed == 2 and cfg.anatomy.seed == 2
     assert not cfg.peristalsis.enabled and cfg.render.spp == 4
     assert ex.scene_config("open", "naneye", 0, q).anatomy.kind == "open"
+
+
+def test_interrupted_run_resumes_finished_jobs(tmp_path, monkeypatch):
+    """Jobs whose records are in records.partial.json (same plan) are not run again; another plan's are."""
+    calls = []
+
+    def fake_job(job):
+        calls.append((job.camera, job.repeat))
+        return [_rec(camera=job.camera, repeat=job.repeat, map_rms_pct=float(job.repeat))]
+
+    monkeypatch.setattr(ex, "run_job", fake_job)
+    plan = ex.Plan(cameras=("naneye", "voyager"), groups=(1,), repeats=2)
+    first = ex.run_plan(dataclasses.replace(plan, cameras=("naneye",)), tmp_path, tmp_path / "w", overlay_dir=tmp_path)
+    assert calls == [("naneye", 0), ("naneye", 1)]
+    calls.clear()
+    recs = ex.run_plan(plan, tmp_path, tmp_path / "w", overlay_dir=tmp_path)
+    assert calls == [("voyager", 0), ("voyager", 1)]
+    assert recs[:2] == first and len(recs) == 4
+    calls.clear()
+    ex.run_plan(dataclasses.replace(plan, spp=8), tmp_path, tmp_path / "w", overlay_dir=tmp_path)
+    assert len(calls) == 4                                     # another plan: nothing reused
+    (tmp_path / ex.PARTIAL_NAME).write_text("{not json")
+    calls.clear()
+    ex.run_plan(plan, tmp_path, tmp_path / "w", overlay_dir=tmp_path)
+    assert len(calls) == 4                                     # unreadable file: ignored
 
 
 def test_cli_user_errors_exit_2(tmp_path, capsys):

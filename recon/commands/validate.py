@@ -88,7 +88,7 @@ def plan_from_args(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from recon.validate.cache import default_cache_dir
-    from recon.validate.experiments import run_plan, summarise
+    from recon.validate.experiments import PARTIAL_NAME, run_plan, summarise
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
@@ -122,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         timings["peristalsis sweep"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
     write_report(out, dataclasses.asdict(plan), records, summary, sweep, timings, overlays)
+    (out / PARTIAL_NAME).unlink(missing_ok=True)  # the report holds every record now; a rerun starts afresh
     print(summary_table(summary, sweep))
     print(f"wrote {out / 'report.md'} ({timings['total']:.0f} s; cache {cache})")
     return 0

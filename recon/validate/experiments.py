@@ -193,6 +193,33 @@ def run_job(job: Job) -> list[dict]:
     return out
 
 
+#: Finished jobs' records, kept in the report folder while a run is under way (resume after an interruption).
+PARTIAL_NAME = "records.partial.json"
+
+
+def plan_fingerprint(plan: Plan) -> dict:
+    """What must match for a finished job's records to be reused: the plan without ``repeats`` and
+    ``cameras`` (a resumed run may add repeats or cameras), as JSON-able values."""
+    d = dataclasses.asdict(plan)
+    d.pop("repeats")
+    d.pop("cameras")
+    return json.loads(json.dumps(d, default=str))
+
+
+def load_finished(path: Path, fingerprint: dict) -> list[dict]:
+    """Records of finished jobs from an earlier, interrupted run with the same plan (else ``[]``).
+
+    A file from another plan, an older format or an unreadable file is ignored (those jobs run again).
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(data, dict) or data.get("plan") != fingerprint:
+        return []
+    return list(data.get("records", []))
+
+
 def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: int = 1, quiet: bool = True,
              overlay_dir: str | Path | None = None) -> list[dict]:
     """Run every (camera, repeat) job, in ``workers`` processes; returns all records (see :func:`run_job`)."""
@@ -200,16 +227,23 @@ def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: i
     jobs = [Job(c, r, plan, str(cache_dir), str(work_dir), quiet,
                 str(overlay_dir) if (overlay_dir is not None and r == 0) else None)
             for c in plan.cameras for r in range(plan.repeats)]
-    partial = None if overlay_dir is None else Path(overlay_dir) / "records.partial.json"
-    recs: list[dict] = []
+    partial = None if overlay_dir is None else Path(overlay_dir) / PARTIAL_NAME
+    fingerprint = plan_fingerprint(plan)
+    recs: list[dict] = load_finished(partial, fingerprint) if partial is not None else []
+    done = {(r.get("camera"), r.get("repeat")) for r in recs}
+    if recs and not quiet:
+        print(f"[validate] resuming: {len(done)} finished (camera, repeat) job(s) reused from {partial}", flush=True)
+    jobs = [j for j in jobs if (j.camera, j.repeat) not in done]
 
     def keep(part: list[dict]) -> None:  # finished jobs survive an interrupted run
         recs.extend(part)
         if partial is not None:
             from simgi.io import atomic_write_text
 
-            atomic_write_text(partial, json.dumps(recs, indent=1, default=str))
+            atomic_write_text(partial, json.dumps({"plan": fingerprint, "records": recs}, indent=1, default=str))
 
+    if not jobs:
+        return recs
     if workers <= 1 or len(jobs) == 1:
         for j in jobs:
             if not quiet:
