@@ -52,6 +52,9 @@ What is rendered (all exact, no resampling)
   DeltaReflection``), both without sampling noise. The glossy part is 0 everywhere when the film is off.
 * Emission mode (calibration targets): every hit returns ``L0 * albedo`` (a uniformly self-lit
   Lambertian target, like a light box); no LEDs. Used by :mod:`simgi.calib`.
+* Distant-light view (:func:`render_distant_light_view`, shape-from-shading known answers): Mitsuba's own
+  ``directional`` emitter, ``orthographic`` sensor and ``diffuse`` BSDF, the ``direct`` integrator; no lens,
+  no LEDs (Tsai-Shah's assumptions).
 
 Per-frame cost (JIT variants; measured with ``bench/bench_render.py``)
 --------------------------------------------------------------------
@@ -1050,3 +1053,114 @@ class MitsubaScene:
             p[f"led{k}.position"] = mi.ScalarPoint3f(*map(float, q)) if _is_scalar() else mi.Point3f(*map(float, q))
         p.update()
         return np.array(mi.render(self._bare, seed=int(seed)), dtype=np.float32)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Known-answer view for shape from shading: distant light, orthographic camera, Lambertian surface
+# ---------------------------------------------------------------------------------------------------------
+@dataclass
+class DistantLightView:
+    """One orthographic view under a distant light (:func:`render_distant_light_view`), numpy float32."""
+
+    radiance: np.ndarray
+    """(H, W, 3) linear radiance, ``spp`` samples box-filtered over each pixel (Mitsuba ``direct``)."""
+    depth_mm: np.ndarray
+    """(H, W) camera-frame z of the surface hit by the ray through each exact pixel centre, mm (0 = none)."""
+    normals: np.ndarray
+    """(H, W, 3) camera-frame shading normals at the pixel-centre hits, flipped towards the camera (0 = none)."""
+    variant: str
+    """The Mitsuba variant that rendered it."""
+
+
+def render_distant_light_view(vertices: np.ndarray, faces: np.ndarray, albedo: float,
+                              light_dir_cam: np.ndarray, width: int, height: int, pixel_size_mm: float,
+                              spp: int = 16, irradiance: float = 1.0, vertex_normals: np.ndarray | None = None,
+                              seed: int = 0, variant: str = "auto") -> DistantLightView:
+    """Render a Lambertian mesh under a distant light, seen by an orthographic camera (Tsai-Shah's assumptions).
+
+    Mitsuba scene: the mesh with a ``twosided`` ``diffuse`` BSDF of constant albedo, a ``directional`` emitter,
+    an ``orthographic`` sensor with a box pixel filter, the ``direct`` integrator (the light is a delta, so
+    the only noise is the pixel-area average of the ``spp`` samples). The ground truth is a second pass (the
+    ``aov`` integrator, one ray through each exact pixel centre).
+
+    Frames and units. The world frame *is* the OpenCV camera frame (x right, y down, z forward), mm. The
+    ray of pixel ``(row i, column j)`` (centre of the top-left pixel = (0, 0)) starts at
+    ``((j - (W - 1) / 2) * pixel_size_mm, (i - (H - 1) / 2) * pixel_size_mm, 0)`` and runs along +z, so
+    the geometry must lie at ``z > 0``. A Lambertian point with unit normal ``n`` (towards the camera) then
+    shows ``L = albedo / pi * irradiance * max(<n, l>, 0)`` (Mitsuba's diffuse BSDF is ``albedo / pi``;
+    no cast shadows are computed beyond what the ray tracer sees: the shadow ray is traced).
+
+    Parameters
+    ----------
+    vertices : (m, 3) float, mm, camera frame (z > 0).
+    faces : (k, 3) int, triangle vertex indices.
+    albedo : float in [0, 1], diffuse reflectance (grey).
+    light_dir_cam : (3,) float, direction from the surface towards the light, camera frame (normalised here);
+        for Tsai-Shah's slant/tilt it is ``(cos(tilt) sin(slant), sin(tilt) sin(slant), -cos(slant))``.
+    width, height : int, image size, px.
+    pixel_size_mm : float > 0, side of a (square) pixel on the image plane, mm.
+    spp : int, samples per pixel of the radiance pass.
+    irradiance : float, irradiance of the directional emitter on a surface facing it (W / m^2 units of Mitsuba).
+    vertex_normals : (m, 3) float or None, smooth-shading normals (e.g. the exact ones of a tessellated
+        sphere); None = flat shading with the face normals.
+    seed : int, sampler seed of the radiance pass.
+    variant : str, ``auto`` (simgi's choice, :func:`choose_variant`) or a variant name.
+
+    Returns
+    -------
+    DistantLightView
+    """
+    rep = set_variant(variant)
+    mi = _mi()
+    if width < 1 or height < 1 or not pixel_size_mm > 0:
+        raise ValueError(f"render_distant_light_view: width {width}, height {height}, pixel_size_mm "
+                         f"{pixel_size_mm}: expected positive values")
+    ld = np.asarray(light_dir_cam, np.float64).reshape(3)
+    ld = ld / np.linalg.norm(ld)
+    v = np.ascontiguousarray(np.asarray(vertices, np.float32).reshape(-1, 3))
+    f = np.ascontiguousarray(np.asarray(faces, np.uint32).reshape(-1, 3))
+    scalar = _is_scalar()
+
+    def buf(a, kind):
+        return a.ravel().tolist() if scalar else kind(a.ravel())
+
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse",
+                                                               "reflectance": {"type": "rgb", "value": float(albedo)}}})
+    has_n = vertex_normals is not None
+    mesh = mi.Mesh("sfs_mesh", len(v), len(f), props=props, has_vertex_normals=has_n)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = buf(v, mi.Float)
+    params["faces"] = buf(f, mi.UInt32)
+    if has_n:
+        n = np.asarray(vertex_normals, np.float64).reshape(-1, 3)
+        n = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
+        params["vertex_normals"] = buf(np.ascontiguousarray(n), mi.Float)
+    params.update()
+    near = 1e-3
+    half = 0.5 * width * float(pixel_size_mm)      # Mitsuba's orthographic sensor spans [-1, 1] along x
+    # sensor local frame: +x left, +y up, +z forward (-> flip to OpenCV); rays start at local z = near_clip
+    T = np.diag([-half, -half, 1.0, 1.0])
+    T[2, 3] = -near
+    film = {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"},
+            "pixel_format": "rgb", "component_format": "float32"}
+    xf = mi.ScalarTransform4f(T)
+    scene = mi.load_dict({
+        "type": "scene", "mesh": mesh,
+        "light": {"type": "directional", "direction": [float(c) for c in -ld],
+                  "irradiance": {"type": "rgb", "value": float(irradiance)}},
+        "sensor": {"type": "orthographic", "to_world": xf, "near_clip": near, "far_clip": 1e6, "film": film,
+                   "sampler": {"type": "independent", "sample_count": int(spp)}}})
+    rad = np.array(mi.render(scene, integrator=mi.load_dict({"type": "direct"}), seed=int(seed) & 0x7FFFFFFF,
+                             spp=int(spp)), dtype=np.float32)[..., :3].copy()
+    gt_sensor = mi.load_dict({"type": "orthographic", "to_world": xf, "near_clip": near, "far_clip": 1e6,
+                              "film": dict(film), "sampler": {"type": "stratified", "sample_count": 1,
+                                                              "jitter": False}})
+    aov = mi.load_dict({"type": "aov", "aovs": "t:depth,p:position,n:sh_normal"})
+    img = np.array(mi.render(scene, sensor=gt_sensor, integrator=aov, seed=0, spp=1), dtype=np.float32)
+    hit = img[..., 0] > 0
+    depth = np.where(hit, img[..., 3], 0.0).astype(np.float32)
+    nrm = img[..., 4:7]
+    nrm = nrm * np.where(nrm[..., 2:3] > 0, -1.0, 1.0) / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
+    nrm = np.where(hit[..., None], nrm, 0.0).astype(np.float32)
+    return DistantLightView(rad, depth, nrm, rep.variant)

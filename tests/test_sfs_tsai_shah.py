@@ -1,6 +1,13 @@
-"""Tsai-Shah known answers (distant light, orthographic, Lambertian) and the illuminant estimator."""
+"""Tsai-Shah known answers (distant light, orthographic, Lambertian) and the illuminant estimator.
+
+Two renders of the sphere: an exact per-pixel formula in numpy (:func:`sphere_image`) and a Mitsuba render
+(:func:`mitsuba_sphere`: ``directional`` emitter, ``orthographic`` sensor, ``diffuse`` BSDF on a tessellated
+sphere with its exact vertex normals, box-filtered pixels; :func:`simgi.backend.render_distant_light_view`).
+"""
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -15,6 +22,7 @@ from recon.sfs.tsai_shah import (
     reflectance,
     tsai_shah,
 )
+from simgi import tolerances as simgi_tol
 
 N = 128
 
@@ -140,3 +148,74 @@ def test_zheng_chellappa_on_sphere(slant, tilt):
     assert abs(np.angle(np.exp(1j * (est.tilt - tilt)))) < tol.ILLUMINANT_TILT_RAD
     assert abs(est.slant - slant) < tol.ILLUMINANT_SLANT_RAD
     assert est.albedo == pytest.approx(0.8, rel=tol.ILLUMINANT_ALBEDO_REL)
+
+
+# ---- the sphere rendered by Mitsuba (issue 7's known answer: "on a rendered Lambertian sphere") ----------
+MI_RADIUS_PX = 50.0
+MI_PIXEL_MM = 0.1
+MI_CENTRE_MM = (0.0, 0.0, 20.0)
+MI_ALBEDO = 0.6
+
+
+@lru_cache(maxsize=16)
+def mitsuba_sphere(slant_deg: float, tilt_deg: float):
+    """Mitsuba render of a Lambertian sphere (radius 50 px = 5 mm, centred, 128 x 128, 16 spp) under a distant
+    light of the given slant/tilt (Tsai-Shah frame). Returns (view, reflectance E = L / (albedo / pi), true
+    height (N, N) px, hit mask)."""
+    import trimesh
+
+    from simgi.backend import render_distant_light_view
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=MI_RADIUS_PX * MI_PIXEL_MM)
+    sl, tl = np.radians(slant_deg), np.radians(tilt_deg)
+    ld = np.array([np.cos(tl) * np.sin(sl), np.sin(tl) * np.sin(sl), -np.cos(sl)])  # OpenCV camera frame
+    view = render_distant_light_view(s.vertices + np.array(MI_CENTRE_MM), s.faces, MI_ALBEDO, ld, N, N,
+                                     MI_PIXEL_MM, spp=16, vertex_normals=s.vertices)
+    E = view.radiance[..., 0].astype(np.float64) / (MI_ALBEDO / np.pi)
+    y, x = np.mgrid[0:N, 0:N] - (N - 1) / 2
+    h = np.sqrt(np.maximum(MI_RADIUS_PX ** 2 - x * x - y * y, 0.0))
+    return view, E, h, view.depth_mm > 0
+
+
+def test_mitsuba_distant_light_view_matches_the_analytic_sphere():
+    """The render itself: pixel-centre depth and normals are the analytic sphere's, the radiance is
+    albedo / pi * cos(incidence) (over r < 0.9 R: the box-filtered rim pixels are excluded)."""
+    view, E, h, hit = mitsuba_sphere(30.0, 45.0)
+    rr = np.hypot(*(np.mgrid[0:N, 0:N] - (N - 1) / 2))
+    assert np.array_equal(hit, rr < MI_RADIUS_PX)
+    inner = rr < 0.9 * MI_RADIUS_PX
+    z_true = MI_CENTRE_MM[2] - h * MI_PIXEL_MM
+    assert np.abs(view.depth_mm - z_true)[inner].max() < simgi_tol.DEPTH_ON_MESH_MM
+    y, x = np.mgrid[0:N, 0:N] - (N - 1) / 2
+    n_true = np.dstack([x, y, -h]) / MI_RADIUS_PX                     # OpenCV frame, towards the camera
+    cos_err = np.sum(view.normals * n_true, axis=2)[inner]
+    assert np.degrees(np.arccos(np.clip(cos_err, -1, 1))).max() < simgi_tol.NORMAL_DEG
+    sl, tl = np.radians(30.0), np.radians(45.0)
+    expected = np.maximum(n_true @ np.array([np.cos(tl) * np.sin(sl), np.sin(tl) * np.sin(sl), -np.cos(sl)]), 0)
+    assert np.abs(E - expected)[inner].max() < simgi_tol.RADIOMETRY_RTOL
+
+
+@pytest.mark.parametrize("slant_deg, tilt_deg", [(0, 0), (5, 45), (30, 45), (30, -120), (45, 160)])
+def test_mitsuba_sphere_to_three_percent_of_radius_upwind(slant_deg, tilt_deg):
+    """Issue 7's known answer on the Mitsuba-rendered sphere, true light and albedo, upwind scheme: height RMS
+    after a scale-and-offset fit < 3 % of the radius (measured 0.10 % at slant 0, 0.45 % at 30, 0.83 % at 45 deg),
+    fitted scale within 5 % of 1 (0.98-0.99). Slant 60 deg is left out: it is at the edge of the scheme and
+    depends on sub-percent image details (2.2 % on this render, 6.9 % on the numpy one; at 70 deg 6.1 %)."""
+    _, E, h, hit = mitsuba_sphere(float(slant_deg), float(tilt_deg))
+    slant, tilt = np.radians(slant_deg), np.radians(tilt_deg)
+    with np.errstate(all="ignore"):
+        Z = tsai_shah(E, slant, tilt, mask=hit, iterations=300, scheme="upwind")
+    err, scale = sphere_error(Z, h, E, MI_RADIUS_PX)
+    assert err < tol.SFS_TSAI_SHAH_SPHERE_REL
+    assert abs(scale - 1) < tol.SFS_TSAI_SHAH_SPHERE_SCALE
+
+
+@pytest.mark.xfail(strict=True, reason="the paper's scheme misses 3 % on the Mitsuba-rendered sphere as on the "
+                   "numpy one: measured 15.7 % at slant 5 and at slant 30 (tilt 45), fitted scale 0.11 and "
+                   "0.02 (unstable update in wedges around the brightest point, recon/sfs/tsai_shah.py)")
+@pytest.mark.parametrize("slant_deg", [5, 30])
+def test_mitsuba_sphere_to_three_percent_of_radius_paper_scheme(slant_deg):
+    _, E, h, hit = mitsuba_sphere(float(slant_deg), 45.0)
+    slant, tilt = np.radians(slant_deg), np.radians(45.0)
+    Z = tsai_shah(E, slant, tilt, mask=hit, iterations=300, scheme="paper")
+    assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
