@@ -86,3 +86,41 @@ def test_noise_off_is_deterministic_and_vignetted():
     V = cam.vignetting_field()
     expect = sensor.quantize(sensor.response(0.4 * V, cam.gain, cam.gamma), 10)
     np.testing.assert_array_equal(a[..., 0], expect)
+
+
+def _reference_codes(rad, cam, V, rng):
+    """The sensor model written out step by step (module docstring), one operation per line, float64."""
+    s = (cam.exposure * V)[..., None] * rad.astype(np.float64)
+    if cam.noise:
+        rng = np.random.default_rng(rng)
+        e = np.clip(s * cam.full_well_e, 0, 1e12)
+        n = rng.poisson(e).astype(np.float64)  # draw order: all Poisson counts (C order), then all normals
+        if cam.read_noise_e > 0:
+            n = n + rng.normal(0.0, cam.read_noise_e, size=n.shape)
+        s = n / cam.full_well_e
+    y = np.clip(cam.gain * s, 0.0, 1.0) ** (1.0 / cam.gamma)
+    top = (1 << cam.bit_depth) - 1
+    return np.clip(np.rint(y * top), 0, top).astype(np.uint16)
+
+
+def test_sensor_image_bytes_match_the_written_out_model():
+    """The in-place fast path gives exactly the codes of the step-by-step model (same stream, same draws)."""
+    rng = np.random.default_rng(11)
+    for name, changes in (("naneye", {}), ("voyager", {"gain": 1.3}), ("naneye", {"read_noise_e": 0.0}),
+                          ("naneye", {"noise": False})):
+        cam = dataclasses.replace(preset(name), **changes).resized(64)
+        V = cam.vignetting_field()
+        rad = rng.uniform(-0.05, 1.2, (cam.height, cam.width, 3)).astype(np.float32)
+        rad[0, :4] = np.array([0.0, 1e-9, 1.0, 5.0])[:, None]  # zero, tiny, saturating
+        got = sensor.sensor_image(rad, cam, V, rng=stream(3, "noise", 2))
+        np.testing.assert_array_equal(got, _reference_codes(rad, cam, V, stream(3, "noise", 2)))
+        clean = sensor.clean_image(rad, cam)
+        np.testing.assert_array_equal(clean, _reference_codes(rad, dataclasses.replace(cam, noise=False),
+                                                              np.ones_like(V), None))
+        noisy = sensor.add_noise(rad[..., 0].astype(np.float64), cam.full_well_e, cam.read_noise_e, rng=5)
+        ref = np.random.default_rng(5)
+        e = np.clip(rad[..., 0].astype(np.float64) * cam.full_well_e, 0, 1e12)
+        want = ref.poisson(e).astype(np.float64)
+        if cam.read_noise_e > 0:
+            want += ref.normal(0.0, cam.read_noise_e, size=e.shape)
+        np.testing.assert_array_equal(noisy, want / cam.full_well_e)
