@@ -181,17 +181,27 @@ def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: 
     K = np.asarray(K, np.float64)
     t: dict[str, float] = {}
     t0 = time.perf_counter()
+    lin = img ** np.float32(gamma)  # step 2, done first: the ratio detector reuses it (same values)
+    t_lin = time.perf_counter() - t0
+    t0 = time.perf_counter()
     if p.specular:
         pg = replace(p, ratio=replace(p.ratio, gamma=float(gamma))) if p.detector == "ratio" else p
-        m = detect(img, pg) if mask is None else np.asarray(mask, bool)
+        if mask is not None:
+            m = np.asarray(mask, bool)
+        elif p.detector == "ratio" and img.ndim == 3:
+            shared = None  # the detector's clip(image, 0, 1) ** gamma is this lin where the image is in [0, 1]
+            if img.size and float(img.min()) >= 0.0 and float(img.max()) <= 1.0:
+                shared = np.ascontiguousarray(_bgr(lin, p.channel_order))
+            m = spec.detect_ratio(np.ascontiguousarray(_bgr(img, p.channel_order)), pg.ratio, linear=shared)
+        else:
+            m = detect(img, pg)
     else:
         m = np.zeros((h, w), bool)
     t["specular_detect"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lin = img ** np.float32(gamma)
     if p.specular and m.any():
         lin = spec.inpaint(lin, spec.dilate_mask(m, p.inpaint_dilate_px), p.inpaint_method, p.inpaint_radius_px)
-    t["specular_inpaint"] = time.perf_counter() - t0
+    t["specular_inpaint"] = time.perf_counter() - t0 + t_lin
     t0 = time.perf_counter()
     if p.vignetting:
         if field is None:
@@ -208,11 +218,12 @@ def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: 
         K_out = K.copy()
     t["undistort"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    out = np.clip(lin, 0.0, 1.0) ** np.float32(1.0 / gamma)
+    out = np.clip(lin, 0.0, 1.0, out=lin if lin is not img else None)  # lin is this function's own array
+    np.power(out, np.float32(1.0 / gamma), out=out)
     if p.unsharp:
         out = ush.unsharp_mask(out, p.unsharp_params)
     t["unsharp"] = time.perf_counter() - t0
-    return PreprocessResult(out.astype(np.float32), m, K_out, t)
+    return PreprocessResult(out.astype(np.float32, copy=False), m, K_out, t)
 
 
 def params_dict(params: PreprocessParams) -> dict:

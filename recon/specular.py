@@ -154,7 +154,12 @@ def _gray(image: np.ndarray) -> np.ndarray:
     if img.ndim == 2:
         return img
     b, g, r = img[..., 0], img[..., 1], img[..., 2]
-    return 0.2989 * r + 0.5870 * g + 0.1140 * b
+    out = np.multiply(r, 0.2989)  # = 0.2989 * r + 0.5870 * g + 0.1140 * b, same operations, two buffers
+    tmp = np.multiply(g, 0.5870)
+    out += tmp
+    np.multiply(b, 0.1140, out=tmp)
+    out += tmp
+    return out
 
 
 def _disk(radius: int) -> np.ndarray:
@@ -326,7 +331,8 @@ def detect_arnold(image: np.ndarray, params: ArnoldParams = ArnoldParams(),
 
 
 def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
-                       valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       valid: np.ndarray | None = None, linear: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """The neutral (specular) component ``m_s`` of each pixel by the intensity ratio, and the detected mask.
 
     Parameters
@@ -334,6 +340,8 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
     image : (h, w, 3) BGR float in [0, 1], display values.
     params : RatioParams.
     valid : (h, w) bool, pixels that take part (default :func:`field_of_view`).
+    linear : (h, w, 3) float32 BGR, ``clip(image, 0, 1) ** params.gamma`` when the caller has it already
+        (:func:`recon.preprocess.preprocess_frame` linearises the frame anyway); not modified.
 
     Returns
     -------
@@ -345,31 +353,48 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
     if img.ndim != 3 or img.shape[2] < 3:
         raise UserError(f"ratio specular detector: expected an (h, w, 3) colour image, got shape {img.shape}")
     ok = _valid(img, valid)
-    lin = np.clip(img[..., :3], 0.0, 1.0) ** np.float32(p.gamma)
     if p.median_px not in (1, 3, 5):
         raise UserError(f"RatioParams.median_px = {p.median_px}: expected 1, 3 or 5")
+    if linear is None:
+        lin = np.clip(img[..., :3], 0.0, 1.0)
+        np.power(lin, np.float32(p.gamma), out=lin)
+    else:
+        lin = np.asarray(linear, np.float32)[..., :3]
+        if lin.shape != img[..., :3].shape:
+            raise UserError(f"ratio specular detector: linear image of shape {lin.shape}, "
+                            f"expected {img[..., :3].shape}")
     if p.pre_sigma > 0:
-        lin = cv2.GaussianBlur(lin, (0, 0), p.pre_sigma)
-    mx, mn = lin.max(-1), lin.min(-1)
+        lin = cv2.GaussianBlur(np.ascontiguousarray(lin), (0, 0), p.pre_sigma)
+    c0, c1, c2 = lin[..., 0], lin[..., 1], lin[..., 2]
+    mx = np.maximum(np.maximum(c0, c1), c2)  # = lin.max(-1), 20x faster than a reduction over 3 channels
+    mn = np.minimum(np.minimum(c0, c1), c2)
     rng_ = np.maximum(mx - mn, 1e-6)
     rho = mn / rng_
     ok = ok & (mx > p.min_signal)
     lum = lin @ np.float32([0.0722, 0.7152, 0.2126])  # BGR Rec. 709 luminance
+    lum_floor = np.maximum(lum, 1e-6)
     win = max(3, int(round(p.window_frac * min(mn.shape))))
     mask = np.zeros(mn.shape, bool)
     m_s = np.zeros(mn.shape, np.float32)
+    share = m_s
     for _ in range(max(0, int(p.iterations)) + 1):
-        w = (rng_ * (ok & ~mask)).astype(np.float32)
-        num = cv2.blur(rho * w, (win, win), borderType=cv2.BORDER_REFLECT)
+        w = rng_ * (ok & ~mask)  # float32
+        rw = rho * w
+        num = cv2.blur(rw, (win, win), borderType=cv2.BORDER_REFLECT)
         den = cv2.blur(w, (win, win), borderType=cv2.BORDER_REFLECT)
-        glob = float((rho * w).sum() / max(float(w.sum()), 1e-12))
+        glob = float(rw.sum() / max(float(w.sum()), 1e-12))
         enough = den > 1e-2 * max(float(w.max()), 1e-12)  # box sums carry float32 rounding: no 0 test
-        rho_d = np.where(enough, num / np.maximum(den, 1e-12), glob)
-        m_s = (mn - rho_d * rng_).astype(np.float32)
-        share = (m_s / np.maximum(lum, 1e-6)).astype(np.float32)
+        np.maximum(den, 1e-12, out=den)
+        rho_d = np.divide(num, den, out=num)
+        rho_d[~enough] = glob
+        m_s = mn - rho_d * rng_
+        share = m_s / lum_floor
         if p.median_px > 1:
             share = cv2.medianBlur(share, int(p.median_px))
-        mask = (share > p.rel_threshold) & (m_s > p.min_specular) & ok
+        new = (share > p.rel_threshold) & (m_s > p.min_specular) & ok
+        if np.array_equal(new, mask):  # converged: a further round would compute exactly this again
+            break
+        mask = new
     if p.seed_threshold > p.rel_threshold and mask.any():
         n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
         keep = np.zeros(n, bool)
@@ -381,14 +406,14 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
 
 
 def detect_ratio(image: np.ndarray, params: RatioParams = RatioParams(),
-                 valid: np.ndarray | None = None) -> np.ndarray:
+                 valid: np.ndarray | None = None, linear: np.ndarray | None = None) -> np.ndarray:
     """Intensity-ratio specular detector (Shen & Zheng 2013 on linear colour); see :func:`specular_component`.
 
     Returns
     -------
     (h, w) bool specular mask.
     """
-    return specular_component(image, params, valid)[1]
+    return specular_component(image, params, valid, linear)[1]
 
 
 def detect_specular(image: np.ndarray, detector: str = "turan", params=None,

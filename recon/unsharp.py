@@ -43,7 +43,9 @@ def unsharp_mask(image: np.ndarray, params: UnsharpParams = UnsharpParams(), lo:
     img = np.asarray(image, np.float32)
     r = int(np.ceil(3 * params.sigma_px))
     blur = cv2.GaussianBlur(img, (2 * r + 1, 2 * r + 1), params.sigma_px, borderType=cv2.BORDER_REFLECT)
-    detail = img - blur
+    detail = np.subtract(img, blur, out=blur)  # in place from here: same operations, no temporaries
     if params.threshold > 0:
-        detail = np.where(np.abs(detail) >= params.threshold, detail, 0.0).astype(np.float32)
-    return np.clip(img + params.amount * detail, lo, hi)
+        detail[~(np.abs(detail) >= params.threshold)] = 0.0  # NaN detail -> 0, as np.where(|d| >= t, d, 0)
+    detail *= np.float32(params.amount)
+    detail += img
+    return np.clip(detail, lo, hi, out=detail)
