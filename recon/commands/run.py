@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-depth", type=float, default=60.0, help="fusion: ignore depth beyond this, mm")
     p.add_argument("--poses", default="gt", help="poses for fusion: 'gt' (the dataset's) or a TUM file")
     p.add_argument("--iterations", type=int, default=300, help="Tsai-Shah iterations (default 300)")
+    p.add_argument("--ts-max-side", type=int, default=TS_MAX_SIDE,
+                   help="per-frame Tsai-Shah solves at most at this resolution (px), then upsamples "
+                        f"(default {TS_MAX_SIDE})")
     p.add_argument("--interreflections", type=int, default=None, metavar="N",
                    help="near-light SfS: rounds of interreflection correction (Nayar et al. 1991); default 1 "
                         "for production-quality (path-traced) datasets, 0 for preview (direct light only)")
@@ -95,19 +98,49 @@ def _specular_mask(codes: np.ndarray, bit_depth: int, detector: str = "saturatio
     return cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
 
 
-def tsai_shah_depth(radiance: np.ndarray, mask: np.ndarray, iterations: int) -> tuple[np.ndarray, dict]:
-    """Tsai-Shah depth-like map of one frame (module docstring) and the illuminant estimate used."""
+#: Default resolution cap of per-frame Tsai-Shah (px, longest side): the NanEye's native size. Information
+#: travels one pixel per sweep, so at 300 sweeps a larger frame is not solved across anyway, and a Potensic
+#: frame (1280 px) would cost ~25x more per frame.
+TS_MAX_SIDE = 256
+
+
+def tsai_shah_depth(radiance: np.ndarray, mask: np.ndarray, iterations: int, max_side: int = TS_MAX_SIDE
+                    ) -> tuple[np.ndarray, dict]:
+    """Tsai-Shah depth-like map of one frame (module docstring) and the illuminant estimate used.
+
+    Parameters
+    ----------
+    radiance : (h, w) float, linear radiance of the SfS channel. mask : (h, w) bool, pixels to use.
+    iterations : int, Tsai-Shah sweeps. max_side : int, the frame is solved at most at this size (longest
+        side, px; area-averaged down, heights scaled back to full-resolution pixels and bilinearly upsampled).
+
+    Returns
+    -------
+    (h, w) float64 depth-like map (``w - (Z - mean Z)``, full-resolution pixel units, 0 outside the mask),
+    and the illuminant ``{"slant", "tilt", "albedo"}`` (radians; albedo in radiance units).
+    """
     from recon.sfs.illuminant import estimate_illuminant
     from recon.sfs.tsai_shah import tsai_shah
 
+    h, w = radiance.shape
+    f = min(1.0, float(max_side) / max(h, w))
     E = np.where(mask, radiance, 0.0)
-    il = estimate_illuminant(E, mask)
-    Z = tsai_shah(E, il.slant, il.tilt, albedo=max(il.albedo, float(np.percentile(E[mask], 99))), mask=mask,
+    m = mask
+    if f < 1.0:
+        size = (max(1, round(w * f)), max(1, round(h * f)))
+        E = cv2.resize(E, size, interpolation=cv2.INTER_AREA)
+        m = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+        E = np.where(m, E, 0.0)
+    il = estimate_illuminant(E, m)
+    Z = tsai_shah(E, il.slant, il.tilt, albedo=max(il.albedo, float(np.percentile(E[m], 99))), mask=m,
                   iterations=iterations)
-    w = radiance.shape[1]
-    z = w - (Z - Z[mask].mean())
+    Z = (Z - Z[m].mean()) if m.any() else Z
+    solved_at = [int(Z.shape[0]), int(Z.shape[1])]
+    if f < 1.0:
+        Z = cv2.resize(Z * (w / Z.shape[1]), (w, h), interpolation=cv2.INTER_LINEAR)
+    z = w - Z
     z = np.where(mask & (z > 0), z, 0.0)
-    return z, {"slant": il.slant, "tilt": il.tilt, "albedo": il.albedo}
+    return z, {"slant": il.slant, "tilt": il.tilt, "albedo": il.albedo, "solved_at": solved_at}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -142,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
         inter = 1 if ds.config.get("render", {}).get("quality") == "production" else 0
     if inter < 0:
         raise UserError(f"--interreflections {inter}: expected 0 or more rounds")
+    if args.ts_max_side < 16:
+        raise UserError(f"--ts-max-side {args.ts_max_side}: expected at least 16 px")
     poses = None
     if args.map == "fusion":
         if args.poses == "gt":
@@ -177,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
                                    smoothness=smooth, max_side=args.max_side, robust=True,
                                    interreflections=inter)
             else:
-                z, info["illuminant"] = tsai_shah_depth(L, mask, args.iterations)
+                z, info["illuminant"] = tsai_shah_depth(L, mask, args.iterations, args.ts_max_side)
         t_sfs += time.perf_counter() - t1
         z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
         atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
@@ -193,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
                        "interreflections": inter,
                        "voxel_mm": args.voxel,
                        "stride": args.stride, "max_depth_mm": args.max_depth, "poses": args.poses,
-                       "tsai_shah_iterations": args.iterations},
+                       "tsai_shah_iterations": args.iterations, "tsai_shah_max_side": args.ts_max_side},
             "per_frame": per_frame, "map_up_to_scale": args.sfs == "tsai-shah", "map_init": None}
     if fused is not None:
         P, _, _ = fused.points()

@@ -56,6 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="render quality (default preview)")
     p.add_argument("--max-side", type=int, default=None, help="near-light SfS resolution cap, px (default 64; "
                    "--quick: 32)")
+    p.add_argument("--ablations-at", type=int, default=None, metavar="N", help="frames per group of the Fig. 10 "
+                   "ablations (default: the second group size)")
     p.add_argument("--stress", choices=("peristalsis",), default=None, help="add a stress sweep")
     p.add_argument("--amplitudes", default="0,0.1,0.2,0.4", help="peristalsis amplitudes of the sweep")
     p.add_argument("--stress-frames", type=int, default=None, help="frames per stress sequence (default 10 with "
@@ -77,7 +79,7 @@ def plan_from_args(args: argparse.Namespace):
         kw["cameras"] = tuple(_csv(args.cameras))
     if args.groups is not None:
         kw["groups"] = _ints(args.groups, "--groups")
-    for name in ("repeats", "spp", "quality", "max_side"):
+    for name in ("repeats", "spp", "quality", "max_side", "ablations_at"):
         v = getattr(args, name)
         if v is not None:
             kw[name] = v

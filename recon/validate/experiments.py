@@ -64,13 +64,17 @@ class Plan:
     """More ``--set`` overrides for every scene."""
     scenes_dir: str = str(SCENES_DIR)
     """Folder holding ``stomach.toml`` and ``open_stomach.toml``."""
+    ablations_at: int | None = None
+    """Frames per group of the Fig. 10 ablations (default: the second group size, or the only one)."""
 
     @property
     def n_frames(self) -> int:
-        return max(self.groups)
+        return max(max(self.groups), self.ablations_at or 0)
 
     @property
     def ablation_group(self) -> int:
+        if self.ablations_at is not None:
+            return int(self.ablations_at)
         g = sorted(self.groups)
         return g[1] if len(g) > 1 else g[0]
 
@@ -91,6 +95,8 @@ def check_plan(plan: Plan) -> None:
         raise UserError(f"--groups {','.join(map(str, plan.groups))}: expected positive frame counts")
     if plan.repeats < 1:
         raise UserError(f"--repeats {plan.repeats}: expected a value >= 1")
+    if plan.ablations_at is not None and plan.ablations_at < 1:
+        raise UserError(f"--ablations-at {plan.ablations_at}: expected a positive frame count")
 
 
 def scene_config(kind: str, camera: str, seed: int, plan: Plan, extra: tuple[str, ...] = ()):
@@ -226,7 +232,7 @@ def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: i
     check_plan(plan)
     jobs = [Job(c, r, plan, str(cache_dir), str(work_dir), quiet,
                 str(overlay_dir) if (overlay_dir is not None and r == 0) else None)
-            for c in plan.cameras for r in range(plan.repeats)]
+            for r in range(plan.repeats) for c in plan.cameras]  # repeat-major: every camera gets its first
     partial = None if overlay_dir is None else Path(overlay_dir) / PARTIAL_NAME
     fingerprint = plan_fingerprint(plan)
     recs: list[dict] = load_finished(partial, fingerprint) if partial is not None else []

@@ -62,6 +62,8 @@ class PipelineConfig:
     """Near-light SfS solves at most at this resolution (px), then upsamples."""
     iterations: int = 300
     """Tsai-Shah iterations."""
+    ts_max_side: int = 256
+    """Per-frame Tsai-Shah solves at most at this resolution (px), then upsamples (``recon run --ts-max-side``)."""
     voxel_mm: float = 0.5
     """Fusion voxel edge (mm)."""
     stride: int = 2
@@ -128,7 +130,7 @@ def _run_mosaic(ds_dir: Path, frames: list[int], cfg: PipelineConfig, out: Path,
     run_cmd.add_arguments(parser)
     ns = parser.parse_args([str(ds_dir), "-o", str(out), "--sfs", "tsai-shah", "--map", "mosaic",
                             "--frames", f"{frames[0]}:{frames[-1] + 1}", "--channel", cfg.channel,
-                            "--iterations", str(cfg.iterations), "-q"])
+                            "--iterations", str(cfg.iterations), "--ts-max-side", str(cfg.ts_max_side), "-q"])
     import cv2
 
     cv2.setRNGSeed(0)  # OpenCV's global RNG is not seeded by the stitcher (see recon.validate.stress.stitch_share)
@@ -164,7 +166,7 @@ def _run_per_frame(ds_dir: Path, frames: list[int], cfg: PipelineConfig, out: Pa
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
                                smoothness=DEFAULT_SMOOTHNESS, max_side=cfg.max_side, robust=True)
         else:
-            z, info["illuminant"] = tsai_shah_depth(L, mask, cfg.iterations)
+            z, info["illuminant"] = tsai_shah_depth(L, mask, cfg.iterations, cfg.ts_max_side)
         z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
         atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
         if fused is not None:
