@@ -10,15 +10,18 @@ one without by more than ``--fraction`` of it (default 0.25, the renderer's own 
 0.01 absolute. The renderer's own mask is point-sampled at the pixel centre and misses sub-pixel glints of
 a smooth film; this one is integrated over the pixel like the image. Both are reported.
 
-Prints a markdown table: median milliseconds per frame and the ratio to the camera's frame interval
-(22.7 ms NanEye at 44 fps, 66.7 ms Potensic / Voyager at 15 fps); a ratio below 1 keeps up with the camera
-on this machine, one core. Frames are synthetic capsule-like images (tests/test_specular.py) with highlights,
-vignetted by the preset's field.
+Prints a markdown table: median milliseconds per frame, CPU time of this (one-thread) process and wall
+time, and the ratio of the CPU time to the camera's frame interval (22.7 ms NanEye at 44 fps, 66.7 ms
+Potensic / Voyager at 15 fps); a ratio below 1 keeps up with the camera on one idle core (on a shared machine
+the wall time is longer: see the load average bench/run.py records). Frames are synthetic capsule-like
+images (tests/test_specular.py) with highlights, vignetted by the preset's field. The chain's targets go out
+as ``<!-- target {json} -->`` lines for ``bench/run.py`` (which adds the SfS time from bench_sfs.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -36,17 +39,23 @@ from simgi.camera import preset  # noqa: E402
 from tests.test_specular import synthetic_frame  # noqa: E402
 
 
-def _time(fn, repeat: int) -> float:
+def _time(fn, repeat: int) -> tuple[float, float]:
+    """Median (cpu s, wall s) of ``repeat`` calls after one warm-up call."""
     fn()  # warm-up
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        ts.append((time.process_time() - c0, time.perf_counter() - t0))
+    cpu, wall = np.median(np.array(ts), axis=0)
+    return float(cpu), float(wall)
 
 
-def bench(name: str, repeat: int) -> dict[str, float]:
+#: Row of :func:`bench` that is the whole per-frame chain (the real-time target).
+CHAIN = "chain per frame (field and tables given)"
+
+
+def bench(name: str, repeat: int) -> dict[str, tuple[float, float]]:
     cam = preset(name)
     shape = (cam.height, cam.width)
     disp, gt, _ = synthetic_frame(shape, rng=1)
@@ -58,6 +67,7 @@ def bench(name: str, repeat: int) -> dict[str, float]:
     u = pp.make_undistorter(K, dist, (cam.width, cam.height), 1.0)
     p = pp.PreprocessParams(channel_order="bgr")
     r = {
+        "specular: ratio detect (the chain's default)": _time(lambda: spec.detect_ratio(img), repeat),
         "specular: Turan detect": _time(lambda: spec.detect_turan(img), repeat),
         "specular: Arnold detect": _time(lambda: spec.detect_arnold(img), repeat),
         "specular: inpaint (Telea)": _time(lambda: spec.inpaint(lin, spec.dilate_mask(mask, 2)), repeat),
@@ -68,7 +78,7 @@ def bench(name: str, repeat: int) -> dict[str, float]:
             lambda: und.undistort_maps(K, dist, u.K_new, u.size), repeat),
         "undistort: remap": _time(lambda: und.remap(lin, u.maps), repeat),
         "unsharp": _time(lambda: ush.unsharp_mask(img), repeat),
-        "chain per frame (field and tables given)": _time(
+        CHAIN: _time(
             lambda: pp.preprocess_frame(img, K, dist, 2.2, p, field=V, undistorter=u), repeat),
     }
     return r
@@ -118,17 +128,29 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     names = ["naneye", "potensic", "voyager"]
     res = {n: bench(n, args.repeat) for n in names}
-    head = " | ".join(f"{n} {preset(n).width}x{preset(n).height} ms (ratio to {1000 / preset(n).fps:.1f} ms)"
+    head = " | ".join(f"{n} {preset(n).width}x{preset(n).height} ms cpu (wall) [cpu / {1000 / preset(n).fps:.1f} ms]"
                       for n in names)
     print(f"| module | {head} |")
     print("|---|" + "---|" * len(names))
     for mod in res[names[0]]:
         cells = []
         for n in names:
-            ms = 1000 * res[n][mod]
-            cells.append(f"{ms:.1f} ({ms / (1000 / preset(n).fps):.2f})")
+            cpu, wall = (1000 * x for x in res[n][mod])
+            cells.append(f"{cpu:.1f} ({wall:.1f}) [{cpu / (1000 / preset(n).fps):.2f}]")
         print(f"| {mod} | " + " | ".join(cells) + " |")
-    print("\nOne thread (cv2.setNumThreads(1)); synthetic frames; median of", args.repeat, "runs.")
+    print(f"\nOne thread (cv2.setNumThreads(1)); synthetic frames; median of {args.repeat} runs; cpu = process CPU "
+          "time (what one idle core needs), wall = elapsed time on this (possibly shared) machine. The chain uses "
+          "the default detector (ratio) and inpainting; the RGS vignetting estimate is per camera, not per "
+          "frame (pooled over frames once), so the chain takes the field as given.")
+    for n in names:
+        cpu, wall = res[n][CHAIN]
+        iv = 1000 / preset(n).fps
+        print("<!-- target " + json.dumps({
+            "target": f"preprocessing within the frame interval ({n}, {iv:.1f} ms)",
+            "measured": f"{1000 * cpu:.1f} ms cpu ({1000 * wall:.1f} ms wall)", "met": bool(1000 * cpu <= iv),
+            "note": "one thread, field and undistortion tables given (once per camera)",
+            "data": {"key": "preprocess_chain", "preset": n, "cpu_ms": 1000 * cpu, "wall_ms": 1000 * wall,
+                     "interval_ms": iv, "width": preset(n).width, "height": preset(n).height}}) + " -->")
     return 0
 
 

@@ -3,9 +3,18 @@
 Each script runs as its own subprocess (``sys.executable bench/bench_X.py``, repository root as working
 directory) and prints markdown (tables, short notes) on stdout; anything on stderr is diagnostics. This
 runner writes one results file (atomically) with a header of machine facts (CPU, cores, RAM, GPU,
-Python/Mitsuba/Dr.Jit versions, the Mitsuba variant simgi chooses, git commit, date), a summary table and
-each script's output. A script that fails or times out is reported in the file, with the end of its
-stderr, and the other scripts still run; the exit status is then 1.
+Python/Mitsuba/Dr.Jit versions, the Mitsuba variant simgi chooses, git commit, date, and the 1-minute load
+average at the start and end of each script: the machine may be shared), a table of the issue's performance
+targets (target, measured, met?), a table of the scripts and each script's output. A script that fails or
+times out is reported in the file, with the end of its stderr, and the other scripts still run; the exit
+status is then 1.
+
+Targets: a script states one by printing a line ``<!-- target {"target": ..., "measured": ..., "met":
+true/false/null, "note": ..., "data": {...}} -->`` (an HTML comment, removed from its section here).
+Targets that need two scripts or scripts that print no such line are derived here from their markdown:
+preprocessing + SfS per frame against the frame interval (bench_preprocess.py's chain + bench_sfs.py's
+near-light row at the ``recon run`` default ``max_side``), stitching time and error against OpenCV's Stitcher
+(bench_stitch.py's main table). A target whose script did not run says so.
 
 Usage::
 
@@ -21,8 +30,10 @@ import contextlib
 import datetime as _dt
 import fnmatch
 import importlib.metadata
+import json
 import os
 import platform
+import re
 import shutil
 import signal
 import subprocess
@@ -67,6 +78,10 @@ class Outcome:
     wall_s: float
     stdout: str
     stderr: str
+    load_start: float | None = None
+    """1-minute load average when the script started (None where the OS does not say)."""
+    load_end: float | None = None
+    """... and when it ended."""
 
     @property
     def ok(self) -> bool:
@@ -87,8 +102,23 @@ def discover(bench_dir: Path, patterns: list[str]) -> list[Path]:
     return out
 
 
+def load1() -> float | None:
+    """The 1-minute load average, or None."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
 def run_script(path: Path, timeout_s: float, cwd: Path) -> Outcome:
     """Run one script with ``sys.executable``; capture stdout/stderr, time it, never raise."""
+    start = load1()
+    o = _run_script(path, timeout_s, cwd)
+    o.load_start, o.load_end = start, load1()
+    return o
+
+
+def _run_script(path: Path, timeout_s: float, cwd: Path) -> Outcome:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.perf_counter()
     # own process group: a timed-out script is killed together with any workers it started
@@ -181,20 +211,162 @@ def machine_info(probe_variant: bool = True) -> list[tuple[str, str]]:
     ]
 
 
+TARGET_RE = re.compile(r"^\s*<!--\s*target\s+(\{.*\})\s*-->\s*$")
+#: near-light SfS solve cap of ``recon run`` (its --max-side default): the setting the real-time target uses.
+SFS_MAX_SIDE = 64
+
+
+@dataclass
+class Target:
+    """One row of the targets table."""
+
+    target: str
+    measured: str
+    met: bool | None
+    note: str = ""
+    source: str = ""
+    data: dict | None = None
+
+
+def parse_targets(o: Outcome) -> tuple[list[Target], str]:
+    """The ``<!-- target {...} -->`` lines of a script's stdout, and the stdout without them."""
+    found, kept = [], []
+    for line in o.stdout.splitlines():
+        m = TARGET_RE.match(line)
+        if not m:
+            kept.append(line)
+            continue
+        try:
+            d = json.loads(m.group(1))
+            found.append(Target(str(d["target"]), str(d.get("measured", "")), d.get("met"), str(d.get("note", "")),
+                                o.name, d.get("data")))
+        except (ValueError, KeyError, TypeError):
+            kept.append(line)  # not ours after all: leave it in the section
+    return found, "\n".join(kept)
+
+
+def _md_rows(text: str, first_header_cell: str) -> list[dict[str, str]]:
+    """Rows of the first markdown table in ``text`` whose header starts with ``| first_header_cell |``."""
+    lines = text.splitlines()
+    for k, line in enumerate(lines):
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.lstrip().startswith("|") and cells and cells[0] == first_header_cell:
+            rows = []
+            for row in lines[k + 2:]:
+                if not row.lstrip().startswith("|"):
+                    break
+                vals = [c.strip() for c in row.strip().strip("|").split("|")]
+                rows.append(dict(zip(cells, vals, strict=False)))
+            return rows
+    return []
+
+
+def _float(s: str) -> float | None:
+    try:
+        return float(s.split()[0])
+    except (ValueError, IndexError, AttributeError):
+        return None
+
+
+def derived_targets(by_name: dict[str, Outcome], stated: list[Target]) -> list[Target]:
+    """Targets that combine scripts (preprocess + SfS) or come from a script's table (stitching)."""
+    out: list[Target] = []
+    pre = by_name.get("bench_preprocess.py")
+    sfs = by_name.get("bench_sfs.py")
+    sfs_s, sfs_what = None, ""
+    if sfs is not None and sfs.ok:
+        rows = [r for r in _md_rows(sfs.stdout, "method") if r.get("method") == "near-light"]
+        pick = [r for r in rows if r.get("setting") == f"solve <= {SFS_MAX_SIDE}"] or \
+            [r for r in rows if r.get("setting") == "full"]
+        if pick:
+            r = max(pick, key=lambda r: _float(r.get("image", "0x0").split("x")[0]) or 0)
+            sfs_s, sfs_what = _float(r.get("time (s)", "")), f"{r.get('image')} {r.get('setting')}"
+    chains = [t for t in stated if (t.data or {}).get("key") == "preprocess_chain"]
+    for t in chains:
+        d = t.data
+        name = f"preprocessing + SfS within the frame interval ({d['preset']}, {d['interval_ms']:.1f} ms)"
+        if sfs_s is None:
+            why = "bench_sfs.py did not run" if sfs is None else f"bench_sfs.py {sfs.status}, no near-light row"
+            out.append(Target(name, f"preprocessing {d['cpu_ms']:.1f} ms cpu; SfS not measured", None, why,
+                              "bench_preprocess.py"))
+            continue
+        total = d["cpu_ms"] + 1000 * sfs_s
+        same = sfs_what.startswith(f"{d['width']}x{d['height']}")
+        if same:
+            met, how = total <= d["interval_ms"], ""
+        else:  # SfS measured on a smaller image: its time is a lower bound at this size
+            met = False if total > d["interval_ms"] else None
+            how = f"; SfS measured at {sfs_what.split()[0]} only, a lower bound at {d['width']}x{d['height']}"
+        out.append(Target(name, f"{total:.0f} ms = preprocessing {d['cpu_ms']:.1f} ms cpu + SfS {1000 * sfs_s:.0f} ms "
+                          f"({sfs_what})", met, f"SfS: near-light, recon run's default max_side {SFS_MAX_SIDE}{how}",
+                          "bench_preprocess.py + bench_sfs.py"))
+    if pre is None:
+        out.append(Target("preprocessing + SfS within the frame interval", "not measured", None,
+                          "bench_preprocess.py did not run", ""))
+    st = by_name.get("bench_stitch.py")
+    if st is None or not st.ok:
+        out.append(Target("stitching faster than OpenCV's Stitcher on the same frames", "not measured", None,
+                          "bench_stitch.py did not run" if st is None else f"bench_stitch.py {st.status}",
+                          "bench_stitch.py"))
+    else:
+        rows = _md_rows(st.stdout, "preset")
+        for r in rows:
+            ours, peer = _float(r.get("ours: time s", "")), _float(r.get("peer: time s", ""))
+            if ours is None:
+                continue
+            status = r.get("peer: status", "")
+            err = f"; RMS {r.get('ours: RMS px', '?')} px vs {r.get('peer: RMS px', '?')} px"
+            met = None if peer is None else ours < peer
+            out.append(Target(f"stitching faster than OpenCV's Stitcher ({r.get('preset')}, {r.get('frames')} frames)",
+                              f"{ours:.1f} s vs {peer if peer is not None else '?'} s{err}", met,
+                              f"peer {status}; error better or equal: {r.get('ours <= peer', '?')}", "bench_stitch.py"))
+        if not rows:
+            out.append(Target("stitching faster than OpenCV's Stitcher", "no table found", None,
+                              "bench_stitch.py printed no '| preset |' table", "bench_stitch.py"))
+    if "bench_render.py" not in by_name:
+        out.append(Target("rendering targets (44 fps NanEye preview, overhead <= 10 %, variant effect)",
+                          "not measured", None, "bench_render.py did not run", ""))
+    return out
+
+
+def _met(m: bool | None) -> str:
+    return "yes" if m is True else ("**NO**" if m is False else "n/a")
+
+
+def _load(x: float | None) -> str:
+    return "?" if x is None else f"{x:.2f}"
+
+
 def render_results(info: list[tuple[str, str]], outcomes: list[Outcome]) -> str:
     """The results.md text."""
+    parsed = {o.name: parse_targets(o) for o in outcomes}
+    stated = [t for o in outcomes for t in parsed[o.name][0]]
+    targets = stated + derived_targets({o.name: o for o in outcomes}, stated)
+    loads = [(f"load average (1 min) at start / end of {o.name}", f"{_load(o.load_start)} / {_load(o.load_end)}")
+             for o in outcomes]
     out = ["# Benchmark results", "",
            "Written by `make bench` (`bench/run.py`); every `bench/bench_*.py` ran as its own process.",
            "Timings depend on the machine and on its load at the time; compare figures from one file only.",
            "", "## Machine", "", "| fact | value |", "|---|---|"]
-    out += [f"| {k} | {v.replace('|', '/')} |" for k, v in info]
-    out += ["", "## Summary", "", "| script | status | wall time (s) |", "|---|---|---:|"]
-    out += [f"| {o.name} | {o.status} | {o.wall_s:.1f} |" for o in outcomes]
+    out += [f"| {k} | {v.replace('|', '/')} |" for k, v in info + loads]
+    n_met = sum(t.met is True for t in targets)
+    n_missed = sum(t.met is False for t in targets)
+    out += ["", "## Targets", "", f"{n_met} met, {n_missed} missed, {len(targets) - n_met - n_missed} without a "
+            "verdict (informative or not measured).", "",
+            "| target | measured | met? | note | source |", "|---|---|---|---|---|"]
+    out += [f"| {t.target} | {t.measured} | {_met(t.met)} | {t.note} | {t.source} |".replace("\n", " ")
+            for t in targets]
+    if not targets:
+        out.append("| (no targets reported) | | | | |")
+    out += ["", "## Scripts", "", "| script | status | wall time (s) | load (1 min) start / end |",
+            "|---|---|---:|---|"]
+    out += [f"| {o.name} | {o.status} | {o.wall_s:.1f} | {_load(o.load_start)} / {_load(o.load_end)} |"
+            for o in outcomes]
     if not outcomes:
-        out.append("| (none found) | | |")
+        out.append("| (none found) | | | |")
     for o in outcomes:
         out += ["", f"## {o.name}", ""]
-        body = o.stdout.strip()
+        body = parsed[o.name][1].strip()
         out.append(body if body else "_(no output on stdout)_")
         if not o.ok:
             tail = "\n".join(o.stderr.rstrip().splitlines()[-STDERR_TAIL_LINES:])

@@ -1,0 +1,101 @@
+"""bench/run.py: the targets table (stated by scripts, derived from two scripts' tables) and the load averages."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _target(**d) -> str:
+    return "<!-- target " + json.dumps(d) + " -->"
+
+
+def _script(lines: list[str]) -> str:
+    return "".join(f"print({line!r})\n" for line in lines)
+
+
+def _run(bench: Path, out: Path, *patterns: str) -> tuple[subprocess.CompletedProcess, str]:
+    p = subprocess.run([sys.executable, str(REPO / "bench" / "run.py"), *patterns, "--bench-dir", str(bench), "-o",
+                        str(out), "--no-variant-probe", "-q"], capture_output=True, text=True, timeout=60)
+    return p, out.read_text() if out.exists() else ""
+
+
+def _row(text: str, start: str) -> list[str]:
+    lines = [ln for ln in text.splitlines() if ln.startswith(f"| {start}")]
+    assert len(lines) == 1, (start, lines)
+    return [c.strip() for c in lines[0].strip().strip("|").split("|")]
+
+
+def test_targets_table_from_stated_and_derived_figures(tmp_path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    chain = {"key": "preprocess_chain", "interval_ms": 22.727, "cpu_ms": 10.0, "wall_ms": 12.0}
+    (bench / "bench_preprocess.py").write_text(_script([
+        "| module | naneye |", "|---|---|", "| chain | 10.0 |",
+        _target(target="preprocessing within the frame interval (naneye)", measured="10.0 ms cpu", met=True,
+                data={**chain, "preset": "naneye", "width": 250, "height": 250}),
+        _target(target="preprocessing within the frame interval (potensic)", measured="20.0 ms cpu", met=True,
+                data={**chain, "preset": "potensic", "interval_ms": 66.667, "cpu_ms": 20.0, "width": 1280,
+                      "height": 720}),
+        _target(target="preprocessing within the frame interval (voyager)", measured="60.0 ms cpu", met=True,
+                data={**chain, "preset": "voyager", "interval_ms": 66.667, "cpu_ms": 60.0, "width": 720,
+                      "height": 480})]))
+    (bench / "bench_sfs.py").write_text(_script([
+        "| method | image | setting | time (s) | s per megapixel | error on sphere |", "|---|---|---|---|---|---|",
+        "| near-light | 128x128 | full | 0.50 | 30.5 | 1 % |",
+        "| near-light | 250x250 | solve <= 64 | 0.008 | 0.1 | 2 % |",
+        "| near-light | 250x250 | full | 2.00 | 32.0 | 1 % |",
+        "| tsai-shah | 128x128 | 300 iterations | 1.0 | 61 | 3 % |"]))
+    (bench / "bench_render.py").write_text(_script([
+        "## Rendering", _target(target="overhead over bare mi.render <= 10 % (naneye preview)", measured="+50 % cpu",
+                                met=False, note="backend 60 ms")]))
+    p, text = _run(bench, tmp_path / "results.md")
+    assert p.returncode == 0, p.stderr
+    # stated targets, with the comment lines removed from the script's section
+    assert _row(text, "overhead over bare mi.render <= 10 % (naneye preview)")[1:3] == ["+50 % cpu", "**NO**"]
+    assert "<!-- target" not in text
+    assert "| chain | 10.0 |" in text
+    # preprocessing + SfS: SfS measured at the preset's size -> verdict; elsewhere a lower bound: only 'missed'
+    nan = _row(text, "preprocessing + SfS within the frame interval (naneye")
+    assert nan[1].startswith("18 ms = preprocessing 10.0 ms cpu + SfS 8 ms (250x250 solve <= 64)") and nan[2] == "yes"
+    pot = _row(text, "preprocessing + SfS within the frame interval (potensic")
+    assert pot[2] == "n/a" and "lower bound at 1280x720" in pot[3]
+    voy = _row(text, "preprocessing + SfS within the frame interval (voyager")
+    assert voy[2] == "**NO**"  # 60 + 8 > 66.7 even at the lower bound
+    # what did not run says so
+    assert _row(text, "stitching faster than OpenCV's Stitcher")[1:4] == ["not measured", "n/a",
+                                                                        "bench_stitch.py did not run"]
+    # load average at start / end of each script, in the machine table and the scripts table
+    row = _row(text, "load average (1 min) at start / end of bench_sfs.py")
+    start, end = (float(x) for x in row[1].split(" / "))
+    assert start >= 0 and end >= 0
+    assert _row(text, "bench_sfs.py")[1] == "ok"
+    # met: 3 stated preprocessing rows + naneye derived; missed: render, voyager derived; n/a: potensic, stitch
+    assert "4 met, 2 missed, 2 without a verdict" in text
+
+
+def test_stitch_table_and_missing_sfs(tmp_path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "bench_stitch.py").write_text(_script([
+        "# Stitching", "", "| preset | frames | ours: registered | ours: RMS px | ours: RMS mm | ours: time s | "
+        "peer: status | peer: registered | peer: RMS px | peer: RMS mm | peer (as composed): RMS px | peer: time s | "
+        "ours <= peer |", "|---" * 13 + "|",
+        "| naneye | 100 | 100 | 1.123 | 0.2354 | 28.4 | OK | 100 | 2.729 | 0.5742 | 3.832 | 41.3 | yes |",
+        "| potensic | 100 | 100 | 9.02 | 0.9 | 80.0 | OK | 26 | 8.60 | 0.8 | 9.0 | 60.0 | NO |"]))
+    (bench / "bench_preprocess.py").write_text(_script([_target(
+        target="preprocessing within the frame interval (naneye)", measured="10 ms", met=True,
+        data={"key": "preprocess_chain", "preset": "naneye", "interval_ms": 22.7, "cpu_ms": 10.0, "wall_ms": 11.0,
+              "width": 250, "height": 250})]))
+    p, text = _run(bench, tmp_path / "results.md")
+    assert p.returncode == 0, p.stderr
+    n = _row(text, "stitching faster than OpenCV's Stitcher (naneye, 100 frames)")
+    assert n[1].startswith("28.4 s vs 41.3 s; RMS 1.123 px vs 2.729 px") and n[2] == "yes"
+    assert _row(text, "stitching faster than OpenCV's Stitcher (potensic, 100 frames)")[2] == "**NO**"
+    s = _row(text, "preprocessing + SfS within the frame interval (naneye")
+    assert s[2] == "n/a" and "bench_sfs.py did not run" in s[3]
+    assert "bench_render.py did not run" in text
