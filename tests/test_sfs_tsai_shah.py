@@ -219,3 +219,61 @@ def test_mitsuba_sphere_to_three_percent_of_radius_paper_scheme(slant_deg):
     slant, tilt = np.radians(slant_deg), np.radians(45.0)
     Z = tsai_shah(E, slant, tilt, mask=hit, iterations=300, scheme="paper")
     assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+# ---- one scheme for the sphere and the bump (scheme="boundary" and scheme="auto") -----------------------
+def bump(tilt_deg, slant_deg=30.0):
+    y, x = np.mgrid[0:N, 0:N] - (N - 1) / 2
+    h = 5.0 * np.exp(-(x * x + y * y) / (2 * 20.0 ** 2))
+    slant, tilt = np.radians(slant_deg), np.radians(tilt_deg)
+    return shade(h, slant, tilt), h, slant, tilt
+
+
+def test_auto_scheme_recovers_the_rendered_sphere_and_the_shallow_bump():
+    """scheme="auto" solves with both the upwind (flow out of the brightest point) and the boundary (flow in
+    from Z = 0 at the mask's edge) schemes and keeps the one whose central-difference shading explains the
+    image better: it keeps upwind on the Mitsuba sphere (0.45 % of the radius; boundary alone 12.6 %) and
+    boundary on the bump (1.1 % of the amplitude, no fit; upwind alone diverges)."""
+    _, E, h, hit = mitsuba_sphere(30.0, 45.0)
+    rep = {}
+    Z = tsai_shah(E, np.radians(30), np.radians(45), mask=hit, iterations=300, scheme="auto", tol=1e-4,
+                  report=rep)
+    err, scale = sphere_error(Z, h, E, MI_RADIUS_PX)
+    assert rep["scheme"] == "upwind" and err < tol.SFS_TSAI_SHAH_SPHERE_REL
+    assert abs(scale - 1) < tol.SFS_TSAI_SHAH_SPHERE_SCALE
+    Eb, hb, slant, tilt = bump(45)
+    rep = {}
+    Z = tsai_shah(Eb, slant, tilt, iterations=300, scheme="auto", tol=1e-4, report=rep)
+    assert rep["scheme"] == "boundary" and rep["residual_boundary"] < rep["residual_upwind"]
+    assert np.sqrt(np.mean((Z - hb) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tilt_deg", [45, 135, 225, 315])
+def test_boundary_scheme_on_shallow_bump(tilt_deg):
+    """The bump of test_shallow_bump_recovered_without_fit, boundary scheme: 1.1 % of the amplitude at every tilt."""
+    E, h, slant, tilt = bump(tilt_deg)
+    Z = tsai_shah(E, slant, tilt, iterations=300, scheme="boundary", tol=1e-4)
+    assert np.sqrt(np.mean((Z - h) ** 2)) / 5.0 < tol.SFS_TSAI_SHAH_BUMP_REL
+
+
+@pytest.mark.slow
+def test_boundary_scheme_on_sphere_near_normal_light():
+    """Mitsuba sphere, slant 0 and 5 deg (no shadowed pixels): the boundary data Z = 0 at the rim is the whole
+    truth, the boundary scheme reaches 2.2 / 2.4 % of the radius (first-order error of the steep rim; fitted
+    scale 1.09)."""
+    for slant_deg in (0.0, 5.0):
+        _, E, h, hit = mitsuba_sphere(slant_deg, 45.0)
+        Z = tsai_shah(E, np.radians(slant_deg), np.radians(45), mask=hit, iterations=300, scheme="boundary",
+                      tol=1e-4)
+        assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="boundary scheme on an obliquely lit sphere: the attached shadow's edge is "
+                   "a boundary whose heights the image does not give (measured 12.6 % of the radius at slant 30; "
+                   "3.5 % with the true heights held in the shadow); scheme='auto' keeps upwind there")
+def test_boundary_scheme_on_obliquely_lit_sphere():
+    _, E, h, hit = mitsuba_sphere(30.0, 45.0)
+    Z = tsai_shah(E, np.radians(30), np.radians(45), mask=hit, iterations=300, scheme="boundary", tol=1e-4)
+    assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL

@@ -67,6 +67,30 @@ its neighbours (a safeguard, not in the paper; the scored region's true slopes a
 to slant 45 deg; at slant 60 deg it still misses (measured 6.9 %). Neither scheme is a general solver; the
 paper's stays the default.
 
+``scheme="boundary"`` (the bump's solver) keeps the same per-pixel equation and one-sided differences but lets
+information flow *in* from the mask's boundary, where ``Z = 0``, as Rouy and Tourin's viscosity-solution scheme
+does for the eikonal case (Rouy, E. and Tourin, A., "A viscosity solutions approach to shape-from-shading",
+SIAM J. Numer. Anal. 29(3), 1992), generalised here to an oblique light by enumerating the Godunov cases: per
+pixel, the four quadrants of one-sided differences (both axes upwinded, roots with ``s_x R_p <= 0`` and
+``s_y R_q <= 0``, i.e. the height rises from its neighbours) and the four single-axis cases (the other axis's
+slope at the value that maximises ``R``, kept only where it lies between that axis's two one-sided
+differences); the pixel takes the smallest candidate, starting from heights above any solution
+(``max_slope * max(h, w)``), so heights only decrease. It recovers the shallow bump (1.1 % of the amplitude at
+slant 30 deg, every tilt, no fit; 0.3 % at slant 0) and the sphere under a near-frontal light (2.2 % at slant 0,
+2.4 % at slant 5, Mitsuba render), but not an obliquely lit sphere (12.6 % at slant 30): there the edge of the
+attached shadow is a boundary whose heights the image does not give (with the true heights held in the shadow
+it reaches 3.5 %). It costs about 10 times a sweep of the other schemes, and needs about ``2 (h + w)`` sweeps
+where the light is oblique (information moves one pixel per sweep along each axis).
+
+``scheme="auto"`` runs ``upwind`` and ``boundary`` and keeps the height whose shading, computed with central
+differences (independent of either scheme's one-sided choices), explains the image better (median
+``|R - E|`` over the mask eroded by 2 px, :func:`shading_residual`): on the Mitsuba sphere it keeps upwind
+(median residual 0.003 vs 0.010 at slant 30), on the bump boundary (0.0003 vs 0.10). It is the one option
+that passes both known answers (sphere 0.1-0.8 % of the radius at slant 0-45 deg; bump 1.1 % at slant 30 deg).
+It cannot choose at slant 0, where a surface and its mirror image shade alike (the bump at slant 0: both
+residuals vanish and it keeps the wrong one, 51 %), and costs both solves. It is not the pipeline's default:
+``recon run`` keeps the paper's scheme (the seed paper's method, whose figures the validation reproduces).
+
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
 """
@@ -107,7 +131,7 @@ def _gradients(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-SCHEMES = ("paper", "upwind")
+SCHEMES = ("paper", "upwind", "boundary", "auto")
 
 
 def _upwind_root(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: np.ndarray, sy: np.ndarray,
@@ -158,7 +182,8 @@ def _upwind_root(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: np.ndarray, 
 
 def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0, mask: np.ndarray | None = None,
               iterations: int = 300, damping: float = DEFAULT_DAMPING, tol: float = 0.0,
-              orient: bool = True, scheme: str = "paper", max_slope: float = DEFAULT_MAX_SLOPE) -> np.ndarray:
+              orient: bool = True, scheme: str = "paper", max_slope: float = DEFAULT_MAX_SLOPE,
+              report: dict | None = None) -> np.ndarray:
     """Height from a single shaded image by Tsai & Shah's linear method.
 
     Parameters
@@ -176,12 +201,17 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     orient : bool, ``scheme="paper"`` only: choose the direction of the one-sided differences towards the
         light (mirror the image so that the light's image-plane component points towards -x and -y, solve,
         mirror back); ``False`` is the paper's fixed ``x-1, y-1`` choice.
-    scheme : ``"paper"`` (default: Tsai and Shah's fixed differences and one damped Newton step per sweep) or
+    scheme : ``"paper"`` (default: Tsai and Shah's fixed differences and one damped Newton step per sweep),
         ``"upwind"`` (differences towards the brighter neighbour, per-pixel equation solved on its upwind
-        branch); see the module docstring for why the paper's scheme fails on steep slopes and where the
-        upwind scheme's rule fails (convex surfaces, strongly oblique light).
-    max_slope : float > 0, ``scheme="upwind"`` only: each pixel's one-sided differences are kept within
-        ``+-max_slope`` (pixels per pixel) of both neighbours (a safeguard; see the module docstring).
+        branch: information flows out of the brightest point), ``"boundary"`` (Rouy-Tourin-style monotone
+        choice per pixel: information flows in from the mask's boundary, where ``Z = 0``) or ``"auto"``
+        (both of the last two, keeping the one whose shading explains the image better); see the module
+        docstring for where each one holds and fails.
+    max_slope : float > 0, ``scheme="upwind"``: each pixel's one-sided differences are kept within
+        ``+-max_slope`` (pixels per pixel) of both neighbours (a safeguard; see the module docstring);
+        ``scheme="boundary"``: its start height is ``max_slope * max(h, w)`` (above any such surface).
+    report : dict or None, ``scheme="auto"``: filled with the scheme it kept and both shading residuals
+        (:func:`shading_residual`).
 
     Returns
     -------
@@ -194,6 +224,18 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     a, b, c = np.cos(tilt) * np.sin(slant), np.sin(tilt) * np.sin(slant), np.cos(slant)
     if scheme == "upwind":
         return _tsai_shah_upwind(E, m, a, b, c, int(iterations), tol, float(max_slope))
+    z_init = float(max_slope) * max(E.shape)
+    if scheme == "boundary":
+        return _tsai_shah_boundary(E, m, a, b, c, int(iterations), tol, z_init)
+    if scheme == "auto":
+        with np.errstate(all="ignore"):
+            cand = {"upwind": _tsai_shah_upwind(E, m, a, b, c, int(iterations), tol, float(max_slope)),
+                    "boundary": _tsai_shah_boundary(E, m, a, b, c, int(iterations), tol, z_init)}
+        res = {k: shading_residual(z, E, m, a, b, c) for k, z in cand.items()}
+        pick = min(res, key=res.get)
+        if report is not None:
+            report.update(scheme=pick, residual_upwind=res["upwind"], residual_boundary=res["boundary"])
+        return cand[pick]
     flip_x = bool(orient and a > 0)
     flip_y = bool(orient and b > 0)
     if flip_x:
@@ -260,3 +302,119 @@ def _tsai_shah_upwind(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float
         if tol > 0 and change < tol:
             break
     return np.ascontiguousarray(Zp[1:-1, 1:-1])
+
+
+def _quadrant_roots(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: int, sy: int, a: float, b: float,
+                    c: float) -> np.ndarray:
+    """``scheme="boundary"``: the pixel's height from both one-sided differences of one quadrant.
+
+    Solves ``E^2 (1 + p^2 + q^2) = (c - a p - b q)^2`` for ``u`` with ``p = sx (u - Zx)``, ``q = sy (u - Zy)``
+    (``sx = +1``: the x neighbour is at ``x-1``), keeping roots on the lit side (``c - a p - b q >= 0``) and on
+    the boundary-inflow branch ``sx R_p <= 0``, ``sy R_q <= 0`` (the height rises from the neighbours:
+    a monotone choice whose information comes from the mask's boundary). Inputs (n,); returns (n,) float64,
+    the smaller such root, NaN where there is none.
+    """
+    p0, q0 = -sx * Zx, -sy * Zy
+    al = c - a * p0 - b * q0
+    be = a * sx + b * sy
+    E2 = E * E
+    qa = 2.0 * E2 - be * be
+    qb = 2.0 * (E2 * (sx * p0 + sy * q0) + al * be)
+    qc = E2 * (1.0 + p0 * p0 + q0 * q0) - al * al
+    disc = qb * qb - 4.0 * qa * qc
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    half = -0.5 * (qb + np.where(qb >= 0, sq, -sq))
+    out = np.full(E.shape, np.nan)
+    for u in (half / qa, qc / half):
+        p, q = sx * u + p0, sy * u + q0
+        N = np.sqrt(1.0 + p * p + q * q)
+        A = c - a * p - b * q
+        Rp, Rq = -a / N - A * p / N ** 3, -b / N - A * q / N ** 3
+        ok = (disc >= 0) & np.isfinite(u) & (A >= 0) & (sx * Rp <= 1e-12) & (sy * Rq <= 1e-12)
+        out = np.where(ok & ~(out < u), u, out)
+    return out
+
+
+def _axis_roots(E: np.ndarray, Zn: np.ndarray, s: int, a1: float, b1: float, c: float, Zo_minus: np.ndarray,
+                Zo_plus: np.ndarray) -> np.ndarray:
+    """``scheme="boundary"``: the pixel's height from one axis's one-sided difference alone.
+
+    Along this axis ``p = s (u - Zn)`` (light component ``a1``); the other axis's slope ``q`` takes the value
+    that maximises ``R`` for that ``p``, ``q* = -b1 (1 + p^2) / (c - a1 p)``, where ``max_q R = E`` reads
+    ``(E^2 - b1^2)(1 + p^2) = (c - a1 p)^2``. Kept where ``q*`` lies between the other axis's two one-sided
+    differences (``u - Zo_minus <= q* <= Zo_plus - u``, the Godunov case in which that axis is not upwinded)
+    and on the boundary-inflow branch. Inputs (n,); returns (n,) float64, the smaller root, NaN where none.
+    """
+    k = E * E - b1 * b1
+    qa, qb, qc = k - a1 * a1, 2.0 * a1 * c, k - c * c
+    disc = qb * qb - 4.0 * qa * qc
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    out = np.full(E.shape, np.nan)
+    for sg in (1.0, -1.0):
+        p = (-qb + sg * sq) / (2.0 * qa)
+        u = Zn + s * p
+        al = c - a1 * p
+        dR = -a1 * al * (1.0 + p * p) - p * al * al          # sign of d(max_q R)/dp
+        qs = -b1 * (1.0 + p * p) / al
+        ok = ((k > 0) & (disc >= 0) & np.isfinite(p) & (al >= 0) & (s * dR <= 1e-12)
+              & (u - Zo_minus <= qs + 1e-9) & (qs <= Zo_plus - u + 1e-9))
+        out = np.where(ok & ~(out < u), u, out)
+    return out
+
+
+def _tsai_shah_boundary(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, iterations: int, tol: float,
+                        z_init: float) -> np.ndarray:
+    """``scheme="boundary"`` Jacobi sweeps (module docstring); ``E`` (h, w) reflectance, ``m`` (h, w) bool mask.
+
+    Starts from ``Z = z_init`` inside the mask (above any solution: heights then only decrease, as in Rouy and
+    Tourin's scheme) and ``Z = 0`` outside it and beyond the image (the Dirichlet boundary). Each sweep takes,
+    per pixel, the smallest consistent candidate of the four quadrants (:func:`_quadrant_roots`) and the four
+    single-axis cases (:func:`_axis_roots`); where none exists the pixel takes its highest neighbour. Pixels in
+    attached shadow (``E = 0``) take their lowest neighbour. Returns (h, w) float64 heights, pixel units.
+    """
+    ii, jj = np.nonzero(m)
+    Ev = E[m]
+    lit = Ev > 0
+    Zp = np.zeros((E.shape[0] + 2, E.shape[1] + 2))
+    Zp[1:-1, 1:-1][m] = z_init
+    r, cc = ii + 1, jj + 1
+    for _ in range(iterations):
+        ZL, ZR, ZU, ZD = Zp[r, cc - 1], Zp[r, cc + 1], Zp[r - 1, cc], Zp[r + 1, cc]
+        best = np.full(Ev.shape, np.inf)
+        with np.errstate(all="ignore"):
+            for sx, Zx in ((1, ZL), (-1, ZR)):
+                for sy, Zy in ((1, ZU), (-1, ZD)):
+                    best = np.fmin(best, _quadrant_roots(Ev, Zx, Zy, sx, sy, a, b, c))
+                best = np.fmin(best, _axis_roots(Ev, Zx, sx, a, b, c, ZU, ZD))
+            for sy, Zy in ((1, ZU), (-1, ZD)):
+                best = np.fmin(best, _axis_roots(Ev, Zy, sy, b, a, c, ZL, ZR))
+        nb_max = np.maximum(np.maximum(ZL, ZR), np.maximum(ZU, ZD))
+        nb_min = np.minimum(np.minimum(ZL, ZR), np.minimum(ZU, ZD))
+        new = np.where(lit, np.where(np.isfinite(best), best, nb_max), nb_min)
+        change = np.abs(new - Zp[r, cc]).max() if new.size else 0.0
+        Zp[r, cc] = new
+        if tol > 0 and change < tol:
+            break
+    return np.ascontiguousarray(Zp[1:-1, 1:-1])
+
+
+def shading_residual(Z: np.ndarray, E: np.ndarray, mask: np.ndarray, a: float, b: float, c: float) -> float:
+    """Median of ``|R(p, q) - E|`` with ``p, q`` the central differences of ``Z``, over the mask eroded by 2 px.
+
+    How well a height field explains the image it was solved from, independent of the one-sided differences
+    any scheme used (``scheme="auto"`` keeps the solution with the smaller residual). ``Z``, ``E`` (h, w) float
+    (pixel units; reflectance in [0, 1]), ``mask`` (h, w) bool, ``a, b, c`` the light direction (module
+    docstring). Returns a float in [0, 1]; ``inf`` where ``Z`` is not finite on the mask.
+    """
+    from scipy.ndimage import binary_erosion
+
+    inner = binary_erosion(mask, iterations=2, border_value=0)
+    if not inner.any():
+        inner = mask
+    if not np.isfinite(Z[inner]).all():
+        return float("inf")
+    gy, gx = np.gradient(Z)
+    with np.errstate(all="ignore"):
+        R = np.maximum((c - gx * a - gy * b) / np.sqrt(1.0 + gx * gx + gy * gy), 0.0)
+    r = np.abs(R - E)[inner]
+    return float(np.median(np.nan_to_num(r, nan=1.0)))
