@@ -7,6 +7,7 @@ import pytest
 
 from recon import tolerances as tol
 from recon.sfs.near_light import (
+    DEFAULT_EDGE_MIN_SIDE,
     fronto_parallel_depth,
     near_light_sfs,
     radiance_from_codes,
@@ -166,8 +167,10 @@ def test_mitsuba_sphere_and_plane_metric_depth_no_fit(mitsuba, ring):
     assert rel < tol.SFS_NEAR_LIGHT_REL, f"plane {rel:.4f}"
 
 
-def test_mitsuba_plane_through_the_full_sensor_path(mitsuba):
-    """Distorted, vignetted, noisy 10-bit frame: decode codes -> radiance, distorted rays -> metric depth."""
+@pytest.fixture(scope="module")
+def sensor_path_plane(mitsuba):
+    """Distorted, vignetted, noisy 10-bit frame of a tilted Lambertian plane (ring of 4 LEDs), decoded back to
+    radiance: (radiance (64, 64), rays (64, 64, 3), LED positions (4, 3), true z-depth (64, 64) mm)."""
     from simgi.camera import Lights
     from simgi.dataset import format as fmt
 
@@ -178,12 +181,43 @@ def test_mitsuba_plane_through_the_full_sensor_path(mitsuba):
                              all_lights=True, noise_rng=0)
     png = fmt.encode_rgb(ft.rgb, cam.bit_depth)[..., 2]  # R channel as stored (PNG is B, G, R)
     L = radiance_from_codes(png, cam.bit_depth, cam.gain, cam.gamma, cam.exposure, cam.vignetting_field())
-    z = ft.depth_mm.astype(float)
-    ze = near_light_sfs(L, cam.pixel_rays(), np.asarray(lights.positions_mm), I0, MU, RHO)
+    return L, cam.pixel_rays(), np.asarray(lights.positions_mm), ft.depth_mm.astype(float)
+
+
+@pytest.mark.parametrize("edge_min_side", [DEFAULT_EDGE_MIN_SIDE, 0], ids=["default", "edge-aware-all-levels"])
+def test_mitsuba_plane_through_the_full_sensor_path(sensor_path_plane, edge_min_side):
+    """Decode codes -> radiance, distorted rays -> metric depth, with central normals at 64 px (the default) and
+    with edge-aware normals at every level. The latter was 2.54 % (two dark corner pixels 25-26 mm too far,
+    detached from neighbours whose edge-aware blend ignored them); with the border rule of _masked_diff 0.74 %."""
+    L, rays, P, z = sensor_path_plane
+    ze = near_light_sfs(L, rays, P, I0, MU, RHO, edge_min_side=edge_min_side)
     ok = np.isfinite(ze)
     assert ok.mean() > 0.97  # the darkest corner (codes near 0) gets no estimate
     rel = np.sqrt(np.mean((ze - z)[ok] ** 2)) / z[ok].mean()
     assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+    # no pixel detaches: the worst pixel is within 15 % of its depth (measured 4.7 mm at 44 mm, a dark corner)
+    assert np.nanmax(np.abs(ze - z) / z) < 0.15
+
+
+def test_edge_aware_difference_keeps_border_pixels_coupled():
+    """A plane whose last column is displaced by 20 mm (a border pixel that ran away): the edge-aware derivative
+    of the column before it is the central difference (the border pixel is not treated as beyond a fold),
+    while a step of the same size inside the image is still ignored by its neighbours (one-sided)."""
+    from recon.sfs.near_light import _masked_diff
+
+    rays = pinhole_rays(32, 30.0)
+    z = np.full((32, 32), 30.0)
+    z_border = z.copy()
+    z_border[:, -1] += 20.0
+    X = rays * z_border[..., None]
+    m = np.ones((32, 32), bool)
+    d = _masked_diff(X, m, 1, edge_eps=0.01)
+    np.testing.assert_allclose(d[:, -2], 0.5 * (X[:, -1] - X[:, -3]), atol=1e-12)
+    z_step = z.copy()
+    z_step[:, 20:] += 20.0                                    # an inner fold: pixels continue beyond it
+    Xs = rays * z_step[..., None]
+    ds = _masked_diff(Xs, m, 1, edge_eps=0.01)
+    np.testing.assert_allclose(ds[:, 18], Xs[:, 18] - Xs[:, 17], atol=1e-3)
 
 
 # ---- depth discontinuities: edge-aware normals, joint bilateral upsampling (known answers) ---------------

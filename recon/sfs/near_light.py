@@ -69,9 +69,12 @@ DEFAULT_EDGE_EPS = 0.01
 #: Edge-aware normals only on pyramid levels whose longer side has at least this many pixels: on coarser
 #: ones a pixel spans millimetres and ordinary wall curvature looks like a jump (measured: the open-wall gate
 #: at 32 px, 8.4 % -> 10.7 % with them; the stomach tuning sequence at 64 px loses 7.98 -> 8.23 % by it).
-#: 96, not 48: at 64 px the edge-aware blend costs the full-sensor-path plane known answer its 2 % (measured
-#: 2.54 % on llvm_ad_rgb, the error all in the outer 6 px; 0.71 % without), so it is off at recon run's
-#: default 64-px solve (stomach preview ~10 % instead of 9.2 %) and on from ``--max-side 96`` up.
+#: 96, not 48: at 64 px the edge-aware blend cost the full-sensor-path plane known answer its 2 % (2.54 %
+#: on llvm_ad_rgb, 0.71 % without). Cause, found later: the blend let the two darkest corner pixels detach
+#: from their neighbours (25-26 mm too far, see :func:`_masked_diff`); fixed there (0.74 % with edge-aware
+#: normals at every level, tests/test_sfs_near_light.py), so 48 is safe again: NanEye preview stomach
+#: (bench/_work/sfs_budget/ds-base, frames 0/5/10/15, recon run --max-side 64) 8.69 % at 96 -> 7.53 % at 48.
+#: Kept at 96 here because recon run's published figures were measured with it.
 DEFAULT_EDGE_MIN_SIDE = 96
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
 DEFAULT_SIGMA_R = 0.3
@@ -115,6 +118,8 @@ def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None
     side (the smoothness indicator of WENO schemes, Liu, Osher & Chan 1994): equal on smooth surfaces,
     the one-sided difference away from a depth discontinuity (an occluding fold), so a jump does not tilt
     the normals of the pixels beside it. Any blend of tangents of a plane lies in it: planes stay exact.
+    Pixels next to a border pixel along ``axis`` (one with no neighbour beyond it in the mask) keep the
+    central difference, so a border pixel stays coupled to its neighbours' normals.
     """
     Xa = np.moveaxis(X, axis, 0)
     ma = np.moveaxis(m, axis, 0)
@@ -133,7 +138,17 @@ def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None
         zc = np.maximum(np.abs(Xa[..., 2]), 1e-300)
         wf = 1.0 / (edge_eps + (fwd[..., 2] / zc) ** 2) ** 2
         wb = 1.0 / (edge_eps + (bwd[..., 2] / zc) ** 2) ** 2
-        a = (wf / (wf + wb))[..., None]
+        a = wf / (wf + wb)
+        # Next to a pixel that is itself at the border along this axis (image edge or mask edge: nothing
+        # beyond it), blend equally (central difference): a step towards a border pixel cannot be told from
+        # that pixel running away. With the edge-aware weight there, nothing but its own residual holds a
+        # border pixel, whose one-sided normal then lets it detach into a one-pixel cliff with a grazing
+        # normal that explains a dark, noisy pixel (the full-sensor-path plane's two darkest corners,
+        # 25-26 mm too far: 2.54 % of the mean depth at 64 px instead of 0.74 %).
+        at_border = np.zeros_like(both)
+        at_border[:-1] |= ~vf[1:]
+        at_border[1:] |= ~vb[:-1]
+        a = np.where(at_border, 0.5, a)[..., None]
         central = a * fwd + (1.0 - a) * bwd
     d = np.where(both[..., None], central, np.where(vf[..., None], fwd, np.where(vb[..., None], bwd, 0)))
     return np.moveaxis(d, 0, axis)
