@@ -115,24 +115,30 @@ def _breakdown(a) -> None:
     mat = material_from_config(base.material, base.seed)
     an, cam = seq.anatomy, seq.camera
     one_led = Lights.ring(1, 0.0, cam.lights.intensity, cam.lights.mu)
-    cases = [("as rendered (triplanar texture, film, 4 LEDs)", mat, cam),
+    cases = [(f"as rendered (triplanar texture, film, {len(cam.lights.positions_mm)} LEDs)", mat, cam),
              ("1 LED at the lens (GT: 1 shadow ray per pixel)", mat, dataclasses.replace(cam, lights=one_led)),
              ("constant albedo (no texture lookups)", dataclasses.replace(
                  mat, albedo=np.array([0.6, 0.4, 0.35], np.float32), triplanar_tile_mm=0.0), cam),
              ("film off (diffuse BSDF, one lobe)", dataclasses.replace(mat, film=False), cam)]
     print(f"\n## Where the overhead is (NanEye preview, {a.spp} spp, backend only: both passes, no sensor model)\n")
     print("| case | simgi backend ms cpu (wall) | bare mi.render ms cpu (wall) | ratio cpu |\n|---|---|---|---|")
+    res = []
     for name, m, c in cases:
         sc = ViewRenderer([(an.render_vertices, an.render_faces, an.render_uv, m)], c, spp=a.spp).scene
         t = _interleaved({"simgi": lambda i, sc=sc: sc.render(np.asarray(seq.poses[i], float), i),
                           "bare": lambda i, sc=sc: sc.bare_render(seq.poses[i], i)}, a.frames)
         (sw, s_c), (bw, bc) = t["simgi"], t["bare"]
+        res.append((s_c, bc))
         print(f"| {name} | {s_c * 1e3:.1f} ({sw * 1e3:.1f}) | {bc * 1e3:.1f} ({bw * 1e3:.1f}) | {s_c / bc:.2f} |")
+    n_led = len(cam.lights.positions_mm)
+    extra = (res[0][0] - res[1][0]) - (res[0][1] - res[1][1])
     print("\nThe bare render samples one of the point lights per sample (as simgi's radiance pass does); the bare "
           "scene has as many point lights as the case. simgi's GT pass adds, per pixel, one exact centre ray, "
           "one shadow ray per LED and two BSDF evaluations per LED (total and glossy lobe: the specular mask's D "
-          "and S). With one LED the backend costs what the bare render costs: the overhead is the GT pass's "
-          "per-LED shadow rays and BSDF evaluations.")
+          f"and S). Going from 1 to {n_led} LEDs costs simgi's backend {1e3 * (res[0][0] - res[1][0]):.1f} ms and "
+          f"the bare render {1e3 * (res[0][1] - res[1][1]):.1f} ms cpu: about {1e3 * extra:.1f} ms per frame "
+          f"({1e3 * extra / max(n_led - 1, 1):.1f} ms per extra LED) is the GT pass's per-LED shadow rays and BSDF "
+          "evaluations. Single runs on a shared machine vary by 10-20 %.")
 
 
 def _variants(a) -> None:
