@@ -6,7 +6,9 @@ Near-light SfS: an exactly ray-traced sphere (radius 12 mm at 30 mm) under a rin
 camera with the NanEye focal length scaled to the image size; error = RMS depth error over the sphere's
 non-grazing pixels / mean true depth, no fit. Tsai-Shah: an orthographic Lambertian sphere (radius 0.4 of
 the image side) under a distant light (slant 30, tilt 45 deg), error = RMS height error over r < 0.9 R
-after a scale-and-offset fit / R, 300 iterations. Time per megapixel = wall time / (pixels / 1e6).
+after a scale-and-offset fit / R, 300 iterations, for each ``scheme`` (``paper``: the seed paper's update,
+the pipeline's default; ``upwind``; ``auto``: upwind and boundary solves, the better-explaining one kept; see
+recon/sfs/tsai_shah.py). Time per megapixel = wall time / (pixels / 1e6).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def _near_light_case(n: int, max_side: int | None):
     return dt, float(np.sqrt(np.mean((ze - z)[ok] ** 2)) / z[ok].mean())
 
 
-def _tsai_shah_case(n: int):
+def _tsai_shah_case(n: int, scheme: str = "paper"):
     R = 0.4 * n
     y, x = np.mgrid[0:n, 0:n] - (n - 1) / 2
     r2 = x * x + y * y
@@ -59,7 +61,8 @@ def _tsai_shah_case(n: int):
     Lv = np.array([np.cos(tl) * np.sin(sl), np.sin(tl) * np.sin(sl), np.cos(sl)])
     E = np.maximum((x * Lv[0] + y * Lv[1] + h * Lv[2]) / R, 0) * (r2 < R * R)
     t0 = time.perf_counter()
-    Z = tsai_shah(E, sl, tl, mask=r2 < R * R, iterations=300)
+    with np.errstate(all="ignore"):
+        Z = tsai_shah(E, sl, tl, mask=r2 < R * R, iterations=300, scheme=scheme)
     dt = time.perf_counter() - t0
     m = r2 < (0.9 * R) ** 2
     a, b = fit_scale_offset(Z[m], h[m])
@@ -76,10 +79,12 @@ def main(argv=None) -> int:
         dt, err = _near_light_case(n, ms)
         rows.append(("near-light", f"{n}x{n}", "full" if ms is None else f"solve <= {ms}", dt, dt / (n * n / 1e6),
                      f"{100 * err:.2f} % of mean depth, no fit"))
-    for n in ([128] if a.quick else [128, 256, 512]):
-        dt, err = _tsai_shah_case(n)
-        rows.append(("tsai-shah", f"{n}x{n}", "300 iterations", dt, dt / (n * n / 1e6),
-                     f"{100 * err:.1f} % of radius after scale+offset fit"))
+    sizes = [128] if a.quick else [128, 256, 512]
+    for scheme, scheme_sizes in (("paper", sizes), ("upwind", sizes), ("auto", sizes[:2])):
+        for n in scheme_sizes:
+            dt, err = _tsai_shah_case(n, scheme)
+            rows.append(("tsai-shah", f"{n}x{n}", f"300 iterations, scheme={scheme}", dt, dt / (n * n / 1e6),
+                         f"{100 * err:.1f} % of radius after scale+offset fit"))
     print("| method | image | setting | time (s) | s per megapixel | error on sphere |")
     print("|---|---|---|---|---|---|")
     for m, size, s, dt, mp, err in rows:
