@@ -277,3 +277,17 @@ def test_boundary_scheme_on_obliquely_lit_sphere():
     _, E, h, hit = mitsuba_sphere(30.0, 45.0)
     Z = tsai_shah(E, np.radians(30), np.radians(45), mask=hit, iterations=300, scheme="boundary", tol=1e-4)
     assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+@pytest.mark.xfail(strict=True, reason="with the light estimated from the image (Zheng-Chellappa) the upwind scheme "
+                   "misses 3 % on the Mitsuba sphere: 8.6 % at slant 30 (estimated 39.5 deg), 4.7 % at slant 45 "
+                   "(estimated 49.0); the slant bias dominates: the true slant with the estimated albedo gives "
+                   "1.6 % and 1.3 %")
+@pytest.mark.parametrize("slant_deg, tilt_deg", [(30, 45), (45, 160)])
+def test_mitsuba_sphere_with_estimated_illuminant(slant_deg, tilt_deg):
+    view, E, h, hit = mitsuba_sphere(float(slant_deg), float(tilt_deg))
+    L = view.radiance[..., 0].astype(np.float64)
+    est = estimate_illuminant(L, hit)
+    with np.errstate(all="ignore"):
+        Z = tsai_shah(L, est.slant, est.tilt, albedo=est.albedo, mask=hit, iterations=300, scheme="upwind")
+    assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
