@@ -291,6 +291,16 @@ DESIGN_TEXT = """\
 """
 
 
+def _ablation_group(plan_dict: dict) -> int:
+    """The Fig. 10 group size of a plan given as a dict (:attr:`recon.validate.experiments.Plan.ablation_group`)."""
+    import dataclasses
+
+    from recon.validate.experiments import Plan
+
+    names = {f.name for f in dataclasses.fields(Plan)}
+    return Plan(**{k: v for k, v in plan_dict.items() if k in names}).ablation_group
+
+
 def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | None, summary: dict | None,
                  sweep: dict | None, timings: dict, overlays: list[str] = ()) -> dict:
     """Write ``results.json``, the plots, ``report.md`` and ``report.html`` into ``out``.
@@ -308,7 +318,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
     if plan_dict:
         md += [f"Run: cameras {', '.join(plan_dict['cameras'])}; groups {', '.join(map(str, plan_dict['groups']))} "
                f"frames; {plan_dict['repeats']} repeat(s); render {plan_dict['quality']} at {plan_dict['spp']} spp; "
-               f"near-light SfS at most {plan_dict['max_side']} px.", ""]
+               f"near-light SfS at most {plan_dict['max_side']} px; ablations (Fig. 10) at "
+               f"{_ablation_group(plan_dict)} frames.", ""]
     if summary:
         md += [DESIGN_TEXT, ""]
         fig9_png(summary, out / "fig9.png")
