@@ -195,6 +195,29 @@ def test_mitsuba_distant_light_view_matches_the_analytic_sphere():
     assert np.abs(E - expected)[inner].max() < simgi_tol.RADIOMETRY_RTOL
 
 
+def test_distant_light_view_on_scalar_variant_matches_the_llvm_one():
+    """The same view (64 px, flat-shaded icosphere, off-centre, non-square image) from scalar_rgb and from the
+    variant simgi chooses: identical pixel-centre depth (same geometry, same rays) and radiance equal within the
+    sampling noise of the box-filtered pixels."""
+    import trimesh
+
+    from simgi import backend
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=1.2)  # 15 px: inside the 64 x 48 frame
+    args = (s.vertices + [0.4, -0.3, 10.0], s.faces, 0.5, [0.3, 0.2, -0.9], 64, 48, 0.08)
+    auto = backend.render_distant_light_view(*args, spp=16)
+    scal = backend.render_distant_light_view(*args, spp=16, variant="scalar_rgb")
+    hit = auto.depth_mm > 0
+    assert np.array_equal(hit, scal.depth_mm > 0) and hit.sum() > 500
+    np.testing.assert_allclose(scal.depth_mm[hit], auto.depth_mm[hit], atol=1e-4)
+    jj, ii = np.meshgrid(np.arange(64), np.arange(48))
+    centre_col = np.average(jj[hit]) * 0.08 - (64 - 1) / 2 * 0.08
+    centre_row = np.average(ii[hit]) * 0.08 - (48 - 1) / 2 * 0.08
+    assert centre_col == pytest.approx(0.4, abs=0.02) and centre_row == pytest.approx(-0.3, abs=0.02)
+    L_a, L_s = auto.radiance[..., 0][hit], scal.radiance[..., 0][hit]
+    assert abs(L_s.mean() / L_a.mean() - 1) < simgi_tol.RADIOMETRY_RTOL
+
+
 @pytest.mark.parametrize("slant_deg, tilt_deg", [(0, 0), (5, 45), (30, 45), (30, -120), (45, 160)])
 def test_mitsuba_sphere_to_three_percent_of_radius_upwind(slant_deg, tilt_deg):
     """Issue 7's known answer on the Mitsuba-rendered sphere, true light and albedo, upwind scheme: height RMS
