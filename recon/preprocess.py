@@ -24,6 +24,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from recon import specular as spec
@@ -57,6 +58,13 @@ class PreprocessParams:
     """Parameters of the ``arnold`` detector."""
     ratio: spec.RatioParams = field(default_factory=spec.RatioParams)
     """Parameters of the ``ratio`` detector (its ``gamma`` is replaced by the chain's ``gamma`` argument)."""
+    detect_max_side: int | None = None
+    """Run the specular detector on the frame area-averaged (in linear light) by the smallest integer factor
+    that brings its longer side to at most this many px, and bring the mask back by bilinear interpolation
+    (>= 0.5); None (default) = full resolution. A speed option for large frames, not free: Potensic 1280 x 720
+    with 720 (half resolution), ratio detector 105 -> 33 ms CPU per frame, F1 against the renderer's masks
+    0.734 -> 0.707 (precision 0.61 -> 0.62, recall 0.92 -> 0.82; 4 preview frames of the tuning scene, anatomy
+    seed 3, seed 21)."""
     inpaint_method: str = "telea"
     """``cv2.inpaint`` method: ``"telea"`` or ``"ns"``."""
     inpaint_radius_px: float = 3.0
@@ -156,6 +164,35 @@ def estimate_vignetting(images: list[np.ndarray], K: np.ndarray, gamma: float,
     return vig.estimate_rgs(lin, center=(K[0, 2], K[1, 2]), exclude=excl, params=params.rgs)
 
 
+def _in_unit_range(img: np.ndarray) -> bool:
+    return bool(img.size) and float(img.min()) >= 0.0 and float(img.max()) <= 1.0
+
+
+def _detect_factor(w: int, h: int, max_side: int | None) -> int:
+    """The integer downsampling factor of :attr:`PreprocessParams.detect_max_side` (1 = full resolution)."""
+    if max_side is None:
+        return 1
+    if int(max_side) < 16:
+        raise UserError(f"PreprocessParams.detect_max_side = {max_side}: expected None or at least 16 px")
+    return max(1, -(-max(w, h) // int(max_side)))
+
+
+def _detect_downsampled(img: np.ndarray, lin: np.ndarray, gamma: float, params: PreprocessParams, f: int
+                        ) -> np.ndarray:
+    """Specular mask detected on the frame area-averaged by ``f`` in linear light, back at (h, w): bool."""
+    h, w = img.shape[:2]
+    src = lin if _in_unit_range(img) else np.clip(img, 0.0, 1.0) ** np.float32(gamma)
+    size = (max(1, round(w / f)), max(1, round(h / f)))
+    small_lin = cv2.resize(np.ascontiguousarray(_bgr(src, params.channel_order)), size, interpolation=cv2.INTER_AREA)
+    np.clip(small_lin, 0.0, 1.0, out=small_lin)
+    small = small_lin ** np.float32(1.0 / gamma)  # BGR display values of the small frame
+    if params.detector == "ratio":
+        ms = spec.detect_ratio(small, params.ratio, linear=small_lin)
+    else:
+        ms = spec.detect_specular(small, params.detector, params.detector_params())
+    return cv2.resize(ms.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5
+
+
 def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: float,
                      params: PreprocessParams = PreprocessParams(), field: np.ndarray | None = None,
                      undistorter: Undistorter | None = None, mask: np.ndarray | None = None) -> PreprocessResult:
@@ -188,9 +225,11 @@ def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: 
         pg = replace(p, ratio=replace(p.ratio, gamma=float(gamma))) if p.detector == "ratio" else p
         if mask is not None:
             m = np.asarray(mask, bool)
+        elif _detect_factor(w, h, p.detect_max_side) > 1 and img.ndim == 3:
+            m = _detect_downsampled(img, lin, gamma, pg, _detect_factor(w, h, p.detect_max_side))
         elif p.detector == "ratio" and img.ndim == 3:
             shared = None  # the detector's clip(image, 0, 1) ** gamma is this lin where the image is in [0, 1]
-            if img.size and float(img.min()) >= 0.0 and float(img.max()) <= 1.0:
+            if _in_unit_range(img):
                 shared = np.ascontiguousarray(_bgr(lin, p.channel_order))
             m = spec.detect_ratio(np.ascontiguousarray(_bgr(img, p.channel_order)), pg.ratio, linear=shared)
         else:

@@ -378,7 +378,7 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
     m_s = np.zeros(mn.shape, np.float32)
     share = m_s
     for _ in range(max(0, int(p.iterations)) + 1):
-        w = rng_ * (ok & ~mask)  # float32
+        w = rng_ * np.logical_xor(ok, mask)  # float32; = ok & ~mask, as the mask lies inside ok
         rw = rho * w
         num = cv2.blur(rw, (win, win), borderType=cv2.BORDER_REFLECT)
         den = cv2.blur(w, (win, win), borderType=cv2.BORDER_REFLECT)
@@ -386,7 +386,7 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
         enough = den > 1e-2 * max(float(w.max()), 1e-12)  # box sums carry float32 rounding: no 0 test
         np.maximum(den, 1e-12, out=den)
         rho_d = np.divide(num, den, out=num)
-        rho_d[~enough] = glob
+        np.copyto(rho_d, np.float32(glob), where=~enough)
         m_s = mn - rho_d * rng_
         share = m_s / lum_floor
         if p.median_px > 1:

@@ -18,6 +18,7 @@ from recon.specular import mask_scores
 from recon.undistort import undistorted_camera
 from recon.vignetting import relative_rms
 from simgi.camera import CameraModel, preset
+from simgi.errors import UserError
 from tests.test_specular import synthetic_frame
 
 REPO = Path(__file__).resolve().parents[1]
@@ -152,3 +153,26 @@ def test_preprocess_user_errors(tmp_path):
     p = subprocess.run([sys.executable, "-m", "recon.cli", "preprocess", str(tmp_path / "nope"), "-o",
                         str(tmp_path / "o")], capture_output=True, text=True, cwd=REPO)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "nope" in p.stderr
+
+
+@pytest.mark.parametrize("detector", ["ratio", "turan"])
+def test_downsampled_detection_keeps_the_highlights(detector):
+    """detect_max_side: the mask from the half-resolution frame finds the synthetic highlights (F1 against the
+    truth) and agrees with the full-resolution mask; None (default) is the full-resolution detector itself."""
+    cam, img, gt, _, V = _vignetted("voyager")
+    base = pp.PreprocessParams(undistort=False, unsharp=False, vignetting=False, channel_order="bgr",
+                               detector=detector)
+    full = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2, base).specular_mask
+    half = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2,
+                               pp.PreprocessParams(**{**base.__dict__, "detect_max_side": 360})).specular_mask
+    assert half.shape == full.shape
+    assert mask_scores(half, gt)["f1"] >= tol.SPECULAR_F1_MIN
+    assert mask_scores(half, full)["f1"] >= 0.8
+    same = pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2,
+                               pp.PreprocessParams(**{**base.__dict__, "detect_max_side": 720})).specular_mask
+    np.testing.assert_array_equal(same, full)  # 720 px already fits: factor 1, the same detector
+    assert pp._detect_factor(1280, 720, 720) == 2 and pp._detect_factor(1280, 720, 600) == 3
+    assert pp._detect_factor(250, 250, None) == 1
+    with pytest.raises(UserError, match="detect_max_side"):
+        pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2,
+                            pp.PreprocessParams(**{**base.__dict__, "detect_max_side": 4}))
