@@ -90,6 +90,10 @@ that passes both known answers (sphere 0.1-0.8 % of the radius at slant 0-45 deg
 It cannot choose at slant 0, where a surface and its mirror image shade alike (the bump at slant 0: both
 residuals vanish and it keeps the wrong one, 51 %), and costs both solves. It is not the pipeline's default:
 ``recon run`` keeps the paper's scheme (the seed paper's method, whose figures the validation reproduces).
+On real-looking frames neither known answer's assumptions hold (a near light inside a cavity): NanEye
+preview stomach (bench/_work/sfs_budget/ds-base, frames 0/5/10/15, ``recon run --sfs tsai-shah``, one scale
+per frame), depth RMS 47.0 % with ``paper``, 77.2 % with ``upwind``, 55.9 % with ``auto``, at 1 : 6 : 27
+times the run time (5.6, 35, 152 s for the 4 frames).
 
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
