@@ -73,7 +73,8 @@ DEFAULT_EDGE_EPS = 0.01
 #: on llvm_ad_rgb, 0.71 % without). Cause, found later: the blend let the two darkest corner pixels detach
 #: from their neighbours (25-26 mm too far, see :func:`_masked_diff`); fixed there (0.74 % with edge-aware
 #: normals at every level, tests/test_sfs_near_light.py), so 48 is safe again: NanEye preview stomach
-#: (bench/_work/sfs_budget/ds-base, frames 0/5/10/15, recon run --max-side 64) 8.69 % at 96 -> 7.53 % at 48.
+#: (the error-budget bench's baseline sequence, frames 0/5/10/15, recon run --max-side 64) 8.69 % at 96 ->
+#: 7.53 % at 48.
 #: Kept at 96 here because recon run's published figures were measured with it.
 DEFAULT_EDGE_MIN_SIDE = 96
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.

@@ -64,7 +64,10 @@ runs without a bound on the slopes: from ``Z = 0`` the near-terminator pixels (E
 heights of 1e3-1e4 px within 10 sweeps and spread, although the true sphere is a stable fixed point (0.6 %
 at slant 40 deg started from the truth). Keeping each pixel's one-sided differences within ``max_slope`` of
 its neighbours (a safeguard, not in the paper; the scored region's true slopes are <= 2.1) removes that up
-to slant 45 deg; at slant 60 deg it still misses (measured 6.9 %). Neither scheme is a general solver; the
+to slant 45 deg; at slant 60 deg it still misses (measured 6.9 %). On a Mitsuba render of the sphere
+(:func:`simgi.backend.render_distant_light_view`, box-filtered pixels, tessellated sphere) it measures 0.10 %
+at slant 0, 0.45 % at 30 and 0.83 % at 45 deg; at 60 deg 2.2 % there against 6.9 % on the exact per-pixel
+render, i.e. that slant is at the edge of what the scheme does. Neither scheme is a general solver; the
 paper's stays the default.
 
 ``scheme="boundary"`` (the bump's solver) keeps the same per-pixel equation and one-sided differences but lets
@@ -91,9 +94,9 @@ It cannot choose at slant 0, where a surface and its mirror image shade alike (t
 residuals vanish and it keeps the wrong one, 51 %), and costs both solves. It is not the pipeline's default:
 ``recon run`` keeps the paper's scheme (the seed paper's method, whose figures the validation reproduces).
 On real-looking frames neither known answer's assumptions hold (a near light inside a cavity): NanEye
-preview stomach (bench/_work/sfs_budget/ds-base, frames 0/5/10/15, ``recon run --sfs tsai-shah``, one scale
-per frame), depth RMS 47.0 % with ``paper``, 77.2 % with ``upwind``, 55.9 % with ``auto``, at 1 : 6 : 27
-times the run time (5.6, 35, 152 s for the 4 frames).
+preview stomach (scenes/stomach.toml, the error-budget bench's baseline sequence, frames 0/5/10/15,
+``recon run --sfs tsai-shah``, one scale per frame), depth RMS 47.0 % with ``paper``, 77.2 % with
+``upwind``, 55.9 % with ``auto``, at 1 : 6 : 27 times the run time (5.6, 35, 152 s for the 4 frames).
 
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
