@@ -66,6 +66,7 @@ def bench(name: str, repeat: int) -> dict[str, tuple[float, float]]:
     mask = spec.detect_turan(img)
     u = pp.make_undistorter(K, dist, (cam.width, cam.height), 1.0)
     p = pp.PreprocessParams(channel_order="bgr")
+    p_fast = pp.PreprocessParams(channel_order="bgr", detect_max_side=720)
     r = {
         "specular: ratio detect (the chain's default)": _time(lambda: spec.detect_ratio(img), repeat),
         "specular: Turan detect": _time(lambda: spec.detect_turan(img), repeat),
@@ -80,6 +81,8 @@ def bench(name: str, repeat: int) -> dict[str, tuple[float, float]]:
         "unsharp": _time(lambda: ush.unsharp_mask(img), repeat),
         CHAIN: _time(
             lambda: pp.preprocess_frame(img, K, dist, 2.2, p, field=V, undistorter=u), repeat),
+        "chain, detect_max_side=720 (opt-in: detection at half size on Potensic)": _time(
+            lambda: pp.preprocess_frame(img, K, dist, 2.2, p_fast, field=V, undistorter=u), repeat),
     }
     return r
 
@@ -141,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nOne thread (cv2.setNumThreads(1)); synthetic frames; median of {args.repeat} runs; cpu = process CPU "
           "time (what one idle core needs), wall = elapsed time on this (possibly shared) machine. The chain uses "
           "the default detector (ratio) and inpainting; the RGS vignetting estimate is per camera, not per "
-          "frame (pooled over frames once), so the chain takes the field as given.")
+          "frame (pooled over frames once), so the chain takes the field as given. detect_max_side=720 trades "
+          "detection quality for time on Potensic (F1 0.73 -> 0.71 on rendered frames, see "
+          "recon.preprocess.PreprocessParams); it is not the default.")
     for n in names:
         cpu, wall = res[n][CHAIN]
         iv = 1000 / preset(n).fps
