@@ -106,8 +106,41 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return im
 
 
+def strongest_spread(points: np.ndarray, response: np.ndarray, k: int, size: tuple[int, int], cells: int
+                     ) -> np.ndarray:
+    """Indices of at most ``k`` keypoints, the strongest of every cell of a ``cells x cells`` grid over the
+    image first, then the second strongest of every cell, and so on (``cells`` 0: the ``k`` strongest).
+
+    A plain strongest-first cap keeps the bright, sharp centre of a vignetted capsule frame and drops the
+    rim; spreading the cap keeps features (and so the constraints of a mosaic) over the whole frame.
+
+    Parameters
+    ----------
+    points : (n, 2) float px; response : (n,) detector response; size : (width, height) px.
+
+    Returns
+    -------
+    (min(n, k),) int indices, strongest first within each round.
+    """
+    n = len(points)
+    if n <= k:
+        return np.argsort(-np.asarray(response), kind="stable")
+    if cells <= 0:
+        return np.argsort(-np.asarray(response), kind="stable")[:k]
+    w, h = size
+    cx = np.clip((points[:, 0] / w * cells).astype(int), 0, cells - 1)
+    cy = np.clip((points[:, 1] / h * cells).astype(int), 0, cells - 1)
+    cell = cy * cells + cx
+    order = np.lexsort((-np.asarray(response), cell))  # by cell, strongest first inside a cell
+    c_sorted = cell[order]
+    starts = np.searchsorted(c_sorted, c_sorted, side="left")
+    rank = np.empty(n, int)
+    rank[order] = np.arange(n) - starts
+    return np.lexsort((-np.asarray(response), rank))[:k]
+
+
 def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarray | None = None,
-                        dense_step: int = 6, max_features: int | None = None
+                        dense_step: int = 6, max_features: int | None = None, spread_cells: int = 0
                         ) -> tuple[np.ndarray, np.ndarray | None]:
     """Keypoints and descriptors of one image.
 
@@ -116,6 +149,8 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
     image : (h, w[, 3]) uint8; method : a :class:`Method` or its name; mask : (h, w) uint8 or None.
     dense_step : grid spacing (px) for ``DenseSIFT``.
     max_features : keep at most this many, the strongest (detector response) first.
+    spread_cells : when capping, spread the kept features over a ``spread_cells`` square grid
+        (:func:`strongest_spread`); 0: the globally strongest.
 
     Returns
     -------
@@ -131,11 +166,15 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
     elif det is ext:
         kps, des = det.detectAndCompute(gray, mask)
         if max_features is not None and des is not None and len(kps) > max_features:
-            keep = np.argsort([-k.response for k in kps], kind="stable")[:max_features]
+            keep = strongest_spread(np.array([k.pt for k in kps]), np.array([k.response for k in kps]),
+                                    max_features, gray.shape[::-1], spread_cells)
             kps, des = [kps[i] for i in keep], des[keep]
     else:
         kps = det.detect(gray, mask)
-        kps = sorted(kps, key=lambda k: -k.response)[: max_features or 4000]
+        if kps:
+            keep = strongest_spread(np.array([k.pt for k in kps]), np.array([k.response for k in kps]),
+                                    max_features or 4000, gray.shape[::-1], spread_cells)
+            kps = [kps[i] for i in keep]
         kps, des = ext.compute(gray, kps) if kps else ((), None)
     pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
     if des is None or len(pts) == 0:

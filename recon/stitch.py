@@ -39,7 +39,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial.transform import Rotation
 
-from recon.features import available_methods, detect_and_describe, match_descriptors, ransac_homography
+from recon.features import RATIO, available_methods, detect_and_describe, match_descriptors, ransac_homography
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,10 @@ class StitchParams:
     by default: capsule frames are dark and vignetted (the best method of ``recon features`` on rendered
     open-scene NanEye frames)."""
     max_features: int = 1500
-    """Keep at most this many features per frame (strongest first)."""
+    """Keep at most this many features per frame (strongest first, spread by ``feature_cells``)."""
+    feature_cells: int = 0
+    """The feature cap keeps the strongest of every cell of a ``feature_cells`` square grid first
+    (:func:`recon.features.strongest_spread`); 0: the globally strongest."""
     min_features: int = 30
     """Frames with fewer features are left out ("no texture")."""
     candidates: int = 6
@@ -65,9 +68,33 @@ class StitchParams:
     beta: float = 0.3
     """See ``alpha``."""
     max_matches_per_pair: int = 120
-    """Inlier matches per pair kept for bundle adjustment (random subset)."""
+    """Inlier matches per pair kept for bundle adjustment (subset spread over the frame, ``match_cells``)."""
+    match_cells: int = 0
+    """Kept matches are spread over a ``match_cells x match_cells`` grid (round robin over the cells) so
+    that textured regions do not dominate the adjustment; 0: a uniformly random subset."""
     model: str = "plane"
-    """``plane``: 6-dof camera pose over the wall plane with known K; ``homography``: free 8-dof."""
+    """``plane``: 6-dof camera pose over the wall plane with known K; ``homography``: free 8-dof;
+    ``affine``: 6-dof affine; ``similarity``: 4-dof (OpenCV SCANS' model), both in K-normalised coords."""
+    reference: str = "inliers"
+    """Gauge frame: ``inliers`` (most inliers over its pairs) or ``middle`` (middle of the registered)."""
+    pair_weight: str = "matches"
+    """``matches``: every kept match weighs 1; ``overlap``: each pair weighs by its predicted overlap
+    fraction (spread over its matches), as the error over all overlapping pairs counts it."""
+    loop_rounds: int = 0
+    """Rounds of loop-pair search after the adjustment: every untested pair of registered frames whose
+    adjusted maps overlap by at least ``loop_min_overlap`` is matched, checked and added; re-adjust."""
+    loop_min_overlap: float = 0.3
+    """Predicted overlap fraction (of frame a's area inside frame b) for a loop pair to be tried, (0, 1]."""
+    loop_guided: bool = True
+    """Loop pairs by guided matching around the mosaic's prediction (no RANSAC, fast); False: full
+    descriptor matching + RANSAC + the pair check, kept when its inliers agree with the mosaic."""
+    loop_ransac_px: float = 8.0
+    """Guided loop matches: inliers of a RANSAC homography at this loose threshold (px) are kept, which
+    removes wrong matches but keeps the parallax of a long baseline; 0: no RANSAC."""
+    loop_matches_per_pair: int = 60
+    """Guided loop matches kept per pair for the adjustment (random subset)."""
+    loop_radius_px: float = 25.0
+    """Guided matching radius (px) around the mosaic's prediction (False: the median agreement needed)."""
     huber_px: float = 1.0
     """Huber threshold (px) of the robust bundle adjustment."""
     outlier_px: float = 3.0
@@ -132,22 +159,67 @@ def _G_homog(P: np.ndarray, K: np.ndarray) -> np.ndarray:
     return K[None] @ A
 
 
+def _G_affine(P: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(m, 6) -> (m, 3, 3) ``K @ [[1+p0, p1, p2], [p3, 1+p4, p5], [0, 0, 1]]`` (affine in normalised coords)."""
+    A = np.zeros((len(P), 3, 3))
+    A[:, 0, 0] = 1 + P[:, 0]
+    A[:, 0, 1] = P[:, 1]
+    A[:, 0, 2] = P[:, 2]
+    A[:, 1, 0] = P[:, 3]
+    A[:, 1, 1] = 1 + P[:, 4]
+    A[:, 1, 2] = P[:, 5]
+    A[:, 2, 2] = 1.0
+    return K[None] @ A
+
+
+def _G_similarity(P: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(m, 4) -> (m, 3, 3) ``K @ [[1+a, -b, tx], [b, 1+a, ty], [0, 0, 1]]`` (similarity in normalised coords,
+    the model of OpenCV's SCANS stitcher)."""
+    A = np.zeros((len(P), 3, 3))
+    A[:, 0, 0] = A[:, 1, 1] = 1 + P[:, 0]
+    A[:, 1, 0] = P[:, 1]
+    A[:, 0, 1] = -P[:, 1]
+    A[:, 0, 2] = P[:, 2]
+    A[:, 1, 2] = P[:, 3]
+    A[:, 2, 2] = 1.0
+    return K[None] @ A
+
+
+#: camera models: name -> (plane-to-pixel function, parameters per frame)
+MODELS = {"plane": (_G_plane, 6), "homography": (_G_homog, 8), "affine": (_G_affine, 6),
+          "similarity": (_G_similarity, 4)}
+
+
+def _params_from_G(G: np.ndarray, K: np.ndarray, model: str) -> np.ndarray:
+    """Initial parameters of ``model`` nearest to a plane-to-pixel matrix ``G`` (3, 3)."""
+    if model == "plane":
+        return _decompose_plane(G, K)
+    A = np.linalg.inv(K) @ G
+    A = A / A[2, 2]
+    if model == "homography":
+        return np.array([A[0, 0] - 1, A[0, 1], A[0, 2], A[1, 0], A[1, 1] - 1, A[1, 2], A[2, 0], A[2, 1]])
+    if model == "affine":
+        return np.array([A[0, 0] - 1, A[0, 1], A[0, 2], A[1, 0], A[1, 1] - 1, A[1, 2]])
+    return np.array([0.5 * (A[0, 0] + A[1, 1]) - 1, 0.5 * (A[1, 0] - A[0, 1]), A[0, 2], A[1, 2]])
+
+
 def _hom_apply(G: np.ndarray, p: np.ndarray) -> np.ndarray:
     """(m, 3, 3) applied to (m, 2) points -> (m, 2)."""
     q = np.einsum("mij,mj->mi", G, np.column_stack([p, np.ones(len(p))]))
     return q[:, :2] / q[:, 2:3]
 
 
-def _pair_residuals(Ga: np.ndarray, Gb: np.ndarray, pidx: np.ndarray, pi: np.ndarray, pj: np.ndarray
-                    ) -> np.ndarray:
+def _pair_residuals(Ga: np.ndarray, Gb: np.ndarray, pidx: np.ndarray, pi: np.ndarray, pj: np.ndarray,
+                    w: np.ndarray | None = None) -> np.ndarray:
     """Symmetric transfer residuals (m, 4) of matches ``pi <-> pj`` of the pairs ``pidx``.
 
     ``Ga, Gb`` : (npairs, 3, 3) plane-to-pixel matrices of each pair's two frames; the residuals are
-    ``G_b G_a^-1 p_i - p_j`` and ``G_a G_b^-1 p_j - p_i`` (px).
+    ``G_b G_a^-1 p_i - p_j`` and ``G_a G_b^-1 p_j - p_i`` (px), times the match weights ``w`` (m,) if given.
     """
     Hab = Gb @ np.linalg.inv(Ga)
     Hba = Ga @ np.linalg.inv(Gb)
-    return np.column_stack([_hom_apply(Hab[pidx], pi) - pj, _hom_apply(Hba[pidx], pj) - pi])
+    r = np.column_stack([_hom_apply(Hab[pidx], pi) - pj, _hom_apply(Hba[pidx], pj) - pi])
+    return r if w is None else r * w[:, None]
 
 
 class _Problem:
@@ -158,12 +230,13 @@ class _Problem:
     """
 
     def __init__(self, model: str, K: np.ndarray, n_frames: int, ref: int, pair_a: np.ndarray,
-                 pair_b: np.ndarray, pidx: np.ndarray, pi: np.ndarray, pj: np.ndarray):
+                 pair_b: np.ndarray, pidx: np.ndarray, pi: np.ndarray, pj: np.ndarray,
+                 weights: np.ndarray | None = None):
         self.K = K
-        self.G = _G_plane if model == "plane" else _G_homog
-        self.d = 6 if model == "plane" else 8
+        self.G, self.d = MODELS[model]
         self.n, self.ref = n_frames, ref
         self.pair_a, self.pair_b, self.pidx, self.pi, self.pj = pair_a, pair_b, pidx, pi, pj
+        self.w = weights
         free = np.ones((n_frames, self.d), bool)
         if model == "plane":
             free[ref, 2:] = False  # reference: yaw 0, optical axis through the plane origin at distance 1
@@ -179,23 +252,24 @@ class _Problem:
         return P
 
     def _sel(self, mask):
+        w = self.w
         if mask is None:
-            return self.pidx, self.pi, self.pj
-        return self.pidx[mask], self.pi[mask], self.pj[mask]
+            return self.pidx, self.pi, self.pj, w
+        return self.pidx[mask], self.pi[mask], self.pj[mask], (None if w is None else w[mask])
 
-    def residuals(self, P: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-        pidx, pi, pj = self._sel(mask)
+    def residuals(self, P: np.ndarray, mask: np.ndarray | None = None, weighted: bool = True) -> np.ndarray:
+        pidx, pi, pj, w = self._sel(mask)
         G = self.G(P, self.K)
-        return _pair_residuals(G[self.pair_a], G[self.pair_b], pidx, pi, pj)
+        return _pair_residuals(G[self.pair_a], G[self.pair_b], pidx, pi, pj, w if weighted else None)
 
     def jacobian(self, P: np.ndarray, mask: np.ndarray, eps: float = 1e-6) -> sparse.csr_matrix:
         """Sparse Jacobian of the flattened residuals w.r.t. the free parameters (forward differences,
         2 * d vectorised evaluations: every residual depends on its pair's two frames only)."""
-        pidx, pi, pj = self._sel(mask)
+        pidx, pi, pj, w = self._sel(mask)
         m = len(pidx)
         G = self.G(P, self.K)
         Ga, Gb = G[self.pair_a], G[self.pair_b]
-        r0 = _pair_residuals(Ga, Gb, pidx, pi, pj)
+        r0 = _pair_residuals(Ga, Gb, pidx, pi, pj, w)
         rows, cols, vals = [], [], []
         ridx = np.arange(4 * m).reshape(m, 4)
         for side in (0, 1):
@@ -208,7 +282,8 @@ class _Problem:
                 Pk = P[f].copy()
                 Pk[:, k] += eps
                 Gk = self.G(Pk, self.K)
-                r = _pair_residuals(Gk, Gb, pidx, pi, pj) if side == 0 else _pair_residuals(Ga, Gk, pidx, pi, pj)
+                r = _pair_residuals(Gk, Gb, pidx, pi, pj, w) if side == 0 else \
+                    _pair_residuals(Ga, Gk, pidx, pi, pj, w)
                 d = ((r - r0) / eps)[use]
                 rows.append(ridx[use].ravel())
                 cols.append(np.repeat(c[use], 4))
@@ -331,29 +406,140 @@ def _corners(w: int, h: int) -> np.ndarray:
     return np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
 
 
-def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, masks: list | None = None,
-           rng: np.random.Generator | int | None = 0, progress: bool = False) -> StitchResult:
-    """Stitch undistorted frames of a wall into a mosaic (Algorithm 2, see the module docstring).
+@dataclass
+class FrameMatches:
+    """Stages 1-3 of :func:`stitch` (features, candidate pairs, RANSAC-checked pairs), reusable.
+
+    pts : {frame: (k, 2) float64 px}; descs : {frame: (k, d) descriptors}; norm : descriptor norm.
+    pairs : accepted pairs, each ``{"a", "b", "matches", "inliers", "H", "pa", "pb"}`` (``pa, pb`` (m, 2) px:
+    the kept inlier matches). tested : every frame pair matched so far; unregistered : {frame: reason}.
+    """
+
+    pts: dict
+    descs: dict
+    norm: int
+    pairs: list
+    tested: set
+    unregistered: dict
+    timings: dict
+    trees: dict = field(default_factory=dict)
+    """k-d trees of feature positions per frame (guided matching), built on demand."""
+
+
+def _spread_subset(pts: np.ndarray, idx: np.ndarray, k: int, cells: int, rng: np.random.Generator
+                   ) -> np.ndarray:
+    """At most ``k`` of the indices ``idx`` into ``pts`` (n, 2), spread over a ``cells x cells`` grid of
+    the points' bounding box (round robin over the cells, random within a cell); ``cells`` 0: uniformly
+    random."""
+    if len(idx) <= k:
+        return idx
+    if cells <= 0:
+        return rng.choice(idx, k, replace=False)
+    q = pts[idx]
+    lo, hi = q.min(0), q.max(0)
+    c = np.minimum(((q - lo) / np.maximum(hi - lo, 1e-9) * cells).astype(int), cells - 1)
+    cell = c[:, 1] * cells + c[:, 0]
+    order = rng.permutation(len(idx))
+    cell_o = cell[order]
+    # rank of each point within its cell (in the random order): take all rank-0 points first, then rank 1...
+    srt = np.argsort(cell_o, kind="stable")
+    starts = np.searchsorted(cell_o[srt], cell_o[srt], side="left")
+    rank = np.empty(len(idx), int)
+    rank[srt] = np.arange(len(idx)) - starts
+    pick = order[np.lexsort((rng.random(len(idx)), rank))[:k]]
+    return idx[np.sort(pick)]
+
+
+def _match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random.Generator) -> dict | None:
+    """Match frames ``a, b``, RANSAC, Brown-Lowe check; the accepted pair or None."""
+    fm.tested.add((a, b))
+    m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True)
+    if len(m) < 4:
+        return None
+    qa, qb = fm.pts[a][m[:, 0]], fm.pts[b][m[:, 1]]
+    H, inl = ransac_homography(qa, qb, p.ransac_px, rng)
+    ni = int(inl.sum())
+    if H is None or ni < p.min_inliers or ni <= p.alpha + p.beta * len(m):
+        return None
+    sel = _spread_subset(qa, np.flatnonzero(inl), p.max_matches_per_pair, p.match_cells, rng)
+    return {"a": a, "b": b, "matches": int(len(m)), "inliers": ni, "H": H, "pa": qa[sel], "pb": qb[sel]}
+
+
+def _guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[int, int], p: StitchParams,
+                 rng: np.random.Generator) -> dict | None:
+    """Guided matching of a loop pair: each feature of ``a`` is compared only with the features of ``b``
+    within ``loop_radius_px`` of where the mosaic's map ``Hm`` (a -> b pixels) puts it (Lowe's ratio test
+    among those); the pair is kept with at least ``min_inliers`` matches.
+
+    No RANSAC homography: a homography fitted to a long-baseline pair keeps the matches of one depth
+    layer and drops the rest as parallax, which biases the mosaic against the pairs scored over their
+    whole overlap; gross errors are left to the adjustment's robust loss and outlier removal.
+    """
+    from scipy.spatial import cKDTree
+
+    fm.tested.add((a, b))
+    qa_all, qb_all = fm.pts[a], fm.pts[b]
+    pred = _hom_apply(np.repeat(Hm[None], len(qa_all), 0), qa_all)
+    w, h = size
+    r = p.loop_radius_px
+    inside = np.flatnonzero((pred[:, 0] > -r) & (pred[:, 0] < w + r) & (pred[:, 1] > -r) & (pred[:, 1] < h + r))
+    if len(inside) < p.min_inliers or len(qb_all) < 2:
+        return None
+    trees = fm.trees
+    if b not in trees:
+        trees[b] = cKDTree(qb_all)
+    k = min(8, len(qb_all))
+    dist, nb = trees[b].query(pred[inside], k=k, distance_upper_bound=r)
+    ok = np.isfinite(dist)
+    nb = np.where(ok, nb, 0)
+    da = fm.descs[a][inside].astype(np.float32)
+    db = fm.descs[b][nb].astype(np.float32)  # (n, k, d)
+    if fm.norm == cv2.NORM_L2:
+        dd = np.linalg.norm(db - da[:, None, :], axis=2)
+    else:
+        x = np.bitwise_xor(fm.descs[b][nb], fm.descs[a][inside][:, None, :])
+        dd = np.unpackbits(x, axis=2).sum(axis=2).astype(np.float32)
+    dd = np.where(ok, dd, np.inf)
+    o = np.argsort(dd, axis=1)
+    best = np.take_along_axis(dd, o[:, :1], 1)[:, 0]
+    second = np.take_along_axis(dd, o[:, 1:2], 1)[:, 0] if k > 1 else np.full(len(best), np.inf)
+    good = np.isfinite(best) & (best < RATIO * second)
+    if good.sum() < p.min_inliers:
+        return None
+    ia = inside[good]
+    ib = np.take_along_axis(nb, o[:, :1], 1)[:, 0][good]
+    n_m = len(ia)
+    if p.loop_ransac_px > 0:
+        # plain RANSAC: guided matches are mostly right, so it stops after a few iterations
+        cv2.setRNGSeed(int(rng.integers(2 ** 31)))
+        H, inl = cv2.findHomography(qa_all[ia], qb_all[ib], cv2.RANSAC, p.loop_ransac_px, maxIters=500)
+        if H is None or inl is None or inl.sum() < p.min_inliers:
+            return None
+        inl = inl.ravel() > 0
+        ia, ib = ia[inl], ib[inl]
+    sel = _spread_subset(qa_all, np.arange(len(ia)), p.loop_matches_per_pair, 0, rng)
+    return {"a": a, "b": b, "matches": int(n_m), "inliers": int(len(ia)), "H": Hm, "guided": True,
+            "pa": qa_all[ia[sel]], "pb": qb_all[ib[sel]]}
+
+
+def match_frames(images: list, params: StitchParams | None = None, masks: list | None = None,
+                 rng: np.random.Generator | int | None = 0, progress: bool = False) -> FrameMatches:
+    """Stages 1-3 of :func:`stitch`: features per frame, candidate pairs, RANSAC and the pair check.
 
     Parameters
     ----------
-    images : list of (h, w, 3) uint8 undistorted frames (pinhole, intrinsics ``K``).
-    K : (3, 3) float intrinsics of the undistorted frames (px).
-    params : :class:`StitchParams`; masks : optional (h, w) uint8 valid-pixel masks (default: non-black).
-    rng : seed or generator (RANSAC, match subsampling).
+    images : list of (h, w, 3) uint8 undistorted frames; params : :class:`StitchParams`;
+    masks : optional (h, w) uint8 valid-pixel masks (default: non-black); rng : seed or generator.
 
     Returns
     -------
-    :class:`StitchResult` (never raises for frames that cannot be registered: they are reported).
+    :class:`FrameMatches`.
     """
     from tqdm import tqdm
 
     p = params or StitchParams()
     rng = np.random.default_rng(rng)
-    K = np.asarray(K, np.float64)
-    n = len(images)
     t0 = time.perf_counter()
-    timings: dict[str, float] = {}
     methods = available_methods()
     if p.method not in methods:
         from simgi.errors import UserError
@@ -362,36 +548,106 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     method = methods[p.method]
     masks = masks if masks is not None else [valid_mask(im) for im in images]
     unregistered: dict[int, str] = {}
-
-    # 1. features
     pts, descs = {}, {}
-    for i in tqdm(range(n), disable=not progress, desc="features"):
-        q, d = detect_and_describe(images[i], method, masks[i], max_features=p.max_features)
+    for i in tqdm(range(len(images)), disable=not progress, desc="features"):
+        q, d = detect_and_describe(images[i], method, masks[i], max_features=p.max_features,
+                                   spread_cells=p.feature_cells)
         if d is None or len(q) < p.min_features:
             unregistered[i] = f"too few features ({len(q)} < {p.min_features}: no texture or blur)"
             continue
         pts[i], descs[i] = q.astype(np.float64), d
-    timings["features_s"] = time.perf_counter() - t0
-
-    # 2.-3. candidate pairs, matching, RANSAC, pair check
+    fm = FrameMatches(pts, descs, method.norm, [], set(), unregistered, {})
+    fm.timings["features_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     cand = _candidate_pairs(descs, method.norm, p.candidates) if descs else set()
-    pairs = []
     for a, b in tqdm(sorted(cand), disable=not progress, desc="pairs"):
-        m = match_descriptors(descs[a], descs[b], method.norm, approximate=True)
-        if len(m) < 4:
-            continue
-        qa, qb = pts[a][m[:, 0]], pts[b][m[:, 1]]
-        H, inl = ransac_homography(qa, qb, p.ransac_px, rng)
-        ni = int(inl.sum())
-        if H is None or ni < p.min_inliers or ni <= p.alpha + p.beta * len(m):
-            continue
-        sel = np.flatnonzero(inl)
-        if len(sel) > p.max_matches_per_pair:
-            sel = rng.choice(sel, p.max_matches_per_pair, replace=False)
-        pairs.append({"a": a, "b": b, "matches": int(len(m)), "inliers": ni, "H": H,
-                      "pa": qa[sel], "pb": qb[sel]})
-    timings["matching_s"] = time.perf_counter() - t1
+        q = _match_pair(fm, a, b, p, rng)
+        if q is not None:
+            fm.pairs.append(q)
+    fm.timings["matching_s"] = time.perf_counter() - t1
+    return fm
+
+
+def _overlap_fraction(Hab: np.ndarray, w: int, h: int, n: int = 9) -> np.ndarray:
+    """Fraction of an ``n x n`` grid of frame a that lands inside frame b under the maps ``Hab`` (k, 3, 3)."""
+    u, v = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    g = np.column_stack([u.ravel(), v.ravel(), np.ones(n * n)])
+    q = np.einsum("kij,nj->kni", Hab, g)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
+    inside = (q[..., 2] > 0) & (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    return inside.mean(axis=1)
+
+
+def _adjust(model: str, K: np.ndarray, nc: int, ref: int, pairs: list, loc: dict, P0: np.ndarray,
+            p: StitchParams, size: tuple[int, int]) -> tuple[np.ndarray, _Problem, np.ndarray, dict]:
+    """Robust bundle adjustment, outlier removal and final refinement over the matches of ``pairs``.
+
+    Returns the parameters (nc, d), the problem, the kept-match mask and a dict of diagnostics.
+    """
+    pair_a = np.array([loc[q["a"]] for q in pairs])
+    pair_b = np.array([loc[q["b"]] for q in pairs])
+    counts = np.array([len(q["pa"]) for q in pairs])
+    pidx = np.repeat(np.arange(len(pairs)), counts)
+    pa = np.concatenate([q["pa"] for q in pairs])
+    pb = np.concatenate([q["pb"] for q in pairs])
+    weights = None
+    if p.pair_weight == "overlap":
+        # every pair weighs by its overlap (what the error over all overlapping pairs counts), not by its
+        # number of kept matches: weight^2 per match = overlap fraction / matches of the pair
+        G = MODELS[model][0](P0, K)
+        ov = _overlap_fraction(G[pair_b] @ np.linalg.inv(G[pair_a]), *size)
+        ov = np.maximum(ov, 0.05)
+        wp = ov / counts
+        weights = np.sqrt(wp / np.mean(wp[pidx]))[pidx]
+    prob = _Problem(model, K, nc, ref, pair_a, pair_b, pidx, pa, pb, weights)
+    allm = np.ones(len(pidx), bool)
+    r_init = prob.residuals(P0, weighted=False).reshape(-1, 4)
+    P1, info1 = _levenberg_marquardt(prob, P0, allm, p.huber_px, p.lm_iterations)
+    r1 = prob.residuals(P1, weighted=False).reshape(-1, 4)
+    err1 = np.maximum(np.linalg.norm(r1[:, :2], axis=1), np.linalg.norm(r1[:, 2:], axis=1))
+    keep = err1 <= p.outlier_px
+    P2, info2 = _levenberg_marquardt(prob, P1, keep, None, p.lm_iterations)
+    r2 = prob.residuals(P2, keep, weighted=False).reshape(-1, 4)
+    return P2, prob, keep, {"r_init": r_init, "r1": r1, "r2": r2, "lm_robust": info1, "lm_final": info2}
+
+
+def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, masks: list | None = None,
+           rng: np.random.Generator | int | None = 0, progress: bool = False,
+           matches: FrameMatches | None = None) -> StitchResult:
+    """Stitch undistorted frames of a wall into a mosaic (Algorithm 2, see the module docstring).
+
+    Parameters
+    ----------
+    images : list of (h, w, 3) uint8 undistorted frames (pinhole, intrinsics ``K``).
+    K : (3, 3) float intrinsics of the undistorted frames (px).
+    params : :class:`StitchParams`; masks : optional (h, w) uint8 valid-pixel masks (default: non-black).
+    rng : seed or generator (RANSAC, match subsampling).
+    matches : stages 1-3 already run (:func:`match_frames` with the same images and params); loop pairs
+        found here are added to it.
+
+    Returns
+    -------
+    :class:`StitchResult` (never raises for frames that cannot be registered: they are reported).
+    """
+    from tqdm import tqdm
+
+    p = params or StitchParams()
+    if p.model not in MODELS:
+        from simgi.errors import UserError
+
+        raise UserError(f"unknown stitching model '{p.model}': expected one of {', '.join(MODELS)}")
+    rng = np.random.default_rng(rng)
+    K = np.asarray(K, np.float64)
+    n = len(images)
+    t0 = time.perf_counter()
+    masks = masks if masks is not None else [valid_mask(im) for im in images]
+    fm = matches if matches is not None else match_frames(images, p, masks, rng, progress)
+    timings: dict[str, float] = dict(fm.timings)
+    unregistered = dict(fm.unregistered)
+    pts = fm.pts
+    pairs = list(fm.pairs)
+    n_tested = len(fm.tested)
 
     # 4. connected components
     nodes = sorted(pts)
@@ -399,8 +655,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
         if not any(i in (q["a"], q["b"]) for q in pairs):
             unregistered[i] = "no frame pair passed the RANSAC check (too few consistent matches)"
     linked = sorted({q["a"] for q in pairs} | {q["b"] for q in pairs})
-    result = StitchResult({}, [], unregistered, pairs=[{k: v for k, v in q.items() if k not in ("H", "pa", "pb")}
-                                                      for q in pairs])
+    result = StitchResult({}, [], unregistered)
     if not linked:
         result.metrics = {"frames": n, "registered": 0, "timings": timings, "model": p.model}
         return result
@@ -420,7 +675,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     cset = set(comp)
     pairs = [q for q in pairs if q["a"] in cset]
 
-    # 5. initialisation: maximum spanning tree from the reference (most inliers in total)
+    # 5. initialisation: maximum spanning tree from the reference
     t2 = time.perf_counter()
     loc = {f: k for k, f in enumerate(comp)}
     nc = len(comp)
@@ -431,7 +686,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
         Wc[ia, ib] = Wc[ib, ia] = q["inliers"]
         Hpair[(ia, ib)] = q["H"]
         Hpair[(ib, ia)] = np.linalg.inv(q["H"])
-    ref = int(np.argmax(Wc.sum(1)))
+    ref = int(np.argmax(Wc.sum(1))) if p.reference == "inliers" else nc // 2
     mst = minimum_spanning_tree(sparse.csr_matrix(np.where(Wc > 0, 1.0 / (Wc + 1), 0))).toarray()
     adj = (mst + mst.T) > 0
     M = {ref: np.eye(3)}  # frame pixels -> reference pixels
@@ -442,40 +697,58 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
             if v not in M:
                 M[v] = M[u] @ Hpair[(int(v), u)]
                 stack.append(int(v))
-    d = 6 if p.model == "plane" else 8
+    d = MODELS[p.model][1]
     P0 = np.zeros((nc, d))
     for k in range(nc):
-        G = np.linalg.inv(M[k]) @ K  # plane coords of the reference = its normalised coordinates
-        if p.model == "plane":
-            P0[k] = _decompose_plane(G, K)
-        else:
-            A = np.linalg.inv(K) @ G
-            A = A / A[2, 2]
-            P0[k] = [A[0, 0] - 1, A[0, 1], A[0, 2], A[1, 0], A[1, 1] - 1, A[1, 2], A[2, 0], A[2, 1]]
+        # plane coords of the reference = its normalised coordinates
+        P0[k] = _params_from_G(np.linalg.inv(M[k]) @ K, K, p.model)
     if p.model == "plane":
         P0[ref] = [0, 0, 0, 0, 0, 1]
+    else:
+        P0[ref] = 0.0
 
     # 6. bundle adjustment + LM refinement
-    pair_a = np.array([loc[q["a"]] for q in pairs])
-    pair_b = np.array([loc[q["b"]] for q in pairs])
-    pidx = np.concatenate([np.full(len(q["pa"]), k) for k, q in enumerate(pairs)])
-    pa = np.concatenate([q["pa"] for q in pairs])
-    pb = np.concatenate([q["pb"] for q in pairs])
-    prob = _Problem(p.model, K, nc, ref, pair_a, pair_b, pidx, pa, pb)
-    allm = np.ones(len(pidx), bool)
-    r_init = prob.residuals(P0).reshape(-1, 4)
-    P1, info1 = _levenberg_marquardt(prob, P0, allm, p.huber_px, p.lm_iterations)
-    r1 = prob.residuals(P1).reshape(-1, 4)
-    err1 = np.maximum(np.linalg.norm(r1[:, :2], axis=1), np.linalg.norm(r1[:, 2:], axis=1))
-    keep = err1 <= p.outlier_px
-    P2, info2 = _levenberg_marquardt(prob, P1, keep, None, p.lm_iterations)
-    r2 = prob.residuals(P2, keep).reshape(-1, 4)
+    h, w = images[comp[0]].shape[:2]
+    P2, prob, keep, diag = _adjust(p.model, K, nc, ref, pairs, loc, P0, p, (w, h))
     timings["adjustment_s"] = time.perf_counter() - t2
+    n_loop = 0
+    for _ in range(p.loop_rounds):
+        # 6b. loop pairs: every untested pair of registered frames that the adjusted mosaic says overlap
+        t3 = time.perf_counter()
+        G = prob.G(P2, K)
+        ia, ib = np.triu_indices(nc, 1)
+        ov = _overlap_fraction(G[ib] @ np.linalg.inv(G[ia]), w, h)
+        todo = [(comp[a], comp[b]) for a, b, o in zip(ia, ib, ov, strict=True)
+                if o >= p.loop_min_overlap and (comp[a], comp[b]) not in fm.tested]
+        new = []
+        for a, b in tqdm(todo, disable=not progress, desc="loop pairs"):
+            Hm = G[loc[b]] @ np.linalg.inv(G[loc[a]])
+            if p.loop_guided:
+                q = _guided_pair(fm, a, b, Hm, (w, h), p, rng)
+            else:
+                q = _match_pair(fm, a, b, p, rng)
+                # guard against repeated texture: the pair's RANSAC map must agree with the mosaic's
+                if q is not None:
+                    pred = _hom_apply(np.repeat(Hm[None], len(q["pa"]), 0), q["pa"])
+                    if np.median(np.linalg.norm(pred - q["pb"], axis=1)) > p.loop_radius_px:
+                        q = None
+            if q is not None:
+                new.append(q)
+                fm.pairs.append(q)
+        timings["loop_matching_s"] = timings.get("loop_matching_s", 0.0) + time.perf_counter() - t3
+        if not new:
+            break
+        n_loop += len(new)
+        pairs = pairs + new
+        t4 = time.perf_counter()
+        P2, prob, keep, diag = _adjust(p.model, K, nc, ref, pairs, loc, P2, p, (w, h))
+        timings["adjustment_s"] += time.perf_counter() - t4
+    r_init, r1, r2 = diag["r_init"], diag["r1"], diag["r2"]
+    result.pairs = [{k: v for k, v in q.items() if k not in ("H", "pa", "pb")} for q in pairs]
 
     # 7. mosaic frame: plane coords -> mosaic pixels
     G = prob.G(P2, K)
     Ginv = np.linalg.inv(G)
-    h, w = images[comp[0]].shape[:2]
     good = []
     corners_plane = []
     for k, f in enumerate(comp):
@@ -511,11 +784,11 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
 
     result.metrics = {
         "frames": n, "registered": len(result.registered), "unregistered": len(unregistered),
-        "pairs_tested": len(cand), "pairs_accepted": len(result.pairs), "reference_frame": comp[ref],
-        "model": p.model, "method": p.method, "matches_in_adjustment": int(len(pidx)),
-        "matches_dropped_as_outliers": int((~keep).sum()),
+        "pairs_tested": n_tested, "pairs_accepted": len(result.pairs), "loop_pairs_added": n_loop,
+        "reference_frame": comp[ref], "model": p.model, "method": p.method,
+        "matches_in_adjustment": int(len(prob.pidx)), "matches_dropped_as_outliers": int((~keep).sum()),
         "transfer_rms_px_initial": _rms_rows(r_init), "transfer_rms_px_after_ba": _rms_rows(r1),
-        "transfer_rms_px_final": _rms_rows(r2), "lm_robust": info1, "lm_final": info2,
+        "transfer_rms_px_final": _rms_rows(r2), "lm_robust": diag["lm_robust"], "lm_final": diag["lm_final"],
         "mosaic_size": list(size), "mosaic_px_per_plane_unit": s, "timings": timings,
     }
 

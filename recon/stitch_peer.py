@@ -53,7 +53,8 @@ class PeerResult:
     notes: list[str] = field(default_factory=list)
 
 
-def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: float | None = None) -> PeerResult:
+def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: float | None = None,
+                  seed: int = 0) -> PeerResult:
     """Run ``cv2.Stitcher`` and recover per-frame homographies (see the module docstring).
 
     Parameters
@@ -61,6 +62,8 @@ def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: floa
     images : list of (h, w, 3) uint8 frames (the same undistorted frames our stitcher gets).
     mode : ``cv2.Stitcher_SCANS`` (default) or ``cv2.Stitcher_PANORAMA``.
     confidence : optional ``panoConfidenceThresh`` (OpenCV's default 1.0 when None).
+    seed : OpenCV's global RNG is seeded with it before the stitcher runs (its RANSAC draws from that
+        RNG: unseeded, the same frames give different registrations from one call to the next).
 
     Returns
     -------
@@ -69,6 +72,7 @@ def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: floa
     st = cv2.Stitcher_create(mode)
     if confidence is not None:
         st.setPanoConfidenceThresh(confidence)
+    cv2.setRNGSeed(int(seed))
     t0 = time.perf_counter()
     try:
         status, pano = st.stitch(list(images))
