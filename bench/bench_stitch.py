@@ -139,28 +139,45 @@ def floors_markdown(rows: list[dict], groups: tuple[int, ...]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _on_peer(o: dict) -> tuple[float, float]:
+    """Our (px, mm) over the peer's frames: the 'common' score where the frame sets differ, else all."""
+    c = o.get("common")
+    return (c["rms_px"], c["rms_mm"]) if c else (o["rms_px"], o["rms_mm"])
+
+
 def markdown(results: list[dict], source: str) -> str:
     out = [f"# Stitching benchmark ({source})", ""]
     out += ["## Ours vs OpenCV Stitcher (SCANS), all frames of each sequence", "",
-            "| preset | frames | ours: registered | ours: RMS px | ours: RMS mm | ours: time s | "
+            "'ours (all frames)' scores every overlapping pair of the frames we registered; 'ours (on the "
+            "peer's frames)' scores the same mosaic (our transforms from the full sequence) only over the pairs "
+            "among the frames the peer registered, the pairs the peer's own figure is computed on.", "",
+            "| preset | frames | ours: registered | ours (all frames): RMS px | ours (all frames): RMS mm | "
+            "ours (on the peer's frames): RMS px | ours (on the peer's frames): RMS mm | ours: time s | "
             "peer: status | peer: registered | peer: RMS px | peer: RMS mm | peer (as composed): RMS px | "
-            "peer: time s | ours <= peer |", "|---" * 13 + "|"]
+            "peer: time s | ours <= peer |", "|---" * 15 + "|"]
     for r in results:
         g = max(r["groups"], key=lambda x: x["n"])
         o, p = g["ours"], g["peer"]
+        oc = _on_peer(o)
         better = ("yes" if o["rms_px"] <= p.get("rms_px", np.inf) else "NO") if p["ok"] else \
             ("yes (peer failed)" if o["ok"] else "both failed")
+        if p["ok"] and "common" in o:
+            better += f" (on its frames: {'yes' if oc[0] <= p.get('rms_px', np.inf) else 'NO'})"
         out.append(f"| {r['preset']} | {g['n']} | {o['registered']} | {_fmt(o['rms_px'])} | {_fmt(o['rms_mm'], '.4f')} "
+                   f"| {_fmt(oc[0])} | {_fmt(oc[1], '.4f')} "
                    f"| {_fmt(o['time_s'], '.1f')} | {p['status']} | {p['registered']} | {_fmt(p.get('rms_px'))} | "
                    f"{_fmt(p.get('rms_mm'), '.4f')} | {_fmt(p.get('rms_px_as_composed'))} | "
                    f"{_fmt(p['time_s'], '.1f')} | {better} |")
     out += ["", "## Drift: RMS error (px / mm) over all overlapping pairs vs frames stitched", "",
-            "| preset | N | pairs | ours px | ours mm | peer px | peer mm | ours s | peer s |", "|---" * 9 + "|"]
+            "| preset | N | pairs | ours (all frames) px | ours (all frames) mm | peer: registered | "
+            "ours (on the peer's frames) px | peer px | peer mm | ours s | peer s |", "|---" * 11 + "|"]
     for r in results:
         for g in r["groups"]:
             o, p = g["ours"], g["peer"]
+            oc = _on_peer(o)
             label = "1 pair" if g["n"] == 2 else str(g["n"])
             out.append(f"| {r['preset']} | {label} | {o['pairs']} | {_fmt(o['rms_px'])} | {_fmt(o['rms_mm'], '.4f')} | "
+                       f"{p['registered']} | {_fmt(oc[0])} | "
                        f"{_fmt(p.get('rms_px'))} | {_fmt(p.get('rms_mm'), '.4f')} | {_fmt(o['time_s'], '.1f')} | "
                        f"{_fmt(p['time_s'], '.1f')} |")
     out += ["", "## Feature matching (Algorithm 1), 15 pairs per preset (gaps 1, 3, 6), undistorted frames", "",

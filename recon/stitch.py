@@ -41,6 +41,9 @@ from scipy.spatial.transform import Rotation
 
 from recon.features import RATIO, available_methods, detect_and_describe, match_descriptors, ransac_homography
 
+#: Levenberg-Marquardt stops when a step lowers the cost by less than this per residual (px^2).
+LM_ABS_DECREASE_PX2 = 1e-6
+
 
 @dataclass(frozen=True)
 class StitchParams:
@@ -80,24 +83,27 @@ class StitchParams:
     pair_weight: str = "matches"
     """``matches``: every kept match weighs 1; ``overlap``: each pair weighs by its predicted overlap
     fraction (spread over its matches), as the error over all overlapping pairs counts it."""
-    loop_rounds: int = 0
+    loop_rounds: int = 1
     """Rounds of loop-pair search after the adjustment: every untested pair of registered frames whose
     adjusted maps overlap by at least ``loop_min_overlap`` is matched, checked and added; re-adjust."""
-    loop_min_overlap: float = 0.3
+    loop_min_overlap: float = 0.5
     """Predicted overlap fraction (of frame a's area inside frame b) for a loop pair to be tried, (0, 1]."""
+    loop_rematch: bool = True
+    """In a loop round, also re-match the already accepted pairs by guided matching (replacing their
+    RANSAC inliers)."""
     loop_guided: bool = True
     """Loop pairs by guided matching around the mosaic's prediction (no RANSAC, fast); False: full
     descriptor matching + RANSAC + the pair check, kept when its inliers agree with the mosaic."""
-    loop_ransac_px: float = 8.0
+    loop_ransac_px: float = 4.0
     """Guided loop matches: inliers of a RANSAC homography at this loose threshold (px) are kept, which
     removes wrong matches but keeps the parallax of a long baseline; 0: no RANSAC."""
-    loop_matches_per_pair: int = 60
+    loop_matches_per_pair: int = 30
     """Guided loop matches kept per pair for the adjustment (random subset)."""
-    loop_radius_px: float = 25.0
+    loop_radius_px: float = 15.0
     """Guided matching radius (px) around the mosaic's prediction (False: the median agreement needed)."""
-    huber_px: float = 1.0
+    huber_px: float = 3.0
     """Huber threshold (px) of the robust bundle adjustment."""
-    outlier_px: float = 3.0
+    outlier_px: float = 10.0
     """Matches with a residual above this after robust BA are dropped before the final refinement."""
     lm_iterations: int = 40
     """Iteration cap of each Levenberg-Marquardt stage."""
@@ -332,6 +338,8 @@ def _levenberg_marquardt(prob: _Problem, P0: np.ndarray, mask: np.ndarray, huber
             if np.isfinite(cn) and cn < cost:
                 x, P, r, w = x + delta, Pn, rn, wn
                 rel = (cost - cn) / max(cost, 1e-30)
+                if cost - cn < LM_ABS_DECREASE_PX2 * len(r):
+                    rel = 0.0  # a negligible absolute gain (exact data: cost -> 0 while rel stays large)
                 cost = cn
                 lam = max(lam / 3, 1e-9)
                 improved = True
@@ -466,7 +474,7 @@ def _match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.rando
 
 
 def _guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[int, int], p: StitchParams,
-                 rng: np.random.Generator) -> dict | None:
+                 rng: np.random.Generator, cap: int | None = None) -> dict | None:
     """Guided matching of a loop pair: each feature of ``a`` is compared only with the features of ``b``
     within ``loop_radius_px`` of where the mosaic's map ``Hm`` (a -> b pixels) puts it (Lowe's ratio test
     among those); the pair is kept with at least ``min_inliers`` matches.
@@ -517,7 +525,7 @@ def _guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[i
             return None
         inl = inl.ravel() > 0
         ia, ib = ia[inl], ib[inl]
-    sel = _spread_subset(qa_all, np.arange(len(ia)), p.loop_matches_per_pair, 0, rng)
+    sel = _spread_subset(qa_all, np.arange(len(ia)), cap or p.loop_matches_per_pair, 0, rng)
     return {"a": a, "b": b, "matches": int(n_m), "inliers": int(len(ia)), "H": Hm, "guided": True,
             "pa": qa_all[ia[sel]], "pb": qb_all[ib[sel]]}
 
@@ -646,7 +654,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     timings: dict[str, float] = dict(fm.timings)
     unregistered = dict(fm.unregistered)
     pts = fm.pts
-    pairs = list(fm.pairs)
+    pairs = [dict(q) for q in fm.pairs]
     n_tested = len(fm.tested)
 
     # 4. connected components
@@ -735,8 +743,20 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
             if q is not None:
                 new.append(q)
                 fm.pairs.append(q)
+        n_rematched = 0
+        if p.loop_rematch and p.loop_guided:
+            # the RANSAC pairs again, guided by the mosaic: their 3-px RANSAC inliers keep one depth layer
+            # of a wide baseline; the guided matches keep the whole overlap, parallax included
+            for k, q in enumerate(pairs):
+                if q.get("guided"):
+                    continue
+                Hm = G[loc[q["b"]]] @ np.linalg.inv(G[loc[q["a"]]])
+                g = _guided_pair(fm, q["a"], q["b"], Hm, (w, h), p, rng, p.max_matches_per_pair)
+                if g is not None:
+                    pairs[k] = {**q, "pa": g["pa"], "pb": g["pb"], "guided": True}
+                    n_rematched += 1
         timings["loop_matching_s"] = timings.get("loop_matching_s", 0.0) + time.perf_counter() - t3
-        if not new:
+        if not new and not n_rematched:
             break
         n_loop += len(new)
         pairs = pairs + new

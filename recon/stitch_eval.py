@@ -38,6 +38,9 @@ def compare_on_group(frames: list, masks: list, K_new: np.ndarray, depths: list,
     Returns
     -------
     dict with ``n``, ``ours`` and ``peer`` (each: ok, registered, time_s, rms_px, rms_mm, pairs, ...).
+    Where the two register different frames, ``ours["common"]`` holds our error over the pairs among the
+    frames both registered (``frames``, ``rms_px``, ``rms_mm``, ``pairs``: the same full-sequence maps,
+    fewer pairs scored), and ``peer["common"]`` the peer's there when it registered frames we did not.
     """
     size = (frames[0].shape[1], frames[0].shape[0])
     p = params or StitchParams(blend=True)
@@ -50,11 +53,24 @@ def compare_on_group(frames: list, masks: list, K_new: np.ndarray, depths: list,
     out = {"n": n, "ours": ours}
     if peer:
         pr = opencv_stitch(frames[:n])
-        pe = {"ok": pr.ok, "status": pr.status, "registered": len(pr.homographies), "time_s": pr.time_s}
+        pe = {"ok": pr.ok, "status": pr.status, "registered": len(pr.homographies), "time_s": pr.time_s,
+              "frames": sorted(int(f) for f in pr.homographies)}
         if pr.ok:
             pe.update(_score(pr.homographies, depths[:n], poses[:n], K, dist, size, K_new))
             comp = _score(pr.composed, depths[:n], poses[:n], K, dist, size, K_new)
             pe["rms_px_as_composed"] = comp["rms_px"]
+            common = set(pr.homographies) & set(r.homographies)
+            if set(pr.homographies) != set(r.homographies):
+                # the same mosaic (our full-sequence maps), scored only over pairs of frames both registered
+                sc = _score({f: H for f, H in r.homographies.items() if f in common}, depths[:n], poses[:n], K,
+                            dist, size, K_new)
+                ours["common"] = {"frames": len(common), "rms_px": sc["rms_px"], "rms_mm": sc["rms_mm"],
+                                  "pairs": sc["pairs"]}
+                if common != set(pr.homographies):  # we missed some of the peer's frames: score it there too
+                    sp = _score({f: H for f, H in pr.homographies.items() if f in common}, depths[:n], poses[:n],
+                                K, dist, size, K_new)
+                    pe["common"] = {"frames": len(common), "rms_px": sp["rms_px"], "rms_mm": sp["rms_mm"],
+                                    "pairs": sp["pairs"]}
         else:
             pe.update(rms_px=float("nan"), rms_mm=float("nan"), pairs=0)
         out["peer"] = pe

@@ -17,6 +17,7 @@ from recon.features import (
     best_method,
     detect_and_describe,
     evaluate_pair,
+    strongest_spread,
     summarize,
 )
 from recon.stitch_synth import serpentine_sequence, write_dataset
@@ -35,6 +36,24 @@ def test_methods_available():
         assert name in m
     assert "SURF" not in m  # non-free: DenseSIFT stands in (documented)
     assert "dense SURF" in m["DenseSIFT"].note
+
+
+def test_strongest_spread_keeps_every_region():
+    """A strongest-first cap keeps only the high-contrast half of a frame; the spread cap keeps both halves
+    and, inside each cell, the strongest."""
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(0, 200, 400), rng.uniform(0, 100, 400)])
+    resp = np.where(pts[:, 0] < 100, 10.0, 1.0) + rng.uniform(0, 0.5, 400)  # left half is stronger
+    plain = strongest_spread(pts, resp, 100, (200, 100), 0)
+    assert np.all(pts[plain, 0] < 100)
+    spread = strongest_spread(pts, resp, 100, (200, 100), 2)
+    assert len(spread) == 100 and len(set(spread.tolist())) == 100
+    right = pts[spread, 0] >= 100
+    assert 40 <= right.sum() <= 60
+    # within the right half the kept ones are its strongest
+    r_all = np.flatnonzero(pts[:, 0] >= 100)
+    assert resp[spread[right]].min() >= np.sort(resp[r_all])[::-1][right.sum() + 10]
+    assert strongest_spread(pts[:5], resp[:5], 100, (200, 100), 4).tolist() == np.argsort(-resp[:5]).tolist()
 
 
 def test_blank_image_has_no_features():

@@ -17,7 +17,7 @@ from recon.cli import main as recon_main
 from recon.commands.stitch import prepare_frames
 from recon.correspondence import grid_pixels, score_homographies, transfer
 from recon.features import detect_and_describe, match_descriptors, ransac_homography
-from recon.stitch import StitchParams, stitch
+from recon.stitch import StitchParams, match_frames, stitch
 from recon.stitch_eval import compare_on_group
 from recon.stitch_peer import opencv_stitch
 from recon.stitch_synth import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
@@ -32,8 +32,16 @@ def pinhole():
 
 
 @pytest.fixture(scope="module")
-def stitched(pinhole):
-    return stitch(pinhole.images, pinhole.K, StitchParams(mosaic_max_px=1500))
+def matched(pinhole):
+    """Stages 1-3 kept (the loop pairs the stitcher adds are appended to them) and the stitch result."""
+    p = StitchParams(mosaic_max_px=1500)
+    fm = match_frames(pinhole.images, p)
+    return fm, stitch(pinhole.images, pinhole.K, p, matches=fm)
+
+
+@pytest.fixture(scope="module")
+def stitched(matched):
+    return matched[1]
 
 
 def test_pinhole_sequence_known_answer(pinhole, stitched):
@@ -54,6 +62,18 @@ def test_pinhole_sequence_known_answer(pinhole, stitched):
     assert m["transfer_rms_px_final"] < m["transfer_rms_px_initial"]
     assert r.mosaic is not None and r.mosaic.shape[:2] == tuple(m["mosaic_size"][::-1])
     assert (r.mosaic_mask > 0).mean() > 0.5
+
+
+def test_loop_pairs_are_true_overlaps(pinhole, matched):
+    """Loop pairs (guided matching around the adjusted mosaic) join the two serpentine rows, and every
+    match they contribute is where the closed-form homography puts it."""
+    fm, r = matched
+    loop = [q for q in fm.pairs if q.get("guided")]
+    assert r.metrics["loop_pairs_added"] == len(loop) > 0
+    assert any(abs(q["a"] - q["b"]) > 5 for q in loop)  # across the rows, not only sequence neighbours
+    for q in loop:
+        e = np.linalg.norm(transfer(pinhole.true_homography(q["a"], q["b"]), q["pa"]) - q["pb"], axis=1)
+        assert np.median(e) < 1.0 and np.mean(e < 3.0) > 0.9
 
 
 def test_plane_poses_recover_relative_geometry(pinhole, stitched):
