@@ -21,6 +21,13 @@ camera, since a capsule moving over the wall translates):
 6. bundle adjustment of all poses over all inlier matches (symmetric transfer error, Huber-weighted
    Levenberg-Marquardt with the analytic-structure sparse Jacobian), then removal of matches whose
    residual exceeds ``outlier_px`` and a final plain Levenberg-Marquardt refinement;
+6b. loop pairs (``loop_rounds``): every pair of registered frames that the adjusted mosaic says overlaps
+   by at least ``loop_min_overlap`` and was never matched is matched by guided matching (each feature only
+   against the features near where the mosaic puts it, a loose RANSAC against wrong matches), the accepted
+   pairs of step 3 are re-matched the same way, and step 6 runs again. Why: the candidates of step 2 are
+   mostly sequence neighbours, so far-apart frames that see the same wall were tied together only through
+   chains, and the 3-px RANSAC inliers of a wide-baseline pair are the matches of one depth layer of a
+   wall with relief; the error over all overlapping pairs (what the ground truth scores) counts both;
 7. multi-band blending (``cv2.detail_MultiBandBlender``) with seams where each mosaic pixel goes to the
    frame whose border is farthest (Brown & Lowe's maximum-weight assignment).
 
@@ -88,6 +95,14 @@ class StitchParams:
     adjusted maps overlap by at least ``loop_min_overlap`` is matched, checked and added; re-adjust."""
     loop_min_overlap: float = 0.5
     """Predicted overlap fraction (of frame a's area inside frame b) for a loop pair to be tried, (0, 1]."""
+    loop_holdout: bool = False
+    """Keep the loop pairs only when a mosaic adjusted with half of them predicts the other half better
+    (by ``loop_holdout_gain``) than the mosaic without them (held-out transfer error); otherwise the
+    mosaic of step 6 stays. Off by default: measured on the 100-frame open sequences, the held-out error
+    fell 21 % (Potensic), 4.9 % (Voyager) and 0.8 % (NanEye, where the loops cost 0.05 px of true
+    error); a gain threshold separating them was not validated beyond these three."""
+    loop_holdout_gain: float = 0.02
+    """Relative held-out improvement the loop pairs must bring (``loop_holdout``), [0, 1)."""
     loop_rematch: bool = True
     """In a loop round, also re-match the already accepted pairs by guided matching (replacing their
     RANSAC inliers)."""
@@ -587,6 +602,18 @@ def _overlap_fraction(Hab: np.ndarray, w: int, h: int, n: int = 9) -> np.ndarray
     return inside.mean(axis=1)
 
 
+def _holdout_px(G: np.ndarray, pairs: list, loc: dict, clip_px: float) -> float:
+    """RMS one-way transfer error (px, each match clipped at ``clip_px``) of the matches of ``pairs`` under
+    the plane-to-pixel matrices ``G`` (frames indexed through ``loc``)."""
+    pa = np.array([loc[q["a"]] for q in pairs])
+    pb = np.array([loc[q["b"]] for q in pairs])
+    counts = np.array([len(q["pa"]) for q in pairs])
+    r = _pair_residuals(G[pa], G[pb], np.repeat(np.arange(len(pairs)), counts),
+                        np.concatenate([q["pa"] for q in pairs]), np.concatenate([q["pb"] for q in pairs]))
+    e = np.minimum(np.linalg.norm(r[:, :2], axis=1), clip_px)
+    return float(np.sqrt(np.mean(e * e)))
+
+
 def _adjust(model: str, K: np.ndarray, nc: int, ref: int, pairs: list, loc: dict, P0: np.ndarray,
             p: StitchParams, size: tuple[int, int]) -> tuple[np.ndarray, _Problem, np.ndarray, dict]:
     """Robust bundle adjustment, outlier removal and final refinement over the matches of ``pairs``.
@@ -720,6 +747,8 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     P2, prob, keep, diag = _adjust(p.model, K, nc, ref, pairs, loc, P0, p, (w, h))
     timings["adjustment_s"] = time.perf_counter() - t2
     n_loop = 0
+    holdout: list[float] = []
+    loops_used = False
     for _ in range(p.loop_rounds):
         # 6b. loop pairs: every untested pair of registered frames that the adjusted mosaic says overlap
         t3 = time.perf_counter()
@@ -743,6 +772,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
             if q is not None:
                 new.append(q)
                 fm.pairs.append(q)
+        base_pairs = list(pairs)
         n_rematched = 0
         if p.loop_rematch and p.loop_guided:
             # the RANSAC pairs again, guided by the mosaic: their 3-px RANSAC inliers keep one depth layer
@@ -758,8 +788,23 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
         timings["loop_matching_s"] = timings.get("loop_matching_s", 0.0) + time.perf_counter() - t3
         if not new and not n_rematched:
             break
+        t4 = time.perf_counter()
+        if p.loop_holdout and len(new) >= 2:
+            # held-out check: adjust with every other loop pair, predict the other half; the mosaic
+            # without loop pairs predicts them as it found them (a bias towards keeping it)
+            train, test = new[0::2], new[1::2]
+            Pt, probt, _, _ = _adjust(p.model, K, nc, ref, pairs + train, loc, P2, p, (w, h))
+            e0 = _holdout_px(prob.G(P2, K), test, loc, p.outlier_px)
+            e1 = _holdout_px(probt.G(Pt, K), test, loc, p.outlier_px)
+            holdout = [e0, e1]
+            timings["adjustment_s"] += time.perf_counter() - t4
+            if not e1 < (1.0 - p.loop_holdout_gain) * e0:
+                pairs = base_pairs
+                loops_used = False
+                break
         n_loop += len(new)
         pairs = pairs + new
+        loops_used = True
         t4 = time.perf_counter()
         P2, prob, keep, diag = _adjust(p.model, K, nc, ref, pairs, loc, P2, p, (w, h))
         timings["adjustment_s"] += time.perf_counter() - t4
@@ -805,6 +850,7 @@ def stitch(images: list, K: np.ndarray, params: StitchParams | None = None, mask
     result.metrics = {
         "frames": n, "registered": len(result.registered), "unregistered": len(unregistered),
         "pairs_tested": n_tested, "pairs_accepted": len(result.pairs), "loop_pairs_added": n_loop,
+        "loop_pairs_used": loops_used, "loop_holdout_px": holdout,
         "reference_frame": comp[ref], "model": p.model, "method": p.method,
         "matches_in_adjustment": int(len(prob.pidx)), "matches_dropped_as_outliers": int((~keep).sum()),
         "transfer_rms_px_initial": _rms_rows(r_init), "transfer_rms_px_after_ba": _rms_rows(r1),

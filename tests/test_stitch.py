@@ -6,6 +6,7 @@ homography between undistorted frames is known in closed form (recon.stitch_synt
 
 from __future__ import annotations
 
+import copy
 import json
 
 import cv2
@@ -35,8 +36,9 @@ def pinhole():
 def matched(pinhole):
     """Stages 1-3 kept (the loop pairs the stitcher adds are appended to them) and the stitch result."""
     p = StitchParams(mosaic_max_px=1500)
-    fm = match_frames(pinhole.images, p)
-    return fm, stitch(pinhole.images, pinhole.K, p, matches=fm)
+    fm0 = match_frames(pinhole.images, p)
+    fm = copy.deepcopy(fm0)
+    return fm, stitch(pinhole.images, pinhole.K, p, matches=fm), fm0
 
 
 @pytest.fixture(scope="module")
@@ -67,13 +69,26 @@ def test_pinhole_sequence_known_answer(pinhole, stitched):
 def test_loop_pairs_are_true_overlaps(pinhole, matched):
     """Loop pairs (guided matching around the adjusted mosaic) join the two serpentine rows, and every
     match they contribute is where the closed-form homography puts it."""
-    fm, r = matched
+    fm, r, _ = matched
     loop = [q for q in fm.pairs if q.get("guided")]
     assert r.metrics["loop_pairs_added"] == len(loop) > 0
     assert any(abs(q["a"] - q["b"]) > 5 for q in loop)  # across the rows, not only sequence neighbours
     for q in loop:
         e = np.linalg.norm(transfer(pinhole.true_homography(q["a"], q["b"]), q["pa"]) - q["pb"], axis=1)
         assert np.median(e) < 1.0 and np.mean(e < 3.0) > 0.9
+
+
+def test_loop_holdout_rejects_loops_that_do_not_help(pinhole, matched):
+    """With the held-out check on and a gain no loop pairs can bring, the mosaic is the one without them."""
+    fm0 = matched[2]
+    r = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_holdout=True, loop_holdout_gain=0.99),
+               matches=copy.deepcopy(fm0))
+    base = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_rounds=0), matches=copy.deepcopy(fm0))
+    assert not r.metrics["loop_pairs_used"] and r.metrics["loop_pairs_added"] == 0
+    e0, e1 = r.metrics["loop_holdout_px"]
+    assert e1 > 0.01 * e0  # measured, and not 99 % better
+    for f in base.registered:
+        assert np.allclose(r.homographies[f], base.homographies[f])
 
 
 def test_plane_poses_recover_relative_geometry(pinhole, stitched):
