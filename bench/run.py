@@ -20,6 +20,7 @@ Usage::
 
     python bench/run.py                    # all scripts -> bench/results.md
     python bench/run.py parallel render    # only bench_parallel.py and bench_render.py
+    python bench/run.py --merge stitch     # rerun bench_stitch.py; the others from their last saved runs
     python bench/run.py --list
 """
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime as _dt
 import fnmatch
 import importlib.metadata
@@ -83,9 +85,38 @@ class Outcome:
     load_end: float | None = None
     """... and when it ended."""
 
+    status_ok: bool | None = None
+    """Set for a saved outcome reused by ``--merge`` (its status carries the date)."""
+
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == "ok" if self.status_ok is None else self.status_ok
+
+
+#: Where each script's last outcome is kept, under the bench folder (``--merge`` fills results.md with those
+#: not run this time).
+SAVED_SUBDIR = Path("_work") / "outcomes"
+
+
+def save_outcome(o: Outcome, saved_dir: Path, when: str) -> None:
+    """Keep ``o`` as ``saved_dir/<script>.json`` (atomic), with the date it ran."""
+    from simgi.io import atomic_write_text
+
+    saved_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(saved_dir / f"{o.name}.json", json.dumps({**dataclasses.asdict(o), "when": when}))
+
+
+def load_outcome(name: str, saved_dir: Path) -> Outcome | None:
+    """The saved outcome of script ``name`` (its status says when it ran), or None when absent or unreadable."""
+    try:
+        d = json.loads((saved_dir / f"{name}.json").read_text())
+        when = d.pop("when", "?")
+        o = Outcome(**d)
+    except (OSError, ValueError, TypeError):
+        return None
+    o.status = f"{o.status} (saved run of {when})" if o.ok else o.status
+    o.status_ok = o.ok or o.status.startswith("ok ")
+    return o
 
 
 def discover(bench_dir: Path, patterns: list[str]) -> list[Path]:
@@ -383,8 +414,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, metavar="S",
                     help=f"per-script limit in seconds (default {DEFAULT_TIMEOUT_S:g})")
     ap.add_argument("--bench-dir", type=Path, default=BENCH_DIR, help=argparse.SUPPRESS)
+    ap.add_argument("--saved-dir", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--no-variant-probe", action="store_true",
                     help="do not start Mitsuba to find the variant simgi would use")
+    ap.add_argument("--merge", action="store_true",
+                    help="scripts not run this time enter results.md from their last saved run (bench/_work/outcomes)")
     ap.add_argument("--list", action="store_true", help="list the scripts that would run, and exit")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
@@ -400,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(p.name for p in scripts))
         return 0
     output = args.output or (args.bench_dir / "results.md")
+    args.saved_dir = args.saved_dir or (args.bench_dir / SAVED_SUBDIR)
 
     def say(msg: str) -> None:
         if not args.quiet:
@@ -412,6 +447,14 @@ def main(argv: list[str] | None = None) -> int:
         o = run_script(path, args.timeout, cwd=REPO)
         say(f"bench: {path.name}: {o.status} ({o.wall_s:.1f} s)")
         outcomes.append(o)
+        save_outcome(o, args.saved_dir, _dt.datetime.now().strftime("%Y-%m-%d %H:%M"))
+    if args.merge:
+        ran = {o.name for o in outcomes}
+        for path in discover(args.bench_dir, []):
+            if path.name not in ran and (old := load_outcome(path.name, args.saved_dir)) is not None:
+                say(f"bench: {path.name}: from its saved run ({old.status})")
+                outcomes.append(old)
+        outcomes.sort(key=lambda o: o.name)
 
     from simgi.io import atomic_write_text
 

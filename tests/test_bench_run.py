@@ -99,3 +99,21 @@ def test_stitch_table_and_missing_sfs(tmp_path):
     s = _row(text, "preprocessing + SfS within the frame interval (naneye")
     assert s[2] == "n/a" and "bench_sfs.py did not run" in s[3]
     assert "bench_render.py did not run" in text
+
+
+def test_merge_takes_scripts_not_run_from_their_saved_runs(tmp_path):
+    """Every run keeps each script's outcome; --merge fills results.md with the saved ones not rerun (dated)."""
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "bench_a.py").write_text(_script(["| a | 1 |"]))
+    (bench / "bench_b.py").write_text(_script(["| b | 2 |"]))
+    out = tmp_path / "results.md"
+    p, _ = _run(bench, out)
+    assert p.returncode == 0 and (bench / "_work" / "outcomes" / "bench_a.py.json").exists()
+    (bench / "bench_b.py").write_text(_script(["| b | 3 |"]))
+    p, text = _run(bench, out, "b")
+    assert p.returncode == 0 and "bench_a.py" not in text and "| b | 3 |" in text
+    p, text = _run(bench, out, "b", "--merge")
+    assert p.returncode == 0 and "| a | 1 |" in text and "| b | 3 |" in text
+    assert "| bench_a.py | ok (saved run of " in text and "| bench_b.py | ok |" in text
+    assert text.index("## bench_a.py") < text.index("## bench_b.py")
