@@ -299,8 +299,10 @@ def _float(s: str) -> float | None:
         return None
 
 
-def derived_targets(by_name: dict[str, Outcome], stated: list[Target]) -> list[Target]:
-    """Targets that combine scripts (preprocess + SfS) or come from a script's table (stitching)."""
+def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_dir: Path | None = None
+                    ) -> list[Target]:
+    """Targets that combine scripts (preprocess + SfS) or come from a script's table (stitching; when
+    bench_stitch.py did not run, from its committed per-preset results in ``results_dir``, named as such)."""
     out: list[Target] = []
     pre = by_name.get("bench_preprocess.py")
     sfs = by_name.get("bench_sfs.py")
@@ -335,25 +337,29 @@ def derived_targets(by_name: dict[str, Outcome], stated: list[Target]) -> list[T
         out.append(Target("preprocessing + SfS within the frame interval", "not measured", None,
                           "bench_preprocess.py did not run", ""))
     st = by_name.get("bench_stitch.py")
-    if st is None or not st.ok:
-        out.append(Target("stitching faster than OpenCV's Stitcher on the same frames", "not measured", None,
-                          "bench_stitch.py did not run" if st is None else f"bench_stitch.py {st.status}",
-                          "bench_stitch.py"))
+    sources: list[tuple[str, str]] = []  # (text holding bench_stitch's main table, where it comes from)
+    if st is not None and st.ok:
+        sources.append((st.stdout, "bench_stitch.py"))
     else:
-        rows = _md_rows(st.stdout, "preset")
-        for r in rows:
-            ours, peer = _float(r.get("ours: time s", "")), _float(r.get("peer: time s", ""))
-            if ours is None:
-                continue
-            status = r.get("peer: status", "")
-            err = f"; RMS {r.get('ours: RMS px', '?')} px vs {r.get('peer: RMS px', '?')} px"
-            met = None if peer is None else ours < peer
-            out.append(Target(f"stitching faster than OpenCV's Stitcher ({r.get('preset')}, {r.get('frames')} frames)",
-                              f"{ours:.1f} s vs {peer if peer is not None else '?'} s{err}", met,
-                              f"peer {status}; error better or equal: {r.get('ours <= peer', '?')}", "bench_stitch.py"))
-        if not rows:
-            out.append(Target("stitching faster than OpenCV's Stitcher", "no table found", None,
-                              "bench_stitch.py printed no '| preset |' table", "bench_stitch.py"))
+        # bench_stitch.py (about an hour on 2 cores) not run this time: its committed per-preset results, named
+        for f in sorted(Path(results_dir or BENCH_DIR / "results").glob("stitch_*.md")):
+            sources.append((f.read_text(), f"bench/results/{f.name} (committed run)"))
+    rows = [(r, src) for text, src in sources for r in _md_rows(text, "preset")]
+    for r, src in rows:
+        ours, peer = _float(r.get("ours: time s", "")), _float(r.get("peer: time s", ""))
+        if ours is None:
+            continue
+        status = r.get("peer: status", "")
+        rms = r.get("ours (all frames): RMS px", r.get("ours: RMS px", "?"))
+        err = f"; RMS {rms} px vs {r.get('peer: RMS px', '?')} px"
+        met = None if peer is None else ours < peer
+        out.append(Target(f"stitching faster than OpenCV's Stitcher ({r.get('preset')}, {r.get('frames')} frames)",
+                          f"{ours:.1f} s vs {peer if peer is not None else '?'} s{err}", met,
+                          f"peer {status}; error at most the peer's: {r.get('ours <= peer', '?')}", src))
+    if not rows:
+        why = "bench_stitch.py did not run" if st is None else f"bench_stitch.py {st.status}"
+        out.append(Target("stitching faster than OpenCV's Stitcher on the same frames", "not measured", None,
+                          why, "bench_stitch.py"))
     if "bench_render.py" not in by_name:
         out.append(Target("rendering targets (44 fps NanEye preview, overhead <= 10 %, variant effect)",
                           "not measured", None, "bench_render.py did not run", ""))
@@ -368,11 +374,11 @@ def _load(x: float | None) -> str:
     return "?" if x is None else f"{x:.2f}"
 
 
-def render_results(info: list[tuple[str, str]], outcomes: list[Outcome]) -> str:
+def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results_dir: Path | None = None) -> str:
     """The results.md text."""
     parsed = {o.name: parse_targets(o) for o in outcomes}
     stated = [t for o in outcomes for t in parsed[o.name][0]]
-    targets = stated + derived_targets({o.name: o for o in outcomes}, stated)
+    targets = stated + derived_targets({o.name: o for o in outcomes}, stated, results_dir)
     loads = [(f"load average (1 min) at start / end of {o.name}", f"{_load(o.load_start)} / {_load(o.load_end)}")
              for o in outcomes]
     out = ["# Benchmark results", "",
@@ -458,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from simgi.io import atomic_write_text
 
-    atomic_write_text(output, render_results(info, outcomes))
+    atomic_write_text(output, render_results(info, outcomes, args.bench_dir / "results"))
     n_bad = sum(not o.ok for o in outcomes)
     say(f"bench: wrote {output} ({len(outcomes) - n_bad} ok, {n_bad} failed)")
     return 1 if n_bad else 0

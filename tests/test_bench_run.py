@@ -117,3 +117,17 @@ def test_merge_takes_scripts_not_run_from_their_saved_runs(tmp_path):
     assert p.returncode == 0 and "| a | 1 |" in text and "| b | 3 |" in text
     assert "| bench_a.py | ok (saved run of " in text and "| bench_b.py | ok |" in text
     assert text.index("## bench_a.py") < text.index("## bench_b.py")
+
+
+def test_stitch_target_from_committed_results_when_not_run(tmp_path):
+    """Without a bench_stitch.py run, the stitching target is read from bench/results/stitch_*.md, named."""
+    bench = tmp_path / "bench"
+    (bench / "results").mkdir(parents=True)
+    (bench / "bench_a.py").write_text(_script(["| a | 1 |"]))
+    (bench / "results" / "stitch_x.md").write_text(
+        "| preset | frames | ours (all frames): RMS px | ours: time s | peer: status | peer: RMS px | peer: time s "
+        "| ours <= peer |\n|---|---|---|---|---|---|---|---|\n| x | 100 | 1.5 | 20.0 | OK | 2.5 | 30.0 | yes |\n")
+    p, text = _run(bench, tmp_path / "results.md")
+    row = _row(text, "stitching faster than OpenCV's Stitcher (x, 100 frames)")
+    assert p.returncode == 0 and row[1] == "20.0 s vs 30.0 s; RMS 1.5 px vs 2.5 px" and row[2] == "yes"
+    assert row[4] == "bench/results/stitch_x.md (committed run)"
