@@ -21,6 +21,7 @@ Usage::
     python bench/run.py                    # all scripts -> bench/results.md
     python bench/run.py parallel render    # only bench_parallel.py and bench_render.py
     python bench/run.py --merge stitch     # rerun bench_stitch.py; the others from their last saved runs
+    python bench/run.py --saved-only       # rewrite results.md from the saved runs of every script
     python bench/run.py --list
 """
 
@@ -425,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="do not start Mitsuba to find the variant simgi would use")
     ap.add_argument("--merge", action="store_true",
                     help="scripts not run this time enter results.md from their last saved run (bench/_work/outcomes)")
+    ap.add_argument("--saved-only", action="store_true",
+                    help="run nothing: write results.md from every script's last saved run (implies --merge)")
     ap.add_argument("--list", action="store_true", help="list the scripts that would run, and exit")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
@@ -432,7 +435,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.timeout <= 0:
         print(f"bench/run.py: error: --timeout: {args.timeout:g}: expected seconds > 0", file=sys.stderr)
         return 2
-    scripts = discover(args.bench_dir, args.scripts)
+    scripts = [] if args.saved_only else discover(args.bench_dir, args.scripts)
+    args.merge = args.merge or args.saved_only
     if args.scripts and not scripts:
         print(f"bench/run.py: error: no bench_*.py in {args.bench_dir} matches {args.scripts}", file=sys.stderr)
         return 2

@@ -117,6 +117,9 @@ def test_merge_takes_scripts_not_run_from_their_saved_runs(tmp_path):
     assert p.returncode == 0 and "| a | 1 |" in text and "| b | 3 |" in text
     assert "| bench_a.py | ok (saved run of " in text and "| bench_b.py | ok |" in text
     assert text.index("## bench_a.py") < text.index("## bench_b.py")
+    (bench / "bench_b.py").write_text("raise SystemExit('must not run')\n")
+    p, text = _run(bench, out, "--saved-only")
+    assert p.returncode == 0 and "| a | 1 |" in text and "| b | 3 |" in text and "must not run" not in text
 
 
 def test_stitch_target_from_committed_results_when_not_run(tmp_path):
