@@ -181,16 +181,9 @@ def _G_homog(P: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def _G_affine(P: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(m, 6) -> (m, 3, 3) ``K @ [[1+p0, p1, p2], [p3, 1+p4, p5], [0, 0, 1]]`` (affine in normalised coords)."""
-    A = np.zeros((len(P), 3, 3))
-    A[:, 0, 0] = 1 + P[:, 0]
-    A[:, 0, 1] = P[:, 1]
-    A[:, 0, 2] = P[:, 2]
-    A[:, 1, 0] = P[:, 3]
-    A[:, 1, 1] = 1 + P[:, 4]
-    A[:, 1, 2] = P[:, 5]
-    A[:, 2, 2] = 1.0
-    return K[None] @ A
+    """(m, 6) -> (m, 3, 3) ``K @ [[1+p0, p1, p2], [p3, 1+p4, p5], [0, 0, 1]]`` (affine in normalised coords):
+    the homography parametrisation with ``p6 = p7 = 0``."""
+    return _G_homog(np.hstack([P, np.zeros((len(P), 2))]), K)
 
 
 def _G_similarity(P: np.ndarray, K: np.ndarray) -> np.ndarray:
