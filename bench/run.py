@@ -86,6 +86,8 @@ class Outcome:
     load_end: float | None = None
     """... and when it ended."""
 
+    peak_rss_mib: float | None = None
+    """Peak resident memory of the script (the larger of its own and its largest waited-for child's), MiB."""
     status_ok: bool | None = None
     """Set for a saved outcome reused by ``--merge`` (its status carries the date)."""
 
@@ -150,11 +152,40 @@ def run_script(path: Path, timeout_s: float, cwd: Path) -> Outcome:
     return o
 
 
+#: Runs a script as ``python script.py`` would (``__main__``, its folder first on ``sys.path``) and reports
+#: its peak resident memory on stderr at exit (Linux ``ru_maxrss`` in KiB: itself and its largest child).
+_PEAK_TAG = "BENCH_PEAK_RSS_KIB"
+_WRAPPER = f"""
+import atexit, os, resource, runpy, sys
+path = sys.argv[1]
+sys.argv = [path] + sys.argv[2:]
+sys.path.insert(0, os.path.dirname(os.path.abspath(path)))
+def _peak():
+    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    sys.stderr.write("\\n{_PEAK_TAG} %d\\n" % max(me, kids))
+atexit.register(_peak)
+runpy.run_path(path, run_name="__main__")
+"""
+
+
+def _split_peak(stderr: str) -> tuple[str, float | None]:
+    """Remove the wrapper's peak-memory line from ``stderr``; return the rest and the peak in MiB."""
+    peak, kept = None, []
+    for line in stderr.splitlines():
+        if line.startswith(_PEAK_TAG + " "):
+            with contextlib.suppress(ValueError):
+                peak = int(line.split()[1]) / 1024.0
+        else:
+            kept.append(line)
+    return "\n".join(kept).rstrip("\n") + ("\n" if kept else ""), peak
+
+
 def _run_script(path: Path, timeout_s: float, cwd: Path) -> Outcome:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     t0 = time.perf_counter()
     # own process group: a timed-out script is killed together with any workers it started
-    proc = subprocess.Popen([sys.executable, str(path)], cwd=cwd, env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, str(path)], cwd=cwd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         stdout, stderr = proc.communicate(timeout=timeout_s)
@@ -165,7 +196,8 @@ def _run_script(path: Path, timeout_s: float, cwd: Path) -> Outcome:
         return Outcome(path.name, "TIMEOUT", time.perf_counter() - t0, _text(stdout), _text(stderr))
     wall = time.perf_counter() - t0
     status = "ok" if proc.returncode == 0 else f"FAILED (exit {proc.returncode})"
-    return Outcome(path.name, status, wall, stdout, stderr)
+    stderr, peak = _split_peak(_text(stderr))
+    return Outcome(path.name, status, wall, stdout, stderr, peak_rss_mib=peak)
 
 
 def _text(data) -> str:
@@ -371,6 +403,10 @@ def _met(m: bool | None) -> str:
     return "yes" if m is True else ("**NO**" if m is False else "n/a")
 
 
+def _mib(x: float | None) -> str:
+    return "?" if x is None else f"{x:.0f}"
+
+
 def _load(x: float | None) -> str:
     return "?" if x is None else f"{x:.2f}"
 
@@ -396,10 +432,10 @@ def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results
             for t in targets]
     if not targets:
         out.append("| (no targets reported) | | | | |")
-    out += ["", "## Scripts", "", "| script | status | wall time (s) | load (1 min) start / end |",
-            "|---|---|---:|---|"]
-    out += [f"| {o.name} | {o.status} | {o.wall_s:.1f} | {_load(o.load_start)} / {_load(o.load_end)} |"
-            for o in outcomes]
+    out += ["", "## Scripts", "", "| script | status | wall time (s) | peak memory (MiB) | load (1 min) start / end |",
+            "|---|---|---:|---:|---|"]
+    out += [f"| {o.name} | {o.status} | {o.wall_s:.1f} | {_mib(o.peak_rss_mib)} | "
+            f"{_load(o.load_start)} / {_load(o.load_end)} |" for o in outcomes]
     if not outcomes:
         out.append("| (none found) | | | |")
     for o in outcomes:

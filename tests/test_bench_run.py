@@ -134,3 +134,16 @@ def test_stitch_target_from_committed_results_when_not_run(tmp_path):
     row = _row(text, "stitching faster than OpenCV's Stitcher (x, 100 frames)")
     assert p.returncode == 0 and row[1] == "20.0 s vs 30.0 s; RMS 1.5 px vs 2.5 px" and row[2] == "yes"
     assert row[4] == "bench/results/stitch_x.md (committed run)"
+
+
+def test_peak_memory_of_each_script(tmp_path):
+    """The scripts table gives each script's peak resident memory: a script holding ~200 MiB shows at least that."""
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "bench_big.py").write_text("import numpy as np\nx = np.ones(200 * 2**20 // 8)\nprint('| big | 1 |')\n")
+    (bench / "bench_small.py").write_text("import sys\nprint('| small | 1 |')\nsys.exit(0)\n")
+    p, text = _run(bench, tmp_path / "results.md")
+    assert p.returncode == 0, p.stderr
+    big, small = _row(text, "bench_big.py"), _row(text, "bench_small.py")
+    assert float(big[3]) >= 200 and float(small[3]) < float(big[3])
+    assert "BENCH_PEAK" not in text and "| big | 1 |" in text
