@@ -47,6 +47,12 @@ def test_summarise_groups_repeats_and_pairs_paper_figures():
     assert s["fig10"][0]["depth_rms_pct"] == 9.0 and s["fig10"][0]["ablation"] == "-vignetting"
 
 
+def test_tables_show_a_spread_only_over_two_or_more_repeats():
+    one = ex.summarise([_rec(map_rms_pct=1.5)])
+    two = ex.summarise([_rec(map_rms_pct=1.0), _rec(map_rms_pct=3.0)])
+    assert rp.fig9_rows(one)[0][4] == "1.50" and rp.fig9_rows(two)[0][4] == "2.00 ± 1.41"
+
+
 def test_pipeline_config_rejects_impossible_routes():
     check_config(PipelineConfig())
     check_config(PipelineConfig(sfs="tsai-shah", route="mosaic"))

@@ -27,9 +27,12 @@ def _f(x, nd: int = 2) -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.{nd}f}"
 
 
-def _pm(mu, sd, nd: int = 2) -> str:
+def _pm(mu, sd, nd: int = 2, n: int | None = None) -> str:
+    """``mean ± std``; the mean alone where fewer than two values went into it (``n``)."""
     if mu is None or not math.isfinite(float(mu)):
         return "n/a"
+    if n is not None and n < 2:
+        return _f(mu, nd)
     return f"{_f(mu, nd)} ± {_f(sd, nd)}"
 
 
@@ -46,9 +49,11 @@ def fig9_rows(summary: dict) -> list[list[str]]:
     for r in sorted(summary["fig9"], key=lambda r: (r["camera"], r["scene"], r["label"], r["group"])):
         paper = r.get("paper_rms_pct")
         rows.append([r["camera"], r["scene"], r["label"], str(r["group"]),
-                     _pm(r["map_rms_pct"], r["map_rms_pct_std"]), _pm(r["map_rms_mm"], r["map_rms_mm_std"], 3),
+                     _pm(r["map_rms_pct"], r["map_rms_pct_std"], n=r.get("n_map")),
+                     _pm(r["map_rms_mm"], r["map_rms_mm_std"], 3, n=r.get("n_map")),
                      r.get("map_alignment") or "-",
-                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"]), r.get("depth_alignment") or "-",
+                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"], n=r.get("n_depth")),
+                     r.get("depth_alignment") or "-",
                      r.get("registered") or "-", f"{paper:.1f}" if paper is not None else "-",
                      f"{r['n_map']}/{r['repeats']}"])
     return rows
@@ -64,8 +69,9 @@ def fig10_rows(summary: dict) -> list[list[str]]:
     order = {"full": 0, "-specular": 1, "-vignetting": 2, "-unsharp": 3}
     for r in sorted(summary["fig10"], key=lambda r: (r["camera"], r["method"], order.get(r["ablation"], 9))):
         rows.append([r["camera"], r["method"], r["ablation"], str(r["group"]),
-                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"]), r.get("depth_alignment") or "-",
-                     _pm(r["map_rms_pct"], r["map_rms_pct_std"]), r.get("map_alignment") or "-"])
+                     _pm(r["depth_rms_pct"], r["depth_rms_pct_std"], n=r.get("n_depth")),
+                     r.get("depth_alignment") or "-",
+                     _pm(r["map_rms_pct"], r["map_rms_pct_std"], n=r.get("n_map")), r.get("map_alignment") or "-"])
     return rows
 
 
@@ -280,7 +286,7 @@ DESIGN_TEXT = """\
   alignment the method needs — `icp-similarity` for the up-to-scale mosaic map, `icp-rigid` for the metric
   fused map — in mm and in % of the mean true depth of the evaluated pixels (DESIGN.md). The per-frame depth
   RMS is against each frame's true z-depth, alignment `none` (near-light) or `scale-per-frame` (Tsai-Shah,
-  up to scale). Mean ± sample standard deviation over the repeats.
+  up to scale). Mean ± sample standard deviation over the repeats (the mean alone with one repeat).
 - **Ablations** (Fig. 10), on the open patch at the ablation group: the full preprocessing chain
   (`recon.preprocess`: reflection suppression = specular detection + inpainting with detected pixels left
   out of SfS; vignetting correction with the calibrated field; unsharp masking) against the chain with
