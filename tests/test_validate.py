@@ -101,6 +101,29 @@ def test_interrupted_run_resumes_finished_jobs(tmp_path, monkeypatch):
     assert len(calls) == 4                                     # unreadable file: ignored
 
 
+def test_merge_joins_reports_and_refuses_a_job_twice(tmp_path, capsys):
+    """recon validate --merge: one report from finished ones (one camera per machine); a job twice is an error."""
+    from recon.cli import main
+
+    plan = dataclasses.asdict(ex.Plan(repeats=1, groups=(1,)))
+    for name, cam, reps in (("a", "voyager", (0,)), ("b", "naneye", (0, 1))):
+        d = tmp_path / name
+        d.mkdir()
+        recs = [_rec(camera=cam, repeat=r, map_rms_pct=1.0 + r) for r in reps]
+        (d / "results.json").write_text(json.dumps({"plan": plan, "records": recs}))
+        (d / f"overlay-{cam}.png").write_bytes(b"png")
+    assert main(["validate", "--merge", str(tmp_path / "a"), str(tmp_path / "b"), "-o", str(tmp_path / "m")]) == 0
+    res = json.loads((tmp_path / "m" / "results.json").read_text())
+    assert res["plan"]["cameras"] == ["naneye", "voyager"] and res["plan"]["repeats"] == 2
+    rows = {r["camera"]: r for r in res["summary"]["fig9"]}
+    assert rows["naneye"]["map_rms_pct"] == 1.5 and rows["naneye"]["n_map"] == 2 and rows["voyager"]["n_map"] == 1
+    assert (tmp_path / "m" / "overlay-naneye.png").exists() and "overlay-voyager.png" in res["overlays"]
+    assert main(["validate", "--merge", str(tmp_path / "b"), str(tmp_path / "b"), "-o", str(tmp_path / "m2")]) == 2
+    assert main(["validate", "--merge", str(tmp_path / "nope"), "-o", str(tmp_path / "m3")]) == 2
+    err = capsys.readouterr().err
+    assert "also in" in err and "nope" in err and "Traceback" not in err
+
+
 def test_cli_user_errors_exit_2(tmp_path, capsys):
     from recon.cli import main
 

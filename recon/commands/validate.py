@@ -64,6 +64,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "--quick, else 44)")
     p.add_argument("--stress-only", action="store_true", help="run only the stress sweep (with --stress)")
     p.add_argument("--workers", type=int, default=1, help="worker processes over (camera, repeat) jobs")
+    p.add_argument("--merge", nargs="+", default=None, metavar="REPORT", help="join finished reports (e.g. one "
+                   "camera per machine) into -o REPORT: no run, the tables and plots of all their records")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache of rendered sequences (default "
                    "$SIMGI_CACHE or ~/.cache/simgi)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars (the summary is still printed)")
@@ -94,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
+    if args.merge:
+        return _merge(args)
     plan = plan_from_args(args)
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: expected a value >= 1")
@@ -127,4 +131,41 @@ def run(args: argparse.Namespace) -> int:
     (out / PARTIAL_NAME).unlink(missing_ok=True)  # the report holds every record now; a rerun starts afresh
     print(summary_table(summary, sweep))
     print(f"wrote {out / 'report.md'} ({timings['total']:.0f} s; cache {cache})")
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    """``--merge REPORT ...``: one report from the records of finished ones (overlay images copied)."""
+    import json
+    import shutil
+
+    from recon.validate.experiments import merge_results, summarise
+    from recon.validate.report import summary_table, write_report
+    from simgi.errors import UserError
+
+    results, names = [], []
+    for d in args.merge:
+        f = Path(d) / "results.json"
+        try:
+            results.append(json.loads(f.read_text()))
+        except OSError:
+            raise UserError(f"--merge {d}: no {f.name} there (not a finished validate report)") from None
+        except ValueError as e:
+            raise UserError(f"--merge {f}: not valid JSON ({e})") from None
+        names.append(str(d))
+    plan, records = merge_results(results, names)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    overlays = []
+    for d in args.merge:
+        for png in sorted(Path(d).glob("overlay-*.png")):
+            if Path(d).resolve() != out.resolve():
+                shutil.copyfile(png, out / png.name)
+            overlays.append(png.name)
+    summary = summarise(records)
+    timings = {f"experiments in {n}": float((r.get("timings") or {}).get("total", float("nan")))
+               for r, n in zip(results, names, strict=True)}
+    write_report(out, plan, records, summary, None, timings, overlays)
+    print(summary_table(summary, None))
+    print(f"wrote {out / 'report.md'} (merged {len(names)} reports: {', '.join(names)})")
     return 0

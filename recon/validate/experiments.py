@@ -262,6 +262,38 @@ def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: i
     return recs
 
 
+def merge_results(results: list[dict], names: list[str]) -> tuple[dict, list[dict]]:
+    """Join the ``results.json`` contents of several finished reports (e.g. one camera per machine).
+
+    Parameters
+    ----------
+    results : list of dict, each a report's ``results.json`` (``plan``, ``records``).
+    names : list of str, where each came from (for messages).
+
+    Returns
+    -------
+    (plan dict: the first report's, with the cameras of all and the largest repeat count; records of all).
+    Raises UserError when a report has no records, or two reports hold the same (camera, repeat) job.
+    """
+    plan, records, seen = None, [], {}
+    for res, name in zip(results, names, strict=True):
+        recs = list(res.get("records") or [])
+        if not recs or not res.get("plan"):
+            raise UserError(f"{name}: no experiment records (a --stress-only report, or not a validate report)")
+        jobs = {(r.get("camera"), r.get("repeat")) for r in recs if r.get("camera") is not None}
+        for j in sorted(jobs, key=str):
+            if j in seen:
+                raise UserError(f"{name}: camera {j[0]}, repeat {j[1]} is also in {seen[j]}; merge each job once")
+            seen[j] = name
+        records += recs
+        if plan is None:
+            plan = dict(res["plan"])
+    cams = [c for c in CAMERAS if any(j[0] == c for j in seen)]
+    plan["cameras"] = cams + sorted({j[0] for j in seen} - set(cams))
+    plan["repeats"] = max(sum(1 for j in seen if j[0] == c) for c in plan["cameras"])
+    return plan, records
+
+
 def mean_std(values) -> tuple[float, float, int]:
     """Mean, sample standard deviation (0 for one value) and count of the finite values."""
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], np.float64)
