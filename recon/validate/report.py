@@ -99,14 +99,15 @@ def summary_table(summary: dict | None, sweep: dict | None = None) -> str:
         for r in sorted(summary["fig9"], key=lambda r: (r["camera"], r["scene"], r["label"], r["group"])):
             p = r.get("paper_rms_pct")
             lines.append(f"{r['camera']:8} {r['scene']:6} {r['label']:22} {r['group']:>6} "
-                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std']):>12} "
-                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std']):>12} {(f'{p:.1f}' if p else '-'):>7}")
+                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std'], n=r.get('n_map')):>12} "
+                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std'], n=r.get('n_depth')):>12} "
+                         f"{(f'{p:.1f}' if p else '-'):>7}")
         lines.append("")
         lines.append(f"{'camera':8} {'ablation':30} {'depth RMS %':>12} {'map RMS %':>12}")
         for r in sorted(summary["fig10"], key=lambda r: (r["camera"], r["method"], r["ablation"])):
             lines.append(f"{r['camera']:8} {(r['method'] + ' ' + r['ablation']):30} "
-                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std']):>12} "
-                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std']):>12}")
+                         f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std'], n=r.get('n_depth')):>12} "
+                         f"{_pm(r['map_rms_pct'], r['map_rms_pct_std'], n=r.get('n_map')):>12}")
     if sweep:
         lines.append("")
         lines.append(f"{'peristalsis':12} {'map RMS mm':>10} {'depth RMS %':>11} {'stitched':>9} {'fusion':>7}")
