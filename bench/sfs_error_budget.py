@@ -1,0 +1,113 @@
+"""What dominates near-light SfS depth error on rendered frames of the default stomach: an error budget.
+
+Each row renders the same NanEye sequence of ``scenes/stomach.toml`` (preview quality unless named, static
+organ so that every row sees the same geometry) with ONE departure from the solver's assumptions removed
+(or, in the last rows, all of them), reconstructs it with ``recon run`` (near-light SfS + fusion with the
+true poses, the command's defaults) and scores it with ``recon evaluate`` (per-frame depth RMS, no fit, % of
+the mean true depth; the fused map's RMS distance to the true mesh after a rigid ICP, mm). The drop from the
+baseline row is that factor's share. Departures: the specular film (highlights masked and inpainted), sensor
+noise, vignetting (corrected with the calibrated field: residual only), the albedo texture (SfS assumes the
+channel's mean albedo everywhere), and the solver's working resolution (``--max-side``).
+
+Usage::
+
+    .venv/bin/python bench/sfs_error_budget.py [--frames 20] [--out bench/_work/sfs_budget]
+        [--md bench/results/sfs_error_budget.md]
+
+Prints a markdown table; with ``--md`` also writes it (atomically). Datasets and runs are kept under
+``--out`` and reused when present (rerun after an interruption continues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from simgi.io import atomic_write_text  # noqa: E402
+
+BIN = Path(sys.executable).parent
+IDEAL = ("material.film=false", "camera.noise=false", "camera.vignetting_scale=0",
+         "material.albedo_variation=0", "material.vessel_density=0")
+#: (row label, scene overrides, extra ``recon run`` options)
+ROWS = (
+    ("baseline (preview, film, noise, vignetting, texture)", (), ()),
+    ("- specular film", ("material.film=false",), ()),
+    ("- sensor noise", ("camera.noise=false",), ()),
+    ("- vignetting", ("camera.vignetting_scale=0",), ()),
+    ("- albedo texture (uniform albedo)", ("material.albedo_variation=0", "material.vessel_density=0"), ()),
+    ("ideal: all four removed", IDEAL, ()),
+    ("ideal, solver at 128 px (default 64)", IDEAL, ("--max-side", "128")),
+)
+
+
+def _run(cmd: list[str]) -> None:
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"failed ({r.returncode}): {' '.join(cmd)}\n{r.stderr[-2000:]}")
+
+
+def measure(label: str, overrides, run_opts, frames: int, out: Path) -> dict:
+    """Render (if absent), reconstruct (if absent) and score one row; returns its figures."""
+    tag = "".join(c if c.isalnum() else "_" for c in label)[:60]
+    ds, run = out / f"ds-{'_'.join(overrides) or 'base'}"[:200], out / f"run-{tag}"
+    sets = ["--set", "peristalsis.enabled=false"]
+    for o in overrides:
+        sets += ["--set", o]
+    if not (ds / "manifest.json").exists():
+        _run([str(BIN / "simgi"), "render", "scenes/stomach.toml", "-o", str(ds), "--frames", str(frames),
+              "--force", "--quiet", *sets])
+    metrics = run / "metrics.json"
+    if not metrics.exists():
+        _run([str(BIN / "recon"), "run", str(ds), "-o", str(run), "-q", *run_opts])
+        _run([str(BIN / "recon"), "evaluate", str(ds), str(run), "-o", str(metrics), "-q"])
+    m = json.loads(metrics.read_text())
+    d, mp = m.get("depth") or {}, m.get("map") or {}
+    return {"label": label, "depth_pct": d.get("mean_rms_pct"), "depth_mm": d.get("mean_rms_mm"),
+            "map_mm": mp.get("rms_mm"), "map_pct": mp.get("rms_pct")}
+
+
+def table(rows: list[dict], frames: int) -> str:
+    base = rows[0]["depth_pct"]
+    out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {frames} frames, "
+           f"{_dt.date.today().isoformat()})", "",
+           "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm | map RMS mm (rigid ICP) |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['label']} | {r['depth_pct']:.2f} | {r['depth_pct'] - base:+.2f} | {r['depth_mm']:.2f} | "
+                   f"{r['map_mm']:.2f} |")
+    out += ["", "Each row removes one departure from near-light SfS's assumptions (scene overrides in "
+            "bench/sfs_error_budget.py); depth RMS is the mean over frames of the per-frame RMS, % of the mean "
+            "true depth, with no scale fit. What remains in the ideal rows is the solver's own error: its "
+            "smoothness prior across occluding rugae and depth edges, and the working resolution.", ""]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--out", default=str(REPO / "bench" / "_work" / "sfs_budget"))
+    ap.add_argument("--md", default=None, help="also write the table to this markdown file")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for label, ov, opts in ROWS:
+        rows.append(measure(label, ov, opts, a.frames, out))
+        print(f"{label}: depth {rows[-1]['depth_pct']:.2f} %, map {rows[-1]['map_mm']:.2f} mm", file=sys.stderr,
+              flush=True)
+    md = table(rows, a.frames)
+    print(md)
+    if a.md:
+        atomic_write_text(Path(a.md), md + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
