@@ -88,12 +88,17 @@ class Outcome:
 
     peak_rss_mib: float | None = None
     """Peak resident memory of the script (the larger of its own and its largest waited-for child's), MiB."""
-    status_ok: bool | None = None
-    """Set for a saved outcome reused by ``--merge`` (its status carries the date)."""
+    saved: str | None = None
+    """When the run was made, for an outcome reused from its saved run by ``--merge`` (None: ran now)."""
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok" if self.status_ok is None else self.status_ok
+        return self.status == "ok"
+
+    @property
+    def label(self) -> str:
+        """The status as shown, with the date of a reused saved run."""
+        return self.status if self.saved is None else f"{self.status} (saved run of {self.saved})"
 
 
 #: Where each script's last outcome is kept, under the bench folder (``--merge`` fills results.md with those
@@ -110,15 +115,15 @@ def save_outcome(o: Outcome, saved_dir: Path, when: str) -> None:
 
 
 def load_outcome(name: str, saved_dir: Path) -> Outcome | None:
-    """The saved outcome of script ``name`` (its status says when it ran), or None when absent or unreadable."""
+    """The saved outcome of script ``name`` (``saved``: when it ran), or None when absent or unreadable."""
+    names = {f.name for f in dataclasses.fields(Outcome)}
     try:
         d = json.loads((saved_dir / f"{name}.json").read_text())
         when = d.pop("when", "?")
-        o = Outcome(**d)
+        o = Outcome(**{k: v for k, v in d.items() if k in names and k != "saved"})
     except (OSError, ValueError, TypeError):
         return None
-    o.status = f"{o.status} (saved run of {when})" if o.ok else o.status
-    o.status_ok = o.ok or o.status.startswith("ok ")
+    o.saved = when
     return o
 
 
@@ -434,7 +439,7 @@ def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results
         out.append("| (no targets reported) | | | | |")
     out += ["", "## Scripts", "", "| script | status | wall time (s) | peak memory (MiB) | load (1 min) start / end |",
             "|---|---|---:|---:|---|"]
-    out += [f"| {o.name} | {o.status} | {o.wall_s:.1f} | {_mib(o.peak_rss_mib)} | "
+    out += [f"| {o.name} | {o.label} | {o.wall_s:.1f} | {_mib(o.peak_rss_mib)} | "
             f"{_load(o.load_start)} / {_load(o.load_end)} |" for o in outcomes]
     if not outcomes:
         out.append("| (none found) | | | |")
@@ -444,7 +449,7 @@ def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results
         out.append(body if body else "_(no output on stdout)_")
         if not o.ok:
             tail = "\n".join(o.stderr.rstrip().splitlines()[-STDERR_TAIL_LINES:])
-            out += ["", f"**{o.status}** after {o.wall_s:.1f} s. End of stderr:", "", "```text",
+            out += ["", f"**{o.label}** after {o.wall_s:.1f} s. End of stderr:", "", "```text",
                     tail or "(empty)", "```"]
     return "\n".join(out) + "\n"
 
@@ -498,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         ran = {o.name for o in outcomes}
         for path in discover(args.bench_dir, []):
             if path.name not in ran and (old := load_outcome(path.name, args.saved_dir)) is not None:
-                say(f"bench: {path.name}: from its saved run ({old.status})")
+                say(f"bench: {path.name}: from its saved run ({old.label})")
                 outcomes.append(old)
         outcomes.sort(key=lambda o: o.name)
 
