@@ -63,9 +63,10 @@ def measure(label: str, overrides, run_opts, frames: int, out: Path) -> dict:
     if not (ds / "manifest.json").exists():
         _run([str(BIN / "simgi"), "render", "scenes/stomach.toml", "-o", str(ds), "--frames", str(frames),
               "--force", "--quiet", *sets])
-    metrics = run / "metrics.json"
+    metrics = run / "scores.json"
     if not metrics.exists():
-        _run([str(BIN / "recon"), "run", str(ds), "-o", str(run), "-q", *run_opts])
+        # the true poses (an oracle input) keep the map column about the depth alone, as in earlier budgets
+        _run([str(BIN / "recon"), "run", str(ds), "-o", str(run), "-q", "--poses", "gt", *run_opts])
         _run([str(BIN / "recon"), "evaluate", str(ds), str(run), "-o", str(metrics), "-q"])
     m = json.loads(metrics.read_text())
     d, mp = m.get("depth") or {}, m.get("map") or {}
@@ -77,7 +78,7 @@ def table(rows: list[dict], frames: int) -> str:
     base = rows[0]["depth_pct"]
     out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {frames} frames, "
            f"{_dt.date.today().isoformat()})", "",
-           "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm | map RMS mm (rigid ICP) |",
+           "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm | map RMS mm (rigid ICP, true poses: oracle) |",
            "|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['label']} | {r['depth_pct']:.2f} | {r['depth_pct'] - base:+.2f} | {r['depth_mm']:.2f} | "

@@ -351,22 +351,10 @@ def read_tum(path: Path) -> np.ndarray:
 
 
 def parse_frames(spec: str | None, n: int) -> list[int]:
-    """``"A:B"`` (Python slice, end exclusive; either side may be empty) to a list of frame indices."""
-    if not spec:
-        return list(range(n))
-    try:
-        parts = spec.split(":")
-        if len(parts) == 1:
-            return [int(parts[0])]
-        a = int(parts[0]) if parts[0] else 0
-        b = int(parts[1]) if parts[1] else n
-        s = int(parts[2]) if len(parts) > 2 and parts[2] else 1
-    except ValueError:
-        raise UserError(f"--frames {spec!r}: expected A:B (integers, end exclusive)") from None
-    idx = list(range(n))[a:b:s]
-    if not idx:
-        raise UserError(f"--frames {spec!r}: selects no frame of the {n} in the dataset")
-    return idx
+    """``"A:B[:S]"`` to a list of frame indices (:func:`recon.frames.parse_frame_range`)."""
+    from recon.frames import parse_frame_range
+
+    return parse_frame_range(spec, n)
 
 
 def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_depth: bool = True) -> Sequence:

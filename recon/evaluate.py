@@ -290,72 +290,171 @@ def read_ply_points(path: Path) -> np.ndarray:
     return np.asarray(obj.vertices, np.float64)
 
 
-def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: int = 20000,
-                 progress: bool = False) -> dict:
-    """Score a ``recon run`` output folder against its dataset.
-
-    Reads ``run.json`` (method, alignment the method needs, frames), ``depth/NNNNNN.png`` and ``map.ply``.
-    Returns the metrics dict written by ``recon evaluate``.
-    """
+def _read_run_meta(run_dir: Path) -> dict:
+    """``run.json`` of a run folder, or ``{}`` when there is none (a folder written by another method)."""
     import json
 
+    meta_path = run_dir / "run.json"
+    if not meta_path.exists():
+        return {}
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as e:
+        raise UserError(f"{meta_path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"{meta_path}: expected a JSON object")
+    return meta
+
+
+def check_same_dataset(meta: dict, ds, run_dir: Path) -> None:
+    """Refuse to score a run against a dataset other than the one it was made from (``run.json``'s
+    ``dataset_id``: the scene config hash and frame count)."""
+    rid = meta.get("dataset_id")
+    if not rid:
+        return
+    mine = ds.manifest.get("config_hash")
+    if rid.get("config_hash") and mine and rid["config_hash"] != mine:
+        raise UserError(f"{run_dir / 'run.json'}: the run was made from another dataset ({meta.get('dataset')}, "
+                        f"config hash {rid['config_hash'][:12]}...), not {ds.root} (config hash {mine[:12]}...)")
+
+
+def _frame_of_time(times: np.ndarray, t: float, source: str) -> int:
+    k = int(np.argmin(np.abs(times - t)))
+    if abs(times[k] - t) > 1e-6 * max(1.0, abs(t)) + 1e-9:
+        raise UserError(f"{source}: time {t!r} s is not the time of any frame of the dataset")
+    return k
+
+
+def read_run_poses(path: Path, ds) -> dict[int, np.ndarray]:
+    """Poses of a run's ``poses.txt`` (TUM, camera-to-world), keyed by the frame whose time they carry."""
+    from simgi.poses import read_tum
+
+    t, P = read_tum(path)
+    times = np.asarray(ds.times, np.float64)
+    return {_frame_of_time(times, float(ti), str(path)): Pi for ti, Pi in zip(t, P, strict=True)}
+
+
+def has_ground_truth(ds) -> bool:
+    """Whether a dataset holds the labels scoring needs (true depth and poses)."""
+    return bool(ds.manifest.get("ground_truth", True)) and "depth" in ds.frame_kinds
+
+
+def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: int = 20000,
+                 progress: bool = False, depth_alignment: str | None = None, map_scale: str | None = None,
+                 metric_path: bool | None = None) -> dict:
+    """Score a run folder against its dataset's ground truth.
+
+    The folder is the contract of ``recon run`` and of any other method: ``depth/NNNNNN.png`` (the
+    dataset's depth encoding), ``map.ply`` (points, mm, in the frame of ``poses.txt`` when there is one,
+    else the world frame), ``poses.txt`` (TUM, camera-to-world, mm, times of the dataset's frames) and
+    ``run.json``, each optional. Without ``run.json`` the frames scored are those with a depth map or a
+    pose, depth and map are taken as metric and the path as mm, unless the arguments say otherwise.
+
+    Parameters
+    ----------
+    dataset_dir : str or Path, the dataset (format v1, with ground truth).
+    run_dir : str or Path, the run folder.
+    max_points : int, map points scored (random subset).
+    progress : bool, progress bars and a note while the map is scored.
+    depth_alignment : ``"none"`` or ``"scale-per-frame"``, or None (run.json's, else ``"none"``).
+    map_scale : ``"metric"`` or ``"up-to-scale"``, or None (run.json's, else metric).
+    metric_path : bool or None, poses.txt is in mm (None: run.json's, else True).
+
+    Returns
+    -------
+    The metrics dict written by ``recon evaluate`` (``depth``, ``path``, ``map`` where their files exist).
+    """
     from tqdm import tqdm
 
     import simgi.dataset
 
     run_dir = Path(run_dir)
-    meta_path = run_dir / "run.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{meta_path}: not found; expected the output folder of `recon run`") from None
-    except json.JSONDecodeError as e:
-        raise UserError(f"{meta_path}: not valid JSON ({e})") from None
+    if not run_dir.is_dir():
+        raise UserError(f"{run_dir}: run folder not found")
+    meta = _read_run_meta(run_dir)
     ds = simgi.dataset.open(dataset_dir, verify_checksums=False)
-    alignment = meta.get("depth_alignment", "none")
-    frames = meta.get("frames", [])
+    if not has_ground_truth(ds):
+        raise UserError(f"{dataset_dir}: the dataset has no ground truth (imported frames); there is nothing to "
+                        "score against")
+    check_same_dataset(meta, ds, run_dir)
+    alignment = depth_alignment or meta.get("depth_alignment", "none")
+    if alignment not in ALIGNMENTS:
+        raise UserError(f"depth alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
+    depth_files = sorted(run_dir.glob("depth/[0-9]*.png"))
+    est_poses = read_run_poses(run_dir / "poses.txt", ds) if (run_dir / "poses.txt").exists() else None
+    mp = run_dir / "map.ply"
+    if not depth_files and est_poses is None and not mp.exists():
+        raise UserError(f"{run_dir}: nothing to score: expected depth/NNNNNN.png, map.ply or poses.txt "
+                        "(see docs/format.md, 'Scoring your own method')")
+    frames = meta.get("frames")
+    if frames is None:
+        fs = {int(p.stem) for p in depth_files if p.stem.isdigit()} | set(est_poses or {})
+        frames = sorted(fs) if fs else list(ds.indices)
+    frames = [int(f) for f in frames]
+    bad = [f for f in frames if f not in set(ds.indices)]
+    if bad:
+        raise UserError(f"{run_dir}: frame {bad[0]} is not in {dataset_dir}")
     per_frame = []
-    gts = []
     for i in tqdm(frames, disable=not progress, desc="depth"):
         p = run_dir / "depth" / f"{int(i):06d}.png"
         if not p.exists():
             continue
-        fr = ds[int(i)] if int(i) < len(ds) else None
-        if fr is None:
-            raise UserError(f"{p}: frame {i} is not in {dataset_dir}")
-        gt = fr.depth.astype(np.float64)
-        e = depth_error(read_depth_png(p), gt, alignment)
+        gt = ds.frame(int(i)).depth.astype(np.float64)
+        est = read_depth_png(p)
+        if est.shape != gt.shape:
+            raise UserError(f"{p}: {est.shape[1]}x{est.shape[0]} px, expected the dataset's "
+                            f"{gt.shape[1]}x{gt.shape[0]}")
+        e = depth_error(est, gt, alignment)
         e["frame"] = int(i)
         per_frame.append(e)
-        gts.append(gt[gt > 0])
     out: dict = {"dataset": str(dataset_dir), "run": str(run_dir), "method": meta.get("sfs"),
-                 "map_method": meta.get("map"), "depth_alignment": alignment}
+                 "map_method": meta.get("map"), "depth_alignment": alignment,
+                 "oracle_inputs": meta.get("oracle_inputs", [])}
     if per_frame:
         rms = np.array([f["rms_mm"] for f in per_frame])
         pct = np.array([f["rms_pct"] for f in per_frame])
         out["depth"] = {"alignment": alignment, "frames": per_frame,
                         "mean_rms_mm": float(np.nanmean(rms)), "mean_rms_pct": float(np.nanmean(pct)),
                         "median_rms_pct": float(np.nanmedian(pct))}
-    mp = run_dir / "map.ply"
+    path_meta = meta.get("path") or {}
+    metric = bool(path_meta.get("metric", True)) if metric_path is None else bool(metric_path)
+    gt_poses = {f: ds.frame(f).pose for f in frames}
+    init = None
+    if est_poses is not None:
+        from recon.pose_error import align, path_error
+
+        out["path"] = path_error(est_poses, gt_poses, frames, metric)
+        common = [f for f in frames if f in est_poses]
+        if len(common) >= 3:
+            init = align(np.array([est_poses[f] for f in common]), np.array([gt_poses[f] for f in common]),
+                         with_scale=not metric)
+            if not np.linalg.det(init[:3, :3]) > 0:  # a degenerate path (all centres at one point)
+                init = gt_poses[common[0]] @ np.linalg.inv(est_poses[common[0]])
+        elif common:
+            init = gt_poses[common[0]] @ np.linalg.inv(est_poses[common[0]])
     if mp.exists():
+        if progress:
+            print("scoring the map: ICP to the true mesh, then exact distances ...", flush=True)
         from recon.fusion import VoxelMap, backproject
 
         rays = ds.camera.pixel_rays()
         ref = VoxelMap(0.5)
         depths = []
-        for i in frames:
-            fr = ds[int(i)]
+        map_frames = [int(f) for f in meta.get("map_frames", frames)] or frames
+        for i in map_frames:
+            fr = ds.frame(int(i))
             d = fr.depth.astype(np.float64)
             depths.append(d[d > 0])
             ref.add(backproject(d, rays, fr.pose, stride=2))
         ref_pts, _, _ = ref.points()
         ref_depth = float(np.concatenate(depths).mean()) if depths else float("nan")
-        up_to_scale = bool(meta.get("map_up_to_scale", False))
-        init = None
+        if map_scale not in (None, "metric", "up-to-scale"):
+            raise UserError(f"map scale '{map_scale}': expected metric or up-to-scale")
+        up_to_scale = bool(meta.get("map_up_to_scale", False)) if map_scale is None else map_scale == "up-to-scale"
         if meta.get("map_reference_frame") is not None:
             # mosaic map: reference camera frame in plane units (that camera's height = 1): start ICP from
             # the reference frame's true pose and its true depth on the optical axis
-            fr = ds[int(meta["map_reference_frame"])]
+            fr = ds.frame(int(meta["map_reference_frame"]))
             cx, cy = ds.camera.principal_point
             d = fr.depth.astype(np.float64)
             win = d[int(round(cy)) - 2:int(round(cy)) + 3, int(round(cx)) - 2:int(round(cx)) + 3]
@@ -365,4 +464,7 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
         out["map"] = map_error(read_ply_points(mp), mesh, ref_pts, ref_depth, with_scale=up_to_scale, init=init,
                                max_points=max_points)
         out["map"]["up_to_scale"] = up_to_scale
+        out["map"]["init"] = ("the estimated path aligned to the true path" if init is not None
+                              and meta.get("map_reference_frame") is None else
+                              "the mosaic's reference frame" if init is not None else "identity (world frame)")
     return out

@@ -1,7 +1,10 @@
-"""End-to-end regression gate: render a small NanEye sequence, reconstruct it, score it against ground
-truth, and fail when an error exceeds the threshold stored in tests/e2e_gate.toml (see the rule there).
+"""End-to-end regression gate: render a small NanEye sequence, reconstruct it with the pipeline every
+command uses (:func:`recon.pipeline.reconstruct`: estimated camera path, near-light SfS, fusion), score it
+against ground truth, and fail when an error exceeds the threshold stored in tests/e2e_gate.toml (see the
+rule there).
 
-The gate is shown to be sensitive: the same gate with vignetting correction switched off must fail.
+The gate is shown to be sensitive: the same gate with vignetting correction switched off must fail, and so
+must the gate whose pose estimation is replaced by identity poses.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -20,7 +24,7 @@ def exceeded(result: dict, thresholds: dict) -> list[str]:
     """Names (with value and threshold) of the gate figures that exceed their thresholds (NaN exceeds)."""
     bad = []
     for key, limit in thresholds.items():
-        v = float(result[key])
+        v = float(result.get(key, float("nan")))  # a figure the run did not produce exceeds
         if not v <= float(limit):
             bad.append(f"{key} = {v:.4g} > {limit}")
     return bad
@@ -39,17 +43,26 @@ def gate_dataset(tmp_path_factory) -> Path:
 
 
 def _run(dataset: Path, out: Path, **switches) -> dict:
-    from recon.validate.pipeline import PipelineConfig, reconstruct_and_score
+    from recon.pipeline import RunConfig
+    from recon.sfm import SfmOptions
+    from recon.validate.pipeline import reconstruct_and_score
 
-    cfg = dataclasses.replace(PipelineConfig(**GATE["pipeline"]), **switches)
-    return reconstruct_and_score(dataset, list(range(int(GATE["scene"]["frames"]))), cfg, out)
+    cfg = dataclasses.replace(RunConfig(**GATE["pipeline"], sfm=SfmOptions(deterministic=True)), **switches)
+    r = reconstruct_and_score(dataset, list(range(int(GATE["scene"]["frames"]))), cfg, out)
+    for k, v in (r.get("path") or {}).items():  # camera-path figures beside the depth and map ones
+        r[f"path_{k}"] = v
+    if "path_scale_error_pct" in r:
+        r["path_abs_scale_error_pct"] = abs(r["path_scale_error_pct"])
+    return r
 
 
 def test_gate(gate_dataset, tmp_path):
     r = _run(gate_dataset, tmp_path / "full")
     print(f"gate: depth {r['depth_rms_pct']:.3f} % ({r['depth_alignment']}), map {r['map_rms_mm']:.4f} mm "
-          f"({r['map_alignment']})")
-    assert r["error"] is None
+          f"({r['map_alignment']}), path: {r['registered']}/{r['of']} registered, ATE Sim(3) "
+          f"{r.get('path_ate_sim3_mm', float('nan')):.4f} mm, scale error "
+          f"{r.get('path_scale_error_pct', float('nan')):.3f} %")
+    assert r["error"] is None and r["poses"] == "estimate" and not r["oracle"]
     assert r["depth_alignment"] == "none" and r["map_alignment"] == "icp-rigid"
     bad = exceeded(r, GATE["thresholds"])
     assert not bad, "end-to-end gate failed: " + "; ".join(bad)
@@ -62,6 +75,22 @@ def test_gate_sensitive(gate_dataset, tmp_path):
     bad = exceeded(r, GATE["thresholds"])
     assert bad, f"the gate did not notice vignetting correction switched off: {r}"
     assert r["depth_rms_pct"] > GATE["thresholds"]["depth_rms_pct"]
+
+
+def test_gate_fails_with_identity_poses(gate_dataset, tmp_path):
+    """Pose estimation replaced by identity poses (every frame at the first camera): the gate must fail."""
+    from simgi.dataset import open as open_dataset
+    from simgi.poses import write_tum
+
+    ds = open_dataset(gate_dataset, verify_checksums=False)
+    n = int(GATE["scene"]["frames"])
+    tum = tmp_path / "identity.txt"
+    write_tum(tum, ds.times[:n], np.tile(np.eye(4), (n, 1, 1)))
+    r = _run(gate_dataset, tmp_path / "identity", poses=str(tum))
+    print(f"gate with identity poses: depth {r['depth_rms_pct']:.3f} %, map {r['map_rms_mm']:.4f} mm")
+    bad = exceeded(r, GATE["thresholds"])
+    assert bad, f"the gate did not notice identity poses: {r}"
+    assert r["path_ate_sim3_mm"] > GATE["thresholds"]["path_ate_sim3_mm"]
 
 
 def test_exceeded_names_each_figure():

@@ -103,7 +103,8 @@ def test_run_gt_depth_fusion_then_evaluate(plane_dataset, tmp_path):
     from recon.cli import main
 
     out = tmp_path / "run"
-    assert main(["run", str(plane_dataset), "-o", str(out), "--sfs", "gt", "--map", "fusion", "-q"]) == 0
+    assert main(["run", str(plane_dataset), "-o", str(out), "--sfs", "gt", "--map", "fusion", "--poses", "gt",
+                 "-q"]) == 0
     d = cv2.imread(str(out / "depth" / "000002.png"), cv2.IMREAD_UNCHANGED)
     assert d.dtype == np.uint16 and (d > 0).any()
     assert main(["evaluate", str(plane_dataset), str(out), "-o", str(tmp_path / "m.json"), "-q"]) == 0
@@ -125,4 +126,23 @@ def test_evaluate_names_a_missing_run(plane_dataset, tmp_path, capsys):
     from recon.cli import main
 
     assert main(["evaluate", str(plane_dataset), str(tmp_path / "nothing"), "-q"]) == 2
-    assert "run.json" in capsys.readouterr().err
+    assert "nothing: run folder not found" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["evaluate", str(plane_dataset), str(tmp_path / "empty"), "-q"]) == 2
+    assert "nothing to score" in capsys.readouterr().err
+
+
+def test_featureless_sequence_gives_exit_2_and_says_why(plane_dataset, tmp_path, capsys):
+    """The analytic plane has no texture SIFT can match: nothing registers, no map; exit 2, metrics say why."""
+    import json
+
+    from recon.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", str(plane_dataset), "-o", str(out), "--sfs", "gt", "--deterministic", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame has both depth and a pose" in err and "Traceback" not in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["left_out"]) == {f"{i:06d}" for i in range(4)}
+    assert all(v.startswith("not registered: ") for v in m["left_out"].values())
+    assert m["path"]["registered"] == 0 and "error" in m

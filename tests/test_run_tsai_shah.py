@@ -1,11 +1,11 @@
-"""recon run's per-frame Tsai-Shah depth (recon.commands.run.tsai_shah_depth): solving at a capped resolution
+"""recon run's per-frame Tsai-Shah depth (recon.pipeline.tsai_shah_depth): solving at a capped resolution
 gives the height field of the native-size solution, in full-resolution pixel units."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from recon.commands.run import tsai_shah_depth
+from recon.pipeline import tsai_shah_depth
 from recon.sfs.tsai_shah import reflectance
 
 

@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
+from recon.pipeline import RunConfig, check_config
 from recon.validate import experiments as ex
 from recon.validate import report as rp
-from recon.validate.pipeline import PipelineConfig, check_config
 from simgi.errors import UserError
 
 
@@ -53,14 +53,17 @@ def test_tables_show_a_spread_only_over_two_or_more_repeats():
     assert rp.fig9_rows(one)[0][4] == "1.50" and rp.fig9_rows(two)[0][4] == "2.00 ± 1.41"
 
 
-def test_pipeline_config_rejects_impossible_routes():
-    check_config(PipelineConfig())
-    check_config(PipelineConfig(sfs="tsai-shah", route="mosaic"))
-    for bad in (PipelineConfig(sfs="near-light", route="mosaic"), PipelineConfig(sfs="tsai-shah", route="fusion"),
-                PipelineConfig(sfs="nope")):
-        with pytest.raises(UserError):
+def test_run_config_rejects_impossible_routes():
+    check_config(RunConfig())
+    check_config(RunConfig(sfs="tsai-shah", map="mosaic"))
+    for bad in (RunConfig(sfs="near-light", map="mosaic"), RunConfig(sfs="tsai-shah", map="fusion"),
+                RunConfig(sfs="nope"), RunConfig(map="fusion", poses="none"), RunConfig(max_side=0),
+                RunConfig(voxel_mm=0.0), RunConfig(albedo=float("nan"))):
+        with pytest.raises(ValueError):
             check_config(bad)
-    assert PipelineConfig(vignetting=False, unsharp=False).label() == "near-light/fusion -vignetting -unsharp"
+    assert RunConfig(vignetting=False, unsharp=False).label() == "near-light/fusion -vignetting -unsharp"
+    assert RunConfig(poses="gt").label() == "near-light/fusion (true poses)"
+    assert RunConfig(sfs="tsai-shah", map="none").label() == "tsai-shah/depth"
 
 
 def test_plan_checks_and_scene_overrides():
@@ -192,7 +195,7 @@ def test_amplitude_zero_equals_static_data_and_depth(static_and_zero):
         for i in range(2):
             assert (static / kind / f"{i:06d}.png").read_bytes() == (zero / kind / f"{i:06d}.png").read_bytes()
     d = static_and_zero[2]
-    cfg = PipelineConfig(sfs="near-light", route="depth", max_side=16)
+    cfg = RunConfig(sfs="near-light", map="none", poses="none", max_side=16)
     a = reconstruct_and_score(static, [0, 1], cfg, d / "s")
     b = reconstruct_and_score(zero, [0, 1], cfg, d / "z")
     assert np.isfinite(a["depth_rms_mm"]) and a["depth_rms_mm"] == b["depth_rms_mm"]

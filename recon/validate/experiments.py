@@ -34,7 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from recon.validate.pipeline import PipelineConfig, reconstruct_and_score
+from recon.pipeline import RunConfig
+from recon.sfm import SfmOptions
+from recon.validate.pipeline import reconstruct_and_score
 from simgi.errors import UserError
 
 CAMERAS = ("naneye", "potensic", "voyager")
@@ -111,10 +113,16 @@ def scene_config(kind: str, camera: str, seed: int, plan: Plan, extra: tuple[str
     return load_scene(path, [*ov, *plan.extra_overrides, *extra])
 
 
-def _ablation_config(base: PipelineConfig, name: str) -> PipelineConfig:
+def _ablation_config(base: RunConfig, name: str) -> RunConfig:
     if name == "full":
         return base
     return dataclasses.replace(base, **{name.lstrip("-"): False})
+
+
+def _tag(group: int, scene: str, cfg: RunConfig) -> str:
+    """Work-folder name of one run, e.g. ``g50-open-near-light_fusion-vignetting_true-poses``."""
+    lab = cfg.label().replace("/", "_").replace(" (true poses)", "_true-poses").replace(" ", "")
+    return f"g{group}-{scene}-{lab}"
 
 
 @dataclass
@@ -156,14 +164,17 @@ def run_job(job: Job) -> list[dict]:
                     "dataset": str(path), "rendered": rendered, "seconds": time.perf_counter() - t0,
                     "config_hash": cfg.hash()})
     work = Path(job.work_dir) / f"{job.camera}-r{job.repeat}"
-    base_nl = PipelineConfig(sfs="near-light", route="fusion", max_side=plan.max_side)
-    mosaic = PipelineConfig(sfs="tsai-shah", route="mosaic", max_side=plan.max_side)
-    ts_depth = PipelineConfig(sfs="tsai-shah", route="depth", max_side=plan.max_side)
+    sfm = SfmOptions(deterministic=True)  # one thread, fixed seed: a report is reproducible
+    base_nl = RunConfig(sfs="near-light", map="fusion", poses="estimate", max_side=plan.max_side, sfm=sfm)
+    oracle_nl = dataclasses.replace(base_nl, poses="gt")
+    mosaic = RunConfig(sfs="tsai-shah", map="mosaic", poses="none", max_side=plan.max_side)
+    ts_depth = RunConfig(sfs="tsai-shah", map="none", poses="none", max_side=plan.max_side)
     keep: dict = {}
     for g in sorted(set(plan.groups)):
         frames = list(range(g))
-        for scene, pc in (("open", mosaic), ("open", base_nl), ("closed", base_nl)):
-            tag = f"g{g}-{scene}-{pc.label().replace('/', '_')}"
+        for scene, pc in (("open", mosaic), ("open", base_nl), ("closed", base_nl), ("open", oracle_nl),
+                          ("closed", oracle_nl)):
+            tag = _tag(g, scene, pc)
             r = reconstruct_and_score(ds[scene], frames, pc, work / tag, quiet=job.quiet)
             keep[(scene, pc.label(), g)] = (r, work / tag, ds[scene])
             out.append(_record(r, experiment="fig9", camera=job.camera, repeat=job.repeat, scene=scene, group=g))
@@ -174,7 +185,7 @@ def run_job(job: Job) -> list[dict]:
             if (("open", pc.label(), ga)) in keep:
                 r = keep[("open", pc.label(), ga)][0]
             else:
-                tag = f"g{ga}-open-{pc.label().replace('/', '_').replace(' ', '')}"
+                tag = _tag(ga, "open", pc)
                 r = reconstruct_and_score(ds["open"], list(range(ga)), pc, work / tag, quiet=job.quiet)
             out.append(_record(r, experiment="fig10", camera=job.camera, repeat=job.repeat, scene="open",
                                group=ga, ablation=name, method=pc0.label()))

@@ -4,7 +4,9 @@ The closed stomach (``scenes/stomach.toml``) is rendered once static (``peristal
 once per amplitude of the sweep (``peristalsis.enabled = true``, ``peristalsis.amplitude = a``), same seed,
 camera and frames. On each sequence:
 
-- near-light SfS + fusion with the true poses: the map is scored against the true mesh *at the group's
+- near-light SfS + fusion along the estimated camera path (structure from motion, deterministic): how much
+  of the path and the map survives a moving wall (rigid SfM assumes a static scene);
+- near-light SfS + fusion with the true poses (an oracle row): the map is scored against the true mesh *at the group's
   first frame* (the deformed mesh; frames later in the group saw the wall elsewhere), after a rigid ICP,
   and the per-frame depth against each frame's own true depth (no alignment);
 - Tsai-Shah per-frame depth (one scale per frame);
@@ -27,15 +29,18 @@ from pathlib import Path
 
 import numpy as np
 
+from recon.pipeline import RunConfig
+from recon.sfm import SfmOptions
 from recon.validate.experiments import Plan, scene_config
-from recon.validate.pipeline import PipelineConfig, reconstruct_and_score
+from recon.validate.pipeline import reconstruct_and_score
 
 AMPLITUDES = (0.0, 0.1, 0.2, 0.4)
 #: A frame counts as usable in fusion when the median distance of its points to the scored mesh is at most this
 #: fraction of the frame's mean true depth.
 FUSION_CONSISTENT_REL = 0.05
 #: Figures compared between amplitude 0 and the static sequence.
-COMPARED = ("map_rms_mm", "depth_rms_mm", "ts_depth_rms_pct", "stitch_registered", "fusion_used")
+COMPARED = ("map_rms_mm", "depth_rms_mm", "ts_depth_rms_pct", "stitch_registered", "fusion_used", "est_map_rms_mm",
+            "est_registered")
 
 
 def stitch_share(ds_dir: str | Path, frames: list[int], rng: int = 0) -> tuple[int, int]:
@@ -89,8 +94,10 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
 
     plan = plan or quick_plan()
     frames = list(range(int(n_frames)))
-    nl = PipelineConfig(sfs="near-light", route="fusion", max_side=plan.max_side)
-    ts = PipelineConfig(sfs="tsai-shah", route="depth", max_side=plan.max_side)
+    nl = RunConfig(sfs="near-light", map="fusion", poses="gt", max_side=plan.max_side)
+    nl_est = RunConfig(sfs="near-light", map="fusion", poses="estimate", max_side=plan.max_side,
+                       sfm=SfmOptions(deterministic=True))
+    ts = RunConfig(sfs="tsai-shah", map="none", poses="none", max_side=plan.max_side)
     cases = [("static", None)] + [(f"a={a:g}", float(a)) for a in amplitudes]
     rows = []
     for name, a in cases:
@@ -102,6 +109,8 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
         work = Path(work_dir) / f"stress-{camera}-{name}"
         r_nl = reconstruct_and_score(path, frames, nl, work / "nl", quiet=quiet)
         r_ts = reconstruct_and_score(path, frames, ts, work / "ts", quiet=quiet)
+        r_est = reconstruct_and_score(path, frames, nl_est, work / "nl-est", quiet=quiet)
+        pe = r_est.get("path") or {}
         med = _frame_medians(path, work / "nl", frames, r_nl.get("map_T"))
         used = int(sum(m <= FUSION_CONSISTENT_REL for m in med))
         reg, of = stitch_share(path, frames)
@@ -111,10 +120,15 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
                      "depth_rms_pct": r_nl["depth_rms_pct"], "ts_depth_rms_pct": r_ts["depth_rms_pct"],
                      "stitch_registered": reg, "stitch_share": reg / of, "fusion_used": used,
                      "fusion_share": used / len(frames), "fusion_frame_median_rel": med, "n_frames": len(frames),
+                     "est_map_rms_mm": r_est["map_rms_mm"], "est_map_rms_pct": r_est["map_rms_pct"],
+                     "est_registered": r_est.get("registered"), "est_ate_sim3_pct": pe.get("ate_sim3_pct"),
+                     "est_ate_sim3_mm": pe.get("ate_sim3_mm"), "est_scale_error_pct": pe.get("scale_error_pct"),
+                     "est_error": r_est.get("error"),
                      "seconds": time.perf_counter() - t0})
         if not quiet:
-            print(f"[stress] {name}: map {r_nl['map_rms_mm']:.3f} mm, depth {r_nl['depth_rms_pct']:.2f} %, "
-                  f"stitched {reg}/{of}", flush=True)
+            print(f"[stress] {name}: map {r_nl['map_rms_mm']:.3f} mm (true poses), {r_est['map_rms_mm']:.3f} mm "
+                  f"(estimated path, {r_est.get('registered')}/{len(frames)} registered), depth "
+                  f"{r_nl['depth_rms_pct']:.2f} %, stitched {reg}/{of}", flush=True)
     static = rows[0]
     zero = next((r for r in rows[1:] if r["amplitude"] == 0.0), None)
     eq, diff = None, None
@@ -128,7 +142,7 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
 
 
 def _frame_medians(ds_dir: Path, run_dir: Path, frames: list[int], T, n_sample: int = 2000,
-                   max_depth_mm: float = PipelineConfig.max_depth_mm) -> list[float]:
+                   max_depth_mm: float = RunConfig.max_depth_mm) -> list[float]:
     """Per frame: median distance of its aligned points to the true mesh at the group's first frame, as a
     fraction of the frame's mean true depth."""
     import trimesh

@@ -1,0 +1,646 @@
+"""One reconstruction: ``reconstruct(dataset, RunConfig, out) -> RunResult``, the code path of ``recon run``,
+``recon validate``, the CI gate and the benchmarks.
+
+From the frames and camera.json alone (ground truth is read only where the config names an oracle input:
+``poses="gt"`` or ``sfs="gt"``):
+
+1. **Preprocessing** of each frame (:func:`recon.preprocess.preprocess_frame`, no undistortion: the
+   per-pixel rays of the calibrated camera undo the lens): reflection suppression, vignetting correction
+   with the calibrated field, unsharp masking, each switchable. Frames without signal (black, saturated,
+   flat) are left out with the reason.
+2. **Depth per frame**: near-light SfS (metric, :mod:`recon.sfs.near_light`) or Tsai-Shah (the seed paper's,
+   up to scale), written to ``OUT/depth/``.
+3. **Camera path** (``poses="estimate"``): structure from motion on the preprocessed frames with pycolmap
+   (:mod:`recon.sfm`, specular highlights masked out of the features, intrinsics fixed); its unit from the
+   metric SfS depth at the triangulated points (:func:`recon.sfm.metric_scale`); the camera of the first
+   registered frame is the world frame. Written to ``OUT/poses.txt`` (TUM, mm) and ``OUT/sparse/``
+   (COLMAP text, model units).
+4. **Map**: ``fusion`` back-projects each registered frame's depth with its pose into a voxel-merged cloud
+   (:mod:`recon.fusion`); ``mosaic`` is the seed paper's route (stitch -> Tsai-Shah on the mosaic -> height
+   map, up to scale).
+
+``OUT/run.json`` holds the resolved config, the dataset's identity, the thread count and seed, timings and
+per-frame notes; ``OUT/metrics.json`` (strict JSON) what was built and what was left out, and why.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recon.sfm import SfmOptions
+
+SFS_METHODS = ("near-light", "tsai-shah", "gt")
+MAPS = ("fusion", "mosaic", "none")
+POSE_SOURCES = ("estimate", "gt", "none")
+FEATURE_IMAGES = ("raw", "undistorted")
+DETECTORS = ("turan", "ratio", "arnold")
+CHANNELS = {"R": 0, "G": 1, "B": 2}
+#: Mean linear diffuse albedo (R, G, B) of gastric mucosa assumed by near-light SfS when none is given: the
+#: value simgi's tissue model renders by default. It is a prior of the method, not read from the dataset.
+MUCOSA_ALBEDO = (0.75, 0.35, 0.30)
+#: A frame is black when this fraction of its pixels is below ``DARK_LEVEL`` of full scale.
+BLACK_FRACTION = 0.99
+DARK_LEVEL = 0.01
+#: A frame is saturated when this fraction of its pixels is at full scale in the SfS channel.
+SATURATED_FRACTION = 0.5
+#: A frame is flat when the standard deviation of its lit pixels is below this fraction of full scale.
+FLAT_STD = 0.002
+RUN_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every option of a reconstruction (``recon run``'s options, one field each)."""
+
+    sfs: str = "near-light"
+    """Depth per frame: ``near-light`` (metric), ``tsai-shah`` (the seed paper's, up to scale) or ``gt`` (the
+    dataset's true depth: an oracle input, to test the path and the map alone)."""
+    map: str = "fusion"
+    """3D map: ``fusion`` (per-frame depth and poses, voxel-merged), ``mosaic`` (the seed paper's route) or
+    ``none``."""
+    poses: str = "estimate"
+    """Camera path: ``estimate`` (structure from motion), ``gt`` (the true poses: an oracle input), ``none``
+    (no path; depth only) or the path of a TUM file (mm, camera-to-world, one line per frame)."""
+    frames: tuple[int, ...] | None = None
+    """Frame numbers to use (None: all)."""
+    channel: str = "R"
+    """Colour channel of SfS (mucosa reflects red most: the best signal)."""
+    albedo: float | None = None
+    """Mean albedo of that channel for near-light SfS (None: the prior :data:`MUCOSA_ALBEDO`)."""
+    specular: bool = True
+    """Reflection suppression: detect and inpaint highlights, leave them out of SfS and of the features."""
+    detector: str = "turan"
+    """Specular detector: the seed paper's ``turan`` (the default, since this reproduces its pipeline: the
+    better-F1 ``ratio`` masks ~15 % of an open-patch frame and the inpainted shading costs near-light SfS
+    about 2 points of depth error), ``ratio`` or ``arnold``."""
+    vignetting: bool = True
+    """Vignetting correction with the calibrated field (camera.json / vignetting.png)."""
+    unsharp: bool = True
+    """Unsharp masking."""
+    max_side: int = 64
+    """Near-light SfS solves at most at this resolution (px, longest side), then upsamples."""
+    smoothness: float | None = None
+    """Near-light SfS smoothness weight (None: the solver's default)."""
+    interreflections: int | None = None
+    """Near-light SfS rounds of interreflection correction (None: 1 for production-quality datasets, 0 for
+    preview, whose frames hold direct light only)."""
+    iterations: int = 300
+    """Tsai-Shah sweeps."""
+    ts_max_side: int = 256
+    """Per-frame Tsai-Shah solves at most at this resolution (px), then upsamples."""
+    voxel_mm: float = 0.5
+    """Fusion voxel edge (mm)."""
+    stride: int = 2
+    """Fusion: every k-th pixel of each depth map."""
+    max_depth_mm: float = 60.0
+    """Fusion: metric depth beyond this is ignored (mm)."""
+    features: str = "raw"
+    """Images the SfM features are found on: ``raw`` (the preprocessed frames, with the lens model in
+    COLMAP's camera) or ``undistorted`` (remapped to a pinhole camera first)."""
+    sfm: SfmOptions = field(default_factory=SfmOptions)
+    """Structure-from-motion options (:class:`recon.sfm.SfmOptions`)."""
+    quiet: bool = True
+    """No progress bars."""
+
+    def label(self) -> str:
+        """Short name for tables, e.g. ``near-light/fusion``, ``near-light/fusion -vignetting`` or
+        ``near-light/fusion (true poses)``; ``depth`` stands for map ``none``."""
+        off = [n for n in ("specular", "vignetting", "unsharp") if not getattr(self, n)]
+        route = "depth" if self.map == "none" else self.map
+        tag = " (true poses)" if self.poses == "gt" and self.map == "fusion" else ""
+        return f"{self.sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
+
+
+class ReconstructionError(ValueError):
+    """Nothing could be built from the input; ``OUT/metrics.json`` says why."""
+
+
+def check_config(cfg: RunConfig) -> None:
+    """Raise ValueError for an option out of range or an impossible combination (names option and value)."""
+    if cfg.sfs not in SFS_METHODS:
+        raise ValueError(f"sfs '{cfg.sfs}': expected one of {', '.join(SFS_METHODS)}")
+    if cfg.map not in MAPS:
+        raise ValueError(f"map '{cfg.map}': expected one of {', '.join(MAPS)}")
+    if cfg.channel not in CHANNELS:
+        raise ValueError(f"channel '{cfg.channel}': expected one of {', '.join(CHANNELS)}")
+    if cfg.detector not in DETECTORS:
+        raise ValueError(f"detector '{cfg.detector}': expected one of {', '.join(DETECTORS)}")
+    if cfg.features not in FEATURE_IMAGES:
+        raise ValueError(f"features '{cfg.features}': expected one of {', '.join(FEATURE_IMAGES)}")
+    if cfg.map == "mosaic" and cfg.sfs != "tsai-shah":
+        raise ValueError("map mosaic runs Tsai-Shah SfS on the mosaic (near-light SfS needs each frame's own rays "
+                         "and lights): use sfs tsai-shah with map mosaic (the paper's pipeline), or map fusion")
+    if cfg.map == "fusion" and cfg.sfs == "tsai-shah":
+        raise ValueError("map fusion needs metric depth; Tsai-Shah depth has an unknown scale per frame: use sfs "
+                         "near-light, or map none (depth only) / mosaic with tsai-shah")
+    if cfg.map == "fusion" and cfg.poses == "none":
+        raise ValueError("map fusion needs a camera path: poses estimate, gt or a TUM file")
+    for name, v, lo in (("max_side", cfg.max_side, 8), ("ts_max_side", cfg.ts_max_side, 16),
+                        ("iterations", cfg.iterations, 1), ("stride", cfg.stride, 1)):
+        if not int(v) >= lo:
+            raise ValueError(f"{name} {v}: expected at least {lo}")
+    for name, v in (("voxel_mm", cfg.voxel_mm), ("max_depth_mm", cfg.max_depth_mm)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} {v}: expected a positive number")
+    if cfg.albedo is not None and not (np.isfinite(cfg.albedo) and 0 < cfg.albedo <= 1):
+        raise ValueError(f"albedo {cfg.albedo}: expected a value in (0, 1]")
+    if cfg.interreflections is not None and not 0 <= int(cfg.interreflections) <= 10:
+        raise ValueError(f"interreflections {cfg.interreflections}: expected 0 to 10 rounds")
+    if cfg.smoothness is not None and not (np.isfinite(cfg.smoothness) and cfg.smoothness >= 0):
+        raise ValueError(f"smoothness {cfg.smoothness}: expected a number >= 0")
+
+
+@dataclass
+class RunResult:
+    """What :func:`reconstruct` built (the files are in ``out``)."""
+
+    out: Path
+    """The output folder."""
+    frames: list[int]
+    """The frames given."""
+    depth_frames: list[int]
+    """Frames with a depth map written."""
+    poses: dict[int, np.ndarray] | None
+    """Frame -> (4, 4) ``T_wc`` used for the map (mm, or model units when not metric), None without a path."""
+    left_out: dict[int, str]
+    """Frame -> why it is not in the map (no signal, not registered)."""
+    meta: dict
+    """The contents of ``run.json``."""
+    metrics: dict
+    """The contents of ``metrics.json``."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# per frame
+# ---------------------------------------------------------------------------------------------------------
+def signal_problem(codes: np.ndarray, bit_depth: int, channel: int) -> str | None:
+    """Why a frame holds no usable signal (black, saturated or flat), or None.
+
+    Parameters
+    ----------
+    codes : (h, w, 3) int sensor codes.
+    bit_depth : int, code range ``2**bit_depth - 1``.
+    channel : int, the SfS channel.
+
+    Returns
+    -------
+    A short reason, or None for a usable frame.
+    """
+    top = float(2 ** bit_depth - 1)
+    y = np.asarray(codes, np.float64) / top
+    dark = float(np.mean(y.max(axis=2) < DARK_LEVEL))
+    if dark >= BLACK_FRACTION:
+        return f"black frame ({100 * dark:.1f} % of pixels below {100 * DARK_LEVEL:g} % of full scale)"
+    sat = float(np.mean(y[..., channel] >= 1.0))
+    if sat >= SATURATED_FRACTION:
+        return f"saturated frame ({100 * sat:.1f} % of pixels at full scale)"
+    lit = y[..., channel][y.max(axis=2) >= DARK_LEVEL]
+    if lit.size and float(lit.std()) < FLAT_STD:
+        return f"flat frame (standard deviation {lit.std():.2g} of full scale: no shading)"
+    return None
+
+
+def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Preprocess one delivered frame: the SfS radiance, its mask and the 8-bit image for the features.
+
+    Parameters
+    ----------
+    codes : (h, w, 3) uint16 sensor codes in [0, 2^bit_depth - 1] (``Frame.rgb_codes``), RGB.
+    camera : simgi.camera.CameraModel, its bit depth, response (gain, gamma, exposure), K and dist.
+    field : (h, w) float in (0, 1], the calibrated vignetting field.
+    cfg : RunConfig, the switches and the channel.
+
+    Returns
+    -------
+    radiance : (h, w) float64, render units (``y^gamma / gain / exposure``, vignetting divided out when on);
+    mask : (h, w) bool, pixels SfS and the features may use (signal, and not specular when suppression is on);
+    image : (h, w, 3) uint8, the preprocessed frame, gamma-encoded, RGB.
+    """
+    from recon.preprocess import PreprocessParams, preprocess_frame
+    from recon.specular import dilate_mask
+
+    ch = CHANNELS[cfg.channel]
+    top = 2 ** camera.bit_depth - 1
+    y = np.asarray(codes, np.float64) / top
+    params = PreprocessParams(undistort=False, specular=cfg.specular, detector=cfg.detector,
+                              vignetting=cfg.vignetting, unsharp=cfg.unsharp, channel_order="rgb")
+    res = preprocess_frame(y.astype(np.float32), np.asarray(camera.K_array, np.float64),
+                           np.asarray(camera.dist_array, np.float64), camera.gamma, params, field=field)
+    L = res.frame[..., ch].astype(np.float64) ** camera.gamma / camera.gain / camera.exposure
+    mask = y[..., ch] > 0
+    if cfg.specular:
+        mask &= ~dilate_mask(res.specular_mask, params.inpaint_dilate_px)
+    image = np.clip(np.rint(np.clip(res.frame, 0, 1) * 255.0), 0, 255).astype(np.uint8)
+    return L, mask, image
+
+
+#: Default resolution cap of per-frame Tsai-Shah (px, longest side): the NanEye's native size. Information
+#: travels one pixel per sweep, so at 300 sweeps a larger frame is not solved across anyway.
+TS_MAX_SIDE = 256
+
+
+def tsai_shah_depth(radiance: np.ndarray, mask: np.ndarray, iterations: int, max_side: int = TS_MAX_SIDE
+                    ) -> tuple[np.ndarray, dict]:
+    """Tsai-Shah depth-like map of one frame, and the illuminant estimate used.
+
+    Height in pixel units becomes depth as ``z = w - (Z - mean Z)`` (``w`` = image width in pixels, a nominal
+    distance); it is scored after one scale per frame.
+
+    Parameters
+    ----------
+    radiance : (h, w) float, linear radiance of the SfS channel.
+    mask : (h, w) bool, pixels to use.
+    iterations : int, Tsai-Shah sweeps.
+    max_side : int, the frame is solved at most at this size (longest side, px; area-averaged down, heights
+        scaled back to full-resolution pixels and bilinearly upsampled).
+
+    Returns
+    -------
+    (h, w) float64 depth-like map (full-resolution pixel units, 0 outside the mask), and the illuminant
+    ``{"slant", "tilt", "albedo", "solved_at"}`` (radians; albedo in radiance units).
+    """
+    from recon.sfs.illuminant import estimate_illuminant
+    from recon.sfs.tsai_shah import tsai_shah
+
+    h, w = radiance.shape
+    f = min(1.0, float(max_side) / max(h, w))
+    E = np.where(mask, radiance, 0.0)
+    m = mask
+    if f < 1.0:
+        size = (max(1, round(w * f)), max(1, round(h * f)))
+        E = cv2.resize(E, size, interpolation=cv2.INTER_AREA)
+        m = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+        E = np.where(m, E, 0.0)
+    il = estimate_illuminant(E, m)
+    Z = tsai_shah(E, il.slant, il.tilt, albedo=max(il.albedo, float(np.percentile(E[m], 99))), mask=m,
+                  iterations=iterations)
+    Z = (Z - Z[m].mean()) if m.any() else Z
+    solved_at = [int(Z.shape[0]), int(Z.shape[1])]
+    if f < 1.0:
+        Z = cv2.resize(Z * (w / Z.shape[1]), (w, h), interpolation=cv2.INTER_LINEAR)
+    z = w - Z
+    z = np.where(mask & (z > 0), z, 0.0)
+    return z, {"slant": il.slant, "tilt": il.tilt, "albedo": il.albedo, "solved_at": solved_at}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the run
+# ---------------------------------------------------------------------------------------------------------
+def resolve_frames(cfg: RunConfig, available: list[int]) -> list[int]:
+    """The frames of a run: ``cfg.frames`` (all must be in the dataset) or every frame."""
+    if cfg.frames is None:
+        return list(available)
+    have = set(available)
+    bad = [f for f in cfg.frames if f not in have]
+    if bad:
+        raise ValueError(f"frames {bad[:5]}: not in the dataset (it has frames {available[0]}..{available[-1]})")
+    if not cfg.frames:
+        raise ValueError("frames: the selection is empty")
+    return [int(f) for f in cfg.frames]
+
+
+def _albedo(cfg: RunConfig) -> tuple[float, str]:
+    if cfg.albedo is not None:
+        return float(cfg.albedo), "given"
+    return float(MUCOSA_ALBEDO[CHANNELS[cfg.channel]]), "prior (recon.pipeline.MUCOSA_ALBEDO)"
+
+
+def dataset_identity(ds) -> dict:
+    """What identifies the dataset a run came from: its config hash and frame count (``recon evaluate`` checks
+    that a run folder is scored against the dataset that made it)."""
+    return {"config_hash": ds.manifest.get("config_hash"), "n_frames": int(ds.manifest.get("n_frames", len(ds))),
+            "name": ds.manifest.get("name")}
+
+
+def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
+    """Reconstruct a dataset (module docstring) into the folder ``out``.
+
+    Parameters
+    ----------
+    dataset : str, Path or simgi.dataset.Dataset, a dataset of format v1 (ground truth not needed unless the
+        config names an oracle input).
+    config : RunConfig.
+    out : str or Path, output folder (created; only files of the run are written there).
+
+    Returns
+    -------
+    RunResult. Raises ValueError for a bad config, :class:`ReconstructionError` (after writing
+    ``metrics.json``) when nothing could be built.
+    """
+    import simgi.dataset
+    from simgi.dataset import format as fmt
+    from simgi.io import atomic_write_bytes
+
+    cfg = config
+    check_config(cfg)
+    ds = dataset if hasattr(dataset, "manifest") else simgi.dataset.open(dataset, verify_checksums=False)
+    out = Path(out)
+    frames = resolve_frames(cfg, list(ds.indices))
+    cam = ds.camera
+    ch = CHANNELS[cfg.channel]
+    albedo, albedo_source = _albedo(cfg)
+    inter = cfg.interreflections
+    if inter is None:
+        inter = 1 if ds.config.get("render", {}).get("quality") == "production" else 0
+    (out / "depth").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {"preprocess_s": 0.0, "sfs_s": 0.0, "sfm_s": 0.0, "fusion_s": 0.0}
+    left_out: dict[int, str] = {}
+    per_frame: dict[str, dict] = {}
+    depths: dict[int, np.ndarray] = {}
+    feat_images, feat_masks, feat_ids = [], [], []
+    field_v = ds.vignetting.astype(np.float64)
+    rays = cam.pixel_rays()
+    lights = np.asarray(cam.lights.positions_mm, np.float64)
+    need_features = cfg.poses == "estimate" and cfg.map != "mosaic" and len(frames) > 1
+    for i in _progress(frames, cfg.quiet, cfg.label()):
+        fr = ds.frame(i)
+        codes = fr.rgb_codes
+        why = signal_problem(codes, cam.bit_depth, ch)
+        if why is not None:
+            left_out[i] = why
+            per_frame[f"{i:06d}"] = {"left_out": why}
+            continue
+        t1 = time.perf_counter()
+        L, mask, image = preprocess(codes, cam, field_v, cfg)
+        timings["preprocess_s"] += time.perf_counter() - t1
+        if need_features:
+            feat_images.append(image)
+            feat_masks.append(mask)
+            feat_ids.append(i)
+        if int(mask.sum()) < 4:
+            left_out[i] = f"no usable pixel for SfS ({int(mask.sum())} after masking)"
+            per_frame[f"{i:06d}"] = {"left_out": left_out[i]}
+            continue
+        info: dict = {"masked_px": int((~mask).sum())}
+        t1 = time.perf_counter()
+        if cfg.sfs == "gt":
+            z = fr.depth.astype(np.float64)
+        elif cfg.sfs == "near-light":
+            from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
+
+            z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
+                               smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,
+                               max_side=cfg.max_side, robust=True, interreflections=inter)
+        else:
+            z, info["illuminant"] = tsai_shah_depth(L, mask, cfg.iterations, cfg.ts_max_side)
+        timings["sfs_s"] += time.perf_counter() - t1
+        z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
+        atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
+        depths[i] = z.astype(np.float32)
+        per_frame[f"{i:06d}"] = info
+    metric = cfg.sfs in ("near-light", "gt")
+    meta: dict = {"format": "recon-run", "format_version": RUN_FORMAT, "dataset": str(ds.root),
+                  "dataset_id": dataset_identity(ds), "config": _config_dict(cfg), "label": cfg.label(),
+                  "sfs": cfg.sfs, "map": cfg.map, "frames": frames, "channel": cfg.channel, "albedo": albedo,
+                  "albedo_source": albedo_source, "interreflections": inter,
+                  "depth_alignment": "none" if metric else "scale-per-frame",
+                  "oracle_inputs": _oracles(cfg), "per_frame": per_frame, "map_up_to_scale": not metric,
+                  "map_init": None}
+    metrics: dict = {"frames": len(frames), "depth_frames": len(depths), "left_out": {}}
+    poses, path_meta = None, {"source": cfg.poses}
+    if cfg.map != "mosaic" and cfg.poses != "none":
+        t1 = time.perf_counter()
+        poses, path_meta = _camera_path(ds, cfg, frames, depths, feat_images, feat_masks, feat_ids, out, metric,
+                                        left_out)
+        timings["sfm_s"] = time.perf_counter() - t1
+    meta["path"] = path_meta
+    if cfg.map == "fusion":
+        from recon.fusion import VoxelMap, backproject
+
+        t1 = time.perf_counter()
+        fused = VoxelMap(cfg.voxel_mm)
+        used = [i for i in frames if i in depths and poses is not None and i in poses]
+        for i in frames:
+            if i in depths and (poses is None or i not in poses) and i not in left_out:
+                left_out[i] = "no pose"
+        for i in used:
+            z = depths[i].astype(np.float64)
+            fused.add(backproject(np.where(z <= cfg.max_depth_mm, z, 0.0), rays, poses[i], cfg.stride))
+        timings["fusion_s"] = time.perf_counter() - t1
+        if used:
+            P, _, _ = fused.points()
+            atomic_write_bytes(out / "map.ply", fmt.ply_bytes(P, np.zeros((0, 3), np.int64)))
+            meta["map_frame"] = "world, mm" if cfg.poses != "estimate" else \
+                f"camera of frame {path_meta.get('origin_frame')}, mm (the estimated path's frame)"
+            meta["map_points"] = int(len(P))
+        meta["map_frames"] = used
+        metrics["map_frames"] = len(used)
+    elif cfg.map == "mosaic":
+        meta.update(_mosaic_map(ds, frames, out, cfg))
+    metrics["left_out"] = {f"{k:06d}": v for k, v in sorted(left_out.items())}
+    metrics["path"] = {k: v for k, v in path_meta.items() if k not in ("frame_scales",)}
+    meta["timings"] = {**timings, "total_s": time.perf_counter() - t0,
+                       "sfs_s_per_frame": timings["sfs_s"] / max(len(depths), 1),
+                       "sfm_s_per_frame": timings["sfm_s"] / max(len(frames), 1)}
+    nothing = not depths or (cfg.map == "fusion" and not meta.get("map_frames"))
+    if nothing:
+        metrics["error"] = ("no frame gave depth" if not depths else
+                            "no frame has both depth and a pose: no map") + _why(left_out)
+    _write_json(out / "run.json", meta)
+    _write_json(out / "metrics.json", metrics)
+    if nothing:
+        raise ReconstructionError(f"{ds.root}: {metrics['error']}; see {out / 'metrics.json'}")
+    return RunResult(out=out, frames=frames, depth_frames=sorted(depths), poses=poses, left_out=left_out,
+                     meta=meta, metrics=metrics)
+
+
+def _why(left_out: dict[int, str]) -> str:
+    if not left_out:
+        return ""
+    reasons: dict[str, int] = {}
+    for v in left_out.values():
+        key = v.split(" (")[0]
+        reasons[key] = reasons.get(key, 0) + 1
+    return " (" + "; ".join(f"{n} x {k}" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1])) + ")"
+
+
+def _oracles(cfg: RunConfig) -> list[str]:
+    o = []
+    if cfg.poses == "gt":
+        o.append("true poses")
+    if cfg.sfs == "gt":
+        o.append("true depth")
+    return o
+
+
+def _config_dict(cfg: RunConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    d["frames"] = None if cfg.frames is None else list(cfg.frames)
+    return d
+
+
+def _progress(items, quiet: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(items, disable=quiet, desc=desc, leave=False)
+
+
+def _camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: list, masks: list, ids: list,
+                 out: Path, metric: bool, left_out: dict) -> tuple[dict | None, dict]:
+    """The poses of the map and what run.json says of them (``poses`` estimate / gt / TUM file)."""
+    from simgi.poses import read_tum, write_tum
+
+    times = {i: ds.frame(i).time for i in frames}
+    if cfg.poses != "estimate":
+        if cfg.poses == "gt":
+            poses = {i: ds.frame(i).pose for i in frames}
+            meta = {"source": "gt", "oracle": True, "metric": True, "units": "mm", "origin_frame": None}
+        else:
+            _, P = read_tum(cfg.poses)
+            if len(P) < max(frames) + 1:
+                raise ValueError(f"{cfg.poses}: {len(P)} poses, need {max(frames) + 1} for the frames selected")
+            poses = {i: P[i] for i in frames}
+            meta = {"source": str(cfg.poses), "metric": True, "units": "mm (as given)", "origin_frame": None}
+        write_tum(out / "poses.txt", np.array([times[f] for f in frames]), np.array([poses[f] for f in frames]))
+        return poses, meta
+    if len(ids) <= 1 and len([f for f in frames if f not in left_out]) <= 1:
+        # one usable frame: its camera is the world frame, there is no path to estimate
+        only = [f for f in frames if f not in left_out]
+        poses = {only[0]: np.eye(4)} if only else {}
+        meta = {"source": "estimate", "method": "none (one frame: its camera is the world frame)",
+                "registered": len(poses), "of": len(frames), "metric": metric, "scale": 1.0,
+                "origin_frame": only[0] if only else None}
+        if poses:
+            write_tum(out / "poses.txt", np.array([times[f] for f in poses]), np.array(list(poses.values())))
+        return poses, meta
+    from recon.sfm import estimate_path, metric_scale, scaled_poses
+
+    work = out / ".sfm-work"
+    if work.exists():
+        shutil.rmtree(work)
+    imgs, K, dist = images, ds.camera.K_array, ds.camera.dist_array
+    undist = None
+    if cfg.features == "undistorted":
+        imgs, masks, K, undist = _undistort_for_features(images, masks, ds.camera)
+        dist = np.zeros(5)
+    try:
+        res = estimate_path(imgs, masks, K, dist, ids, work, cfg.sfm)
+        if undist is not None:
+            res.observations = {f: (undist(uv), idx) for f, (uv, idx) in res.observations.items()}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    for f, why in res.left_out.items():
+        left_out.setdefault(f, f"not registered: {why}")
+    meta: dict = {"source": "estimate", "method": "pycolmap incremental SfM", "registered": len(res.poses),
+                  "of": len(frames), "model_sizes": res.model_sizes, "points3D": int(len(res.points)),
+                  "sfm": res.options, "metric": False, "scale": None,
+                  "left_out": {f"{k:06d}": v for k, v in sorted(res.left_out.items())}}
+    if len(res.poses) < 2:
+        return None, meta
+    scale = 1.0
+    if metric:
+        sc = metric_scale(depths, res)
+        meta["scale_fit"] = {k: v for k, v in sc.items() if k != "frame_scales"}
+        meta["frame_scales"] = {f"{k:06d}": v for k, v in sc["frame_scales"].items()}
+        if np.isfinite(sc["scale"]):
+            scale = float(sc["scale"])
+            meta["metric"] = True
+            meta["scale"] = scale
+        else:
+            meta["note"] = (f"too few triangulated points with SfS depth ({sc['n_samples']}) for a metric scale: "
+                            "the path is in model units")
+    origin = min(res.poses)
+    poses = scaled_poses(res.poses, scale, origin)
+    meta["origin_frame"] = int(origin)
+    meta["units"] = "mm" if meta["metric"] else "model units (up to scale)"
+    order = sorted(poses)
+    write_tum(out / "poses.txt", np.array([times[f] for f in order]), np.array([poses[f] for f in order]))
+    _write_sparse(res.reconstruction, out / "sparse")
+    return poses, meta
+
+
+def _undistort_for_features(images: list, masks: list, camera):
+    """Frames remapped to a pinhole camera with the same K, and the map of keypoints back to raw pixels."""
+    from simgi.camera import distort_normalized
+
+    K = np.asarray(camera.K_array, np.float64)
+    dist = np.asarray(camera.dist_array, np.float64)
+    h, w = images[0].shape[:2]
+    m1, m2 = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_32FC1)
+    imgs = [cv2.remap(im, m1, m2, cv2.INTER_LINEAR) for im in images]
+    msk = [cv2.remap(m.astype(np.uint8), m1, m2, cv2.INTER_NEAREST) > 0 for m in masks]
+
+    def to_raw(uv: np.ndarray) -> np.ndarray:
+        xy = (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
+        xd = distort_normalized(xy, dist)
+        return xd * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
+
+    return imgs, msk, K, to_raw
+
+
+def _write_sparse(rec, folder: Path) -> None:
+    """The kept COLMAP model in COLMAP's text format (cameras.txt, images.txt, points3D.txt; model units)."""
+    if rec is None:
+        return
+    tmp = folder.with_name(folder.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    rec.write_text(str(tmp))
+    if folder.exists():
+        shutil.rmtree(folder)
+    tmp.rename(folder)
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    from recon.strict_json import dumps
+    from simgi.io import atomic_write_text
+
+    atomic_write_text(path, dumps(obj))
+
+
+def _mosaic_map(ds, frames: list[int], out: Path, cfg: RunConfig) -> dict:
+    """The paper's map: stitch, Tsai-Shah on the mosaic, height map -> points and grid mesh."""
+    from recon.commands.stitch import prepare_frames
+    from recon.mapping import grid_mesh, height_map_points, mosaic_to_plane, to_frame
+    from recon.sfs.illuminant import estimate_illuminant
+    from recon.sfs.tsai_shah import tsai_shah
+    from recon.stitch import StitchParams, stitch
+    from simgi.dataset import format as fmt
+    from simgi.io import atomic_write_bytes
+
+    cam = ds.camera
+    top = 2 ** cam.bit_depth - 1
+    raw = [np.clip(np.rint(ds.frame(i).rgb_codes[..., ::-1].astype(np.float64) * 255 / top), 0, 255
+                   ).astype(np.uint8) for i in frames]
+    imgs, masks, K_new = prepare_frames(raw, cam.K_array, cam.dist_array, 0.5, "undistort", cam.gamma)
+    cv2.setRNGSeed(0)  # OpenCV's global RNG is not seeded by the stitcher
+    res = stitch(imgs, K_new, StitchParams(), masks, rng=0, progress=not cfg.quiet)
+    if res.mosaic is None or not res.registered or not res.plane_poses:
+        raise ReconstructionError(f"{ds.root}: the frames could not be stitched into a mosaic "
+                                  f"({len(res.registered)} registered); try map fusion")
+    ok, buf = cv2.imencode(".png", res.mosaic)
+    atomic_write_bytes(out / "mosaic.png", buf.tobytes())
+    ref = int(res.metrics.get("reference_frame", res.registered[0]))
+    if ref not in res.plane_poses:
+        ref = next(iter(res.plane_poses))
+    T_cp = res.plane_poses[ref]
+    A = mosaic_to_plane(res.homographies[ref], T_cp, K_new)
+    mosaic = res.mosaic.astype(np.float64) / 255.0
+    E = mosaic[..., 2 - CHANNELS[cfg.channel]] ** cam.gamma  # BGR mosaic, gamma-encoded
+    m = (res.mosaic_mask > 0) & (E > 0)
+    il = estimate_illuminant(E, m)
+    Z = tsai_shah(E, il.slant, il.tilt, albedo=max(il.albedo, float(np.percentile(E[m], 99))), mask=m,
+                  iterations=cfg.iterations)
+    cam_c = -T_cp[:3, :3].T @ T_cp[:3, 3]
+    up = 1.0 if cam_c[2] > 0 else -1.0
+    stride = max(1, int(np.ceil(np.sqrt(m.sum() / 200000))))
+    P_plane, index = height_map_points(Z, m, A, up, stride)
+    P_cam = to_frame(P_plane, T_cp)  # reference camera frame, plane units (reference height = 1)
+    faces = grid_mesh(index, Z.shape, stride)
+    atomic_write_bytes(out / "map.ply", fmt.ply_bytes(P_cam, np.zeros((0, 3), np.int64)))
+    atomic_write_bytes(out / "mesh.ply", fmt.ply_bytes(P_cam, faces))
+    ref_id = int(frames[ref])
+    return {"map_frame": f"camera of frame {ref_id}, plane units (that camera's height above the wall = 1)",
+            "map_reference_frame": ref_id, "map_points": int(len(P_cam)), "map_up_to_scale": True,
+            "mosaic": {"registered": len(res.registered), "of": len(frames), "size": list(res.mosaic.shape[:2]),
+                       "illuminant": {"slant": il.slant, "tilt": il.tilt, "albedo": il.albedo}}}
