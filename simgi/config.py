@@ -33,7 +33,9 @@ class AnatomyConfig:
     kind: str = _f("stomach", choices=("stomach", "open", "mesh"))
     """Which anatomy: a procedural closed ``stomach``, an ``open`` 2.5D wall patch, or a user ``mesh``."""
     seed: int = _f(0, lo=0)
-    """Seed of the procedural shape (independent of the scene's top-level ``seed``)."""
+    """Seed of the procedural shape. A scene that does not set it gets the top-level ``seed`` here (copied by
+    :func:`scene_from_dict`), so ``seed`` alone changes the organ too; set it to keep one organ while ``seed``
+    varies the rest."""
     path: str = ""
     """For ``kind = "mesh"``: path to the user's mesh (OBJ/PLY/STL, mm). Relative to the scene file."""
     centreline_path: str = ""
@@ -155,7 +157,8 @@ class RenderConfig:
 @dataclass(frozen=True)
 class SceneConfig:
     seed: int = _f(0, lo=0)
-    """Seed of everything stochastic in the sequence (trajectory, wave, texture, noise)."""
+    """Seed of everything stochastic in the sequence: the organ's shape (unless ``anatomy.seed`` is set), the
+    trajectory, the peristaltic wave, the texture and the sensor noise (table in docs/seeds.md)."""
     name: str = "scene"
     """A label for the scene, recorded in the manifest."""
     anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
@@ -296,9 +299,29 @@ def apply_overrides(data: dict, overrides: typing.Iterable[str]) -> dict:
     return out
 
 
+def _with_anatomy_seed(data: dict) -> dict:
+    """``data`` with ``anatomy.seed`` defaulting to the top-level ``seed`` (an explicit one is kept)."""
+    anatomy = data.get("anatomy", {})
+    seed = data.get("seed", 0)
+    if not isinstance(anatomy, dict) or "seed" in anatomy or not isinstance(seed, int) or isinstance(seed, bool):
+        return data  # nothing to copy, or a mistake that _build reports under its own key
+    return {**data, "anatomy": {**anatomy, "seed": seed}}
+
+
 def scene_from_dict(data: dict, source: str = "<dict>") -> SceneConfig:
-    """Validate a raw dict (as read from TOML) into a :class:`SceneConfig`."""
-    cfg = _build(SceneConfig, data, source, "")
+    """Validate a raw dict (as read from TOML) into a :class:`SceneConfig`.
+
+    Where ``data`` has no ``anatomy.seed``, the top-level ``seed`` is used for it (see
+    :attr:`AnatomyConfig.seed`): the resolved config always states both.
+
+    Parameters
+    ----------
+    data : dict
+        The scene as read from TOML, overrides applied.
+    source : str
+        Where it came from, for error messages and :attr:`SceneConfig.source`.
+    """
+    cfg = _build(SceneConfig, _with_anatomy_seed(data) if isinstance(data, dict) else data, source, "")
     return dataclasses.replace(cfg, source=source)
 
 

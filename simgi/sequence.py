@@ -3,7 +3,8 @@
 ``Sequence.from_config(cfg)`` builds everything geometric a sequence needs, deterministically:
 
 - ``anatomy``: the rest geometry, from ``cfg.anatomy`` and the stream ``simgi.rng.stream(cfg.anatomy.seed,
-  "anatomy")`` (so ``anatomy.seed`` alone drives the shape);
+  "anatomy")`` (``anatomy.seed`` alone drives the shape; a scene file that leaves it unset gets the top-level
+  ``seed`` there, see :func:`simgi.config.scene_from_dict`);
 - ``wave``: the sampled peristalsis parameters (``None`` when ``peristalsis.enabled`` is false), from
   ``stream(cfg.seed, "wave")``;
 - ``times``: frame ``i`` at ``i / fps`` with ``fps`` of :func:`simgi.camera.camera_from_config`;

@@ -173,3 +173,28 @@ def test_non_utf8_scene(capsys, tmp_path):
 def test_bad_overrides(capsys, tmp_path, override):
     rc, _, err = run_cli(capsys, "trajectory", "scenes/stomach.toml", "-o", str(tmp_path / "p.txt"), "--set", override)
     assert rc == 2 and "error:" in err and "Traceback" not in err
+
+
+def test_seed_changes_organ_texture_trajectory_unless_anatomy_seed_is_set(capsys, tmp_path):
+    """``--set seed=S`` alone changes everything seeded: the mesh file, the poses, the texture; an explicit
+    ``anatomy.seed`` keeps the organ while ``seed`` varies the rest (docs/seeds.md)."""
+    from simgi.render import material_from_config
+
+    def mesh_bytes(*sets):
+        out = tmp_path / f"m{len(list(tmp_path.iterdir()))}.ply"
+        rc, _, err = run_cli(capsys, "mesh", "scenes/stomach.toml", "-o", str(out), "-q", *COARSE,
+                             *(a for s in sets for a in ("--set", s)))
+        assert rc == 0, err
+        return out.read_bytes()
+
+    base, reseeded = mesh_bytes(), mesh_bytes("seed=3")
+    assert base != reseeded  # the organ follows the scene seed
+    assert mesh_bytes("seed=3", "anatomy.seed=0") == base  # unless anatomy.seed pins it
+    assert mesh_bytes("seed=0", "anatomy.seed=3") == reseeded
+    cfg0 = C.load_scene("scenes/stomach.toml", ["anatomy.resolution_mm=3.0"])
+    cfg3 = C.load_scene("scenes/stomach.toml", ["anatomy.resolution_mm=3.0", "seed=3"])
+    assert (cfg0.anatomy.seed, cfg3.anatomy.seed) == (0, 3)  # the resolved config states the organ's seed
+    assert not np.allclose(Sequence.from_config(cfg0, frames=3).poses, Sequence.from_config(cfg3, frames=3).poses)
+    t0 = material_from_config(cfg0.material, cfg0.seed)
+    t3 = material_from_config(cfg3.material, cfg3.seed)
+    assert not np.array_equal(np.asarray(t0.albedo), np.asarray(t3.albedo))

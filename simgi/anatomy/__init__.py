@@ -84,7 +84,8 @@ def build_anatomy(cfg: AnatomyConfig, rng: np.random.Generator | int | None = No
     cfg : AnatomyConfig
     rng : Generator, int or None
         Randomness of the procedural shape; :class:`simgi.sequence.Sequence` passes
-        ``simgi.rng.stream(cfg.seed, "anatomy")`` so that ``anatomy.seed`` alone drives the shape.
+        ``simgi.rng.stream(cfg.seed, "anatomy")`` so that ``anatomy.seed`` alone drives the shape (a scene file
+        that leaves it unset gets the top-level ``seed``: :func:`simgi.config.scene_from_dict`).
 
     Raises
     ------

@@ -55,7 +55,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sequence length in seconds (shorthand for --set trajectory.duration_s=S)")
     p.add_argument("--quality", metavar="Q", help="preview | production (shorthand for --set render.quality=Q)")
     p.add_argument("--spp", metavar="N", help="samples per pixel (shorthand for --set render.spp=N)")
-    p.add_argument("--seed", metavar="S", help="scene seed (shorthand for --set seed=S)")
+    p.add_argument("--seed", metavar="S",
+                   help="seed of everything random: organ shape, trajectory, peristaltic wave, texture, sensor "
+                        "noise (shorthand for --set seed=S; a scene that sets anatomy.seed keeps that organ "
+                        "shape; table in docs/seeds.md)")
     p.add_argument("--no-albedo", action="store_true", help="do not store albedo/ (linear diffuse albedo)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted render in DIR (same resolved config required); the result is "
