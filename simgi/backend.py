@@ -11,7 +11,9 @@ Variant choice (:func:`choose_variant`)
 * probes a JIT variant in a *subprocess* (a tiny render) before loading it here, so an abort cannot kill the
   user's process; probe results are cached in memory and in ``~/.cache/simgi/variant_probe.json`` (keyed by
   mitsuba version and library path);
-* falls back to ``scalar_rgb`` with one message on stderr.
+* falls back to ``scalar_rgb`` with one warning on stderr whose first line names ``scalar_rgb`` and the fix
+  (:data:`FALLBACK_FIX`; :func:`fallback_message`); ``simgi render`` chooses the variant before it builds
+  the scene, so that warning comes before anything else.
 
 An explicit ``render.variant`` that is not usable raises :class:`simgi.errors.UserError`.
 
@@ -262,6 +264,31 @@ def _llvm_status() -> tuple[bool, str]:
     return ok, f"{lib}: {detail}"
 
 
+#: What to do when ``auto`` falls back to ``scalar_rgb`` (the first line of the warning).
+FALLBACK_FIX = ("install libLLVM 19 (Debian/Ubuntu: apt install libllvm19, or `make setup`, which does it) or "
+                "set DRJIT_LIBLLVM_PATH to a libLLVM >= 16; `simgi doctor` shows what was found")
+
+
+def fallback_message(tried) -> str:
+    """The two-line warning of an ``auto`` choice that fell back to ``scalar_rgb``.
+
+    Parameters
+    ----------
+    tried : iterable of (variant, usable, detail)
+        The variants considered (:attr:`VariantReport.tried`); the unusable ones are listed as the reasons.
+
+    Returns
+    -------
+    str
+        Line 1 names ``scalar_rgb``, says it is slow and gives the fix; line 2 the reasons, one line each
+        shortened to its first line.
+    """
+    reasons = "; ".join(f"{v}: {str(d).strip().splitlines()[0] if str(d).strip() else '?'}"
+                        for v, ok, d in tried if not ok)
+    return (f"simgi: rendering with scalar_rgb, the slow CPU fallback (about 2x slower than llvm_ad_rgb); fix: "
+            f"{FALLBACK_FIX}\nsimgi: why no faster variant: {reasons}")
+
+
 _choice_cache: dict[str, VariantReport] = {}
 _warned_fallback = False
 
@@ -310,7 +337,7 @@ def choose_variant(requested: str = "auto") -> VariantReport:
             reasons = "; ".join(f"{v}: {d}" for v, ok, d in tried if not ok)
             why = f"fallback (slow): {reasons}"
             if not _warned_fallback:
-                print(f"simgi: rendering with scalar_rgb (slow) because {reasons}", file=sys.stderr)
+                print(fallback_message(tried), file=sys.stderr)
                 _warned_fallback = True
         rep = VariantReport(chosen, why, requested, os.environ.get("DRJIT_LIBLLVM_PATH"), _LIBLLVM_ORIGIN,
                             tuple(tried))

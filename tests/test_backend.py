@@ -85,3 +85,37 @@ def test_probe_of_llvm15_aborts_in_the_child_only(monkeypatch, tmp_path):
     monkeypatch.setattr(backend, "_probe_cache", {})
     ok, detail = backend.probe_variant("llvm_ad_rgb", timeout_s=120)
     assert not ok, detail
+
+
+def test_scalar_fallback_is_the_first_thing_render_says_with_the_fix(monkeypatch, tmp_path, capsys):
+    """Without a usable GPU or libLLVM (simulated), ``simgi render`` names scalar_rgb and the fix on its first
+    line of output, before the scene is built (here the sequence factory stops the render right there)."""
+    from simgi.commands import render as render_cmd
+
+    monkeypatch.setattr(backend, "_gpu_present", lambda: (False, "no nvidia-smi / libcuda"))
+    monkeypatch.setattr(backend, "_llvm_status", lambda: (False, "no libLLVM >= 16 found (install libllvm19)"))
+    monkeypatch.setattr(backend, "_choice_cache", {})
+    monkeypatch.setattr(backend, "_warned_fallback", False)
+    seen = []
+
+    def stop_before_building(cfg, frames):
+        seen.append(capsys.readouterr())
+        raise UserError("stopped before building the scene (test)")
+
+    monkeypatch.setattr(render_cmd, "SEQUENCE_FACTORY", stop_before_building)
+    scene = tmp_path / "s.toml"
+    scene.write_text("seed = 1\n")
+    assert main(["render", str(scene), "-o", str(tmp_path / "out"), "--frames", "1"]) == 2
+    assert len(seen) == 1 and seen[0].out == ""
+    first = seen[0].err.splitlines()[0]
+    assert "scalar_rgb" in first and "slow" in first and "libllvm19" in first and "make setup" in first
+    assert "no libLLVM >= 16 found" in seen[0].err.splitlines()[1]
+    assert backend.choose_variant("auto").variant == "scalar_rgb"  # what the renderer then gets
+
+
+def test_fallback_message_keeps_one_line_per_reason():
+    msg = backend.fallback_message([("cuda_ad_rgb", False, "no gpu"), ("llvm_ad_rgb", False, "probe failed\nx\ny"),
+                                    ("scalar_rgb", True, "always available")])
+    lines = msg.splitlines()
+    assert len(lines) == 2 and "scalar_rgb" in lines[0] and backend.FALLBACK_FIX in lines[0]
+    assert lines[1].endswith("cuda_ad_rgb: no gpu; llvm_ad_rgb: probe failed")

@@ -92,6 +92,12 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     opts = parallel.options_from_args(args)  # bad --workers/--scheduler/--retries fail before any work
     cfg = load_scene(args.scene, overrides_from_args(args))
+    if RENDERER_FACTORY is None:
+        # choose the Mitsuba variant before building the scene, so a slow scalar_rgb fallback is the first
+        # thing printed (with its fix), not news at the end of a long render
+        from simgi import backend
+
+        backend.choose_variant(cfg.render.variant)
     try:
         s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
                            quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
