@@ -279,6 +279,37 @@ def estimate_flat_field(flat: np.ndarray, sigma_px: float = 3.0, fit: str = "smo
     return VignettingEstimate(V, (float(a[0]), float(a[1]), float(a[2])), c, R)
 
 
+#: A flat-field image varies only smoothly (the field, plus noise): the RMS of its deviation from a blurred
+#: copy, relative to that copy, is about the noise level (a rendered NanEye flat field: 0.02). A
+#: chessboard or a scene is far above (a rendered NanEye chessboard: 1.0). ``recon preprocess --flat-field``
+#: refuses images above this.
+FLAT_FIELD_STRUCTURE_MAX = 0.1
+
+
+def flat_field_structure(flat: np.ndarray, sigma_frac: float = 0.05) -> float:
+    """How far an image is from a flat field: the relative RMS of its fine structure.
+
+    Parameters
+    ----------
+    flat : (h, w) or (h, w, 3) float, a linear image meant as a flat field.
+    sigma_frac : float
+        Width of the Gaussian that keeps the smooth part (the field), as a fraction of the larger image side.
+
+    Returns
+    -------
+    float
+        RMS of ``flat / blur(flat) - 1`` over the pixels where the blur exceeds 5 % of its maximum (dark
+        corners are left out); about the noise level for a flat field, large (0.3-1) for a chessboard or a
+        scene. Compare with :data:`FLAT_FIELD_STRUCTURE_MAX`.
+    """
+    f = _luma(flat).astype(np.float64)
+    sm = cv2.GaussianBlur(f, (0, 0), max(1.0, sigma_frac * max(f.shape)))
+    keep = sm > 0.05 * float(sm.max()) if sm.max() > 0 else np.zeros(f.shape, bool)
+    if not keep.any():
+        return float("inf")  # black: no field can be read from it
+    return float(np.sqrt(np.mean((f[keep] / sm[keep] - 1.0) ** 2)))
+
+
 def correct(linear: np.ndarray, field: np.ndarray) -> np.ndarray:
     """Divide a linear image by the vignetting field.
 

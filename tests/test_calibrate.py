@@ -229,3 +229,30 @@ def test_mirocam_poorly_constrained_views_are_flagged(shared_data):
     pillcam = calibrate(_read(sorted((shared_data / "capsule_calibration" / "PillCam" / "Cam1").iterdir())),
                         (8, 6), 2.0)
     assert pillcam.intrinsics_std[0] < 0.02 * pillcam.K[0, 0]
+
+
+def test_cli_finds_board_json_one_folder_up(tmp_path, shared_data):
+    """simgi calib's layout (cal/board.json beside cal/images/): ``recon calibrate cal/images`` and
+    ``cal/images/*.jpg`` take pattern and square from cal/board.json, like ``recon calibrate cal``."""
+    from recon.cli import main as recon_main
+
+    src = sorted((shared_data / "opencv_chessboard").glob("left*.jpg"))
+    if not src:
+        pytest.skip("opencv chessboard images not available")
+    cal = tmp_path / "cal"
+    (cal / "images").mkdir(parents=True)
+    for p in src:
+        shutil.copy(p, cal / "images" / p.name)
+    (cal / "board.json").write_text(json.dumps({"kind": "chessboard", "pattern": [9, 6], "square_mm": 2.5}))
+    cams = {}
+    for name, spec in (("dir", cal), ("images", cal / "images"), ("glob", cal / "images" / "left*.jpg")):
+        out = tmp_path / f"{name}.json"
+        assert recon_main(["calibrate", str(spec), "--method", "classic", "-o", str(out), "-q"]) == 0, name
+        d = json.loads(out.read_text())
+        assert d["calibration"]["pattern"] == "9x6" and d["calibration"]["square_mm"] == 2.5, name
+        cams[name] = CameraModel.load(out).K_array
+    np.testing.assert_allclose(cams["images"], cams["dir"], rtol=1e-12)
+    np.testing.assert_allclose(cams["glob"], cams["dir"], rtol=1e-12)
+    assert cams["dir"][0, 0] == pytest.approx(532.81, abs=1.0)
+    (cal / "board.json").unlink()
+    assert recon_main(["calibrate", str(cal / "images"), "-o", str(tmp_path / "x.json"), "-q"]) == 2

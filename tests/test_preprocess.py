@@ -176,3 +176,44 @@ def test_downsampled_detection_keeps_the_highlights(detector):
     with pytest.raises(UserError, match="detect_max_side"):
         pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2,
                             pp.PreprocessParams(**{**base.__dict__, "detect_max_side": 4}))
+
+
+def _chessboard_png(path: Path, shape=(250, 250), square=25) -> None:
+    v, u = np.mgrid[0:shape[0], 0:shape[1]]
+    board = (((u // square) + (v // square)) % 2).astype(np.float64)
+    img = np.rint((0.1 + 0.8 * board) * 65535).astype(np.uint16)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.repeat(img[..., None], 3, axis=2))
+
+
+def test_flat_field_structure_tells_a_flat_field_from_a_chessboard():
+    from recon.vignetting import FLAT_FIELD_STRUCTURE_MAX, flat_field_structure
+
+    field = preset("naneye").vignetting_field()  # the strongest preset vignetting, (250, 250)
+    v, u = np.mgrid[0:field.shape[0], 0:field.shape[1]]
+    noisy = field * (1 + 0.02 * np.random.default_rng(0).standard_normal(field.shape))
+    assert flat_field_structure(noisy) < 0.05 < FLAT_FIELD_STRUCTURE_MAX  # noise level only
+    board = (((u // 25) + (v // 25)) % 2) * 0.8 + 0.1
+    assert flat_field_structure(board * field) > 5 * FLAT_FIELD_STRUCTURE_MAX
+
+
+def test_preprocess_refuses_a_chessboard_as_flat_field(naneye_ds, tmp_path, capsys):
+    """``--flat-field`` given simgi calib's chessboard folder (board.json), its images/ folder, or a single
+    chessboard image: refused with exit 2 and a message saying what a flat field is, never used."""
+    cal = tmp_path / "cal"
+    _chessboard_png(cal / "images" / "000000.png")
+    (cal / "board.json").write_text(json.dumps({"kind": "chessboard", "pattern": [9, 6], "square_mm": 1.5}))
+    for spec in (cal, cal / "images"):
+        assert recon_main(["preprocess", str(naneye_ds), "-o", str(tmp_path / "o1"), "-q",
+                           "--flat-field", str(spec)]) == 2
+        err = capsys.readouterr().err
+        assert "chessboard calibration set" in err and "simgi calib" in err and "--flat" in err, err
+        assert "Traceback" not in err
+    loose = tmp_path / "loose" / "board.png"
+    _chessboard_png(loose)
+    for spec in (loose, loose.parent):
+        assert recon_main(["preprocess", str(naneye_ds), "-o", str(tmp_path / "o2"), "-q",
+                           "--flat-field", str(spec)]) == 2
+        err = capsys.readouterr().err
+        assert "not a flat field" in err and "white target" in err, err
+    assert not (tmp_path / "o1" / "metrics.json").exists() and not (tmp_path / "o2" / "metrics.json").exists()

@@ -1,8 +1,9 @@
 """``recon calibrate IMAGES... --pattern COLSxROWS --square MM -o camera.json``: chessboard calibration.
 
 IMAGES are files, folders (their image files; a folder with an ``images/`` subfolder, as ``simgi calib``
-writes, is searched there) or glob patterns. When a folder holds ``board.json`` (``pattern``, ``square_mm``)
-``--pattern`` and ``--square`` default to it.
+writes, is searched there) or glob patterns. When the images' folder or the folder above it holds
+``board.json`` (``pattern``, ``square_mm``; ``simgi calib -o cal`` writes ``cal/board.json`` beside
+``cal/images/``), ``--pattern`` and ``--square`` default to it.
 
 The output is the dataset-format camera.json (:meth:`simgi.camera.CameraModel.to_json_dict`) with the
 calibrated ``K`` and ``dist``; what a chessboard cannot tell is left NEUTRAL and says so: no vignetting
@@ -38,8 +39,10 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", metavar="IMAGES", help="image files, folders or glob patterns")
-    p.add_argument("--pattern", help="inner corners COLSxROWS, e.g. 9x6 (default: board.json beside the images)")
-    p.add_argument("--square", type=float, help="square side in mm (default: board.json beside the images)")
+    p.add_argument("--pattern", help="inner corners COLSxROWS, e.g. 9x6 (default: board.json beside the images or "
+                                     "one folder up, as simgi calib writes it)")
+    p.add_argument("--square", type=float, help="square side in mm (default: board.json beside the images or one "
+                                                "folder up)")
     p.add_argument("-o", "--output", required=True, help="camera.json to write")
     p.add_argument("--method", choices=METHODS, default="auto",
                    help="corner detector: sb (findChessboardCornersSB), classic (findChessboardCorners + "
@@ -52,8 +55,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 
 
+def board_near(folder: Path) -> Path | None:
+    """``board.json`` in ``folder`` or one folder up (``simgi calib -o DIR`` writes DIR/board.json beside
+    DIR/images/), or None."""
+    for d in (folder, folder.parent):
+        if (d / "board.json").is_file():
+            return d / "board.json"
+    return None
+
+
 def collect_images(specs: list[str]) -> tuple[list[Path], Path | None]:
-    """Image paths from files, folders and globs (sorted per spec), and a board.json found beside them."""
+    """Image paths from files, folders and globs (sorted per spec), and a board.json found beside them (in
+    their folder or one folder up: :func:`board_near`)."""
     paths: list[Path] = []
     board = None
     for s in specs:
@@ -62,11 +75,14 @@ def collect_images(specs: list[str]) -> tuple[list[Path], Path | None]:
             if not any(q.suffix.lower() in IMAGE_SUFFIXES for q in p.iterdir()) and (p / "images").is_dir():
                 board = board or (p / "board.json" if (p / "board.json").is_file() else None)
                 p = p / "images"
-            board = board or (p / "board.json" if (p / "board.json").is_file() else None)
+            board = board or board_near(p)
             paths += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and q.is_file())
         elif any(ch in s for ch in "*?["):
-            paths += sorted(Path(q) for q in glob.glob(s) if Path(q).suffix.lower() in IMAGE_SUFFIXES)
+            found = sorted(Path(q) for q in glob.glob(s) if Path(q).suffix.lower() in IMAGE_SUFFIXES)
+            board = board or (board_near(found[0].parent) if found else None)
+            paths += found
         elif p.is_file():
+            board = board or board_near(p.parent)
             paths.append(p)
         else:
             raise UserError(f"{s}: no such image file or folder")
@@ -90,13 +106,13 @@ def run(args: argparse.Namespace) -> int:
     bd = _board_defaults(board)
     pattern_text = args.pattern or bd.get("pattern")
     if pattern_text is None:
-        raise UserError("--pattern COLSxROWS is required (no board.json beside the images)")
+        raise UserError("--pattern COLSxROWS is required (no board.json beside the images or one folder up)")
     if isinstance(pattern_text, list | tuple):
         pattern_text = "x".join(str(int(v)) for v in pattern_text)
     pattern = parse_pattern(pattern_text)
     square = args.square if args.square is not None else bd.get("square_mm")
     if square is None:
-        raise UserError("--square MM is required (no board.json beside the images)")
+        raise UserError("--square MM is required (no board.json beside the images or one folder up)")
     images = []
     for p in paths:
         im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)

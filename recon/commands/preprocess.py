@@ -83,6 +83,11 @@ def _read_flat(spec_path: str, gamma: float, shape: tuple[int, int]) -> np.ndarr
     """A linear flat-field image (h, w) from a PNG or from the first image of a simgi calib --flat folder."""
     p = Path(spec_path)
     if p.is_dir():
+        for d in (p, p.parent):
+            if (d / "board.json").is_file() and not (d / "flat.json").is_file():
+                raise UserError(f"--flat-field {p}: this is a chessboard calibration set ({d / 'board.json'}), not "
+                                "a flat field; render one with `simgi calib --camera NAME --flat -o DIR` (or pass "
+                                "images of a uniformly lit white target)")
         imgs = sorted((p / "images").glob("*.png")) if (p / "images").is_dir() else sorted(p.glob("*.png"))
         if not imgs:
             raise UserError(f"--flat-field {p}: no PNG images in it (expected simgi calib --flat output)")
@@ -98,7 +103,14 @@ def _read_flat(spec_path: str, gamma: float, shape: tuple[int, int]) -> np.ndarr
     y = im.astype(np.float64) / top
     if y.ndim == 3:
         y = y[..., :3].mean(-1)
-    return y ** gamma
+    y = y ** gamma
+    structure = vig.flat_field_structure(y)
+    if not structure <= vig.FLAT_FIELD_STRUCTURE_MAX:
+        raise UserError(f"--flat-field {p}: not a flat field: the image has fine structure (relative RMS "
+                        f"{structure:.2f} about its smooth part, a flat field stays under "
+                        f"{vig.FLAT_FIELD_STRUCTURE_MAX}); a chessboard or a scene would make the vignetting "
+                        "estimate worse. Use images of a uniformly lit white target (`simgi calib --flat`)")
+    return y
 
 
 def _out_camera(cam, K_new: np.ndarray, params: pp.PreprocessParams) -> dict:
