@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -137,3 +138,44 @@ def test_default_export_folder_is_beside_the_dataset(ds_root):
     files = export(ds_root, "nerfstudio")
     assert files == [ds_root.parent / "plane_nerfstudio" / "transforms.json"]
     assert simgi.dataset.verify(ds_root) == []
+
+
+def test_tum_benchmark_units_roundtrip(ds_root, ds, tmp_path, capsys):
+    """``--tum-benchmark``: metres in groundtruth.txt, depth PNGs of 5000 counts per metre, 8-bit RGB, read back
+    as the TUM tools read them (depth_m = png / 5000) and compared with the dataset."""
+    out = tmp_path / "tumb"
+    assert main(["export", str(ds_root), "--to", "tum", "--tum-benchmark", "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "metres" in said and "5000" in said and str(out / "rgb.txt") in said
+    rgb, depth, assoc = (_data_lines(out / n) for n in ("rgb.txt", "depth.txt", "associations.txt"))
+    assert len(rgb) == len(depth) == len(assoc) == len(ds)
+    top = 2 ** ds.bit_depth - 1
+    for f, r, d, a in zip(ds, rgb, depth, assoc, strict=True):
+        assert float(r[0]) == f.time and a == r + d
+        assert (out / r[1]).parent == out / "rgb" and (out / d[1]).parent == out / "depth"
+        im = cv2.imread(str(out / r[1]), cv2.IMREAD_UNCHANGED)
+        assert im.dtype == np.uint8 and im.shape == (ds.height, ds.width, 3)
+        np.testing.assert_allclose(im[..., ::-1] / 255.0, f.rgb_codes / top, atol=0.5 / 255 + 1e-12)
+        dm = cv2.imread(str(out / d[1]), cv2.IMREAD_UNCHANGED)
+        assert dm.dtype == np.uint16
+        z_m = dm.astype(np.float64) / 5000.0
+        np.testing.assert_array_equal(dm == 0, f.depth == 0)
+        np.testing.assert_allclose(z_m[f.depth > 0], f.depth[f.depth > 0] / 1000.0, atol=0.5 / 5000 + 1e-9)
+    rows = _data_lines(out / "groundtruth.txt")
+    assert len(rows) == len(ds)
+    for f, row in zip(ds, rows, strict=True):
+        t, tx, ty, tz, qx, qy, qz, qw = map(float, row)
+        assert t == f.time
+        np.testing.assert_allclose(_quat_wxyz_to_R(qw, qx, qy, qz), f.pose[:3, :3], atol=POSE_ROUNDTRIP)
+        np.testing.assert_allclose(np.array([tx, ty, tz]) * 1000.0, f.pose[:3, 3], atol=POSE_ROUNDTRIP, rtol=0)
+    assert main(["export", str(ds_root), "--to", "colmap", "--tum-benchmark", "-o", str(tmp_path / "c")]) == 2
+    assert "--to tum only" in capsys.readouterr().err
+
+
+def test_export_help_says_the_tum_default():
+    from simgi.cli import build_parser
+
+    p = build_parser("simgi", "simgi.commands", "")
+    sub = next(a for a in p._actions if a.dest == "command").choices["export"]
+    text = " ".join(sub.format_help().split())
+    assert "Default: the dataset's units, millimetres" in text and "5000 counts per metre" in text
