@@ -225,3 +225,57 @@ def test_stress_sweep_amplitude_zero_equals_static(tmp_path):
         assert zero[k] == static[k], k
     assert sweep["amplitude0_equals_static"] is True
     assert np.isfinite(strong["map_rms_mm"])
+
+
+def _ablation_recs(repeats: int, group: int = 10) -> list[dict]:
+    return [_rec(experiment="fig10", method="near-light/fusion", ablation=a, group=group,
+                 depth_rms_pct=5.0 + k + 0.3 * r) for r in range(repeats)
+            for k, a in enumerate(("full", "-specular", "-vignetting", "-unsharp"))] + \
+        [_rec(group=group, map_rms_pct=2.0 + 0.1 * r) for r in range(repeats)]
+
+
+def test_small_run_report_says_what_it_cannot_show(tmp_path, capsys):
+    """A --quick run (1 repeat, ablations at 10 frames, 4 spp): the report, under Fig. 10 and at the top, and the
+    printed table say the ablation differences are not evidence; a run with repeats and 50 frames does not."""
+    quick = dataclasses_plan()
+    recs = _ablation_recs(1)
+    s = ex.summarise(recs)
+    rp.write_report(tmp_path / "q", quick, recs, s, None, {"total": 1.0})
+    md = (tmp_path / "q" / "report.md").read_text()
+    fig10 = md[md.index("## Fig. 10"):]
+    for text in ("What this run can and cannot show", "1 repeat", "no spread", "ablations at 10 frames",
+                 "4 spp", "cannot show which preprocessing step helps", "--repeats 3"):
+        assert text in fig10, text
+    assert md.index("What this run can and cannot show") < md.index("## Experiment design")
+    assert "not evidence" in rp.summary_table(s, None, quick)
+    big = dataclasses.asdict(ex.Plan(cameras=("naneye",), groups=(1, 50), repeats=3, spp=16))
+    recs3 = _ablation_recs(3, group=50)
+    s3 = ex.summarise(recs3)
+    assert rp.small_run_caveat(big, s3) is None
+    rp.write_report(tmp_path / "b", big, recs3, s3, None, {"total": 1.0})
+    assert "What this run can and cannot show" not in (tmp_path / "b" / "report.md").read_text()
+    assert "not evidence" not in rp.summary_table(s3, None, big)
+    # each limit is named on its own: 3 repeats at 10 frames still gets the caveat, for the group size only
+    only_group = rp.small_run_caveat(dataclasses.asdict(ex.Plan(groups=(1, 10), repeats=3, spp=16)),
+                                     ex.summarise(_ablation_recs(3)))
+    assert "ablations at 10 frames" in only_group and "repeat" not in only_group.split("This is a small run:")[1][:40]
+
+
+def test_fig10_and_fig9_draw_no_error_bars_from_one_repeat():
+    from matplotlib.container import BarContainer
+
+    def bars(ax):
+        return [c for c in ax.containers if isinstance(c, BarContainer)]
+
+    one, three = ex.summarise(_ablation_recs(1)), ex.summarise(_ablation_recs(3))
+    fig = rp.fig10_figure(one)
+    ax = fig.axes[0]
+    assert len(bars(ax)) == 4 and all(c.errorbar is None for c in bars(ax)) and "1 repeat" in ax.get_title()
+    fig = rp.fig10_figure(three)
+    ax = fig.axes[0]
+    assert all(c.errorbar is not None for c in bars(ax)) and "1 repeat" not in ax.get_title()
+    assert not [c for c in rp.fig9_figure(one).axes[0].containers if c.has_yerr]
+    assert [c for c in rp.fig9_figure(three).axes[0].containers if c.has_yerr]
+    import matplotlib.pyplot as plt
+
+    plt.close("all")

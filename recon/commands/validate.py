@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     timings["total"] = time.perf_counter() - t0
     write_report(out, dataclasses.asdict(plan), records, summary, sweep, timings, overlays)
     (out / PARTIAL_NAME).unlink(missing_ok=True)  # the report holds every record now; a rerun starts afresh
-    print(summary_table(summary, sweep))
+    print(summary_table(summary, sweep, dataclasses.asdict(plan)))
     print(f"wrote {out / 'report.md'} ({timings['total']:.0f} s; cache {cache})")
     return 0
 
@@ -166,6 +166,6 @@ def _merge(args: argparse.Namespace) -> int:
     timings = {f"experiments in {n}": float((r.get("timings") or {}).get("total", float("nan")))
                for r, n in zip(results, names, strict=True)}
     write_report(out, plan, records, summary, None, timings, overlays)
-    print(summary_table(summary, None))
+    print(summary_table(summary, None, plan))
     print(f"wrote {out / 'report.md'} (merged {len(names)} reports: {', '.join(names)})")
     return 0

@@ -90,8 +90,19 @@ STRESS_HEADER = ["sequence", "near-light fusion map RMS mm", "map RMS %", "near-
                  "Tsai-Shah depth RMS % (scale-per-frame)", "stitched", "usable in fusion"]
 
 
-def summary_table(summary: dict | None, sweep: dict | None = None) -> str:
-    """Compact plain-text table for stdout (``make demo``)."""
+def summary_table(summary: dict | None, sweep: dict | None = None, plan_dict: dict | None = None) -> str:
+    """Compact plain-text table for stdout (``make demo``).
+
+    Parameters
+    ----------
+    summary : dict or None
+        :func:`recon.validate.experiments.summarise` output.
+    sweep : dict or None
+        :func:`recon.validate.stress.run_sweep` output.
+    plan_dict : dict or None
+        The run's plan; with it a small run's ablations are followed by a one-line caveat
+        (:func:`small_run_caveat`).
+    """
     lines = []
     if summary:
         lines.append(f"{'camera':8} {'scene':6} {'method':22} {'frames':>6} {'map RMS %':>12} {'depth RMS %':>12} "
@@ -108,6 +119,9 @@ def summary_table(summary: dict | None, sweep: dict | None = None) -> str:
             lines.append(f"{r['camera']:8} {(r['method'] + ' ' + r['ablation']):30} "
                          f"{_pm(r['depth_rms_pct'], r['depth_rms_pct_std'], n=r.get('n_depth')):>12} "
                          f"{_pm(r['map_rms_pct'], r['map_rms_pct_std'], n=r.get('n_map')):>12}")
+        if summary["fig10"] and small_run_caveat(plan_dict, summary) and plan_dict is not None:
+            lines.append("note: a small run (few repeats / frames / spp): it shows the pipeline works, not which "
+                         "step helps; differences between these rows are not evidence (see report.md)")
     if sweep:
         lines.append("")
         lines.append(f"{'peristalsis':12} {'map RMS mm':>10} {'depth RMS %':>11} {'stitched':>9} {'fusion':>7}")
@@ -133,6 +147,14 @@ def _plt():
 def fig9_png(summary: dict, path: Path) -> None:
     """Map RMS (% of mean true depth) against frames per group, one panel per camera, paper beside it."""
     plt = _plt()
+    fig = fig9_figure(summary)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def fig9_figure(summary: dict):
+    """The matplotlib figure of :func:`fig9_png` (error bars only where two or more repeats gave a map)."""
+    plt = _plt()
     cams = sorted({r["camera"] for r in summary["fig9"]})
     fig, axes = plt.subplots(1, len(cams), figsize=(5 * len(cams), 4), squeeze=False)
     for ax, cam in zip(axes[0], cams, strict=True):
@@ -140,8 +162,11 @@ def fig9_png(summary: dict, path: Path) -> None:
         for key in sorted({(r["scene"], r["label"]) for r in rows}):
             rs = sorted([r for r in rows if (r["scene"], r["label"]) == key], key=lambda r: r["group"])
             g = [r["group"] for r in rs]
-            ax.errorbar(g, [r["map_rms_pct"] for r in rs], yerr=[r["map_rms_pct_std"] for r in rs], marker="o",
-                        capsize=3, label=f"{key[1]} ({key[0]})")
+            spread = all((r.get("n_map") or 0) >= 2 for r in rs)
+            ax.errorbar(g, [r["map_rms_pct"] for r in rs],
+                        yerr=[r["map_rms_pct_std"] for r in rs] if spread else None, marker="o",
+                        capsize=3 if spread else 0, label=f"{key[1]} ({key[0]})" + ("" if spread else
+                                                                                     ", 1 repeat: no spread"))
         pg = sorted(PAPER_RMS_PCT)
         ax.plot(pg, [PAPER_RMS_PCT[k] for k in pg], "k--s", label="Turan et al. (paper)")
         ax.set_xlabel("frames per group")
@@ -150,33 +175,46 @@ def fig9_png(summary: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def fig10_png(summary: dict, path: Path) -> None:
     """Per-frame depth RMS (%) of each ablation, grouped bars per camera and method."""
+    plt = _plt()
+    fig = fig10_figure(summary)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def fig10_figure(summary: dict):
+    """The matplotlib figure of :func:`fig10_png`: error bars only on bars with two or more repeats; the title
+    says when there is no spread."""
     plt = _plt()
     abl = ["full", "-specular", "-vignetting", "-unsharp"]
     keys = sorted({(r["camera"], r["method"]) for r in summary["fig10"]})
     fig, ax = plt.subplots(figsize=(max(6, 2.2 * len(keys)), 4))
     x = np.arange(len(keys))
     w = 0.8 / len(abl)
+    counts = [int(r.get("n_depth") or 0) for r in summary["fig10"]]
+    fewest = min(counts, default=0)
     for k, a in enumerate(abl):
         vals, errs = [], []
         for key in keys:
             r = next((r for r in summary["fig10"] if (r["camera"], r["method"]) == key and r["ablation"] == a), None)
             vals.append(r["depth_rms_pct"] if r else np.nan)
-            errs.append(r["depth_rms_pct_std"] if r else 0)
-        ax.bar(x + (k - 1.5) * w, vals, w, yerr=errs, capsize=2, label=a)
+            # a bar's spread only where two or more repeats went into it: never a zero-width error bar
+            errs.append(r["depth_rms_pct_std"] if r and (r.get("n_depth") or 0) >= 2 else np.nan)
+        spread = np.isfinite(errs).any()
+        ax.bar(x + (k - 1.5) * w, vals, w, yerr=errs if spread else None, capsize=2 if spread else 0, label=a)
     ax.set_xticks(x, [f"{c}\n{m}" for c, m in keys], fontsize=8)
     ax.set_ylabel("per-frame depth RMS, % of mean true depth")
-    ax.set_title("Fig. 10 — ablations of the preprocessing (open patch)")
+    reps = (f"{fewest} repeat: no spread, so differences between bars are not evidence" if fewest < 2 else
+            f"mean ± std over {fewest} or more repeats")
+    ax.set_title(f"Fig. 10 — ablations of the preprocessing (open patch)\n{reps}", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def stress_png(sweep: dict, path: Path) -> None:
@@ -308,6 +346,60 @@ def _ablation_group(plan_dict: dict) -> int:
     return Plan(**{k: v for k, v in plan_dict.items() if k in names}).ablation_group
 
 
+#: Below these a validation run shows that the pipeline works end to end, not which preprocessing step helps:
+#: the report then says so (:func:`small_run_caveat`). Two repeats are the fewest with a spread; the paper's
+#: groups are 50 and 100 frames; 16 spp is the default render.
+CAVEAT_MIN_REPEATS = 2
+CAVEAT_MIN_GROUP = 50
+CAVEAT_MIN_SPP = 16
+
+
+def small_run_caveat(plan_dict: dict | None, summary: dict | None) -> str | None:
+    """What a small run (``recon validate --quick``: 10 frames, 4 spp, 1 repeat) can and cannot show.
+
+    Parameters
+    ----------
+    plan_dict : dict or None
+        The run's plan (``dataclasses.asdict(Plan)``); its ``spp`` and ablation group are read.
+    summary : dict or None
+        :func:`recon.validate.experiments.summarise` output; the fewest repeats with a finite depth error
+        among the Fig. 10 rows (else the Fig. 9 rows) is read.
+
+    Returns
+    -------
+    str or None
+        A markdown paragraph when the run has fewer than :data:`CAVEAT_MIN_REPEATS` repeats, ablations at
+        fewer than :data:`CAVEAT_MIN_GROUP` frames or fewer than :data:`CAVEAT_MIN_SPP` spp; ``None`` for a
+        run large enough to compare ablations by their spread.
+    """
+    rows = (summary or {}).get("fig10") or (summary or {}).get("fig9") or []
+    counts = [int(r.get("n_depth", r.get("repeats", 0)) or 0) for r in rows]
+    repeats = min(counts) if counts else int((plan_dict or {}).get("repeats", 0) or 0)
+    group = _ablation_group(plan_dict) if plan_dict else min((int(r["group"]) for r in rows), default=0)
+    spp = int((plan_dict or {}).get("spp", CAVEAT_MIN_SPP))
+    limits = []
+    if repeats < CAVEAT_MIN_REPEATS:
+        limits.append(f"**{repeats} repeat{'s' if repeats != 1 else ''}** where rows have the fewest: no spread, so "
+                      "a difference between two rows cannot be told apart from the variation between repeats "
+                      "(each repeat is a new wall, trajectory, texture and noise)")
+    if group < CAVEAT_MIN_GROUP:
+        limits.append(f"**ablations at {group} frames**: a few views of one patch of wall, where one frame's "
+                      "highlight or dark corner moves the mean")
+    if spp < CAVEAT_MIN_SPP:
+        limits.append(f"**{spp} spp**: render noise, which the specular detector and the vignetting estimate "
+                      "react to, on top of the sensor's")
+    if not limits:
+        return None
+    return ("**What this run can and cannot show.** This is a small run: " + "; ".join(limits) + ". It shows that "
+            "every step runs end to end on these cameras and that the errors are in a plausible range. It cannot "
+            "show which preprocessing step helps or by how much: differences between the ablation rows of a "
+            "percentage point or so, including ones in the unexpected direction (switching a step off lowering "
+            "an error), are within what one sample of one wall can give, and no conclusion should be drawn from "
+            f"them. To compare the ablations, run at least {CAVEAT_MIN_REPEATS} (better 3) repeats at "
+            f"{CAVEAT_MIN_GROUP} frames and {CAVEAT_MIN_SPP} spp or more (`recon validate --repeats 3 "
+            f"--ablations-at {CAVEAT_MIN_GROUP}`, or the full run without `--quick`) and read the ± spread.")
+
+
 def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | None, summary: dict | None,
                  sweep: dict | None, timings: dict, overlays: list[str] = ()) -> dict:
     """Write ``results.json``, the plots, ``report.md`` and ``report.html`` into ``out``.
@@ -327,6 +419,9 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
                f"frames; {plan_dict['repeats']} repeat(s); render {plan_dict['quality']} at {plan_dict['spp']} spp; "
                f"near-light SfS at most {plan_dict['max_side']} px; ablations (Fig. 10) at "
                f"{_ablation_group(plan_dict)} frames.", ""]
+    caveat = small_run_caveat(plan_dict, summary) if summary else None
+    if caveat:
+        md += [caveat, ""]
     if summary:
         md += [DESIGN_TEXT, ""]
         fig9_png(summary, out / "fig9.png")
@@ -334,8 +429,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
         files.update(fig9="fig9.png", fig10="fig10.png")
         md += ["## Fig. 9 — RMS error against frames per group", "", "![Fig. 9](fig9.png)", "",
                md_table(FIG9_HEADER, fig9_rows(summary)), "",
-               "## Fig. 10 — ablations of the preprocessing", "", "![Fig. 10](fig10.png)", "",
-               md_table(FIG10_HEADER, fig10_rows(summary)), ""]
+               "## Fig. 10 — ablations of the preprocessing", "", *([caveat, ""] if caveat else []),
+               "![Fig. 10](fig10.png)", "", md_table(FIG10_HEADER, fig10_rows(summary)), ""]
         errs = sorted({e for r in summary["fig9"] + summary["fig10"] for e in r.get("errors", [])})
         if errs:
             md += ["Runs that produced no map (counted as missing, not as zero error; a 1-frame group cannot be "
