@@ -13,7 +13,17 @@ from simgi.cli import main
 from simgi.config import load_scene
 from simgi.dataset import analytic, render_dataset
 from simgi.dataset.preview import frustum_lines, preview_image
-from simgi.dataset.sheet import contact_sheet, depth_colormap, normals_rgb, pick_frames
+from simgi.dataset.sheet import (
+    COLORBAR_ROWS,
+    LEGEND_H,
+    contact_sheet,
+    depth_colorbar,
+    depth_colormap,
+    normals_legend,
+    normals_rgb,
+    pick_frames,
+    rgb_gain_note,
+)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +73,7 @@ def test_contact_sheet_tiles_hold_the_frame_data(ds_root):
     sheet = contact_sheet(ds, count=3, min_tile=80, gap=4)
     scale = 2  # ceil(80 / 40)
     th, tw = 30 * scale, 40 * scale
-    assert sheet.shape == (28 + 3 * (4 + th), 4 * tw + 3 * 4, 3) and sheet.dtype == np.uint8
+    assert sheet.shape == (28 + 3 * (4 + th) + 4 + LEGEND_H, 4 * tw + 3 * 4, 3) and sheet.dtype == np.uint8
     for r, k in enumerate(pick_frames(len(ds), 3)):
         f = ds[k]
         y0 = 28 + 4 + r * (th + 4)
@@ -81,6 +91,32 @@ def test_contact_sheet_tiles_hold_the_frame_data(ds_root):
         assert np.all(tile(1)[25:][no_surface] == 0)
 
 
+def test_sheet_legend_depth_colour_bar_and_normal_key(ds_root):
+    """The legend row under the frames: the depth column's colour bar runs from the sheet's near depth (red)
+    to its far depth (blue) in the sheet's own colour map; the normals column shows a sphere in the normal
+    encoding (centre facing the camera, x to the right in red, y down in green); the rgb gain is explained."""
+    ds = simgi.dataset.open(ds_root)
+    sheet = contact_sheet(ds, count=2, min_tile=240, gap=4)
+    tw = 40 * 6
+    legend = sheet[-LEGEND_H:]
+    picks = [ds[k] for k in pick_frames(len(ds), 2)]
+    vals = np.concatenate([f.depth[f.depth > 0] for f in picks])
+    lo, hi = np.percentile(vals, [1, 99])
+    depth_tile = legend[:, tw + 4: 2 * tw + 4]
+    np.testing.assert_array_equal(depth_tile, depth_colorbar(lo, hi, tw))
+    bar = depth_tile[(COLORBAR_ROWS[0] + COLORBAR_ROWS[1]) // 2, 6:tw - 6].astype(int)
+    np.testing.assert_array_equal(bar, depth_colormap(np.linspace(lo, hi, tw - 12)[None], lo, hi)[0])
+    assert bar[0, 0] > bar[0, 2] and bar[-1, 2] > bar[-1, 0]  # near red, far blue
+    ntile = legend[:, 2 * (tw + 4): 3 * (tw + 4) - 4]
+    np.testing.assert_array_equal(ntile, normals_legend(tw))
+    r = max(4, min(LEGEND_H // 2 - 6, tw // 4))
+    cy, cx = LEGEND_H // 2, 6 + r
+    assert tuple(ntile[cy, cx]) == tuple(normals_rgb(np.array([[[0.0, 0.0, -1.0]]]))[0, 0])  # faces the camera
+    assert ntile[cy, cx + r // 2, 0] > ntile[cy, cx - r // 2, 0]  # +x to the right: more red
+    assert ntile[cy + r // 2, cx, 1] > ntile[cy - r // 2, cx, 1]  # +y down: more green
+    assert rgb_gain_note(1.6)[0].startswith("x1.6 = display gain") and "no display gain" in " ".join(rgb_gain_note(1))
+
+
 def test_preview_draws_mesh_trajectory_and_frusta(ds_root):
     ds = simgi.dataset.open(ds_root)
     for backend in ("pyvista", "matplotlib"):
@@ -94,7 +130,7 @@ def test_preview_draws_mesh_trajectory_and_frusta(ds_root):
 def test_sheet_and_preview_commands_write_pngs(ds_root, tmp_path, capsys):
     assert main(["sheet", str(ds_root), "-o", str(tmp_path / "s.png"), "--frames", "2", "--min-tile", "40"]) == 0
     s = cv2.imread(str(tmp_path / "s.png"))
-    assert s.shape == (28 + 2 * (4 + 30), 4 * 40 + 12, 3)
+    assert s.shape == (28 + 2 * (4 + 30) + 4 + LEGEND_H, 4 * 40 + 12, 3)
     assert main(["preview", str(ds_root), "-o", str(tmp_path / "p.png"), "--size", "320", "240"]) == 0
     assert cv2.imread(str(tmp_path / "p.png")).shape == (240, 320, 3)
     assert "wrote" in capsys.readouterr().out
