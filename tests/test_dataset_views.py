@@ -135,3 +135,36 @@ def test_sheet_and_preview_commands_write_pngs(ds_root, tmp_path, capsys):
     assert cv2.imread(str(tmp_path / "p.png")).shape == (240, 320, 3)
     assert "wrote" in capsys.readouterr().out
     assert main(["sheet", str(tmp_path / "nothing"), "-o", str(tmp_path / "x.png")]) == 2
+
+
+def test_preview_closeup_shows_the_open_patch_with_mm_axes():
+    """The open scene (camera 20 mm above the wall, frusta far shorter): the close-up box reaches the wall,
+    the close-up mesh holds faces all inside it, and the right panel of the picture shows mesh-coloured pixels
+    and the dark tick labels of its mm axes (lower half, away from the title)."""
+    from simgi.dataset.preview import closeup_box, closeup_mesh
+    from simgi.sequence import Sequence
+
+    seq = Sequence.from_config(load_scene("scenes/open_stomach.toml", ["anatomy.resolution_mm=2.0"]), frames=40)
+    class OpenDataset:  # what preview_image reads of a dataset, from the open scene's sequence
+        poses, indices, camera = seq.poses, list(range(seq.n_frames)), seq.camera
+
+        def mesh(self):
+            return seq.anatomy.mesh
+
+        def __len__(self):
+            return seq.n_frames
+
+    ds = OpenDataset()
+    mesh, centres = seq.anatomy.mesh, seq.poses[:, :3, 3]
+    frusta = [frustum_lines(seq.camera, T, 6.0) for T in seq.poses[::10]]
+    box = closeup_box(mesh, centres, frusta)
+    assert box[4] < float(np.median(mesh.vertices[:, 2])) < box[5]  # the wall, 20 mm below, is inside
+    near = closeup_mesh(mesh, box)
+    c = near.triangles_center
+    assert len(near.faces) > 100 and np.all((c >= box[0::2]) & (c <= box[1::2]))
+    img, used = preview_image(ds, every=10, size=(800, 400), backend="pyvista")
+    right = img[:, 400:].astype(int)
+    r, g, b = right[..., 0], right[..., 1], right[..., 2]
+    assert np.sum((r > 150) & (r > g + 25) & (r > b + 25) & (r < 250)) > 0.02 * r.size, used  # the mesh
+    lower = right[200:]
+    assert np.sum(lower.max(axis=2) < 80) > 50  # axis lines and tick labels

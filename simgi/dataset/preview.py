@@ -1,8 +1,9 @@
 """``simgi preview``: a 3D look at a dataset: the mesh, the capsule's trajectory and camera frustums.
 
 Rendered off screen with pyvista (VTK) as two views side by side: the whole mesh drawn semi-transparent (so
-the trajectory inside a closed stomach shows through), and a close-up with the mesh clipped to a box around
-the trajectory (the wall next to the capsule, seen from inside). Frustums are
+the trajectory inside a closed stomach shows through), and a close-up of the faces inside a box around the
+trajectory (:func:`closeup_box`: grown to take in the wall the cameras look at, so an open patch seen from
+20 mm shows too), with mm axes on the box and an orientation marker. Frustums are
 drawn every ``every`` frames, their far rectangle at ``frustum_mm`` along the optical axis, through the four
 distorted image corners (so their shape is the true field of view). If VTK cannot render on this machine,
 the same content is drawn with matplotlib's 3D axes instead (``backend`` reports which).
@@ -53,6 +54,61 @@ def _scene_data(ds: Dataset, every: int, frustum_mm: float | None):
     return mesh, centres, frusta
 
 
+def closeup_box(mesh, centres: np.ndarray, frusta: list[np.ndarray]) -> tuple[float, ...]:
+    """The close-up's box: the trajectory and frusta, grown by half their extent (at least 5 mm), and in the
+    direction the cameras look far enough to take in the wall they see.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh (mm, world), used when there is no trajectory.
+    centres : (n, 3) float
+        Camera centres (mm, world).
+    frusta : list of (8, 2, 3) float
+        :func:`frustum_lines` of the drawn cameras.
+
+    Returns
+    -------
+    (xmin, xmax, ymin, ymax, zmin, zmax) in mm.
+    """
+    centres = np.asarray(centres, float).reshape(-1, 3)
+    segs = np.concatenate(frusta, 0).reshape(-1, 3) if frusta else np.zeros((0, 3))
+    pts = np.concatenate([centres, segs], 0) if len(centres) else np.asarray(mesh.vertices, float)
+    lo, hi = pts.min(0), pts.max(0)
+    margin = max(5.0, 0.5 * float(np.max(hi - lo)))
+    lo, hi = lo - margin, hi + margin
+    if len(centres) and frusta:
+        # along the mean viewing direction, reach the nearest wall each camera sees (the open patch's wall
+        # lies a working distance below the cameras, beyond a short frustum)
+        view = np.mean([(f[:4, 1].mean(0) - f[0, 0]) for f in frusta], 0)
+        view /= max(np.linalg.norm(view), 1e-12)
+        d = (np.asarray(mesh.vertices, float) - centres.mean(0)) @ view
+        ahead = d[d > 0]
+        if ahead.size:
+            reach = centres.mean(0) + view * (float(np.percentile(ahead, 5)) + margin)
+            lo, hi = np.minimum(lo, reach), np.maximum(hi, reach)
+    return (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+
+
+def closeup_mesh(mesh, box: tuple[float, ...]):
+    """The faces of ``mesh`` whose centroids lie inside ``box`` (a trimesh; empty when none do).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh (mm, world).
+    box : (xmin, xmax, ymin, ymax, zmin, zmax) in mm, e.g. :func:`closeup_box`.
+    """
+    import trimesh
+
+    c = np.asarray(mesh.triangles_center)
+    lo, hi = np.array(box[0::2]), np.array(box[1::2])
+    keep = np.nonzero(np.all((c >= lo) & (c <= hi), axis=1))[0]
+    if not len(keep):
+        return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int), process=False)
+    return mesh.submesh([keep], append=True)
+
+
 def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
     """Two views side by side: the whole mesh (semi-transparent), and a close-up of the trajectory with the
     mesh clipped to a box around it (so the wall next to the capsule shows from inside)."""
@@ -62,7 +118,6 @@ def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
     faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(np.asarray(mesh.vertices, float), faces)
     centres = np.asarray(centres, float).reshape(-1, 3)
-    segs_all = np.concatenate(frusta, 0) if frusta else np.zeros((0, 2, 3))
     p = pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
 
     def overlay() -> None:
@@ -79,22 +134,26 @@ def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
     p.set_background("white")
     p.add_mesh(poly, color=(0.85, 0.55, 0.5), opacity=0.25, smooth_shading=True)
     overlay()
-    p.add_text("whole mesh (semi-transparent)", font_size=10, color="black")
+    p.add_text("whole mesh (semi-transparent); red: trajectory, green: start, blue: frusta", font_size=10,
+               color="black")
+    p.add_axes(color="black", line_width=2)
     p.camera_position = "iso"
     p.reset_camera()
     p.camera.zoom(1.2)
 
     p.subplot(0, 1)
     p.set_background("white")
-    pts = np.concatenate([centres, segs_all.reshape(-1, 3)], 0) if len(centres) else np.asarray(mesh.vertices)
-    lo, hi = pts.min(0), pts.max(0)
-    margin = max(5.0, 0.5 * float(np.max(hi - lo)))
-    box = (lo[0] - margin, hi[0] + margin, lo[1] - margin, hi[1] + margin, lo[2] - margin, hi[2] + margin)
-    near = poly.clip_box(box, invert=False)
-    if near.n_points:
-        p.add_mesh(near, color=(0.85, 0.55, 0.5), opacity=0.6, smooth_shading=True)
+    box = closeup_box(mesh, centres, frusta)
+    near = closeup_mesh(mesh, box)
+    if len(near.faces):
+        nf = np.hstack([np.full((len(near.faces), 1), 3), near.faces]).ravel()
+        p.add_mesh(pv.PolyData(np.asarray(near.vertices, float), nf), color=(0.85, 0.55, 0.5), opacity=0.6,
+                   smooth_shading=True)
     overlay()
-    p.add_text("close-up: mesh within the trajectory's box", font_size=10, color="black")
+    p.add_text("close-up: mesh near the trajectory (axes in mm)", font_size=10, color="black")
+    p.show_bounds(bounds=box, xtitle="x (mm)", ytitle="y (mm)", ztitle="z (mm)", font_size=9, color="black",
+                  location="outer", ticks="outside", minor_ticks=False)
+    p.add_axes(color="black", line_width=2)
     p.camera_position = "iso"
     p.reset_camera(bounds=box)
     img = p.screenshot(return_img=True)
@@ -109,18 +168,22 @@ def _render_matplotlib(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarr
     import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(size[0] / 100, size[1] / 100), dpi=100)
-    ax = fig.add_subplot(projection="3d")
-    f = mesh.faces[:: max(1, len(mesh.faces) // 4000)]
-    ax.plot_trisurf(mesh.vertices[:, 0], mesh.vertices[:, 1], mesh.vertices[:, 2], triangles=f,
-                    color=(0.85, 0.55, 0.5), alpha=0.2, linewidth=0)
-    for segs in frusta:
-        for a, b in segs:
-            ax.plot(*np.stack([a, b]).T, color="blue", lw=1)
-    if len(centres):
-        ax.plot(*np.asarray(centres).T, color="red", lw=3)
-    ax.set_xlabel("x mm")
-    ax.set_ylabel("y mm")
-    ax.set_zlabel("z mm")
+    box = closeup_box(mesh, centres, frusta)
+    for k, (m, title) in enumerate(((mesh, "whole mesh"), (closeup_mesh(mesh, box), "close-up near the trajectory"))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        if len(m.faces):
+            f = m.faces[:: max(1, len(m.faces) // 4000)]
+            ax.plot_trisurf(m.vertices[:, 0], m.vertices[:, 1], m.vertices[:, 2], triangles=f,
+                            color=(0.85, 0.55, 0.5), alpha=0.2 if k == 0 else 0.5, linewidth=0)
+        for segs in frusta:
+            for a, b in segs:
+                ax.plot(*np.stack([a, b]).T, color="blue", lw=1)
+        if len(centres):
+            ax.plot(*np.asarray(centres).T, color="red", lw=3)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
+        ax.set_title(title, fontsize=9)
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
