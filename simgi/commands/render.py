@@ -55,7 +55,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sequence length in seconds (shorthand for --set trajectory.duration_s=S)")
     p.add_argument("--quality", metavar="Q", help="preview | production (shorthand for --set render.quality=Q)")
     p.add_argument("--spp", metavar="N", help="samples per pixel (shorthand for --set render.spp=N)")
-    p.add_argument("--seed", metavar="S", help="scene seed (shorthand for --set seed=S)")
+    p.add_argument("--seed", metavar="S",
+                   help="seed of everything random: organ shape, trajectory, peristaltic wave, texture, sensor "
+                        "noise (shorthand for --set seed=S; a scene that sets anatomy.seed keeps that organ "
+                        "shape; table in docs/seeds.md)")
     p.add_argument("--no-albedo", action="store_true", help="do not store albedo/ (linear diffuse albedo)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted render in DIR (same resolved config required); the result is "
@@ -89,6 +92,12 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     opts = parallel.options_from_args(args)  # bad --workers/--scheduler/--retries fail before any work
     cfg = load_scene(args.scene, overrides_from_args(args))
+    if RENDERER_FACTORY is None:
+        # choose the Mitsuba variant before building the scene, so a slow scalar_rgb fallback is the first
+        # thing printed (with its fix), not news at the end of a long render
+        from simgi import backend
+
+        backend.choose_variant(cfg.render.variant)
     try:
         s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
                            quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,
