@@ -78,7 +78,8 @@ def table(rows: list[dict], frames: int) -> str:
     base = rows[0]["depth_pct"]
     out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {frames} frames, "
            f"{_dt.date.today().isoformat()})", "",
-           "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm | map RMS mm (rigid ICP, true poses: oracle) |",
+           "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm "
+           "| map RMS mm (rigid ICP, true poses: oracle) |",
            "|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['label']} | {r['depth_pct']:.2f} | {r['depth_pct'] - base:+.2f} | {r['depth_mm']:.2f} | "
