@@ -104,6 +104,9 @@ class RunConfig:
     features: str = "raw"
     """Images the SfM features are found on: ``raw`` (the preprocessed frames, with the lens model in
     COLMAP's camera) or ``undistorted`` (remapped to a pinhole camera first)."""
+    depth_dir: str | None = None
+    """Read each frame's depth from this folder (``NNNNNN.png`` in the dataset's depth encoding, e.g. the
+    ``depth/`` of an earlier run or of another method) instead of running SfS; taken as metric."""
     sfm: SfmOptions = field(default_factory=SfmOptions)
     """Structure-from-motion options (:class:`recon.sfm.SfmOptions`)."""
     quiet: bool = True
@@ -115,7 +118,8 @@ class RunConfig:
         off = [n for n in ("specular", "vignetting", "unsharp") if not getattr(self, n)]
         route = "depth" if self.map == "none" else self.map
         tag = " (true poses)" if self.poses == "gt" and self.map == "fusion" else ""
-        return f"{self.sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
+        sfs = "given-depth" if self.depth_dir is not None else self.sfs
+        return f"{sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
 
 
 class ReconstructionError(ValueError):
@@ -382,7 +386,18 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
             continue
         info: dict = {"masked_px": int((~mask).sum())}
         t1 = time.perf_counter()
-        if cfg.sfs == "gt":
+        if cfg.depth_dir is not None:
+            from recon.evaluate import read_depth_png
+
+            p = Path(cfg.depth_dir) / f"{i:06d}.png"
+            if not p.exists():
+                left_out[i] = f"no depth map in {cfg.depth_dir}"
+                per_frame[f"{i:06d}"] = {"left_out": left_out[i]}
+                continue
+            z = read_depth_png(p)
+            if z.shape != L.shape:
+                raise ValueError(f"{p}: {z.shape[1]}x{z.shape[0]} px, expected {L.shape[1]}x{L.shape[0]}")
+        elif cfg.sfs == "gt":
             z = fr.depth.astype(np.float64)
         elif cfg.sfs == "near-light":
             from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
@@ -397,7 +412,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
         depths[i] = z.astype(np.float32)
         per_frame[f"{i:06d}"] = info
-    metric = cfg.sfs in ("near-light", "gt")
+    metric = cfg.sfs in ("near-light", "gt") or cfg.depth_dir is not None
     meta: dict = {"format": "recon-run", "format_version": RUN_FORMAT, "dataset": str(ds.root),
                   "dataset_id": dataset_identity(ds), "config": _config_dict(cfg), "label": cfg.label(),
                   "sfs": cfg.sfs, "map": cfg.map, "frames": frames, "channel": cfg.channel, "albedo": albedo,

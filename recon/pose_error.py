@@ -102,8 +102,10 @@ def ate(est: np.ndarray, gt: np.ndarray, with_scale: bool = True) -> dict:
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Rotation angles (deg) of (..., 3, 3) rotation matrices."""
-    tr = np.trace(np.asarray(R), axis1=-2, axis2=-1)
-    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+    R = np.asarray(R, np.float64)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    return np.degrees(np.arctan2(np.linalg.norm(w, axis=-1) / 2.0, c))  # stable near 0, unlike arccos
 
 
 def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1) -> dict:

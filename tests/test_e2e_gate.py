@@ -56,8 +56,27 @@ def _run(dataset: Path, out: Path, **switches) -> dict:
     return r
 
 
-def test_gate(gate_dataset, tmp_path):
-    r = _run(gate_dataset, tmp_path / "full")
+@pytest.fixture(scope="module")
+def gate_full(gate_dataset, tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("gate-full") / "full"
+    return _run(gate_dataset, out), out
+
+
+def test_path_error_matches_evo_on_the_gate_run(gate_dataset, gate_full):
+    """ATE / RPE of the path SfM estimated on a rendered sequence: recon.pose_error equals evo's to 1e-6."""
+    from recon.evaluate import read_run_poses
+    from simgi.dataset import open as open_dataset
+    from tests.test_pose_error import assert_matches_evo
+
+    ds = open_dataset(gate_dataset, verify_checksums=False)
+    est = read_run_poses(gate_full[1] / "poses.txt", ds)
+    frames = sorted(est)
+    assert len(frames) >= 10
+    assert_matches_evo(np.array([est[f] for f in frames]), np.array([ds.frame(f).pose for f in frames]))
+
+
+def test_gate(gate_full):
+    r = gate_full[0]
     print(f"gate: depth {r['depth_rms_pct']:.3f} % ({r['depth_alignment']}), map {r['map_rms_mm']:.4f} mm "
           f"({r['map_alignment']}), path: {r['registered']}/{r['of']} registered, ATE Sim(3) "
           f"{r.get('path_ate_sim3_mm', float('nan')):.4f} mm, scale error "

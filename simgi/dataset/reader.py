@@ -52,6 +52,8 @@ class Frame:
     @property
     def pose(self) -> np.ndarray:
         """(4, 4) float64 camera-to-world ``T_wc`` (mm)."""
+        if self.ds.poses is None:
+            raise UserError(f"{self.ds.root}: the dataset has no ground-truth poses (imported frames)")
         return self.ds.poses[self.index].copy()
 
     @cached_property
@@ -138,7 +140,13 @@ class Dataset:
                             + "; run `simgi verify` for the full list")
         self.manifest: dict = json.loads((self.root / "manifest.json").read_text(encoding="utf-8"))
         self.camera: CameraModel = CameraModel.load(self.root / "camera.json")
-        self.times, self.poses = read_tum(self.root / "poses.txt")
+        self.ground_truth: bool = bool(self.manifest.get("ground_truth", True))
+        """False for frames imported without labels (``recon import``): no poses, depth or meshes."""
+        if "poses.txt" in self.manifest["files"]:
+            self.times, self.poses = read_tum(self.root / "poses.txt")
+        else:
+            self.times = np.array([fr["time_s"] for fr in self.manifest["frames"]], np.float64)
+            self.poses = None
         self.indices = [fr["index"] for fr in self.manifest["frames"] if fr["status"] == "done"]
         """Frame numbers of the finished frames, in order (all frames unless ``allow_incomplete``)."""
         self._index_set = set(self.indices)

@@ -71,7 +71,9 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
 
     files: dict[str, str] = m["files"]
     kinds = list(m["frame_kinds"])
-    for rel in _STATIC:
+    # a dataset imported from real frames holds no ground truth: no poses, no mesh
+    static = _STATIC if m.get("ground_truth", True) else ("camera.json", "vignetting.png")
+    for rel in static:
         if rel not in files:
             problems.append(f"{rel}: missing from manifest.json 'files'")
 

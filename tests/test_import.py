@@ -1,0 +1,123 @@
+"""recon import (frames without ground truth) and the reconstruction of such a dataset: the same estimated
+path and map, bit for bit, as from the full rendered dataset; frames without signal are left out and named."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory) -> Path:
+    from recon.validate.cache import ensure_rendered
+    from simgi.config import load_scene
+
+    cfg = load_scene(REPO / "scenes" / "open_stomach.toml",
+                     ["camera.preset=naneye", "render.quality=preview", "render.spp=2", "seed=0", "anatomy.seed=0",
+                      "lights.intensity=150.0"])
+    path, _ = ensure_rendered(cfg, 8, tmp_path_factory.mktemp("import-cache"))
+    return path
+
+
+def _import(src: Path, camera: Path, out: Path, *extra: str) -> int:
+    from recon.cli import main
+
+    return main(["import", str(src), "--camera", str(camera), "-o", str(out), "-q", *extra])
+
+
+def test_stripped_dataset_gives_the_same_path_and_map_bit_for_bit(rendered, tmp_path, capsys):
+    from recon.cli import main
+    from simgi.dataset.verify import verify
+
+    stripped = tmp_path / "stripped"
+    assert _import(rendered / "rgb", rendered / "camera.json", stripped) == 0
+    assert verify(stripped) == []
+    m = json.loads((stripped / "manifest.json").read_text())
+    assert m["ground_truth"] is False and m["frame_kinds"] == ["rgb"]
+    for i in range(8):  # the codes survive the import exactly
+        assert (stripped / "rgb" / f"{i:06d}.png").read_bytes() == (rendered / "rgb" / f"{i:06d}.png").read_bytes()
+    runs = {}
+    for name, ds in (("full", rendered), ("stripped", stripped)):
+        runs[name] = tmp_path / f"run-{name}"
+        assert main(["run", str(ds), "-o", str(runs[name]), "--max-side", "16", "--deterministic", "-q"]) == 0
+    a, b = runs["full"], runs["stripped"]
+    assert (a / "poses.txt").read_bytes() == (b / "poses.txt").read_bytes()
+    assert (a / "map.ply").read_bytes() == (b / "map.ply").read_bytes()
+    for i in range(8):
+        assert (a / "depth" / f"{i:06d}.png").read_bytes() == (b / "depth" / f"{i:06d}.png").read_bytes()
+    run = json.loads((b / "run.json").read_text())
+    assert run["path"]["registered"] >= 7 and run["config"]["sfm"]["deterministic"] is True
+    assert run["path"]["sfm"]["num_threads"] == 1 and run["oracle_inputs"] == []
+    assert (b / "sparse" / "images.txt").exists()
+    capsys.readouterr()
+    assert main(["evaluate", str(stripped), str(b), "-q"]) == 2
+    assert "no ground truth" in capsys.readouterr().err
+
+
+def test_black_frames_are_left_out_and_nothing_built_is_exit_2(rendered, tmp_path, capsys):
+    from recon.cli import main
+
+    frames = tmp_path / "black"
+    frames.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(frames / f"{i:03d}.png"), np.zeros((250, 250, 3), np.uint8))
+    ds = tmp_path / "ds"
+    assert _import(frames, rendered / "camera.json", ds) == 0
+    out = tmp_path / "run"
+    assert main(["run", str(ds), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame gave depth" in err and "black frame" in err and "Traceback" not in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert len(m["left_out"]) == 3 and all(v.startswith("black frame") for v in m["left_out"].values())
+
+
+def test_one_frame_is_its_own_world_frame(rendered, tmp_path):
+    from recon.cli import main
+
+    one = tmp_path / "one"
+    one.mkdir()
+    shutil.copy(rendered / "rgb" / "000003.png", one / "a.png")
+    ds = tmp_path / "ds"
+    assert _import(one, rendered / "camera.json", ds) == 0
+    out = tmp_path / "run"
+    assert main(["run", str(ds), "-o", str(out), "--max-side", "16", "-q"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["path"]["registered"] == 1 and "one frame" in run["path"]["method"]
+    assert (out / "map.ply").exists()
+
+
+def test_import_refuses_bad_input(rendered, tmp_path, capsys):
+    src = tmp_path / "small"
+    src.mkdir()
+    cv2.imwrite(str(src / "a.png"), np.zeros((10, 12, 3), np.uint8))
+    assert _import(src, rendered / "camera.json", tmp_path / "o1") == 2
+    assert "12x10 px, camera.json says 250x250" in capsys.readouterr().err
+    assert _import(tmp_path / "nothing", rendered / "camera.json", tmp_path / "o2") == 2
+    assert "no such folder or video file" in capsys.readouterr().err
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("mine")
+    assert _import(src, rendered / "camera.json", tmp_path / "full") == 2
+    assert (tmp_path / "full" / "keep.txt").read_text() == "mine"
+
+
+def test_import_a_video(rendered, tmp_path):
+    from simgi.dataset import open as open_dataset
+
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (250, 250))
+    if not w.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    for i in range(4):
+        w.write(np.full((250, 250, 3), 40 + 10 * i, np.uint8))
+    w.release()
+    ds = tmp_path / "ds"
+    assert _import(video, rendered / "camera.json", ds) == 0
+    d = open_dataset(ds)
+    assert len(d) == 4 and d.frame(1).time == pytest.approx(1 / 25.0)
