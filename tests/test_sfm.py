@@ -32,7 +32,6 @@ def test_sequential_pairs_with_loop_pairs():
 def _model(scale_mm: float, n_frames: int = 6, seed: int = 0):
     """A model whose unit is 1/scale_mm mm: poses and points, with the metric depth maps they imply."""
     rng = np.random.default_rng(seed)
-    K = np.array([[100.0, 0, 63.5], [0, 100.0, 63.5], [0, 0, 1]])
     X_mm = np.column_stack([rng.uniform(-15, 15, 400), rng.uniform(-15, 15, 400), np.full(400, 30.0)])
     poses_mm, depth, obs = {}, {}, {}
     for f in range(n_frames):
