@@ -282,3 +282,21 @@ def test_fig10_and_fig9_draw_no_error_bars_from_one_repeat():
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_path_table_pairs_each_estimated_map_with_its_oracle():
+    def rec(poses, rep, mm, path=None):
+        return {"experiment": "fig9", "camera": "naneye", "scene": "open", "group": 50, "repeat": rep,
+                "label": "near-light/fusion" + (" (true poses)" if poses == "gt" else ""), "poses": poses,
+                "map_rms_mm": mm, "path": path}
+
+    recs = [rec("estimate", 0, 1.2, {"registered_pct": 100.0, "ate_sim3_pct": 0.4, "scale_error_pct": 2.0}),
+            rec("gt", 0, 1.0),
+            rec("estimate", 1, 1.1, {"registered_pct": 90.0, "ate_sim3_pct": 0.6, "scale_error_pct": -2.0}),
+            rec("gt", 1, 1.0)]
+    rows = ex.summarise(recs)["paths"]
+    assert len(rows) == 1 and rows[0]["repeats"] == 2
+    r = rows[0]
+    assert r["registered_pct"] == 95.0 and r["ate_sim3_pct"] == pytest.approx(0.5)
+    assert r["map_ratio"] == pytest.approx(1.15) and r["n_ratio"] == 2
+    assert rp.path_rows({"paths": rows})[0][3] == "95.0 ± 7.1"

@@ -349,4 +349,37 @@ def summarise(records: list[dict]) -> dict:
     for row in f9:
         row["paper_rms_pct"] = PAPER_RMS_PCT.get(row["group"])
     f10 = agg([r for r in records if r.get("experiment") == "fig10"], ("camera", "method", "ablation", "group"))
-    return {"fig9": f9, "fig10": f10}
+    return {"fig9": f9, "fig10": f10, "paths": summarise_paths(records)}
+
+
+#: Camera-path figures of a record (``record["path"]``) that the path table aggregates.
+PATH_FIGURES = ("registered_pct", "ate_sim3_mm", "ate_sim3_pct", "ate_se3_mm", "rpe_mm", "rpe_deg",
+                "scale_error_pct")
+
+
+def summarise_paths(records: list[dict]) -> list[dict]:
+    """The camera-path table: per camera, scene and group, mean and std over repeats of the estimated path's
+    figures (fig9 records with an estimated path), and the map RMS with the estimated path over the map RMS
+    with the true path on the same frames (``map_ratio``)."""
+    fig9 = [r for r in records if r.get("experiment") == "fig9"]
+    oracle = {(r["camera"], r["scene"], r["group"], r["repeat"]): r for r in fig9
+              if r.get("poses") == "gt" and r.get("label", "").startswith("near-light/fusion")}
+    groups: dict = {}
+    for r in fig9:
+        if r.get("poses") != "estimate" or not r.get("label", "").startswith("near-light/fusion"):
+            continue
+        groups.setdefault((r["camera"], r["scene"], r["group"]), []).append(r)
+    rows = []
+    for (cam, scene, g), rs in sorted(groups.items()):
+        row = {"camera": cam, "scene": scene, "group": g, "repeats": len(rs)}
+        for k in PATH_FIGURES:
+            row[k], row[k + "_std"], _ = mean_std([(r.get("path") or {}).get(k) for r in rs])
+        ratios = []
+        for r in rs:
+            o = oracle.get((cam, scene, g, r["repeat"]))
+            if o and o.get("map_rms_mm") and math.isfinite(o["map_rms_mm"]) and math.isfinite(r["map_rms_mm"]):
+                ratios.append(r["map_rms_mm"] / o["map_rms_mm"])
+        row["map_ratio"], row["map_ratio_std"], row["n_ratio"] = mean_std(ratios)
+        row["errors"] = [r["error"] for r in rs if r.get("error")]
+        rows.append(row)
+    return rows

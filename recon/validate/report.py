@@ -79,15 +79,36 @@ FIG10_HEADER = ["camera", "method", "pipeline", "frames", "depth RMS %", "depth 
                 "map alignment"]
 
 
+def path_rows(summary: dict) -> list[list[str]]:
+    """Rows of the camera-path table (estimated path against the true one)."""
+    rows = []
+    for r in summary.get("paths", []):
+        def pm(k, nd=2):
+            return _pm(r[k], r[k + "_std"], nd)
+
+        rows.append([r["camera"], r["scene"], str(r["group"]), pm("registered_pct", 1), pm("ate_sim3_mm", 3),
+                     pm("ate_sim3_pct"), pm("ate_se3_mm", 3), f"{pm('rpe_mm', 3)} / {pm('rpe_deg', 3)}",
+                     pm("scale_error_pct"), _pm(r["map_ratio"], r["map_ratio_std"], 3, n=r.get("n_ratio")),
+                     str(r["repeats"])])
+    return rows
+
+
+PATH_HEADER = ["camera", "scene", "frames", "registered %", "ATE Sim(3) mm", "ATE Sim(3) % of path",
+               "ATE SE(3) mm", "RPE mm / deg", "scale error %", "map RMS: estimated / true path", "repeats"]
+
+
 def stress_rows(sweep: dict) -> list[list[str]]:
     """Rows of the peristalsis table."""
-    return [[r["case"], _f(r["map_rms_mm"], 3), _f(r["map_rms_pct"]), _f(r["depth_rms_pct"]),
+    return [[r["case"], _f(r.get("est_map_rms_mm"), 3), f"{r.get('est_registered')}/{r['n_frames']}",
+             _f(r.get("est_ate_sim3_pct")), _f(r.get("est_scale_error_pct")),
+             _f(r["map_rms_mm"], 3), _f(r["map_rms_pct"]), _f(r["depth_rms_pct"]),
              _f(r["ts_depth_rms_pct"]), f"{r['stitch_registered']}/{r['n_frames']}",
              f"{r['fusion_used']}/{r['n_frames']}"] for r in sweep["rows"]]
 
 
-STRESS_HEADER = ["sequence", "near-light fusion map RMS mm", "map RMS %", "near-light depth RMS %",
-                 "Tsai-Shah depth RMS % (scale-per-frame)", "stitched", "usable in fusion"]
+STRESS_HEADER = ["sequence", "map RMS mm (estimated path)", "registered (SfM)", "ATE Sim(3) % of path",
+                 "scale error %", "map RMS mm (true path: oracle)", "map RMS % (oracle)", "near-light depth RMS %",
+                 "Tsai-Shah depth RMS % (scale-per-frame)", "stitched", "usable in fusion (oracle)"]
 
 
 def summary_table(summary: dict | None, sweep: dict | None = None, plan_dict: dict | None = None) -> str:
@@ -317,13 +338,15 @@ DESIGN_TEXT = """\
   (`scenes/open_stomach.toml`: the camera scans an opened stomach wall from 20 mm, like the paper's opened
   simulator) and the **closed stomach** (`scenes/stomach.toml`, peristalsis off: a static organ).
 - **Groups**: a group of *g* frames is frames 0 .. g-1 of the sequence (consecutive, as stitched in practice).
-- **Routes**: the paper's **mosaic** route (`recon run --sfs tsai-shah --map mosaic`, called as a function:
-  undistort -> stitch (Algorithm 2) -> Tsai-Shah SfS on the mosaic -> height map -> points) on the open patch;
-  **fusion** (near-light metric SfS per frame after the preprocessing chain, back-projected with the
-  *true* poses, voxel-merged) on the open patch and on the closed stomach.
+- **Routes** (all through `recon.pipeline.reconstruct`, the code path of `recon run`): the paper's **mosaic**
+  route (`--sfs tsai-shah --map mosaic`: undistort -> stitch (Algorithm 2) -> Tsai-Shah SfS on the mosaic ->
+  height map -> points) on the open patch; **fusion** (near-light metric SfS per frame after the preprocessing
+  chain, back-projected along the camera path *estimated from the frames* by structure from motion at the SfS
+  depth's metric scale, voxel-merged) on the open patch and on the closed stomach. The same fusion along the
+  *true* path is the oracle row *(true poses)*: an ablation, never a headline.
 - **RMS error**: the map's RMS point-to-surface distance to the true mesh (exact closest points) after the
   alignment the method needs — `icp-similarity` for the up-to-scale mosaic map, `icp-rigid` for the metric
-  fused map — in mm and in % of the mean true depth of the evaluated pixels (DESIGN.md). The per-frame depth
+  fused map, started from the estimated path's SE(3) alignment to the true path — in mm and in % of the mean true depth of the evaluated pixels (DESIGN.md). The per-frame depth
   RMS is against each frame's true z-depth, alignment `none` (near-light) or `scale-per-frame` (Tsai-Shah,
   up to scale). Mean ± sample standard deviation over the repeats (the mean alone with one repeat).
 - **Ablations** (Fig. 10), on the open patch at the ablation group: the full preprocessing chain
@@ -429,6 +452,14 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
         files.update(fig9="fig9.png", fig10="fig10.png")
         md += ["## Fig. 9 — RMS error against frames per group", "", "![Fig. 9](fig9.png)", "",
                md_table(FIG9_HEADER, fig9_rows(summary)), "",
+               "## Camera path — estimated from the frames against the true path", "",
+               "Structure from motion (pycolmap, intrinsics fixed, deterministic) on the preprocessed frames, metric "
+               "scale from the near-light SfS depth at the triangulated points. ATE after Sim(3) (and SE(3) for the "
+               "metric path) alignment to the true camera centres, RPE between consecutive frames; the last column "
+               "is the map RMS with the estimated path over the map RMS with the true path (an oracle input) on the "
+               "same frames. Rows labelled *(true poses)* in Fig. 9 are those oracle maps: an ablation, not a "
+               "result of the pipeline.", "",
+               md_table(PATH_HEADER, path_rows(summary)), "",
                "## Fig. 10 — ablations of the preprocessing", "", *([caveat, ""] if caveat else []),
                "![Fig. 10](fig10.png)", "", md_table(FIG10_HEADER, fig10_rows(summary)), ""]
         errs = sorted({e for r in summary["fig9"] + summary["fig10"] for e in r.get("errors", [])})
@@ -445,7 +476,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
         md += ["## Peristalsis stress test", "",
                f"Closed stomach, {sweep['camera']}, {sweep['n_frames']} frames, seed {sweep['seed']}: static and "
                "`peristalsis.amplitude` swept (peristalsis on). Map scored against the true mesh at the group's "
-               "first frame after a rigid ICP; a frame is *usable in fusion* when the median distance of its "
+               "first frame after a rigid ICP, along the path estimated by structure from motion (which assumes "
+               "a rigid scene) and, as an oracle row, along the true path; a frame is *usable in fusion* when the median distance of its "
                "aligned points to that mesh is at most 5 % of the frame's mean true depth; *stitched* = frames the "
                "stitcher registers (registration only, as `recon stitch` prepares them; registered is not the same as "
                "correctly placed: the stitcher's plane model does not hold for a lumen view). A contraction brings the "
