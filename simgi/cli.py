@@ -2,6 +2,8 @@
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
 User mistakes raise :class:`simgi.errors.UserError`; they are printed without a traceback, exit status 2.
+So is every ``OSError`` that reaches the dispatcher (an unreadable scene file, a dataset file without read
+permission, ``-o /proc/x``, a folder given for a file): ``error: <file>: <reason>``, never a traceback.
 """
 
 from __future__ import annotations
@@ -37,6 +39,19 @@ def build_parser(prog: str, package: str, description: str) -> argparse.Argument
     return parser
 
 
+def os_error_message(e: OSError) -> str:
+    """``<file>: <reason>`` for an ``OSError`` (both files of a rename; the reason without the errno).
+
+    Parameters
+    ----------
+    e : OSError
+        The error, e.g. ``PermissionError(13, 'Permission denied', 'scene.toml')``.
+    """
+    reason = e.strerror or str(e) or type(e).__name__
+    names = [str(n) for n in (e.filename, e.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {reason}" if names else reason
+
+
 def dispatch(prog: str, package: str, description: str, argv: list[str] | None = None) -> int:
     parser = build_parser(prog, package, description)
     args = parser.parse_args(argv)
@@ -47,6 +62,13 @@ def dispatch(prog: str, package: str, description: str, argv: list[str] | None =
         return int(args._run(args) or 0)
     except UserError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except OSError as e:
+        print(f"{prog}: error: {os_error_message(e)}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except MemoryError:
+        print(f"{prog}: error: out of memory: the job needs more memory than this machine has; make it smaller "
+              "(fewer frames, a smaller camera or mesh)", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; finished work is kept (use --resume where the command has it)",

@@ -324,10 +324,55 @@ def test_force_replaces_a_dataset(plane_ds, tmp_path):
 
     out = tmp_path / "forced"
     shutil.copytree(plane_ds, out)
-    (out / "rgb" / "stale.tmp").write_text("x")
+    (out / "rgb" / ".000001.png.k3j2x_9q.tmp").write_text("x")  # a temp file of ours left by a kill
     render(out, n=2, force=True)
     assert verify(out) == []
     assert json.loads((out / "manifest.json").read_text())["n_frames"] == 2
+
+
+@pytest.mark.parametrize("foreign", ["rgb/holiday.jpg", "mesh/model.obj", "rgb/stale.tmp", "depth/notes/a.txt"])
+def test_force_never_deletes_a_file_the_format_does_not_name(plane_ds, tmp_path, foreign):
+    """Issue 14.1: --force used to check top-level names only and then delete whole folders."""
+    import shutil
+
+    out = tmp_path / "forced"
+    shutil.copytree(plane_ds, out)
+    (out / foreign).parent.mkdir(parents=True, exist_ok=True)
+    (out / foreign).write_text("the user's own file\n")
+    before = tree_bytes(out)
+    with pytest.raises(UserError, match=rf"--force refused: .*{foreign.split('/')[0]}/.*nothing was deleted"):
+        render(out, n=2, force=True)
+    assert tree_bytes(out) == before
+
+
+def test_force_on_a_fresh_user_folder_keeps_the_users_files(tmp_path):
+    """The reproduction of issue 14.1: u/rgb/holiday.jpg and u/mesh/model.obj survive --force."""
+    out = tmp_path / "u"
+    (out / "rgb").mkdir(parents=True)
+    (out / "mesh").mkdir()
+    (out / "rgb" / "holiday.jpg").write_text("x\n")
+    (out / "mesh" / "model.obj").write_text("y\n")
+    with pytest.raises(UserError, match="--force refused"):
+        render(out, n=1, force=True)
+    assert (out / "rgb" / "holiday.jpg").read_text() == "x\n"
+    assert (out / "mesh" / "model.obj").read_text() == "y\n"
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
+        "mesh", "mesh/model.obj", "rgb", "rgb/holiday.jpg"]
+
+
+def test_force_does_not_follow_a_symlinked_frame_folder(plane_ds, tmp_path):
+    import shutil
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "000000.png").write_bytes(b"precious")
+    out = tmp_path / "forced"
+    shutil.copytree(plane_ds, out)
+    shutil.rmtree(out / "rgb")
+    (out / "rgb").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(UserError, match=r"--force refused: .*rgb \(a symlink to a folder\)"):
+        render(out, n=2, force=True)
+    assert (elsewhere / "000000.png").read_bytes() == b"precious"
 
 
 def test_ctrl_c_keeps_the_frame_being_written(tmp_path):

@@ -24,6 +24,7 @@ import numpy as np
 
 from recon.calibrate import METHODS, calibrate, parse_pattern
 from simgi.camera import CameraModel, Lights
+from simgi.commands._common import path_arg
 from simgi.errors import UserError
 from simgi.io import atomic_write_text
 
@@ -40,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", metavar="IMAGES", help="image files, folders or glob patterns")
     p.add_argument("--pattern", help="inner corners COLSxROWS, e.g. 9x6 (default: board.json beside the images)")
     p.add_argument("--square", type=float, help="square side in mm (default: board.json beside the images)")
-    p.add_argument("-o", "--output", required=True, help="camera.json to write")
+    p.add_argument("-o", "--output", type=path_arg, required=True, help="camera.json to write")
     p.add_argument("--method", choices=METHODS, default="auto",
                    help="corner detector: sb (findChessboardCornersSB), classic (findChessboardCorners + "
                         "cornerSubPix), auto = sb then classic (default)")

@@ -12,10 +12,11 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 from pathlib import Path
 
 import numpy as np
+
+from simgi.commands._common import frame_range, path_arg, positive_int
 
 NAME = "features"
 HELP = "benchmark feature detectors/descriptors on frame pairs (matches, inliers, reprojection and true error)"
@@ -28,10 +29,11 @@ COLUMNS = [("method", "method"), ("pairs", "pairs"), ("kp_a", "keypoints"), ("ma
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset folder (format v1)")
-    p.add_argument("-o", "--out", required=True, help="output folder")
-    p.add_argument("--frames", default=None, metavar="A:B", help="frame range (Python slice, end exclusive)")
+    p.add_argument("-o", "--out", type=path_arg, required=True, help="output folder")
+    p.add_argument("--frames", type=frame_range, default=None, metavar="A:B",
+                   help="frame range (Python slice, end exclusive)")
     p.add_argument("--gaps", default="1,3,6", help="frame gaps of the pairs (comma list), default 1,3,6")
-    p.add_argument("--pairs-per-gap", type=int, default=5, help="pairs per gap, spread over the range")
+    p.add_argument("--pairs-per-gap", type=positive_int, default=5, help="pairs per gap, spread over the range")
     p.add_argument("--methods", default=None, help="comma list of methods (default: all available)")
     p.add_argument("--raw", action="store_true",
                    help="match the raw distorted frames (default: undistorted with K kept)")
@@ -108,10 +110,17 @@ def _csv(rows: list[dict], keys: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from simgi.io import output_lock
+
+    with output_lock(args.out, "output"):  # a second writer into the same folder fails before any work
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from recon.correspondence import load_sequence
     from recon.features import benchmark, best_method, summarize
     from simgi.errors import UserError
-    from simgi.io import atomic_write_text
+    from simgi.io import atomic_write_text, json_text
 
     try:
         gaps = [int(g) for g in args.gaps.split(",") if g.strip()]
@@ -129,15 +138,14 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize(rows)
     best = best_method(summary)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     space = "raw distorted pixels" if args.raw else "undistorted pixels (K kept)"
     title = f"Feature matching on {seq.name} ({len(pairs)} pairs, gaps {args.gaps}; {space})"
     atomic_write_text(out / "features.csv", _csv(summary, [k for k, _ in COLUMNS]))
     atomic_write_text(out / "features_pairs.csv", _csv(rows, ["method", "a", "b"] + [k for k, _ in COLUMNS[2:]
                                                                                     if k not in ("failed_pairs",)]))
     atomic_write_text(out / "features.md", markdown_table(summary, best, title))
-    atomic_write_text(out / "features.json", json.dumps({"best_method": best, "summary": summary, "pairs": pairs,
-                                                         "space": space}, indent=1, default=float))
+    atomic_write_text(out / "features.json", json_text({"best_method": best, "summary": summary, "pairs": pairs,
+                                                        "space": space}))
     write_plot(summary, out / "features.png", title)
     if not args.quiet:
         print(f"best method by true error: {best}; wrote {out}")

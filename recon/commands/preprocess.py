@@ -31,8 +31,9 @@ import numpy as np
 from recon import preprocess as pp
 from recon import specular as spec
 from recon import vignetting as vig
+from simgi.commands._common import nonnegative_float, path_arg, positive_int, unit_interval
 from simgi.errors import UserError
-from simgi.io import atomic_write_bytes, atomic_write_text
+from simgi.io import atomic_write_bytes, atomic_write_text, json_text
 
 NAME = "preprocess"
 HELP = "undistort, remove specular highlights, correct vignetting and sharpen a dataset's frames"
@@ -40,22 +41,24 @@ HELP = "undistort, remove specular highlights, correct vignetting and sharpen a 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", metavar="DATASET", help="dataset folder (format v1)")
-    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("-o", "--output", type=path_arg, required=True, help="output folder")
     p.add_argument("--no-undistort", action="store_true", help="keep the distorted geometry")
     p.add_argument("--no-specular", action="store_true", help="no specular detection / inpainting")
     p.add_argument("--no-vignetting", action="store_true", help="no vignetting correction")
     p.add_argument("--no-unsharp", action="store_true", help="no unsharp masking")
-    p.add_argument("--alpha", type=float, default=1.0, help="undistortion view: 1 = full (default), 0 = cropped")
+    p.add_argument("--alpha", type=unit_interval, default=1.0,
+                   help="undistortion view: 1 = full (default), 0 = cropped")
     p.add_argument("--detector", choices=spec.DETECTORS, default="ratio",
                    help="specular detector (default ratio: Shen & Zheng 2013; turan = the seed paper's)")
     p.add_argument("--inpaint", choices=("telea", "ns"), default="telea", help="inpainting method")
-    p.add_argument("--unsharp-sigma", type=float, default=None, help="unsharp-mask blur sigma, px (default 1.5)")
-    p.add_argument("--unsharp-amount", type=float, default=None, help="unsharp-mask amount (default 0.6)")
-    p.add_argument("--vignetting-frames", type=int, default=8,
+    p.add_argument("--unsharp-sigma", type=nonnegative_float, default=None,
+                   help="unsharp-mask blur sigma, px (default 1.5)")
+    p.add_argument("--unsharp-amount", type=nonnegative_float, default=None, help="unsharp-mask amount (default 0.6)")
+    p.add_argument("--vignetting-frames", type=positive_int, default=8,
                    help="frames pooled for the radial-gradient-symmetry estimate (default 8)")
     p.add_argument("--flat-field", default=None,
                    help="flat-field image or simgi calib --flat folder: estimate V from it instead")
-    p.add_argument("--frames", type=int, default=None, help="process only the first N frames")
+    p.add_argument("--frames", type=positive_int, default=None, help="process only the first N frames")
     p.add_argument("--no-verify", action="store_true", help="skip the dataset's checksum verification")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -115,6 +118,13 @@ def _out_camera(cam, K_new: np.ndarray, params: pp.PreprocessParams) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from simgi.io import output_lock
+
+    with output_lock(args.output, "output"):  # a second writer into the same folder fails before any work
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     import simgi.dataset as sds
@@ -219,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     metrics["timing_s_per_frame"] = {step: sec / n for step, sec in totals.items()}
     metrics["frame_interval_s"] = cam.frame_interval_s if cam.fps > 0 else None
     atomic_write_text(out / "camera.json", json.dumps(_out_camera(cam, K_out, params), indent=2))
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out / "metrics.json", json_text(metrics, indent=2))
     if not args.quiet:
         print(f"wrote {n} frames to {out}")
         if "specular" in metrics:

@@ -16,14 +16,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from simgi.commands._common import frame_range, path_arg, unit_interval
+
 NAME = "stitch"
 HELP = "stitch frames of an (open-scene) dataset into a mosaic; score it against ground truth"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset folder (format v1)")
-    p.add_argument("-o", "--out", required=True, help="output folder")
-    p.add_argument("--frames", default=None, metavar="A:B", help="frame range (Python slice, end exclusive)")
+    p.add_argument("-o", "--out", type=path_arg, required=True, help="output folder")
+    p.add_argument("--frames", type=frame_range, default=None, metavar="A:B",
+                   help="frame range (Python slice, end exclusive)")
     p.add_argument("--method", default="SIFT-lowc",
                    help="feature method (see `recon features`), default SIFT-lowc")
     p.add_argument("--model", default="plane", choices=("plane", "homography"),
@@ -31,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preprocess", default="undistort", choices=("undistort", "full"),
                    help="undistort only (default), or the full recon.preprocess chain (specular, vignetting, "
                         "undistortion, unsharp masking)")
-    p.add_argument("--alpha", type=float, default=0.5,
+    p.add_argument("--alpha", type=unit_interval, default=0.5,
                    help="undistortion field of view in [0, 1] (1 = full view, 0 = cropped); default 0.5")
     p.add_argument("--peer", action="store_true", help="also run cv2.Stitcher (SCANS) and score it the same way")
     p.add_argument("--no-blend", action="store_true", help="registration only, no mosaic image")
@@ -82,9 +85,17 @@ def prepare_frames(images: list, K: np.ndarray, dist: np.ndarray, alpha: float =
 
 
 def run(args: argparse.Namespace) -> int:
+    from simgi.io import output_lock
+
+    with output_lock(args.out, "output"):  # a second writer into the same folder fails before any work
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from recon.correspondence import load_sequence, score_homographies
     from recon.stitch import StitchParams, stitch
-    from simgi.io import atomic_write_bytes, atomic_write_text
+    from simgi.errors import UserError
+    from simgi.io import atomic_write_bytes, atomic_write_text, json_text
 
     out = Path(args.out)
     seq = load_sequence(args.dataset, args.frames, with_depth=not args.no_score)
@@ -98,8 +109,16 @@ def run(args: argparse.Namespace) -> int:
     t_pre = time.perf_counter() - t0
     params = StitchParams(method=args.method, model=args.model, blend=not args.no_blend)
     res = stitch(frames, K_new, params, masks, rng=args.seed, progress=not args.quiet)
-    out.mkdir(parents=True, exist_ok=True)
     ids = seq.frames
+    if not res.registered:  # nothing to write but the reasons: say so, exit 2
+        why = {f"{ids[i]:06d}": r for i, r in sorted(res.unregistered.items())}
+        reasons = sorted(set(why.values()))
+        atomic_write_text(out / "metrics.json", json_text({
+            "dataset": str(args.dataset), "n_frames": len(ids), "registered": 0, "status": "failed",
+            "reason": "no frame could be registered: " + "; ".join(reasons), "stitch": res.metrics,
+            "unregistered": why}))
+        raise UserError(f"{args.dataset}: no frame of {len(ids)} could be registered ({'; '.join(reasons[:3])}); "
+                        f"{out / 'metrics.json'} lists the reason for each frame")
     if res.mosaic is not None:
         ok, buf = cv2.imencode(".png", res.mosaic)
         atomic_write_bytes(out / "mosaic.png", buf.tobytes())
@@ -112,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         "frames": {f"{ids[i]:06d}": {"H": res.homographies[i].tolist()} for i in res.registered},
         "unregistered": {f"{ids[i]:06d}": why for i, why in sorted(res.unregistered.items())},
     }
-    atomic_write_text(out / "transforms.json", json.dumps(transforms, indent=1))
+    atomic_write_text(out / "transforms.json", json_text(transforms))
     metrics = {"dataset": str(args.dataset), "frames": [int(ids[0]), int(ids[-1]) + 1], "n_frames": len(ids),
                "preprocess_s": t_pre, "stitch": res.metrics,
                "unregistered": {f"{ids[i]:06d}": why for i, why in sorted(res.unregistered.items())},
@@ -138,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
             ok, buf = cv2.imencode(".png", pr.panorama)
             atomic_write_bytes(out / "peer_panorama.png", buf.tobytes())
         metrics["peer_opencv_stitcher_scans"] = pm
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=float))
+    atomic_write_text(out / "metrics.json", json_text(metrics))
     if not args.quiet:
         t = metrics.get("truth", {})
         print(f"registered {len(res.registered)}/{len(ids)} frames; left out {len(res.unregistered)}"

@@ -15,6 +15,8 @@ import dataclasses
 import time
 from pathlib import Path
 
+from simgi.commands._common import path_arg, positive_int
+
 NAME = "validate"
 HELP = "reproduce the paper's experiments (Fig. 9, Fig. 10) and the peristalsis stress test on synthetic data"
 
@@ -45,25 +47,28 @@ def _floats(text: str, flag: str) -> tuple[float, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-o", "--out", required=True, metavar="REPORT", help="report folder")
+    p.add_argument("-o", "--out", type=path_arg, required=True, metavar="REPORT", help="report folder")
     p.add_argument("--cameras", default=None, help="camera presets, comma-separated (default naneye,potensic,voyager;"
                    " --quick: naneye)")
     p.add_argument("--groups", default=None, help="frames per group, comma-separated (default 1,50,100; --quick: 1,10)")
-    p.add_argument("--repeats", type=int, default=None, help="repeats with different seeds (default 3; --quick: 1)")
+    p.add_argument("--repeats", type=positive_int, default=None,
+                   help="repeats with different seeds (default 3; --quick: 1)")
     p.add_argument("--quick", action="store_true", help="NanEye, preview at 4 spp, groups 1 and 10, 1 repeat")
-    p.add_argument("--spp", type=int, default=None, help="samples per pixel (default 16; --quick: 4)")
+    p.add_argument("--spp", type=positive_int, default=None, help="samples per pixel (default 16; --quick: 4)")
     p.add_argument("--quality", choices=("preview", "production"), default=None,
                    help="render quality (default preview)")
-    p.add_argument("--max-side", type=int, default=None, help="near-light SfS resolution cap, px (default 64; "
+    p.add_argument("--max-side", type=positive_int, default=None, help="near-light SfS resolution cap, px (default 64; "
                    "--quick: 32)")
-    p.add_argument("--ablations-at", type=int, default=None, metavar="N", help="frames per group of the Fig. 10 "
+    p.add_argument("--ablations-at", type=positive_int, default=None, metavar="N",
+                   help="frames per group of the Fig. 10 "
                    "ablations (default: the second group size)")
     p.add_argument("--stress", choices=("peristalsis",), default=None, help="add a stress sweep")
     p.add_argument("--amplitudes", default="0,0.1,0.2,0.4", help="peristalsis amplitudes of the sweep")
-    p.add_argument("--stress-frames", type=int, default=None, help="frames per stress sequence (default 10 with "
+    p.add_argument("--stress-frames", type=positive_int, default=None,
+                   help="frames per stress sequence (default 10 with "
                    "--quick, else 44)")
     p.add_argument("--stress-only", action="store_true", help="run only the stress sweep (with --stress)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes over (camera, repeat) jobs")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes over (camera, repeat) jobs")
     p.add_argument("--merge", nargs="+", default=None, metavar="REPORT", help="join finished reports (e.g. one "
                    "camera per machine) into -o REPORT: no run, the tables and plots of all their records")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache of rendered sequences (default "

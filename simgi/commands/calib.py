@@ -6,6 +6,7 @@ import argparse
 
 from simgi.calib import Board, write_calibration
 from simgi.camera import preset
+from simgi.commands._common import path_arg
 from simgi.errors import UserError
 
 NAME = "calib"
@@ -14,7 +15,8 @@ HELP = "render chessboard (or --flat flat-field) calibration images through a ca
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", required=True, help="camera preset: naneye, potensic or voyager")
-    p.add_argument("-o", "--output", required=True, help="output folder (images/, camera.json, board.json)")
+    p.add_argument("-o", "--output", type=path_arg, required=True,
+                   help="output folder (images/, camera.json, board.json)")
     p.add_argument("--views", type=int, default=20, help="number of views (default 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of the poses and the sensor noise (default 0)")
     p.add_argument("--flat", action="store_true", help="flat-field target (uniform self-lit white plane)")

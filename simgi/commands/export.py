@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from simgi.commands._common import path_arg
 from simgi.dataset.export import FORMATS, export
 
 NAME = "export"
@@ -13,7 +14,7 @@ HELP = "export a dataset to TUM RGB-D, COLMAP (text model) or nerfstudio (transf
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="dataset folder")
     p.add_argument("--to", required=True, choices=FORMATS, help="target convention")
-    p.add_argument("-o", "--out", metavar="OUT", help="export folder (default: DIR_<format> beside DIR)")
+    p.add_argument("-o", "--out", type=path_arg, metavar="OUT", help="export folder (default: DIR_<format> beside DIR)")
     p.add_argument("--no-checksums", action="store_true", help="do not verify the dataset's checksums first")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from simgi.commands._common import add_scene_arguments, scene_from_args
+from simgi.commands._common import add_scene_arguments, path_arg, scene_from_args
 from simgi.errors import UserError
 
 NAME = "mesh"
@@ -16,7 +16,7 @@ _FORMATS = {".ply": "ply", ".obj": "obj", ".stl": "stl"}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
-    p.add_argument("-o", "--output", required=True, help="output mesh file (.ply, .obj or .stl)")
+    p.add_argument("-o", "--output", type=path_arg, required=True, help="output mesh file (.ply, .obj or .stl)")
     p.add_argument("--time", type=float, default=None, metavar="T",
                    help="time in seconds at which to deform the mesh by peristalsis (default: rest shape)")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")

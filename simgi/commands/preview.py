@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from simgi.commands._common import path_arg
 from simgi.dataset.preview import write_preview
 
 NAME = "preview"
@@ -12,7 +13,7 @@ HELP = "render a 3D overview of a dataset: mesh (semi-transparent), trajectory, 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="dataset folder")
-    p.add_argument("-o", "--out", required=True, metavar="PNG", help="output image")
+    p.add_argument("-o", "--out", type=path_arg, required=True, metavar="PNG", help="output image")
     p.add_argument("--every", type=int, default=10, metavar="K", help="a frustum every K frames (default 10)")
     p.add_argument("--frustum-mm", type=float, default=None, metavar="MM", help="frustum depth (mm)")
     p.add_argument("--size", type=int, nargs=2, default=(1400, 700), metavar=("W", "H"), help="image size")

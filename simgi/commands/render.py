@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from simgi import parallel
-from simgi.commands._common import add_scene_arguments
+from simgi.commands._common import add_scene_arguments, path_arg
 from simgi.config import load_scene
 from simgi.dataset.writer import render_dataset
 
@@ -47,7 +47,7 @@ def _positive_float(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
-    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output dataset folder")
+    p.add_argument("-o", "--out", type=path_arg, required=True, metavar="DIR", help="output dataset folder")
     p.add_argument("--camera", metavar="NAME", help="camera preset (shorthand for --set camera.preset=NAME)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--frames", type=_positive_int, metavar="N", help="number of frames (default: duration * fps)")

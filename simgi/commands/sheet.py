@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from simgi.commands._common import path_arg
 from simgi.dataset.sheet import write_sheet
 
 NAME = "sheet"
@@ -12,7 +13,7 @@ HELP = "write a contact sheet of a dataset: a few frames, each as rgb, depth, no
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="dataset folder")
-    p.add_argument("-o", "--out", required=True, metavar="PNG", help="output image")
+    p.add_argument("-o", "--out", type=path_arg, required=True, metavar="PNG", help="output image")
     p.add_argument("--frames", type=int, default=4, metavar="K", help="number of frames shown (default 4)")
     p.add_argument("--min-tile", type=int, default=240, metavar="PX", help="upscale tiles to at least PX wide")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from simgi.commands._common import add_scene_arguments, scene_from_args
+from simgi.commands._common import add_scene_arguments, path_arg, scene_from_args
 from simgi.errors import UserError
 
 NAME = "trajectory"
@@ -13,7 +13,7 @@ HELP = "write the scene's capsule poses (T_wc, mm) as a TUM file 't tx ty tz qx 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
-    p.add_argument("-o", "--output", required=True, help="output TUM file, e.g. poses.txt")
+    p.add_argument("-o", "--output", type=path_arg, required=True, help="output TUM file, e.g. poses.txt")
     p.add_argument("--frames", type=int, default=None,
                    help="number of frames (default round(trajectory.duration_s * fps))")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")

@@ -27,6 +27,7 @@ uninterrupted run byte for byte.
 from __future__ import annotations
 
 import hashlib
+import re
 import struct
 
 import cv2
@@ -281,6 +282,28 @@ def poses_text(times: np.ndarray, poses: np.ndarray) -> str:
 def frame_path(kind: str, index: int, ext: str = "png") -> str:
     """Relative path of frame ``index``'s file of ``kind`` (``rgb/000012.png``; meshes ``mesh/000012.ply``)."""
     return f"{kind}/{index:06d}.{ext}"
+
+
+#: Files of a dataset outside the frame folders (besides ``manifest.json``).
+STATIC_FILES = ("camera.json", "poses.txt", "vignetting.png", "mesh/rest.ply")
+_FRAME_FILE = re.compile(r"^(?:(rgb|clean|depth|normal|specular|albedo)/\d{6}\.png|mesh/\d{6}\.ply)$")
+_TEMP_FILE = re.compile(r"^\.(?P<name>.+)\.[A-Za-z0-9_]+\.tmp$")
+
+
+def is_format_path(rel: str) -> bool:
+    """Whether ``rel`` (relative POSIX path) is a file that dataset format v1 names.
+
+    Parameters
+    ----------
+    rel : str
+        e.g. ``manifest.json``, ``rgb/000003.png``, ``mesh/rest.ply``; also the writer's own temp files
+        (``rgb/.000003.png.k2j3h.tmp``) of such a file.
+    """
+    if rel == "manifest.json" or rel in STATIC_FILES or _FRAME_FILE.match(rel):
+        return True
+    head, _, name = rel.rpartition("/")
+    m = _TEMP_FILE.match(name)
+    return bool(m) and is_format_path(f"{head}/{m['name']}" if head else m["name"])
 
 
 def encodings(bit_depth: int, albedo: bool) -> dict:

@@ -39,7 +39,6 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -52,12 +51,9 @@ import numpy as np
 import simgi
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
-from simgi.io import atomic_write_bytes, make_output_dir
+from simgi.io import atomic_write_bytes, make_output_dir, output_lock, path_problem
 from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
 
-#: Entries of a dataset folder that ``--force`` may delete (anything else makes it refuse).
-DATASET_ENTRIES = frozenset({"manifest.json", "camera.json", "poses.txt", "vignetting.png", "mesh",
-                             *fmt.FRAME_KINDS})
 _TMP = re.compile(r"^\..+\.tmp$")
 
 
@@ -123,19 +119,43 @@ def _read_manifest(root: Path) -> dict | None:
     return m
 
 
+#: Folders of a dataset (``--force`` deletes the format's files in them, then the folder when it is empty).
+DATASET_FOLDERS = frozenset({"mesh", *fmt.FRAME_KINDS})
+
+
 def _clear(root: Path) -> None:
-    """Delete a dataset folder's contents for ``--force``, refusing if it holds anything else."""
-    names = _entries(root)
-    foreign = [n for n in names if n not in DATASET_ENTRIES]
+    """Delete a dataset folder's files for ``--force``: only the files format v1 names, by exact path.
+
+    Every file is checked first (:func:`simgi.dataset.format.is_format_path`); a file or folder the format
+    does not name (``rgb/holiday.jpg``, ``mesh/model.obj``, ``notes/``), or a frame folder that is a symlink,
+    makes it refuse before anything is deleted. Symlinked files are unlinked, never followed.
+    """
+    doomed, foreign = [], []
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+        d = Path(dirpath)
+        rel_dir = d.relative_to(root).as_posix()
+        for name in list(dirnames):
+            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
+            if (d / name).is_symlink():
+                dirnames.remove(name)
+                foreign.append(f"{rel} (a symlink to a folder)")
+            elif rel_dir != "." or name not in DATASET_FOLDERS:
+                dirnames.remove(name)
+                foreign.append(rel + "/")
+        for name in filenames:
+            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
+            (doomed if fmt.is_format_path(rel) else foreign).append(rel)
     if foreign:
-        raise UserError(f"{root}: --force refused: the folder holds entries that are not part of a simgi dataset "
-                        f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); "
+        foreign.sort()
+        raise UserError(f"{root}: --force refused: the folder holds files that are not part of a simgi dataset "
+                        f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); nothing was deleted: "
                         "choose another output folder or remove them yourself")
-    for p in root.iterdir():
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
+    for rel in sorted(doomed):
+        (root / rel).unlink()
+    for name in sorted(DATASET_FOLDERS):
+        d = root / name
+        if d.is_dir() and not d.is_symlink():
+            d.rmdir()  # empty now: every file in it was the format's
 
 
 def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
@@ -236,6 +256,8 @@ class DatasetWriter:
                 self.manifest["files"].update(sums)
 
     def _matches(self, rel: str, digest: str) -> bool:
+        if path_problem(self.root, rel):
+            return False  # never read through a symlink out of the folder; the frame is rendered again
         p = self.root / rel
         return p.is_file() and fmt.sha256(p.read_bytes()) == digest
 
@@ -245,6 +267,10 @@ class DatasetWriter:
         return [fr["index"] for fr in self.manifest["frames"] if fr["status"] == "done"]
 
     def _write(self, rel: str, data: bytes) -> None:
+        problem = path_problem(self.root, rel)
+        if problem:  # e.g. --resume into a folder whose rgb/ is a symlink to somewhere else
+            raise UserError(f"{self.root / rel}: refusing to write: the path {problem}; the output folder must "
+                            "not hold symlinks out of it")
         try:
             atomic_write_bytes(self.root / rel, data)
         except OSError as e:
@@ -254,6 +280,9 @@ class DatasetWriter:
     def write_manifest(self) -> None:
         """Write ``manifest.json`` atomically (sorted keys, no timestamps: deterministic bytes)."""
         text = json.dumps(self.manifest, indent=1, sort_keys=True) + "\n"
+        problem = path_problem(self.root, "manifest.json")
+        if problem:
+            raise UserError(f"{self.root / 'manifest.json'}: refusing to write: the path {problem}")
         try:
             atomic_write_bytes(self.root / "manifest.json", text.encode("utf-8"))
         except OSError as e:
@@ -543,54 +572,58 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     out = Path(out)
     t0 = time.perf_counter()
     check_scheduler_reachable(scheduler)
-    existing = prepare_output(out, resume=resume, force=force)
-    if existing is not None and existing.get("config_hash") != cfg.hash():
-        diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
-        raise UserError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
-                        f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
-    seq = (sequence_factory or open_sequence)(cfg, frames)
-    renderer = (renderer_factory or make_renderer)(seq)
-    camera = seq.camera
-    n = int(seq.n_frames)
-    times = np.asarray(seq.times, np.float64)
-    poses = np.asarray(seq.poses, np.float64)
-    peristalsis = _is_deforming(seq)
-    header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
-                             peristalsis=peristalsis, albedo=albedo)
-    header["renderer"] = describe_renderer(renderer)
-    writer = DatasetWriter(out, header, times, existing)
-    for p in _tmp_files(out):
-        p.unlink()
-    writer.write_manifest()  # a kill from here on leaves a resumable folder
-    writer.write_static(camera, times, poses, seq.anatomy.mesh)
-    done = set(writer.done)
-    todo = [i for i in range(n) if i not in done]
-    t_loop = time.perf_counter()
-    bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
-               dynamic_ncols=True, smoothing=0.1)
+    if resume and force:
+        raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
+                        "deletes them")
+    with output_lock(out, "output"):  # a second writer into the same folder fails here, before any work
+        existing = prepare_output(out, resume=resume, force=force)
+        if existing is not None and existing.get("config_hash") != cfg.hash():
+            diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
+            raise UserError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
+                            f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
+        seq = (sequence_factory or open_sequence)(cfg, frames)
+        renderer = (renderer_factory or make_renderer)(seq)
+        camera = seq.camera
+        n = int(seq.n_frames)
+        times = np.asarray(seq.times, np.float64)
+        poses = np.asarray(seq.poses, np.float64)
+        peristalsis = _is_deforming(seq)
+        header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
+                                 peristalsis=peristalsis, albedo=albedo)
+        header["renderer"] = describe_renderer(renderer)
+        writer = DatasetWriter(out, header, times, existing)
+        for p in _tmp_files(out):
+            p.unlink()
+        writer.write_manifest()  # a kill from here on leaves a resumable folder
+        writer.write_static(camera, times, poses, seq.anatomy.mesh)
+        done = set(writer.done)
+        todo = [i for i in range(n) if i not in done]
+        t_loop = time.perf_counter()
+        bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
+                   dynamic_ncols=True, smoothing=0.1)
 
-    # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
-    workers = min(int(workers), max(1, len(todo)))
-    parallel = scheduler is not None or workers > 1
-    variant = str(renderer.variant)
-    if parallel:
-        engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
-            "cluster" if scheduler is not None else f"{int(workers)} local workers")
-        renderer = None  # the workers render: free this process's scene (it only served the manifest header)
-        try:
-            _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, variant,
-                             sequence_factory, renderer_factory, workers, scheduler, retries)
-        finally:
-            bar.close()
-    else:
-        engine = "serial"
-        _render_serial(writer, todo, bar, renderer, seq, peristalsis, camera.bit_depth, overlap)
-    if not todo:  # nothing to render: still make sure the manifest says complete
-        writer.manifest["complete"] = True
-        writer.write_manifest()
-    t1 = time.perf_counter()
-    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
-                         render_seconds=t1 - t_loop, variant=variant, engine=engine)
+        # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
+        workers = min(int(workers), max(1, len(todo)))
+        parallel = scheduler is not None or workers > 1
+        variant = str(renderer.variant)
+        if parallel:
+            engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
+                "cluster" if scheduler is not None else f"{int(workers)} local workers")
+            renderer = None  # the workers render: free this process's scene (it only served the manifest header)
+            try:
+                _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, variant,
+                                 sequence_factory, renderer_factory, workers, scheduler, retries)
+            finally:
+                bar.close()
+        else:
+            engine = "serial"
+            _render_serial(writer, todo, bar, renderer, seq, peristalsis, camera.bit_depth, overlap)
+        if not todo:  # nothing to render: still make sure the manifest says complete
+            writer.manifest["complete"] = True
+            writer.write_manifest()
+        t1 = time.perf_counter()
+        return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
+                             render_seconds=t1 - t_loop, variant=variant, engine=engine)
 
 
 def _render_parallel(writer: DatasetWriter, todo: list[int], bar, cfg, frames, bit_depth: int, variant: str,

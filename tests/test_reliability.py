@@ -1,0 +1,188 @@
+"""Issue 14 (reliability): regression tests of each defect found by probing the CLI as a hostile user.
+
+Each test reproduces one defect (it failed before the fix): ``--force`` deleting user files is in
+test_dataset_io.py; here are file modes, OS errors as ``error: <file>: <reason>`` (exit 2, no traceback),
+the output-folder lock with two concurrent writers, output-path errors and ``-o ""``.
+The renders use the exact analytic plane scene (:mod:`simgi.dataset.analytic`): no Mitsuba.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from simgi.cli import main
+from simgi.commands import render as render_cmd
+from simgi.dataset import analytic, verify
+from simgi.errors import UserError
+from simgi.io import atomic_write_bytes, output_lock
+
+REPO = Path(__file__).resolve().parents[1]
+STOMACH = REPO / "scenes" / "stomach.toml"
+DRIVER = """
+import sys
+from simgi.commands import render
+from simgi.dataset import analytic
+render.SEQUENCE_FACTORY, render.RENDERER_FACTORY = analytic.factories(delay_s=float(sys.argv[1]))
+from simgi.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+#: Seconds a subprocess may take (the analytic scene renders a frame in milliseconds plus the delay).
+SUBPROCESS_TIMEOUT_S = 120
+IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
+
+
+@pytest.fixture()
+def plane_scene(tmp_path) -> Path:
+    p = tmp_path / "plane.toml"
+    p.write_text('name = "plane"\nseed = 11\n[render]\nspp = 4\n')
+    return p
+
+
+@pytest.fixture()
+def analytic_cli(monkeypatch):
+    sf, rf = analytic.factories()
+    monkeypatch.setattr(render_cmd, "SEQUENCE_FACTORY", sf)
+    monkeypatch.setattr(render_cmd, "RENDERER_FACTORY", rf)
+
+
+def user_error(capsys, *argv) -> str:
+    """Run the CLI in process; expect exit 2 and exactly one ``error:`` line, no traceback; return it."""
+    assert main([str(a) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+# ---- 3. file modes ------------------------------------------------------------------------------------------
+def test_written_files_get_the_mode_the_umask_gives(tmp_path):
+    old = os.umask(0o022)
+    try:
+        atomic_write_bytes(tmp_path / "a.bin", b"x")
+        os.umask(0o027)
+        atomic_write_bytes(tmp_path / "b.bin", b"x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.bin").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "b.bin").stat().st_mode) == 0o640
+
+
+def test_a_rendered_dataset_is_readable_by_others(capsys, plane_scene, analytic_cli, tmp_path):
+    old = os.umask(0o022)
+    try:
+        assert main(["render", str(plane_scene), "-o", str(tmp_path / "d"), "--frames", "2", "-q"]) == 0
+    finally:
+        os.umask(old)
+    modes = {p.relative_to(tmp_path).as_posix(): stat.S_IMODE(p.stat().st_mode)
+             for p in (tmp_path / "d").rglob("*") if p.is_file()}
+    assert modes and set(modes.values()) == {0o644}, modes
+
+
+# ---- 3. read errors reported as error: <file>: <reason> -----------------------------------------------------
+def test_an_os_error_anywhere_is_one_error_line_naming_the_file(capsys, monkeypatch, tmp_path):
+    """Root ignores file modes, so the PermissionError is injected where the scene file is read."""
+    scene = tmp_path / "s.toml"
+    scene.write_text("seed = 1\n")
+    real = Path.read_text
+
+    def deny(self, *a, **kw):
+        if self == scene:
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(Path, "read_text", deny)
+    line = user_error(capsys, "trajectory", scene, "-o", tmp_path / "p.txt")
+    assert line == f"simgi: error: {scene}: Permission denied"
+
+
+@pytest.mark.skipif(IS_ROOT, reason="root reads files whatever their mode: no PermissionError to provoke")
+def test_an_unreadable_scene_file_is_a_clear_error(capsys, tmp_path):  # pragma: no cover - CI runs as root
+    scene = tmp_path / "s.toml"
+    scene.write_text("seed = 1\n")
+    scene.chmod(0)
+    line = user_error(capsys, "trajectory", scene, "-o", tmp_path / "p.txt")
+    assert line == f"simgi: error: {scene}: Permission denied"
+
+
+def test_a_folder_given_as_the_scene_file(capsys, tmp_path):
+    line = user_error(capsys, "trajectory", tmp_path, "-o", tmp_path / "p.txt")
+    assert str(tmp_path) in line
+
+
+# ---- 4. output-path errors ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("cmd", ["trajectory", "mesh"])
+def test_output_file_in_proc_or_a_folder_is_a_clear_error(capsys, tmp_path, cmd):
+    args = [cmd, STOMACH, "--set", "anatomy.resolution_mm=8", "-q"] + (["--frames", "2"] if cmd == "trajectory"
+                                                                      else [])
+    line = user_error(capsys, *args, "-o", "/proc/x.txt" if cmd == "trajectory" else "/proc/x.ply")
+    assert "/proc/x." in line and "cannot write" in line
+    folder = tmp_path / "a_folder.ply"
+    folder.mkdir()
+    line = user_error(capsys, *args, "-o", folder)
+    assert line == f"simgi: error: {folder}: is a folder, expected a file path"
+
+
+@pytest.mark.parametrize("argv", [
+    ["render", "{scene}", "-o", ""], ["trajectory", "{scene}", "-o", ""], ["mesh", "{scene}", "-o", ""],
+    ["export", "{ds}", "--to", "tum", "-o", ""],
+])
+def test_an_empty_output_path_is_refused(capsys, tmp_path, plane_scene, argv):
+    """``-o ""`` used to mean the current folder."""
+    argv = [a.format(scene=plane_scene, ds=tmp_path) for a in argv]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert "expected a path, got an empty string" in capsys.readouterr().err
+
+
+# ---- 2. the output-folder lock ------------------------------------------------------------------------------
+def test_the_lock_refuses_a_second_holder_and_is_released(tmp_path):
+    with output_lock(tmp_path / "o"):
+        with pytest.raises(UserError, match="another process is writing into this output folder"):
+            with output_lock(tmp_path / "o"):
+                pass  # pragma: no cover - never reached
+    with output_lock(tmp_path / "o"):  # released: a later writer gets it
+        pass
+    assert list((tmp_path / "o").iterdir()) == []  # no lock file left behind
+
+
+def _done_frames(out: Path) -> int:
+    try:
+        return sum(fr["status"] == "done" for fr in json.loads((out / "manifest.json").read_text())["frames"])
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def test_two_concurrent_renders_into_one_folder(tmp_path, plane_scene):
+    """Issue 14.2: both used to print success and leave a 'complete' dataset that fails verify."""
+    driver = tmp_path / "driver.py"
+    driver.write_text(DRIVER)
+    out = tmp_path / "c"
+    cmd = [sys.executable, str(driver), "0.6", "render", str(plane_scene), "-o", str(out), "--frames", "12", "-q"]
+    first = subprocess.Popen(cmd + ["--seed", "1"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    t0 = time.monotonic()
+    while _done_frames(out) < 1 and first.poll() is None and time.monotonic() - t0 < SUBPROCESS_TIMEOUT_S:
+        time.sleep(0.01)
+    for extra in (["--seed", "2", "--force"], ["--seed", "2", "--resume"], ["--seed", "1", "--resume"]):
+        second = subprocess.run(cmd + extra, cwd=REPO, capture_output=True, text=True,
+                                timeout=SUBPROCESS_TIMEOUT_S)
+        assert second.returncode == 2, second.stderr
+        assert "Traceback" not in second.stderr
+        assert second.stderr.strip() == (f"simgi: error: {out}: another process is writing into this output folder "
+                                         "(it holds the folder's lock); wait for it to finish or choose another "
+                                         "folder")
+        assert first.poll() is None  # the first writer was still writing
+    _, err = first.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    assert first.returncode == 0, err
+    assert verify(out) == []
+    assert json.loads((out / "manifest.json").read_text())["seed"] == 1
