@@ -21,6 +21,9 @@ from typing import Any
 
 from simgi.errors import ConfigError
 
+#: Most frames a sequence may have (``--frames``, ``trajectory.duration_s * fps``): 10 h at 44 fps fit.
+MAX_FRAMES = 2_000_000
+
 
 def _f(default: Any, *, lo: float | None = None, hi: float | None = None, choices: tuple | None = None,
        lo_open: bool = False):
@@ -32,7 +35,7 @@ def _f(default: Any, *, lo: float | None = None, hi: float | None = None, choice
 class AnatomyConfig:
     kind: str = _f("stomach", choices=("stomach", "open", "mesh"))
     """Which anatomy: a procedural closed ``stomach``, an ``open`` 2.5D wall patch, or a user ``mesh``."""
-    seed: int = _f(0, lo=0)
+    seed: int = _f(0, lo=0, hi=2 ** 63 - 1)
     """Seed of the procedural shape (independent of the scene's top-level ``seed``)."""
     path: str = ""
     """For ``kind = "mesh"``: path to the user's mesh (OBJ/PLY/STL, mm). Relative to the scene file."""
@@ -50,8 +53,8 @@ class AnatomyConfig:
     """Cell size of the mucosal relief (mm); areae gastricae are about 2-3 mm."""
     resolution_mm: float = _f(1.5, lo=0.2, hi=10.0)
     """Target edge length of the procedural mesh (mm)."""
-    patch_size_mm: tuple[float, float] = (120.0, 80.0)
-    """For ``kind = "open"``: extent of the wall patch in x and y (mm)."""
+    patch_size_mm: tuple[float, float] = _f((120.0, 80.0), lo=10.0, hi=1000.0)
+    """For ``kind = "open"``: extent of the wall patch in x and y (mm), each in [10, 1000]."""
 
 
 @dataclass(frozen=True)
@@ -78,8 +81,8 @@ class TrajectoryConfig:
     """Capsule speed along the path (mm/s)."""
     clearance_mm: float = _f(4.0, lo=0.0, hi=50.0)
     """Minimum distance from the camera centre to the wall, at every pose (mm)."""
-    duration_s: float = _f(2.0, lo=0.0, lo_open=True)
-    """Length of the sequence (s); frames = duration * fps."""
+    duration_s: float = _f(2.0, lo=0.0, hi=36000.0, lo_open=True)
+    """Length of the sequence (s), at most 10 h; frames = duration * fps (at most :data:`MAX_FRAMES`)."""
     look: str = _f("lumen", choices=("lumen", "wall"))
     """Orientation: look along the lumen, or sideways at the wall."""
     tumble_deg_s: float = _f(10.0, lo=0.0, hi=720.0)
@@ -106,7 +109,7 @@ class CameraConfig:
     """Multiplies the preset's distortion coefficients (0 = pinhole)."""
     noise: bool = True
     """Apply Poisson-Gaussian sensor noise."""
-    exposure: float = _f(1.0, lo=0.0, lo_open=True)
+    exposure: float = _f(1.0, lo=0.0, hi=1000.0, lo_open=True)
     """Exposure multiplier applied to the scene radiance before the sensor model."""
 
 
@@ -116,7 +119,7 @@ class LightsConfig:
     """Number of LEDs in a ring around the lens."""
     ring_radius_mm: float = _f(2.0, lo=0.0, hi=10.0)
     """Radius of the LED ring around the optical centre (mm); 0 = all at the optical centre."""
-    intensity: float = _f(250.0, lo=0.0, lo_open=True)
+    intensity: float = _f(250.0, lo=0.0, hi=1e6, lo_open=True)
     """Radiant intensity of each LED on its axis (W/sr in render units)."""
     profile_mu: float = _f(1.0, lo=0.0, hi=50.0)
     """LED angular profile exponent: I(theta) = intensity * cos(theta)^mu."""
@@ -130,8 +133,8 @@ class MaterialConfig:
     """Index of refraction of the film (paraffin oil about 1.47)."""
     film_roughness: float = _f(0.08, lo=0.0, hi=1.0)
     """GGX roughness (alpha) of the film; 0 = smooth."""
-    albedo_mean: tuple[float, float, float] = (0.75, 0.35, 0.30)
-    """Mean diffuse albedo of the mucosa (linear RGB)."""
+    albedo_mean: tuple[float, float, float] = _f((0.75, 0.35, 0.30), lo=0.0, hi=1.0)
+    """Mean diffuse albedo of the mucosa (linear RGB), each in [0, 1] (rejected outside, never clamped)."""
     albedo_variation: float = _f(0.25, lo=0.0, hi=1.0)
     """Relative variation of the albedo over the wall."""
     vessel_density: float = _f(1.0, lo=0.0, hi=5.0)
@@ -154,7 +157,7 @@ class RenderConfig:
 
 @dataclass(frozen=True)
 class SceneConfig:
-    seed: int = _f(0, lo=0)
+    seed: int = _f(0, lo=0, hi=2 ** 63 - 1)
     """Seed of everything stochastic in the sequence (trajectory, wave, texture, noise)."""
     name: str = "scene"
     """A label for the scene, recorded in the manifest."""
@@ -233,8 +236,8 @@ def _check_range(value: Any, meta: typing.Mapping, source: str, key: str) -> Non
                 raise ConfigError(source, key, value, f"a value {bound}" + (f" and <= {hi}" if hi is not None
                                                                              else ""))
             if hi is not None and v > hi:
-                raise ConfigError(source, key, value, f"a value <= {hi}" + (f" and >= {lo}" if lo is not None
-                                                                            else ""))
+                low = "" if lo is None else (f" and > {lo}" if lo_open else f" and >= {lo}")
+                raise ConfigError(source, key, value, f"a value <= {hi}{low}")
 
 
 def _build(cls: type, data: Any, source: str, prefix: str) -> Any:

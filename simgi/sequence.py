@@ -32,7 +32,7 @@ import trimesh
 
 from simgi.anatomy import Anatomy, build_anatomy
 from simgi.camera import CameraModel, camera_from_config
-from simgi.config import SceneConfig
+from simgi.config import MAX_FRAMES, SceneConfig
 from simgi.errors import ConfigError
 from simgi.peristalsis import WaveParams, deform, displacement, sample_wave
 from simgi.rng import stream
@@ -95,8 +95,8 @@ class Sequence:
         wave = build_wave(cfg, anatomy)
         if frames is None:
             frames = frame_count(cfg.trajectory.duration_s if duration_s is None else duration_s, camera.fps)
-        if int(frames) < 1:
-            raise ConfigError(cfg.source, "frames", frames, "at least 1 frame")
+        if not 1 <= int(frames) <= MAX_FRAMES:
+            raise ConfigError(cfg.source, "frames", frames, f"between 1 and {MAX_FRAMES} frames")
         times = np.arange(int(frames), dtype=np.float64) / camera.fps
         rng = stream(cfg.seed, "trajectory")
         if anatomy.kind == "open":

@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from simgi.cli import main
@@ -186,3 +187,120 @@ def test_two_concurrent_renders_into_one_folder(tmp_path, plane_scene):
     assert first.returncode == 0, err
     assert verify(out) == []
     assert json.loads((out / "manifest.json").read_text())["seed"] == 1
+
+
+# ---- 5. every scene key has a range; pre-flight estimate ----------------------------------------------------
+@pytest.mark.parametrize("override, expected", [
+    ("anatomy.patch_size_mm=[0.0,0.0]", "expected a value >= 10.0 and <= 1000.0"),
+    ("anatomy.patch_size_mm=[-10,0]", "expected a value >= 10.0 and <= 1000.0"),
+    ("anatomy.patch_size_mm=[1e6,1e6]", "expected a value <= 1000.0 and >= 10.0"),
+    ("trajectory.duration_s=1e9", "expected a value <= 36000.0 and > 0.0"),
+    ("material.albedo_mean=[-1,50,0.3]", "expected a value >= 0.0 and <= 1.0"),
+    ("material.albedo_mean=[0.5,1.5,0.3]", "expected a value <= 1.0 and >= 0.0"),
+    ("camera.exposure=1e300", "expected a value <= 1000.0"),
+    ("lights.intensity=1e300", "expected a value <= 1000000.0"),
+])
+def test_out_of_range_scene_keys_are_refused_before_any_work(capsys, tmp_path, override, expected):
+    """Issue 14.5: these gave a ValueError, a 3 TiB allocation, a MemoryError, or were silently clamped."""
+    line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--set", override, "-q")
+    assert f"key '{override.split('=')[0]}'" in line and expected in line, line
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_huge_frame_count_is_refused_with_the_limit(capsys, tmp_path):
+    line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--frames", "10000000000", "-q")
+    assert "10000000000 frames: at most 2000000 frames per dataset" in line
+    line = user_error(capsys, "trajectory", STOMACH, "-o", tmp_path / "p.txt", "--frames", "10000000000", "-q")
+    assert "between 1 and 2000000 frames" in line
+    assert not (tmp_path / "o").exists() and not (tmp_path / "p.txt").exists()
+
+
+def test_preflight_refuses_a_render_that_cannot_fit_on_disk(capsys, tmp_path):
+    line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--camera", "potensic", "--frames",
+                      "1900000", "-q")
+    assert "this render needs at least" in line and "GiB of disk (estimate: 1900000 frames of 1280x720)" in line
+    assert "GiB is free there" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_preflight_refuses_a_render_that_cannot_fit_in_memory(capsys, monkeypatch, tmp_path):
+    from simgi.dataset import writer
+
+    monkeypatch.setattr(writer, "_available_memory", lambda: 100 * 2 ** 20)
+    line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--set", "anatomy.resolution_mm=0.2", "-q")
+    assert "GiB of memory (estimate: " in line and "0.0977 GiB is available" in line, line
+    est = writer.estimate_render(__import__("simgi.config", fromlist=["load_scene"]).load_scene(
+        STOMACH, ["anatomy.resolution_mm=0.2"]))
+    assert est["memory_bytes"] > 100 * 2 ** 20 and est["vertices"] > 10 ** 6
+    assert not (tmp_path / "o").exists()
+
+
+# ---- recon: 0 registered frames, argument checks, output paths ----------------------------------------------
+@pytest.fixture()
+def blank_plain_dataset(tmp_path) -> Path:
+    """A plain (manifest-less) dataset of 3 all-black frames: nothing can be registered."""
+    from recon.stitch_synth import serpentine_sequence, write_dataset
+
+    s = serpentine_sequence(3, size=(120, 120), f_px=60.0, rng=42)
+    s.images = [np.zeros_like(im) for im in s.images]
+    return write_dataset(s, tmp_path / "blank")
+
+
+def test_recon_stitch_registering_nothing_exits_2_with_metrics_saying_why(capsys, tmp_path, blank_plain_dataset):
+    """Issue 14.8: `recon stitch` exited 0 after registering 0 frames."""
+    from recon.cli import main as recon_main
+
+    out = tmp_path / "o"
+    assert recon_main(["stitch", str(blank_plain_dataset), "-o", str(out), "-q", "--no-score"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame of 3 could be registered (too few features" in err and "Traceback" not in err
+    text = (out / "metrics.json").read_text()
+    m = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+    assert m["registered"] == 0 and m["status"] == "failed" and "too few features" in m["reason"]
+    assert sorted(m["unregistered"]) == ["000000", "000001", "000002"]
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]  # no empty mosaic, no transforms
+
+
+def test_strict_json_writes_nan_as_null():
+    from simgi.io import json_text
+
+    text = json_text({"a": float("nan"), "b": [np.float32("inf"), np.int64(3)], "c": np.array([1.0, np.nan])})
+    assert json.loads(text) == {"a": None, "b": [None, 3], "c": [1.0, None]}
+    assert "NaN" not in text and "Infinity" not in text
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["stitch", "{ds}", "-o", "{o}", "--frames", "0:2:0"], "the step must be a positive integer"),
+    (["features", "{ds}", "-o", "{o}", "--frames", "0:2:0"], "the step must be a positive integer"),
+    (["stitch", "{ds}", "-o", "{o}", "--frames", "a:b"], "expected A:B or A:B:STEP"),
+    (["validate", "-o", "{o}", "--max-side", "0"], "expected a positive integer, got 0"),
+    (["validate", "-o", "{o}", "--max-side", "-5"], "expected a positive integer, got -5"),
+    (["preprocess", "{ds}", "-o", "{o}", "--frames", "0"], "expected a positive integer, got 0"),
+    (["preprocess", "{ds}", "-o", "{o}", "--alpha", "nan"], "expected a number in [0, 1]"),
+    (["features", "{ds}", "-o", "{o}", "--pairs-per-gap", "0"], "expected a positive integer, got 0"),
+    (["stitch", "{ds}", "-o", ""], "expected a path, got an empty string"),
+])
+def test_recon_argument_checks_are_usage_errors(capsys, tmp_path, argv, expected):
+    from recon.cli import main as recon_main
+
+    argv = [a.format(ds=tmp_path / "ds", o=tmp_path / "o") for a in argv]
+    with pytest.raises(SystemExit) as e:
+        recon_main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("cmd", ["preprocess", "stitch", "features"])
+def test_recon_output_in_proc_or_on_a_file_is_a_clear_error(capsys, tmp_path, blank_plain_dataset, cmd):
+    from recon.cli import main as recon_main
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for out, expected in (("/proc/x", "/proc/x: cannot create the output folder"),
+                          (a_file, f"{a_file}: output path exists and is not a folder")):
+        assert recon_main([cmd, str(blank_plain_dataset), "-o", str(out), "-q"]) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and expected in err, err
+    assert a_file.read_text() == "x"

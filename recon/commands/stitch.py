@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simgi.commands._common import frame_range, path_arg, unit_interval
+from simgi.commands._common import frame_range, path_arg
 
 NAME = "stitch"
 HELP = "stitch frames of an (open-scene) dataset into a mosaic; score it against ground truth"
@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preprocess", default="undistort", choices=("undistort", "full"),
                    help="undistort only (default), or the full recon.preprocess chain (specular, vignetting, "
                         "undistortion, unsharp masking)")
-    p.add_argument("--alpha", type=unit_interval, default=0.5,
+    p.add_argument("--alpha", type=float, default=0.5,
                    help="undistortion field of view in [0, 1] (1 = full view, 0 = cropped); default 0.5")
     p.add_argument("--peer", action="store_true", help="also run cv2.Stitcher (SCANS) and score it the same way")
     p.add_argument("--no-blend", action="store_true", help="registration only, no mosaic image")

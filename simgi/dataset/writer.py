@@ -39,6 +39,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -532,6 +533,130 @@ def describe_renderer(renderer) -> dict:
     return {k: v for k, v in json.loads(json.dumps(d)).items() if k not in VOLATILE_RENDERER_KEYS}
 
 
+# ---- pre-flight estimate -----------------------------------------------------------------------------------
+#: Bytes per pixel of one frame's files before PNG compression: rgb, clean, normal, albedo 6 each, depth 2,
+#: specular 1.
+RAW_BYTES_PER_PIXEL = 27
+#: Smallest PNG size / raw size expected of rendered frames (noisy 16-bit data barely compresses; measured
+#: 0.4-0.9 on NanEye renders): the disk estimate is a lower bound, so only jobs that cannot fit are refused.
+PNG_MIN_RATIO = 0.25
+#: Bytes of memory per mesh vertex while rendering (trimesh arrays and caches, the Mitsuba copy, its BVH).
+BYTES_PER_VERTEX = 400
+#: Bytes of memory per texel of the albedo tile (float32 RGB plus the noise layers that build it).
+BYTES_PER_TEXEL = 48
+#: Bytes of memory per frame of the sequence (times, poses, trajectory intermediates, manifest entry).
+BYTES_PER_FRAME = 2048
+#: Surface of the procedural stomach at ``size_scale = 1`` (mm^2), for its vertex count.
+STOMACH_AREA_MM2 = 60000.0
+
+
+def estimate_render(cfg, frames: int | None = None) -> dict:
+    """Lower-bound estimate of the memory and disk a render of ``cfg`` needs (nothing is built).
+
+    Parameters
+    ----------
+    cfg : simgi.config.SceneConfig
+        The resolved scene.
+    frames : int or None
+        Frame count; ``None`` = ``round(trajectory.duration_s * fps)``.
+
+    Returns
+    -------
+    dict
+        ``n_frames``, ``width``, ``height``, ``vertices`` (estimated mesh size), ``memory_bytes``,
+        ``disk_bytes``.
+    """
+    import math
+
+    from simgi.camera import camera_from_config
+
+    cam = camera_from_config(cfg)
+    n = int(frames) if frames is not None else max(1, int(round(cfg.trajectory.duration_s * cam.fps)))
+    a = cfg.anatomy
+    res = float(a.resolution_mm)
+    if a.kind == "open":
+        lx, ly = a.patch_size_mm
+        vertices = (math.ceil(lx / res) + 1) * (math.ceil(ly / res) + 1)
+    elif a.kind == "stomach":
+        vertices = int(STOMACH_AREA_MM2 * a.size_scale ** 2 / (res * res * math.sqrt(3) / 4) / 2)
+    else:
+        vertices = 0  # a user mesh: its size is known once it is read
+    from simgi.render import TEXTURE_TILE_MM
+
+    texels = int(TEXTURE_TILE_MM * cfg.material.texture_px_per_mm) ** 2
+    pixels = cam.width * cam.height
+    memory = vertices * BYTES_PER_VERTEX + texels * BYTES_PER_TEXEL + n * BYTES_PER_FRAME
+    mesh_bytes = vertices * 24 + 2 * vertices * 13  # float64 vertices, uchar + 3 int32 per face
+    per_frame = pixels * RAW_BYTES_PER_PIXEL * PNG_MIN_RATIO + (mesh_bytes if cfg.peristalsis.enabled else 0)
+    disk = n * per_frame + mesh_bytes
+    return {"n_frames": n, "width": cam.width, "height": cam.height, "vertices": vertices,
+            "memory_bytes": int(memory), "disk_bytes": int(disk)}
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2 ** 30:.3g} GiB"
+
+
+def _available_memory() -> int | None:
+    """MemAvailable + SwapFree from /proc/meminfo (bytes), or None where it is not known."""
+    try:
+        info = {}
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                k, v = line.split(":", 1)
+                info[k] = int(v.split()[0]) * 1024
+        return info["MemAvailable"] + info.get("SwapFree", 0)
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def preflight(cfg, out: str | Path, frames: int | None = None) -> dict:
+    """Refuse a render that cannot fit in this machine's memory or on the output's disk.
+
+    Parameters
+    ----------
+    cfg : simgi.config.SceneConfig
+        The resolved scene.
+    out : str or Path
+        The output folder (its nearest existing parent is measured for free space).
+    frames : int or None
+        Frame count (``None`` = from the duration).
+
+    Returns
+    -------
+    dict
+        The estimate (:func:`estimate_render`).
+
+    Raises
+    ------
+    UserError
+        The lower-bound estimate exceeds the available memory or the free disk space; the message gives both.
+    """
+    from simgi.config import MAX_FRAMES
+
+    est = estimate_render(cfg, frames)
+    if est["n_frames"] > MAX_FRAMES:
+        raise UserError(f"{cfg.source}: {est['n_frames']} frames: at most {MAX_FRAMES} frames per dataset "
+                        "(shorten trajectory.duration_s or pass --frames)")
+    mem = _available_memory()
+    if mem is not None and est["memory_bytes"] > mem:
+        raise UserError(f"{cfg.source}: this render needs at least {_gib(est['memory_bytes'])} of memory (estimate: "
+                        f"{est['vertices']} mesh vertices, {est['n_frames']} frames), {_gib(mem)} is available; "
+                        "use a coarser anatomy.resolution_mm, a smaller patch or texture, or fewer frames")
+    probe = Path(out).absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:
+        free = None
+    if free is not None and est["disk_bytes"] > free:
+        raise UserError(f"{out}: this render needs at least {_gib(est['disk_bytes'])} of disk (estimate: "
+                        f"{est['n_frames']} frames of {est['width']}x{est['height']}), {_gib(free)} is free there; "
+                        "render fewer frames or into another folder")
+    return est
+
+
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
                    force: bool = False, quiet: bool = False, albedo: bool = True, overlap: bool = True,
                    sequence_factory: Callable | None = None,
@@ -575,6 +700,8 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     if resume and force:
         raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
                         "deletes them")
+    if sequence_factory is None:  # the real scene: refuse impossible jobs before building anything
+        preflight(cfg, out, frames)
     with output_lock(out, "output"):  # a second writer into the same folder fails here, before any work
         existing = prepare_output(out, resume=resume, force=force)
         if existing is not None and existing.get("config_hash") != cfg.hash():
