@@ -117,6 +117,109 @@ PRESETS: dict[str, dict] = {
 BIT_DEPTH = 10
 
 
+#: Largest image side camera.json may declare (px); PNG allows more, no capsule camera comes close.
+MAX_IMAGE_SIDE_PX = 16384
+#: Smallest |det K| / (fx fy) accepted: K must be invertible with a sane skew.
+K_MIN_RELATIVE_DET = 1e-6
+
+
+def _num(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _finite(v: object) -> bool:
+    return _num(v) and np.isfinite(v)
+
+
+def camera_problems(d: object, source: str = "camera.json") -> list[str]:
+    """Every problem of a camera.json dict, in schema and in meaning (empty list = a usable camera).
+
+    The one validation of camera.json shared by simgi (reader, ``simgi verify``, ``simgi export``) and recon:
+    ``width``/``height`` integers in [1, :data:`MAX_IMAGE_SIDE_PX`]; ``K`` 3x3 finite with last row
+    ``[0, 0, 1]``, ``fx, fy > 0`` and invertible; ``dist`` 5 finite numbers; ``bit_depth`` an integer in
+    [1, 16]; ``fps``, ``pixel_size_um`` finite >= 0; vignetting coefficients, response (gain, gamma,
+    exposure > 0), noise (full well > 0, read noise >= 0) and lights (finite positions, intensity and
+    exponent >= 0) finite where present.
+
+    Parameters
+    ----------
+    d : object
+        The parsed JSON.
+    source : str
+        Name used in the messages.
+
+    Returns
+    -------
+    list of str
+        One message per problem, each starting with ``source``.
+    """
+    if not isinstance(d, dict):
+        return [f"{source}: expected a JSON object, got {type(d).__name__}"]
+    out = []
+
+    def bad(key: str, value: object, expected: str) -> None:
+        shown = repr(value)
+        out.append(f"{source}: {key} = {shown if len(shown) <= 60 else shown[:57] + '...'}: expected {expected}")
+
+    for key in ("width", "height"):
+        v = d.get(key)
+        if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_IMAGE_SIDE_PX):
+            bad(key, v, f"an integer in [1, {MAX_IMAGE_SIDE_PX}] (px)")
+    K = d.get("K")
+    if not (isinstance(K, list) and len(K) == 3 and all(isinstance(r, list) and len(r) == 3 for r in K)
+            and all(_finite(c) for r in K for c in r)):
+        bad("K", K, "a 3x3 matrix of finite numbers")
+    else:
+        Ka = np.array(K, np.float64)
+        if not np.array_equal(Ka[2], [0.0, 0.0, 1.0]):
+            bad("K[2]", K[2], "[0, 0, 1]")
+        elif not (Ka[0, 0] > 0 and Ka[1, 1] > 0):
+            bad("K", K, "focal lengths fx = K[0][0] and fy = K[1][1] > 0")
+        elif abs(np.linalg.det(Ka)) < K_MIN_RELATIVE_DET * Ka[0, 0] * Ka[1, 1]:
+            bad("K", K, "an invertible matrix")
+    dist = d.get("dist")
+    if not (isinstance(dist, list) and len(dist) == 5 and all(_finite(c) for c in dist)):
+        bad("dist", dist, "5 finite numbers [k1, k2, p1, p2, k3]")
+    bd = d.get("bit_depth", BIT_DEPTH)
+    if not (isinstance(bd, int) and not isinstance(bd, bool) and 1 <= bd <= 16):
+        bad("bit_depth", bd, "an integer in [1, 16]")
+    for key in ("fps", "pixel_size_um"):
+        v = d.get(key, 0.0)
+        if not (_finite(v) and v >= 0):
+            bad(key, v, "a finite number >= 0")
+    if "name" in d and not isinstance(d["name"], str):
+        bad("name", d["name"], "a string")
+    sections = {"vignetting": {"coeffs": "3 finite numbers"},
+                "response": {"gain": "> 0", "gamma": "> 0", "exposure": "> 0"},
+                "noise": {"full_well_e": "> 0", "read_noise_e": ">= 0"},
+                "lights": {"intensity": ">= 0", "mu": ">= 0", "positions_mm": "a list of finite [x, y, z] (mm)"}}
+    for sec, keys in sections.items():
+        if sec not in d or d[sec] is None:
+            continue
+        if not isinstance(d[sec], dict):
+            bad(sec, d[sec], "a JSON object")
+            continue
+        for key, rule in keys.items():
+            if key not in d[sec]:
+                if key == "coeffs":
+                    bad(f"{sec}.{key}", None, rule)
+                continue
+            v = d[sec][key]
+            if key == "coeffs":
+                ok = isinstance(v, list) and len(v) == 3 and all(_finite(c) for c in v)
+            elif key == "positions_mm":
+                ok = isinstance(v, list) and len(v) >= 1 and all(
+                    isinstance(p, list) and len(p) == 3 and all(_finite(c) for c in p) for p in v)
+            else:
+                ok = _finite(v) and (v > 0 if rule == "> 0" else v >= 0)
+                rule = f"a finite number {rule}"
+            if not ok:
+                bad(f"{sec}.{key}", v, rule)
+    if "noise" in d and isinstance(d["noise"], dict) and not isinstance(d["noise"].get("enabled", False), bool):
+        bad("noise.enabled", d["noise"]["enabled"], "true or false")
+    return out
+
+
 @dataclass(frozen=True)
 class Lights:
     """The capsule's LEDs: point lights in the camera frame, all facing +z.
@@ -300,7 +403,19 @@ class CameraModel:
 
     @staticmethod
     def from_json_dict(d: dict, source: str = "camera.json") -> CameraModel:
-        """Inverse of :meth:`to_json_dict`; a missing or malformed key raises :class:`UserError`."""
+        """Inverse of :meth:`to_json_dict`; a missing, malformed or meaningless value raises :class:`UserError`.
+
+        Parameters
+        ----------
+        d : dict
+            The parsed camera.json (validated by :func:`camera_problems` first).
+        source : str
+            Name used in the messages.
+        """
+        problems = camera_problems(d, source)
+        if problems:
+            more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
+            raise UserError("; ".join(problems[:6]) + more)
         try:
             lights = d.get("lights") or {}
             lt = Lights(tuple(tuple(float(c) for c in p) for p in lights.get("positions_mm", [[0, 0, 0]])),
@@ -331,14 +446,26 @@ class CameraModel:
 
     @staticmethod
     def load(path: str | Path) -> CameraModel:
+        """Read and validate a camera.json file (:func:`camera_problems`).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+        """
         p = Path(path)
         try:
-            d = json.loads(p.read_text())
+            d = json.loads(p.read_text(encoding="utf-8"), parse_constant=_reject_constant)
         except FileNotFoundError:
             raise UserError(f"{p}: camera file not found") from None
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
             raise UserError(f"{p}: not valid JSON ({e})") from None
         return CameraModel.from_json_dict(d, str(p))
+
+
+def _reject_constant(name: str):
+    """``json.loads`` hook: ``NaN`` / ``Infinity`` are not JSON (a camera.json holding them is refused)."""
+    raise ValueError(f"{name} is not a JSON number")
 
 
 def preset(name: str) -> CameraModel:

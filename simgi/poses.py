@@ -133,7 +133,9 @@ def parse_tum(text: str, source: str = "<tum>") -> tuple[np.ndarray, np.ndarray]
         except ValueError:
             vals = []
         if len(vals) != 8 or not np.all(np.isfinite(vals)):
-            raise UserError(f"{source}:{no}: expected 8 numbers 't tx ty tz qx qy qz qw', got {s!r}")
+            n_num = sum(1 for v in vals if np.isfinite(v))
+            raise UserError(f"{source}:{no}: expected 8 numbers 't tx ty tz qx qy qz qw' (finite), got {len(parts)} "
+                            f"fields ({n_num if vals else 'not all'} numbers)")
         if np.linalg.norm(vals[4:]) < 1e-12:
             raise UserError(f"{source}:{no}: quaternion is zero, expected a unit quaternion")
         times.append(vals[0])

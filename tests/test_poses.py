@@ -54,7 +54,7 @@ def test_tum_roundtrip(tmp_path):
 def test_tum_errors(tmp_path):
     with pytest.raises(UserError, match="not found"):
         read_tum(tmp_path / "none.txt")
-    with pytest.raises(UserError, match=r"x.txt:2: expected 8 numbers"):
+    with pytest.raises(UserError, match=r"x.txt:2: expected 8 numbers .*, got 3 fields \(3 numbers\)$"):
         parse_tum("0 0 0 0 0 0 0 1\n0 1 2\n", "x.txt")
     with pytest.raises(UserError, match=r":1: quaternion is zero"):
         parse_tum("0 0 0 0 0 0 0 0\n", "y.txt")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -304,3 +305,184 @@ def test_recon_output_in_proc_or_on_a_file_is_a_clear_error(capsys, tmp_path, bl
         err = capsys.readouterr().err
         assert "Traceback" not in err and expected in err, err
     assert a_file.read_text() == "x"
+
+
+# ---- 6, 7, 10, 11: camera.json meaning, verify never crashes, closed datasets -------------------------------
+@pytest.fixture(scope="module")
+def moving_ds(tmp_path_factory) -> Path:
+    """A complete 3-frame analytic dataset with per-frame meshes (made once; tests work on copies)."""
+    from simgi.config import load_scene
+    from simgi.dataset import render_dataset
+
+    out = tmp_path_factory.mktemp("rel") / "moving"
+    sf, rf = analytic.factories(moving_plane=True)
+    render_dataset(load_scene(None, ["seed=5"]), out, frames=3, quiet=True, sequence_factory=sf,
+                   renderer_factory=rf)
+    return out
+
+
+@pytest.fixture()
+def ds(moving_ds, tmp_path) -> Path:
+    import shutil
+
+    return Path(shutil.copytree(moving_ds, tmp_path / "ds"))
+
+
+def edit_json(path: Path, edit, *, resum: Path | None = None) -> None:
+    """Edit a JSON file; with ``resum`` (the dataset) its manifest checksum is updated, so only the edit is wrong."""
+    from simgi.dataset import format as fmt
+
+    d = json.loads(path.read_text())
+    edit(d)
+    path.write_text(json.dumps(d))
+    if resum is not None:
+        rel = path.relative_to(resum).as_posix()
+        edit_json(resum / "manifest.json", lambda m: m["files"].__setitem__(rel, fmt.sha256(path.read_bytes())))
+
+
+def set_camera(key, value):
+    def edit(d):
+        node = d
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    return edit
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("K", [[float("nan"), 0, 1], [0, 1, 1], [0, 0, 1]], "K = [[nan, 0, 1], [0, 1, 1], [0, 0, 1]]: expected a 3x3 "
+                                                         "matrix of finite numbers"),
+    ("K", [[0, 0, 10], [0, 0, 10], [0, 0, 1]], "expected focal lengths fx = K[0][0] and fy = K[1][1] > 0"),
+    ("K", [[10, 10, 10], [10, 10, 10], [0, 0, 1]], "expected an invertible matrix"),
+    ("width", -5, "width = -5: expected an integer in [1, 16384] (px)"),
+    ("height", 0, "height = 0: expected an integer in [1, 16384] (px)"),
+    ("bit_depth", 17, "bit_depth = 17: expected an integer in [1, 16]"),
+    ("dist", [0, 0, 0, 0, float("inf")], "dist = [0, 0, 0, 0, inf]: expected 5 finite numbers [k1, k2, p1, p2, k3]"),
+    ("response.gamma", 0, "response.gamma = 0: expected a finite number > 0"),
+])
+def test_camera_json_is_checked_for_meaning_by_verify_open_and_export(capsys, ds, tmp_path, key, value, expected):
+    """Issue 14.6: K = NaN gave nonsense or crashes downstream, width = -5 crashed verify."""
+    import simgi.dataset
+
+    edit_json(ds / "camera.json", set_camera(key, value), resum=ds)
+    problems = verify(ds)
+    assert any(p.startswith("camera.json: ") and p.endswith(expected) for p in problems), problems
+    with pytest.raises(UserError, match=re.escape(expected)):
+        simgi.dataset.open(ds)
+    line = user_error(capsys, "export", ds, "--to", "colmap", "-o", tmp_path / "exp")
+    assert expected in line
+    assert not (tmp_path / "exp").exists() or not any((tmp_path / "exp").iterdir())
+
+
+def test_verify_reports_a_wrong_size_png_among_other_problems(capsys, ds):
+    """Issue 14.7: a depth PNG of the wrong size crashed verify, losing every problem found so far."""
+    import cv2
+
+    from simgi.dataset import format as fmt
+
+    small = fmt.png_bytes(np.zeros((5, 7), np.uint16))
+    (ds / "depth" / "000001.png").write_bytes(small)
+    edit_json(ds / "manifest.json", lambda m: m["files"].__setitem__("depth/000001.png", fmt.sha256(small)))
+    (ds / "rgb" / "000002.png").unlink()
+    vig = fmt.png_bytes(np.full((4, 4), 65535, np.uint16))
+    (ds / "vignetting.png").write_bytes(vig)
+    edit_json(ds / "manifest.json", lambda m: m["files"].__setitem__("vignetting.png", fmt.sha256(vig)))
+    problems = verify(ds)
+    w, h = json.loads((ds / "camera.json").read_text())["width"], json.loads((ds / "camera.json").read_text())[
+        "height"]
+    assert f"depth/000001.png: size 7x5, camera.json says {w}x{h}" in problems
+    assert f"vignetting.png: size 4x4, camera.json says {w}x{h}" in problems
+    assert "rgb/000002.png: missing (listed in manifest.json)" in problems
+    assert main(["verify", str(ds)]) == 1
+    assert "FAILED" in capsys.readouterr().out
+    del cv2
+
+
+def test_a_truncated_mesh_with_a_correct_checksum_fails_verify(ds):
+    """Issue 14.11: verify read only the PLY header."""
+    from simgi.dataset import format as fmt
+
+    b = (ds / "mesh" / "000001.ply").read_bytes()[:-100]
+    (ds / "mesh" / "000001.ply").write_bytes(b)
+    edit_json(ds / "manifest.json", lambda m: m["files"].__setitem__("mesh/000001.ply", fmt.sha256(b)))
+    problems = verify(ds, decode=False)
+    assert any(p.startswith("mesh/000001.ply: PLY body is") and "(truncated or padded)" in p for p in problems)
+
+
+def test_a_nan_frame_time_is_refused(ds):
+    edit_json(ds / "manifest.json", lambda m: m["frames"][1].__setitem__("time_s", float("nan")))
+    problems = verify(ds)
+    assert len(problems) == 1 and problems[0].startswith("manifest.json: frames[1] malformed (expected index 1, "
+                                                          "a finite time_s")
+
+
+@pytest.mark.parametrize("rel", ["../outside.png", "/etc/passwd", "rgb/../../outside.png", "rgb//000000.png"])
+def test_manifest_paths_outside_the_dataset_are_refused_unread(ds, tmp_path, rel):
+    """Issue 14.10: verify used to read absolute or ../ paths listed in manifest.json."""
+    (tmp_path / "outside.png").write_bytes(b"secret")
+    edit_json(ds / "manifest.json", lambda m: m["files"].__setitem__(rel, "0" * 64))
+    problems = verify(ds)
+    assert problems == [f"manifest.json: files: {rel!r}: " + (
+        "path is absolute (a dataset lists only paths inside itself)" if rel.startswith("/") else
+        "path has a '..', '.' or empty component (a dataset lists only paths inside itself)")]
+
+
+def test_a_symlinked_frame_folder_leaving_the_dataset_is_refused(ds, tmp_path):
+    """Issue 14.10/11: frames symlinked outside were read silently, and the folder was called an 'extra file'."""
+    import shutil
+
+    import simgi.dataset
+
+    outside = tmp_path / "outside_rgb"
+    shutil.move(ds / "rgb", outside)
+    (ds / "rgb").symlink_to(outside, target_is_directory=True)
+    problems = verify(ds)
+    assert f"rgb: a symlink to a folder (leaves the dataset through a symlink (resolves to {outside})); a " \
+           "dataset's folders must be real folders" in problems
+    assert f"rgb/000000.png: leaves the dataset through a symlink (resolves to {outside / '000000.png'}); " \
+           "not read" in problems
+    assert not any("extra file" in p for p in problems)
+    with pytest.raises(UserError, match="leaves the dataset through a symlink"):
+        simgi.dataset.open(ds, verify_checksums=False)
+
+
+def test_a_symlinked_frame_file_leaving_the_dataset_is_refused(ds, tmp_path):
+    (tmp_path / "elsewhere.png").write_bytes((ds / "rgb" / "000001.png").read_bytes())
+    (ds / "rgb" / "000001.png").unlink()
+    (ds / "rgb" / "000001.png").symlink_to(tmp_path / "elsewhere.png")
+    assert f"rgb/000001.png: leaves the dataset through a symlink (resolves to {tmp_path / 'elsewhere.png'}); " \
+           "not read" in verify(ds)
+
+
+def test_resume_never_writes_through_a_symlinked_folder(capsys, analytic_cli, tmp_path, plane_scene):
+    """Issue 14.10: --resume wrote through a symlinked rgb/ into a folder outside -o."""
+    import shutil
+
+    out = tmp_path / "d"
+    assert main(["render", str(plane_scene), "-o", str(out), "--frames", "3", "-q"]) == 0
+    edit_json(out / "manifest.json", lambda m: (m["frames"][2].__setitem__("status", "pending"),
+                                                m.__setitem__("complete", False)))
+    outside = tmp_path / "outside"
+    shutil.move(out / "rgb", outside)
+    (outside / "000002.png").unlink()
+    (out / "rgb").symlink_to(outside, target_is_directory=True)
+    before = sorted(p.name for p in outside.iterdir())
+    line = user_error(capsys, "render", plane_scene, "-o", out, "--frames", "3", "--resume", "-q")
+    assert "refusing to write: the path leaves the dataset through a symlink" in line
+    assert sorted(p.name for p in outside.iterdir()) == before
+
+
+def test_an_error_about_the_centreline_file_never_prints_its_contents(capsys, tmp_path):
+    """Issue 14.10: the error about anatomy.centreline_path echoed the first line of the file it names."""
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    mesh = tmp_path / "tube.ply"
+    import trimesh
+
+    trimesh.creation.capsule(height=60.0, radius=15.0).export(mesh)
+    scene = tmp_path / "m.toml"
+    scene.write_text(f'[anatomy]\nkind = "mesh"\npath = "{mesh}"\ncentreline_path = "{secret}"\n')
+    line = user_error(capsys, "mesh", scene, "-o", tmp_path / "m.ply", "-q")
+    assert f"{secret}:1: expected 'x y z' (three finite numbers, mm), got 1 fields (0 finite numbers)" in line
+    assert "root" not in line.replace(str(tmp_path), "")

@@ -112,6 +112,17 @@ def project_to_polyline(points: np.ndarray, line: np.ndarray, line_s: np.ndarray
     return dense[idx], s_d[idx]
 
 
+def _describe(parts: list[str]) -> str:
+    """What a malformed line holds, without its text (an error must never print a file's contents)."""
+    numbers = 0
+    for p in parts:
+        try:
+            numbers += bool(np.isfinite(float(p)))
+        except ValueError:
+            pass
+    return f"{len(parts)} fields ({numbers} finite numbers)"
+
+
 def read_polyline(path: str) -> np.ndarray:
     """Read a centreline file: one ``x y z`` (mm) per line; ``#`` comments and blank lines allowed.
 
@@ -137,7 +148,8 @@ def read_polyline(path: str) -> np.ndarray:
         except ValueError:
             xyz = []
         if len(xyz) != 3 or not np.all(np.isfinite(xyz)):
-            raise UserError(f"{path}:{no}: expected 'x y z' (three numbers, mm), got {line!r}")
+            raise UserError(f"{path}:{no}: expected 'x y z' (three finite numbers, mm), got {_describe(parts)} "
+                            "(anatomy.centreline_path)")
         pts.append(xyz)
     if len(pts) < 2:
         raise UserError(f"{path}: a centreline needs at least 2 points, found {len(pts)}")

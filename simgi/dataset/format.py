@@ -27,6 +27,7 @@ uninterrupted run byte for byte.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import struct
 
@@ -34,6 +35,7 @@ import cv2
 import numpy as np
 
 from simgi.errors import UserError
+from simgi.io import relative_path_problem
 
 #: Version of this format; readers refuse other versions.
 FORMAT_VERSION = 1
@@ -248,6 +250,42 @@ def ply_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     return header + v.tobytes() + rec.tobytes()
 
 
+def ply_problem(data: bytes) -> str | None:
+    """Why ``data`` is not a complete mesh in this format's PLY layout (:func:`ply_bytes`), or ``None``.
+
+    Checks the whole file, not only its header: the exact header layout, a byte length of exactly header +
+    vertices + faces (a truncated or padded file fails), triangles only, finite vertices and vertex indices
+    in range.
+
+    Parameters
+    ----------
+    data : bytes
+        The file's bytes.
+    """
+    end = data.find(b"end_header\n")
+    if not data.startswith(b"ply\n") or end < 0:
+        return "not a PLY file (no 'ply' ... 'end_header' header)"
+    head = data[:end].decode("ascii", "replace")
+    mv = re.search(r"^element vertex (\d+)$", head, re.M)
+    mf = re.search(r"^element face (\d+)$", head, re.M)
+    if ("format binary_little_endian 1.0" not in head or mv is None or mf is None
+            or "property list uchar int vertex_indices" not in head):
+        return "PLY header is not the dataset's layout (binary little-endian, double x y z, uchar/int faces)"
+    nv, nf = int(mv.group(1)), int(mf.group(1))
+    body = len(data) - (end + len("end_header\n"))
+    want = nv * 24 + nf * 13
+    if body != want:
+        return f"PLY body is {body} bytes, its header ({nv} vertices, {nf} faces) needs {want} (truncated or padded)"
+    off = end + len("end_header\n")
+    v = np.frombuffer(data, "<f8", nv * 3, off)
+    rec = np.frombuffer(data, np.dtype([("n", "u1"), ("i", "<i4", (3,))]), nf, off + nv * 24)
+    if not np.all(np.isfinite(v)):
+        return "PLY has non-finite vertex coordinates"
+    if nf and (np.any(rec["n"] != 3) or rec["i"].min() < 0 or rec["i"].max() >= nv):
+        return "PLY has a face that is not a triangle of existing vertices"
+    return None
+
+
 def ply_decode(data: bytes, name: str = "<ply>"):
     """PLY bytes -> ``trimesh.Trimesh`` (vertices as stored, no merging or reordering)."""
     import io
@@ -361,9 +399,27 @@ def validate_manifest(m: object, name: str = "manifest.json") -> list[str]:
         problems.append(f"{name}: depth_scale_mm = {m['depth_scale_mm']!r}, format v1 uses {DEPTH_SCALE_MM}")
     if len(m["frames"]) != m["n_frames"]:
         problems.append(f"{name}: {len(m['frames'])} entries in 'frames' but n_frames = {m['n_frames']}")
+    if m["n_frames"] < 0:
+        problems.append(f"{name}: n_frames = {m['n_frames']}: expected a count >= 0")
+    unknown = [k for k in m["frame_kinds"] if k not in (*FRAME_KINDS, "mesh")]
+    if unknown:
+        problems.append(f"{name}: frame_kinds has unknown kinds {unknown!r}"[:300])
+    for rel, digest in m["files"].items():
+        bad = relative_path_problem(rel)
+        if bad:
+            problems.append(f"{name}: files: {rel!r}: {bad}"[:300])
+        elif not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
+            problems.append(f"{name}: files: {rel}: checksum is not a sha256 hex digest")
     for k, fr in enumerate(m["frames"]):
-        if not (isinstance(fr, dict) and fr.get("index") == k and isinstance(fr.get("time_s"), (int, float))
+        t = fr.get("time_s") if isinstance(fr, dict) else None
+        if not (isinstance(fr, dict) and fr.get("index") == k and isinstance(t, (int, float))
+                and not isinstance(t, bool) and math.isfinite(t)
                 and fr.get("status") in ("done", "pending") and isinstance(fr.get("files"), list)):
-            problems.append(f"{name}: frames[{k}] malformed (expected index {k}, time_s, status done|pending, "
-                            f"files): {fr!r}"[:300])
+            problems.append(f"{name}: frames[{k}] malformed (expected index {k}, a finite time_s, status "
+                            f"done|pending, files): {fr!r}"[:300])
+            continue
+        for rel in fr["files"]:
+            bad = relative_path_problem(rel)
+            if bad:
+                problems.append(f"{name}: frames[{k}] lists {rel!r}: {bad}"[:300])
     return problems

@@ -27,6 +27,7 @@ import numpy as np
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
+from simgi.io import inside
 from simgi.poses import read_tum
 
 
@@ -223,7 +224,7 @@ class Dataset:
 
     # ---- file access --------------------------------------------------------------------------------------
     def _bytes(self, rel: str) -> bytes:
-        p = self.root / rel
+        p = inside(self.root, rel)  # never a file outside the dataset, whatever a symlink says
         try:
             data = p.read_bytes()
         except FileNotFoundError:

@@ -20,6 +20,7 @@ from simgi import tolerances as tol
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
+from simgi.io import path_problem
 from simgi.poses import parse_tum
 
 #: Tolerances (named in :mod:`simgi.tolerances`).
@@ -59,12 +60,17 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     if not root.is_dir():
         return [f"{root}: dataset folder not found"]
     mpath = root / "manifest.json"
+    escape = path_problem(root, "manifest.json")
+    if escape and mpath.exists():
+        return [f"manifest.json: {escape}"]
     try:
         m = json.loads(mpath.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return [f"manifest.json: missing (is {root} a simgi dataset?)"]
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         return [f"manifest.json: not valid JSON ({e})"]
+    except OSError as e:
+        return [f"manifest.json: cannot read ({e.strerror or e})"]
     problems = fmt.validate_manifest(m, "manifest.json")
     if problems:
         return problems
@@ -77,7 +83,10 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
 
     # camera
     cam = None
+    escape = path_problem(root, "camera.json")
     try:
+        if escape and (root / "camera.json").exists():
+            raise UserError(f"camera.json: {escape}")
         cam = CameraModel.from_json_dict(json.loads((root / "camera.json").read_text(encoding="utf-8")),
                                          "camera.json")
     except FileNotFoundError:
@@ -86,6 +95,8 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
         problems.append(f"camera.json: not valid JSON ({e})")
     except UserError as e:
         problems.append(str(e))
+    except OSError as e:
+        problems.append(f"camera.json: cannot read ({e.strerror or e})")
     if cam is not None:
         for key in ("width", "height"):
             if m.get(key) is not None and m[key] != getattr(cam, key):
@@ -110,7 +121,14 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     pending_files = {fmt.frame_path(k, i, "ply" if k == "mesh" else "png") for i in pending for k in kinds}
 
     # files on disk vs manifest
-    on_disk = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file() or p.is_symlink()}
+    on_disk = set()
+    for p in root.rglob("*"):
+        rel = p.relative_to(root).as_posix()
+        if p.is_symlink() and p.is_dir():  # rglob does not descend into it: say what it is
+            problems.append(f"{rel}: a symlink to a folder ({path_problem(root, rel) or 'inside the dataset'}); "
+                            "a dataset's folders must be real folders")
+        elif p.is_file() or p.is_symlink():
+            on_disk.add(rel)
     on_disk.discard("manifest.json")
     for rel in sorted(on_disk - set(files)):
         if allow_extra:
@@ -122,10 +140,18 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     data = _GoodFiles(root)  # files that passed the checks so far; read again on use (bounded memory)
     for rel in sorted(files):
         p = root / rel
+        escape = path_problem(root, rel)
+        if escape:
+            problems.append(f"{rel}: {escape}; not read")
+            continue
         if not p.is_file():
             problems.append(f"{rel}: missing (listed in manifest.json)")
             continue
-        b = p.read_bytes()
+        try:
+            b = p.read_bytes()
+        except OSError as e:
+            problems.append(f"{rel}: cannot read ({e.strerror or e})")
+            continue
         if checksums and fmt.sha256(b) != files[rel]:
             problems.append(f"{rel}: sha256 mismatch (corrupt or modified since it was written)")
             continue
@@ -136,15 +162,20 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
                 problems.append(f"{rel}: not a PNG file")
                 continue
             w, h, depth, ctype = hdr
-            if cam is not None and (w, h) != (cam.width, cam.height):
-                problems.append(f"{rel}: size {w}x{h}, camera.json says {cam.width}x{cam.height}")
             want = fmt.PNG_LAYOUT[kind]
             if (depth, ctype) != want:
                 problems.append(f"{rel}: {_layout(depth, ctype)} PNG, {kind} must be {_layout(*want)}")
                 continue
-        elif rel.endswith(".ply") and not b.startswith(b"ply\n"):
-            problems.append(f"{rel}: not a PLY file")
-            continue
+            if cam is not None and (w, h) != (cam.width, cam.height):
+                problems.append(f"{rel}: size {w}x{h}, camera.json says {cam.width}x{cam.height}")
+                continue  # its pixels are not compared with the other files of its frame
+            if cam is None:
+                continue  # no size to check against: the pixel checks need camera.json
+        elif rel.endswith(".ply"):
+            bad = fmt.ply_problem(b)
+            if bad:
+                problems.append(f"{rel}: {bad}")
+                continue
         data.good.add(rel)
 
     # poses
@@ -241,7 +272,10 @@ class _GoodFiles:
         return rel in self.good
 
     def __getitem__(self, rel: str) -> bytes:
-        return (self.root / rel).read_bytes()
+        try:
+            return (self.root / rel).read_bytes()
+        except OSError as e:  # changed under our feet: a problem, not a crash
+            raise UserError(f"{rel}: cannot read ({e.strerror or e})") from None
 
 
 def _check_pixels(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
@@ -279,6 +313,6 @@ def _check_pixels(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
                 if norm.size and np.max(np.abs(norm - 1)) > NORMAL_NORM_TOL:
                     problems.append(f"{rn}: normals are not unit vectors (|n| up to {norm.max():.4f}, down to "
                                     f"{norm.min():.4f})")
-        except UserError as e:
+        except (UserError, ValueError) as e:
             problems.append(str(e))
     return problems
