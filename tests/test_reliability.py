@@ -486,3 +486,19 @@ def test_an_error_about_the_centreline_file_never_prints_its_contents(capsys, tm
     line = user_error(capsys, "mesh", scene, "-o", tmp_path / "m.ply", "-q")
     assert f"{secret}:1: expected 'x y z' (three finite numbers, mm), got 1 fields (0 finite numbers)" in line
     assert "root" not in line.replace(str(tmp_path), "")
+
+
+@pytest.mark.parametrize("argv", [["preprocess", "{ds}", "-o", "{o}", "-q"], ["stitch", "{ds}", "-o", "{o}", "-q"],
+                                  ["features", "{ds}", "-o", "{o}", "-q"], ["validate", "-o", "{o}", "--merge",
+                                                                             "{ds}"]])
+def test_recon_commands_refuse_an_output_folder_another_writer_holds(capsys, tmp_path, blank_plain_dataset, argv):
+    from recon.cli import main as recon_main
+
+    out = tmp_path / "o"
+    with output_lock(out):
+        assert recon_main([a.format(ds=blank_plain_dataset, o=out) for a in argv]) == 2
+    err = capsys.readouterr().err
+    line = err.strip()
+    assert line.endswith("folder (it holds the folder's lock); wait for it to finish or choose another folder")
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert list(out.iterdir()) == []

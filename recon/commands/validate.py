@@ -96,6 +96,13 @@ def plan_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from simgi.io import output_lock
+
+    with output_lock(args.out, "report"):  # a second validation into the same report folder fails at once
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from recon.validate.cache import default_cache_dir
     from recon.validate.experiments import PARTIAL_NAME, run_plan, summarise
     from recon.validate.report import summary_table, write_report
