@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,7 +129,10 @@ def _num(v: object) -> bool:
 
 
 def _finite(v: object) -> bool:
-    return _num(v) and np.isfinite(v)
+    try:
+        return _num(v) and math.isfinite(float(v))
+    except OverflowError:  # an integer beyond float range
+        return False
 
 
 def camera_problems(d: object, source: str = "camera.json") -> list[str]:

@@ -401,8 +401,11 @@ def damage(draw, root: Path, outside: Path) -> list[str]:
             _set_path(d, key, draw(_JSON))
             q.write_text(json.dumps(d))
             if op == "camera" and draw(st.booleans()):  # keep the checksum right: only the meaning is wrong
-                m = json.loads((root / "manifest.json").read_text())
-                if isinstance(m.get("files"), dict):
+                try:
+                    m = json.loads((root / "manifest.json").read_text())
+                except (OSError, ValueError):  # deleted or damaged by an earlier step
+                    m = None
+                if isinstance(m, dict) and isinstance(m.get("files"), dict):
                     m["files"]["camera.json"] = fmt.sha256(q.read_bytes())
                     (root / "manifest.json").write_text(json.dumps(m))
         elif op == "chmod":

@@ -502,3 +502,10 @@ def test_recon_commands_refuse_an_output_folder_another_writer_holds(capsys, tmp
     assert line.endswith("folder (it holds the folder's lock); wait for it to finish or choose another folder")
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert list(out.iterdir()) == []
+
+
+def test_verify_ok_summary_survives_a_manifest_without_informative_keys(capsys, ds):
+    """Found by tests/test_fuzz.py: a byte flipped in the key 'camera' of manifest.json crashed `simgi verify`."""
+    edit_json(ds / "manifest.json", lambda m: [m.pop(k) for k in ("camera", "width", "height")])
+    assert main(["verify", str(ds)]) == 0
+    assert capsys.readouterr().out.startswith(f"OK {ds}: 3/3 frames, ? ?x?, ")

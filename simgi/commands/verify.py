@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     m = json.loads((root / "manifest.json").read_text())
     done = sum(fr["status"] == "done" for fr in m["frames"])
     what = "sha256 verified" if not args.no_checksums else "checksums not checked"
-    print(f"OK {root}: {done}/{m['n_frames']} frames, {m['camera']} {m['width']}x{m['height']}, "
-          f"{len(m['files']) + 1} files, {what}")
+    # camera, width and height are informative keys (camera.json is the reference): never a crash if absent
+    print(f"OK {root}: {done}/{m['n_frames']} frames, {m.get('camera', '?')} {m.get('width', '?')}x"
+          f"{m.get('height', '?')}, {len(m['files']) + 1} files, {what}")
     return 0

@@ -413,7 +413,7 @@ def validate_manifest(m: object, name: str = "manifest.json") -> list[str]:
     for k, fr in enumerate(m["frames"]):
         t = fr.get("time_s") if isinstance(fr, dict) else None
         if not (isinstance(fr, dict) and fr.get("index") == k and isinstance(t, (int, float))
-                and not isinstance(t, bool) and math.isfinite(t)
+                and not isinstance(t, bool) and abs(t) < 1e300 and math.isfinite(t)
                 and fr.get("status") in ("done", "pending") and isinstance(fr.get("files"), list)):
             problems.append(f"{name}: frames[{k}] malformed (expected index {k}, a finite time_s, status "
                             f"done|pending, files): {fr!r}"[:300])
