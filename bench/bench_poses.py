@@ -23,8 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from recon.strict_json import dumps  # noqa: E402
-from simgi.io import atomic_write_text  # noqa: E402
+from simgi.io import atomic_write_text, json_text  # noqa: E402
 
 WORK = REPO / "bench" / "_work"
 #: Targets of the camera path (issue: estimated path by default).
@@ -143,11 +142,11 @@ def main(argv=None) -> int:
                 print(f"[poses] {preset} {scene} {feat} {a.frames} frames ...", flush=True)
                 row = one_row(preset, scene, a.frames, feat, work)
                 rows.append(row)
-                atomic_write_text(saved, dumps(rows))
+                atomic_write_text(saved, json_text(rows))
                 print(f"[poses] {row}", flush=True)
     keep = [r for r in rows if r["frames"] == a.frames]
     atomic_write_text(Path(a.out), table(keep))
-    atomic_write_text(Path(a.out).with_suffix(".json"), dumps(keep))
+    atomic_write_text(Path(a.out).with_suffix(".json"), json_text(keep))
     print(table(keep))
     return 0
 

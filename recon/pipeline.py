@@ -607,10 +607,9 @@ def _write_sparse(rec, folder: Path) -> None:
 
 
 def _write_json(path: Path, obj: dict) -> None:
-    from recon.strict_json import dumps
-    from simgi.io import atomic_write_text
+    from simgi.io import atomic_write_text, json_text
 
-    atomic_write_text(path, dumps(obj))
+    atomic_write_text(path, json_text(obj))
 
 
 def _mosaic_map(ds, frames: list[int], out: Path, cfg: RunConfig) -> dict:

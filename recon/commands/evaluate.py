@@ -34,9 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from recon.evaluate import evaluate_run
-    from recon.strict_json import dumps
     from simgi.errors import UserError
-    from simgi.io import atomic_write_text
+    from simgi.io import atomic_write_text, json_text
 
     if args.max_points < 100:
         raise UserError(f"--max-points {args.max_points}: expected at least 100")
@@ -44,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
                      depth_alignment=args.depth_alignment, map_scale=args.map_scale,
                      metric_path=False if args.path_up_to_scale else None)
     if args.out:
-        atomic_write_text(Path(args.out), dumps(m))
+        atomic_write_text(Path(args.out), json_text(m))
     if not args.quiet:
         for line in summary_lines(m):
             print(line)

@@ -172,7 +172,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise UserError(f"--max-frames {args.max_frames}: expected at least 1")
-    n = import_frames(args.source, args.camera, args.out, args.fps, args.max_frames, args.quiet)
+    from simgi.io import output_lock
+
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UserError(f"{out}: exists and is not an empty folder; choose a new dataset folder")
+    with output_lock(out, "dataset"):
+        n = import_frames(args.source, args.camera, out, args.fps, args.max_frames, args.quiet)
     if not args.quiet:
         print(f"imported {n} frames into {args.out} (no ground truth: recon evaluate has nothing to score)")
     return 0

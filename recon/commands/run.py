@@ -98,9 +98,12 @@ def run(args: argparse.Namespace) -> int:
     ds = simgi.dataset.open(args.dataset, verify_checksums=False)
     if args.poses not in ("estimate", "gt", "none") and not Path(args.poses).is_file():
         raise UserError(f"--poses {args.poses!r}: expected estimate, gt, none or an existing TUM file")
+    from simgi.io import output_lock
+
     try:
         cfg = config_from_args(args, len(ds))
-        res = reconstruct(ds, cfg, args.out)
+        with output_lock(args.out, "output"):  # a second writer into the same folder fails before any work
+            res = reconstruct(ds, cfg, args.out)
     except ValueError as e:
         raise UserError(str(e)) from None
     if not args.quiet:

@@ -83,7 +83,7 @@ def path_rows(summary: dict) -> list[list[str]]:
     """Rows of the camera-path table (estimated path against the true one)."""
     rows = []
     for r in summary.get("paths", []):
-        def pm(k, nd=2):
+        def pm(k, nd=2, r=r):
             return _pm(r[k], r[k + "_std"], nd)
 
         rows.append([r["camera"], r["scene"], str(r["group"]), pm("registered_pct", 1), pm("ate_sim3_mm", 3),
@@ -346,7 +346,8 @@ DESIGN_TEXT = """\
   *true* path is the oracle row *(true poses)*: an ablation, never a headline.
 - **RMS error**: the map's RMS point-to-surface distance to the true mesh (exact closest points) after the
   alignment the method needs — `icp-similarity` for the up-to-scale mosaic map, `icp-rigid` for the metric
-  fused map, started from the estimated path's SE(3) alignment to the true path — in mm and in % of the mean true depth of the evaluated pixels (DESIGN.md). The per-frame depth
+  fused map, started from the estimated path's SE(3) alignment to the true path — in mm and in % of the mean
+  true depth of the evaluated pixels (DESIGN.md). The per-frame depth
   RMS is against each frame's true z-depth, alignment `none` (near-light) or `scale-per-frame` (Tsai-Shah,
   up to scale). Mean ± sample standard deviation over the repeats (the mean alone with one repeat).
 - **Ablations** (Fig. 10), on the open patch at the ablation group: the full preprocessing chain
@@ -477,7 +478,8 @@ def write_report(out: str | Path, plan_dict: dict | None, records: list[dict] | 
                f"Closed stomach, {sweep['camera']}, {sweep['n_frames']} frames, seed {sweep['seed']}: static and "
                "`peristalsis.amplitude` swept (peristalsis on). Map scored against the true mesh at the group's "
                "first frame after a rigid ICP, along the path estimated by structure from motion (which assumes "
-               "a rigid scene) and, as an oracle row, along the true path; a frame is *usable in fusion* when the median distance of its "
+               "a rigid scene) and, as an oracle row, along the true path; a frame is *usable in fusion* when the "
+               "median distance of its "
                "aligned points to that mesh is at most 5 % of the frame's mean true depth; *stitched* = frames the "
                "stitcher registers (registration only, as `recon stitch` prepares them; registered is not the same as "
                "correctly placed: the stitcher's plane model does not hold for a lumen view). A contraction brings the "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 
+from simgi.commands._common import path_arg
 from simgi.dataset.export import FORMATS, export
 
 NAME = "export"
@@ -15,7 +16,8 @@ HELP = "export a dataset to TUM RGB-D, COLMAP (text model) or nerfstudio (transf
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="dataset folder")
     p.add_argument("--to", required=True, choices=FORMATS, help="target convention")
-    p.add_argument("-o", "--out", metavar="OUT", help="export folder (default: DIR_<format> beside DIR)")
+    p.add_argument("-o", "--out", type=path_arg, metavar="OUT",
+                   help="export folder (default: DIR_<format> beside DIR)")
     p.add_argument("--tum-benchmark", action="store_true",
                    help="with --to tum: the TUM RGB-D benchmark's own units and encodings, for its tools: "
                         "groundtruth.txt in metres, depth PNGs with 5000 counts per metre, 8-bit RGB PNGs (written "

@@ -52,12 +52,9 @@ import numpy as np
 import simgi
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
-from simgi.io import atomic_write_bytes, make_output_dir
+from simgi.io import atomic_write_bytes, make_output_dir, output_lock, path_problem
 from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
 
-#: Entries of a dataset folder that ``--force`` may delete (anything else makes it refuse).
-DATASET_ENTRIES = frozenset({"manifest.json", "camera.json", "poses.txt", "vignetting.png", "mesh",
-                             *fmt.FRAME_KINDS})
 _TMP = re.compile(r"^\..+\.tmp$")
 
 
@@ -123,19 +120,43 @@ def _read_manifest(root: Path) -> dict | None:
     return m
 
 
+#: Folders of a dataset (``--force`` deletes the format's files in them, then the folder when it is empty).
+DATASET_FOLDERS = frozenset({"mesh", *fmt.FRAME_KINDS})
+
+
 def _clear(root: Path) -> None:
-    """Delete a dataset folder's contents for ``--force``, refusing if it holds anything else."""
-    names = _entries(root)
-    foreign = [n for n in names if n not in DATASET_ENTRIES]
+    """Delete a dataset folder's files for ``--force``: only the files format v1 names, by exact path.
+
+    Every file is checked first (:func:`simgi.dataset.format.is_format_path`); a file or folder the format
+    does not name (``rgb/holiday.jpg``, ``mesh/model.obj``, ``notes/``), or a frame folder that is a symlink,
+    makes it refuse before anything is deleted. Symlinked files are unlinked, never followed.
+    """
+    doomed, foreign = [], []
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+        d = Path(dirpath)
+        rel_dir = d.relative_to(root).as_posix()
+        for name in list(dirnames):
+            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
+            if (d / name).is_symlink():
+                dirnames.remove(name)
+                foreign.append(f"{rel} (a symlink to a folder)")
+            elif rel_dir != "." or name not in DATASET_FOLDERS:
+                dirnames.remove(name)
+                foreign.append(rel + "/")
+        for name in filenames:
+            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
+            (doomed if fmt.is_format_path(rel) else foreign).append(rel)
     if foreign:
-        raise UserError(f"{root}: --force refused: the folder holds entries that are not part of a simgi dataset "
-                        f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); "
+        foreign.sort()
+        raise UserError(f"{root}: --force refused: the folder holds files that are not part of a simgi dataset "
+                        f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); nothing was deleted: "
                         "choose another output folder or remove them yourself")
-    for p in root.iterdir():
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
+    for rel in sorted(doomed):
+        (root / rel).unlink()
+    for name in sorted(DATASET_FOLDERS):
+        d = root / name
+        if d.is_dir() and not d.is_symlink():
+            d.rmdir()  # empty now: every file in it was the format's
 
 
 def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
@@ -236,6 +257,8 @@ class DatasetWriter:
                 self.manifest["files"].update(sums)
 
     def _matches(self, rel: str, digest: str) -> bool:
+        if path_problem(self.root, rel):
+            return False  # never read through a symlink out of the folder; the frame is rendered again
         p = self.root / rel
         return p.is_file() and fmt.sha256(p.read_bytes()) == digest
 
@@ -245,6 +268,10 @@ class DatasetWriter:
         return [fr["index"] for fr in self.manifest["frames"] if fr["status"] == "done"]
 
     def _write(self, rel: str, data: bytes) -> None:
+        problem = path_problem(self.root, rel)
+        if problem:  # e.g. --resume into a folder whose rgb/ is a symlink to somewhere else
+            raise UserError(f"{self.root / rel}: refusing to write: the path {problem}; the output folder must "
+                            "not hold symlinks out of it")
         try:
             atomic_write_bytes(self.root / rel, data)
         except OSError as e:
@@ -254,6 +281,9 @@ class DatasetWriter:
     def write_manifest(self) -> None:
         """Write ``manifest.json`` atomically (sorted keys, no timestamps: deterministic bytes)."""
         text = json.dumps(self.manifest, indent=1, sort_keys=True) + "\n"
+        problem = path_problem(self.root, "manifest.json")
+        if problem:
+            raise UserError(f"{self.root / 'manifest.json'}: refusing to write: the path {problem}")
         try:
             atomic_write_bytes(self.root / "manifest.json", text.encode("utf-8"))
         except OSError as e:
@@ -503,6 +533,130 @@ def describe_renderer(renderer) -> dict:
     return {k: v for k, v in json.loads(json.dumps(d)).items() if k not in VOLATILE_RENDERER_KEYS}
 
 
+# ---- pre-flight estimate -----------------------------------------------------------------------------------
+#: Bytes per pixel of one frame's files before PNG compression: rgb, clean, normal, albedo 6 each, depth 2,
+#: specular 1.
+RAW_BYTES_PER_PIXEL = 27
+#: Smallest PNG size / raw size expected of rendered frames (noisy 16-bit data barely compresses; measured
+#: 0.4-0.9 on NanEye renders): the disk estimate is a lower bound, so only jobs that cannot fit are refused.
+PNG_MIN_RATIO = 0.25
+#: Bytes of memory per mesh vertex while rendering (trimesh arrays and caches, the Mitsuba copy, its BVH).
+BYTES_PER_VERTEX = 400
+#: Bytes of memory per texel of the albedo tile (float32 RGB plus the noise layers that build it).
+BYTES_PER_TEXEL = 48
+#: Bytes of memory per frame of the sequence (times, poses, trajectory intermediates, manifest entry).
+BYTES_PER_FRAME = 2048
+#: Surface of the procedural stomach at ``size_scale = 1`` (mm^2), for its vertex count.
+STOMACH_AREA_MM2 = 60000.0
+
+
+def estimate_render(cfg, frames: int | None = None) -> dict:
+    """Lower-bound estimate of the memory and disk a render of ``cfg`` needs (nothing is built).
+
+    Parameters
+    ----------
+    cfg : simgi.config.SceneConfig
+        The resolved scene.
+    frames : int or None
+        Frame count; ``None`` = ``round(trajectory.duration_s * fps)``.
+
+    Returns
+    -------
+    dict
+        ``n_frames``, ``width``, ``height``, ``vertices`` (estimated mesh size), ``memory_bytes``,
+        ``disk_bytes``.
+    """
+    import math
+
+    from simgi.camera import camera_from_config
+
+    cam = camera_from_config(cfg)
+    n = int(frames) if frames is not None else max(1, int(round(cfg.trajectory.duration_s * cam.fps)))
+    a = cfg.anatomy
+    res = float(a.resolution_mm)
+    if a.kind == "open":
+        lx, ly = a.patch_size_mm
+        vertices = (math.ceil(lx / res) + 1) * (math.ceil(ly / res) + 1)
+    elif a.kind == "stomach":
+        vertices = int(STOMACH_AREA_MM2 * a.size_scale ** 2 / (res * res * math.sqrt(3) / 4) / 2)
+    else:
+        vertices = 0  # a user mesh: its size is known once it is read
+    from simgi.render import TEXTURE_TILE_MM
+
+    texels = int(TEXTURE_TILE_MM * cfg.material.texture_px_per_mm) ** 2
+    pixels = cam.width * cam.height
+    memory = vertices * BYTES_PER_VERTEX + texels * BYTES_PER_TEXEL + n * BYTES_PER_FRAME
+    mesh_bytes = vertices * 24 + 2 * vertices * 13  # float64 vertices, uchar + 3 int32 per face
+    per_frame = pixels * RAW_BYTES_PER_PIXEL * PNG_MIN_RATIO + (mesh_bytes if cfg.peristalsis.enabled else 0)
+    disk = n * per_frame + mesh_bytes
+    return {"n_frames": n, "width": cam.width, "height": cam.height, "vertices": vertices,
+            "memory_bytes": int(memory), "disk_bytes": int(disk)}
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2 ** 30:.3g} GiB"
+
+
+def _available_memory() -> int | None:
+    """MemAvailable + SwapFree from /proc/meminfo (bytes), or None where it is not known."""
+    try:
+        info = {}
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                k, v = line.split(":", 1)
+                info[k] = int(v.split()[0]) * 1024
+        return info["MemAvailable"] + info.get("SwapFree", 0)
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def preflight(cfg, out: str | Path, frames: int | None = None) -> dict:
+    """Refuse a render that cannot fit in this machine's memory or on the output's disk.
+
+    Parameters
+    ----------
+    cfg : simgi.config.SceneConfig
+        The resolved scene.
+    out : str or Path
+        The output folder (its nearest existing parent is measured for free space).
+    frames : int or None
+        Frame count (``None`` = from the duration).
+
+    Returns
+    -------
+    dict
+        The estimate (:func:`estimate_render`).
+
+    Raises
+    ------
+    UserError
+        The lower-bound estimate exceeds the available memory or the free disk space; the message gives both.
+    """
+    from simgi.config import MAX_FRAMES
+
+    est = estimate_render(cfg, frames)
+    if est["n_frames"] > MAX_FRAMES:
+        raise UserError(f"{cfg.source}: {est['n_frames']} frames: at most {MAX_FRAMES} frames per dataset "
+                        "(shorten trajectory.duration_s or pass --frames)")
+    mem = _available_memory()
+    if mem is not None and est["memory_bytes"] > mem:
+        raise UserError(f"{cfg.source}: this render needs at least {_gib(est['memory_bytes'])} of memory (estimate: "
+                        f"{est['vertices']} mesh vertices, {est['n_frames']} frames), {_gib(mem)} is available; "
+                        "use a coarser anatomy.resolution_mm, a smaller patch or texture, or fewer frames")
+    probe = Path(out).absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:
+        free = None
+    if free is not None and est["disk_bytes"] > free:
+        raise UserError(f"{out}: this render needs at least {_gib(est['disk_bytes'])} of disk (estimate: "
+                        f"{est['n_frames']} frames of {est['width']}x{est['height']}), {_gib(free)} is free there; "
+                        "render fewer frames or into another folder")
+    return est
+
+
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
                    force: bool = False, quiet: bool = False, albedo: bool = True, overlap: bool = True,
                    sequence_factory: Callable | None = None,
@@ -543,54 +697,60 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     out = Path(out)
     t0 = time.perf_counter()
     check_scheduler_reachable(scheduler)
-    existing = prepare_output(out, resume=resume, force=force)
-    if existing is not None and existing.get("config_hash") != cfg.hash():
-        diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
-        raise UserError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
-                        f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
-    seq = (sequence_factory or open_sequence)(cfg, frames)
-    renderer = (renderer_factory or make_renderer)(seq)
-    camera = seq.camera
-    n = int(seq.n_frames)
-    times = np.asarray(seq.times, np.float64)
-    poses = np.asarray(seq.poses, np.float64)
-    peristalsis = _is_deforming(seq)
-    header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
-                             peristalsis=peristalsis, albedo=albedo)
-    header["renderer"] = describe_renderer(renderer)
-    writer = DatasetWriter(out, header, times, existing)
-    for p in _tmp_files(out):
-        p.unlink()
-    writer.write_manifest()  # a kill from here on leaves a resumable folder
-    writer.write_static(camera, times, poses, seq.anatomy.mesh)
-    done = set(writer.done)
-    todo = [i for i in range(n) if i not in done]
-    t_loop = time.perf_counter()
-    bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
-               dynamic_ncols=True, smoothing=0.1)
+    if resume and force:
+        raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
+                        "deletes them")
+    if sequence_factory is None:  # the real scene: refuse impossible jobs before building anything
+        preflight(cfg, out, frames)
+    with output_lock(out, "output"):  # a second writer into the same folder fails here, before any work
+        existing = prepare_output(out, resume=resume, force=force)
+        if existing is not None and existing.get("config_hash") != cfg.hash():
+            diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
+            raise UserError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
+                            f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
+        seq = (sequence_factory or open_sequence)(cfg, frames)
+        renderer = (renderer_factory or make_renderer)(seq)
+        camera = seq.camera
+        n = int(seq.n_frames)
+        times = np.asarray(seq.times, np.float64)
+        poses = np.asarray(seq.poses, np.float64)
+        peristalsis = _is_deforming(seq)
+        header = manifest_header(cfg, n_frames=n, variant=str(renderer.variant), camera=camera,
+                                 peristalsis=peristalsis, albedo=albedo)
+        header["renderer"] = describe_renderer(renderer)
+        writer = DatasetWriter(out, header, times, existing)
+        for p in _tmp_files(out):
+            p.unlink()
+        writer.write_manifest()  # a kill from here on leaves a resumable folder
+        writer.write_static(camera, times, poses, seq.anatomy.mesh)
+        done = set(writer.done)
+        todo = [i for i in range(n) if i not in done]
+        t_loop = time.perf_counter()
+        bar = tqdm(total=n, initial=len(done), unit="frame", desc=out.name or str(out), disable=quiet,
+                   dynamic_ncols=True, smoothing=0.1)
 
-    # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
-    workers = min(int(workers), max(1, len(todo)))
-    parallel = scheduler is not None or workers > 1
-    variant = str(renderer.variant)
-    if parallel:
-        engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
-            "cluster" if scheduler is not None else f"{int(workers)} local workers")
-        renderer = None  # the workers render: free this process's scene (it only served the manifest header)
-        try:
-            _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, variant,
-                             sequence_factory, renderer_factory, workers, scheduler, retries)
-        finally:
-            bar.close()
-    else:
-        engine = "serial"
-        _render_serial(writer, todo, bar, renderer, seq, peristalsis, camera.bit_depth, overlap)
-    if not todo:  # nothing to render: still make sure the manifest says complete
-        writer.manifest["complete"] = True
-        writer.write_manifest()
-    t1 = time.perf_counter()
-    return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
-                         render_seconds=t1 - t_loop, variant=variant, engine=engine)
+        # no more local workers than frames left; one frame left renders here (same bytes, no cluster start)
+        workers = min(int(workers), max(1, len(todo)))
+        parallel = scheduler is not None or workers > 1
+        variant = str(renderer.variant)
+        if parallel:
+            engine = f"cluster {scheduler}" if isinstance(scheduler, str) else (
+                "cluster" if scheduler is not None else f"{int(workers)} local workers")
+            renderer = None  # the workers render: free this process's scene (it only served the manifest header)
+            try:
+                _render_parallel(writer, todo, bar, cfg, frames, camera.bit_depth, variant,
+                                 sequence_factory, renderer_factory, workers, scheduler, retries)
+            finally:
+                bar.close()
+        else:
+            engine = "serial"
+            _render_serial(writer, todo, bar, renderer, seq, peristalsis, camera.bit_depth, overlap)
+        if not todo:  # nothing to render: still make sure the manifest says complete
+            writer.manifest["complete"] = True
+            writer.write_manifest()
+        t1 = time.perf_counter()
+        return RenderSummary(out=out, n_frames=n, rendered=len(todo), reused=len(done), seconds=t1 - t0,
+                             render_seconds=t1 - t_loop, variant=variant, engine=engine)
 
 
 def _render_parallel(writer: DatasetWriter, todo: list[int], bar, cfg, frames, bit_depth: int, variant: str,
