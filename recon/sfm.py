@@ -30,6 +30,8 @@ MATCHING = ("auto", "exhaustive", "sequential")
 THUMB_PX = 32
 #: A frame with fewer features than this is reported as "too few features".
 MIN_FEATURES = 30
+#: COLMAP's glog level shown on stderr (2 = errors only).
+LOG_LEVEL = 2
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,8 @@ def estimate_path(images: list[np.ndarray], masks: list[np.ndarray] | None, K: n
     if options.matching not in MATCHING:
         raise ValueError(f"matching '{options.matching}': expected one of {', '.join(MATCHING)}")
     work = Path(work_dir)
+    # COLMAP logs every step at INFO to stderr; its errors still show, the reasons go to metrics.json
+    pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), int(LOG_LEVEL))
     (work / "images").mkdir(parents=True, exist_ok=True)
     (work / "masks").mkdir(exist_ok=True)
     names = _names(frame_ids)

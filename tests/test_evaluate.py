@@ -146,3 +146,83 @@ def test_featureless_sequence_gives_exit_2_and_says_why(plane_dataset, tmp_path,
     assert set(m["left_out"]) == {f"{i:06d}" for i in range(4)}
     assert all(v.startswith("not registered: ") for v in m["left_out"].values())
     assert m["path"]["registered"] == 0 and "error" in m
+
+
+# ---- scoring a folder written by another method (the contract in docs/format.md) --------------------------
+#: Relative tolerance of the depth RMS of N(0, sigma) noise over ~10^5 pixels (sampling error ~0.3 %).
+NOISE_RMS_REL = 0.02
+#: Path figures of an exactly transformed true path (TUM text keeps 17 significant digits).
+PATH_EXACT = 1e-6
+
+
+def _write_foreign_run(ds_dir, out, G: np.ndarray, sigma_mm: float, seed: int = 0) -> None:
+    """What another group's method would write, with simgi's readers and numpy only: true depth plus noise,
+    the true path moved by ``G`` (4x4, rigid or similarity), and the true surface moved by ``G``."""
+    import cv2
+
+    from simgi.dataset import open as open_dataset
+    from simgi.poses import write_tum
+
+    ds = open_dataset(ds_dir)
+    rng = np.random.default_rng(seed)
+    (out / "depth").mkdir(parents=True)
+    pts, poses = [], []
+    s = float(np.cbrt(np.linalg.det(G[:3, :3])))
+    for fr in ds:
+        z = fr.depth.astype(np.float64)
+        noisy = np.where(z > 0, z + rng.normal(0.0, sigma_mm, z.shape), 0.0)
+        cv2.imwrite(str(out / "depth" / f"{fr.index:06d}.png"), np.rint(noisy * 100).astype(np.uint16))
+        P = fr.points_world()
+        pts.append(P[np.isfinite(P).all(-1)].reshape(-1, 3)[::7])
+        T = fr.pose.copy()
+        T[:3, :3] = (G[:3, :3] / s) @ T[:3, :3]
+        T[:3, 3] = G[:3, :3] @ T[:3, 3] + G[:3, 3]
+        poses.append(T)
+    write_tum(out / "poses.txt", ds.times, np.array(poses))
+    X = np.concatenate(pts) @ G[:3, :3].T + G[:3, 3]
+    trimesh.PointCloud(X).export(str(out / "map.ply"))
+
+
+def test_a_foreign_methods_folder_gets_the_known_scores(plane_dataset, tmp_path):
+    from recon.evaluate import evaluate_run
+
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("xyz", [20, -35, 50], degrees=True).as_matrix()
+    G[:3, 3] = [40.0, -7.0, 12.0]  # the method's own world frame: a rigid motion away from ours
+    run = tmp_path / "theirs"
+    _write_foreign_run(plane_dataset, run, G, sigma_mm=0.5)
+    m = evaluate_run(plane_dataset, run)
+    assert m["depth"]["alignment"] == "none" and len(m["depth"]["frames"]) == 4
+    assert m["depth"]["mean_rms_mm"] == pytest.approx(0.5, rel=NOISE_RMS_REL)
+    p = m["path"]
+    assert p["registered"] == 4 and p["ate_se3"]["rmse_mm"] < PATH_EXACT and abs(p["scale_error_pct"]) < PATH_EXACT
+    assert m["map"]["rms_mm"] < tol.FUSION_EXACT_RMS_MM and "estimated path" in m["map"]["init"]
+
+
+def test_a_foreign_path_ten_percent_long_has_a_ten_percent_scale_error(plane_dataset, tmp_path):
+    from recon.cli import main
+    from recon.evaluate import evaluate_run
+
+    G = np.diag([1.1, 1.1, 1.1, 1.0])
+    run = tmp_path / "long"
+    _write_foreign_run(plane_dataset, run, G, sigma_mm=0.0)
+    (run / "map.ply").unlink()
+    m = evaluate_run(plane_dataset, run)
+    assert m["path"]["ate_sim3"]["rmse_mm"] < PATH_EXACT
+    assert m["path"]["scale_error_pct"] == pytest.approx(10.0, abs=PATH_EXACT)
+    assert main(["evaluate", str(plane_dataset), str(run), "-o", str(tmp_path / "s.json"), "-q"]) == 0
+    assert not (run / "metrics.json").exists()  # nothing written into the run folder unless asked
+
+
+def test_evaluate_refuses_a_run_from_another_dataset(plane_dataset, tmp_path, capsys):
+    import json
+
+    from recon.cli import main
+
+    run = tmp_path / "run"
+    assert main(["run", str(plane_dataset), "-o", str(run), "--sfs", "gt", "--poses", "gt", "-q"]) == 0
+    meta = json.loads((run / "run.json").read_text())
+    meta["dataset_id"]["config_hash"] = "0" * 64
+    (run / "run.json").write_text(json.dumps(meta))
+    assert main(["evaluate", str(plane_dataset), str(run), "-q"]) == 2
+    assert "made from another dataset" in capsys.readouterr().err
