@@ -313,12 +313,12 @@ class Sequence:
     """Frames of a dataset, as arrays.
 
     images : list of (h, w, 3) uint8 BGR (the 10-bit codes scaled to 8 bits); depths : list of (h, w)
-    float64 mm or None; poses : (n, 4, 4) ``T_wc``; K (3, 3); dist (5,); frames : dataset frame indices.
+    float64 mm (empty without ground truth); poses : (n, 4, 4) ``T_wc`` or None (no ground truth); K (3, 3); dist (5,); frames : dataset frame indices.
     """
 
     images: list
     depths: list
-    poses: np.ndarray
+    poses: np.ndarray | None
     K: np.ndarray
     dist: np.ndarray
     frames: list
@@ -399,13 +399,15 @@ def _load_simgi(root: Path, frames, with_depth: bool) -> Sequence:
     ds = open_dataset(root)
     idx = parse_frames(frames, len(ds)) if not isinstance(frames, list) else frames
     images, depths, poses = [], [], []
+    gt = ds.ground_truth  # imported frames: no poses or depth (nothing to score against)
     for k in idx:
         f = ds[k]
         images.append(_codes_to_bgr8(f.rgb_codes, ds.bit_depth, "rgb"))
-        poses.append(f.pose)
-        if with_depth:
-            depths.append(np.asarray(f.depth, np.float64))
-    return Sequence(images, depths, np.array(poses), np.asarray(ds.K, np.float64),
+        if gt:
+            poses.append(f.pose)
+            if with_depth:
+                depths.append(np.asarray(f.depth, np.float64))
+    return Sequence(images, depths, np.array(poses) if gt else None, np.asarray(ds.K, np.float64),
                     np.asarray(ds.dist, np.float64), [ds.indices[k] for k in idx], root.name)
 
 

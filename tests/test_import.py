@@ -121,3 +121,15 @@ def test_import_a_video(rendered, tmp_path):
     assert _import(video, rendered / "camera.json", ds) == 0
     d = open_dataset(ds)
     assert len(d) == 4 and d.frame(1).time == pytest.approx(1 / 25.0)
+
+
+def test_every_recon_command_reads_an_imported_dataset(rendered, tmp_path):
+    from recon.cli import main
+
+    ds = tmp_path / "ds"
+    assert _import(rendered / "rgb", rendered / "camera.json", ds) == 0
+    assert main(["preprocess", str(ds), "-o", str(tmp_path / "pp"), "-q"]) == 0
+    assert main(["stitch", str(ds), "--frames", "0:4", "--no-blend", "-o", str(tmp_path / "st"), "-q"]) == 0
+    assert main(["features", str(ds), "--frames", "0:4", "--gaps", "1", "--methods", "SIFT", "-o",
+                 str(tmp_path / "ft"), "-q"]) == 0
+    assert "No ground truth" in (tmp_path / "ft" / "features.md").read_text()
