@@ -313,7 +313,8 @@ class Sequence:
     """Frames of a dataset, as arrays.
 
     images : list of (h, w, 3) uint8 BGR (the 10-bit codes scaled to 8 bits); depths : list of (h, w)
-    float64 mm (empty without ground truth); poses : (n, 4, 4) ``T_wc`` or None (no ground truth); K (3, 3); dist (5,); frames : dataset frame indices.
+    float64 mm (empty without ground truth); poses : (n, 4, 4) ``T_wc`` or None (no ground truth);
+    K (3, 3); dist (5,); frames : dataset frame indices.
     """
 
     images: list
