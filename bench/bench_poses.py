@@ -148,7 +148,34 @@ def main(argv=None) -> int:
     atomic_write_text(Path(a.out), table(keep))
     atomic_write_text(Path(a.out).with_suffix(".json"), json_text(keep))
     print(table(keep))
+    for line in target_lines(keep):
+        print(line)
     return 0
+
+
+def target_lines(rows: list[dict]) -> list[str]:
+    """``<!-- target {...} -->`` lines for make bench's targets table (bench/run.py), one per figure and row."""
+    out = []
+    for r in rows:
+        where = f"{r['preset']} {r['scene']} ({r['features']} features, {r['frames']} frames)"
+        for name, key, ok in (
+                (f"registered >= {TARGET_REGISTERED_PCT:g} %", "registered_pct",
+                 lambda v: v >= TARGET_REGISTERED_PCT),
+                (f"ATE Sim(3) <= {TARGET_ATE_PCT:g} % of the path", "ate_sim3_pct",
+                 lambda v: v <= TARGET_ATE_PCT),
+                (f"|metric scale error| <= {TARGET_SCALE_ERR_PCT:g} %", "scale_error_pct",
+                 lambda v: abs(v) <= TARGET_SCALE_ERR_PCT),
+                (f"map RMS, estimated path <= {TARGET_MAP_RATIO:g} x true path", "map_ratio",
+                 lambda v: v <= TARGET_MAP_RATIO)):
+            v = r.get(key)
+            d = {"target": f"camera path {where}: {name}", "measured": "-" if v is None else f"{v:.3g}",
+                 "met": None if v is None else bool(ok(v))}
+            out.append(f"<!-- target {json.dumps(d)} -->")
+        d = {"target": f"SfM time per frame, {where}", "met": None,
+             "measured": f"{r.get('sfm_ms_per_frame', float('nan')):.0f} ms (frame interval "
+                         f"{r['frame_interval_ms']:.1f} ms)", "note": "reported beside the frame interval"}
+        out.append(f"<!-- target {json.dumps(d)} -->")
+    return out
 
 
 if __name__ == "__main__":
