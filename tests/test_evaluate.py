@@ -226,3 +226,14 @@ def test_evaluate_refuses_a_run_from_another_dataset(plane_dataset, tmp_path, ca
     (run / "run.json").write_text(json.dumps(meta))
     assert main(["evaluate", str(plane_dataset), str(run), "-q"]) == 2
     assert "made from another dataset" in capsys.readouterr().err
+
+
+def test_evaluate_of_an_empty_run_json_says_there_is_nothing_to_score(plane_dataset, tmp_path, capsys):
+    from recon.cli import main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text("{}")
+    assert main(["evaluate", str(plane_dataset), str(run), "-q"]) == 2
+    assert "nothing to score" in capsys.readouterr().err
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # nothing written there

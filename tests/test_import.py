@@ -133,3 +133,38 @@ def test_every_recon_command_reads_an_imported_dataset(rendered, tmp_path):
     assert main(["features", str(ds), "--frames", "0:4", "--gaps", "1", "--methods", "SIFT", "-o",
                  str(tmp_path / "ft"), "-q"]) == 0
     assert "No ground truth" in (tmp_path / "ft" / "features.md").read_text()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--frames", "0:2:0"], "step must be a positive integer"),
+    (["--voxel", "0"], "voxel_mm 0.0: expected a positive number"),
+    (["--max-side", "0"], "max_side 0: expected at least 8"),
+    (["--albedo", "nan"], "albedo nan"),
+    (["--sfs", "tsai-shah", "--map", "fusion"], "fusion needs metric depth"),
+    (["--poses", "no/such/file.txt"], "expected estimate, gt, none or an existing TUM file"),
+])
+def test_recon_run_argument_checks_are_one_error_line(rendered, tmp_path, capsys, args, needle):
+    from recon.cli import main
+
+    assert main(["run", str(rendered), "-o", str(tmp_path / "r"), "-q", *args]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and err.count("error:") == 1
+
+
+def test_saturated_and_flat_frames_are_named(tmp_path, rendered):
+    from recon.pipeline import signal_problem
+
+    assert "saturated" in signal_problem(np.full((20, 20, 3), 1023, np.uint16), 10, 0)
+    assert "flat frame" in signal_problem(np.full((20, 20, 3), 400, np.uint16), 10, 0)
+    assert signal_problem(np.random.default_rng(0).integers(50, 900, (20, 20, 3)).astype(np.uint16), 10, 0) is None
+    frames = tmp_path / "flat"
+    frames.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(frames / f"{i}.png"), np.full((250, 250, 3), 255, np.uint8))
+    ds = tmp_path / "ds"
+    assert _import(frames, rendered / "camera.json", ds) == 0
+    from recon.cli import main
+
+    assert main(["run", str(ds), "-o", str(tmp_path / "r"), "-q"]) == 2
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert all(v.startswith("saturated frame") for v in m["left_out"].values())
