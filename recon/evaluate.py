@@ -421,17 +421,13 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
     gt_poses = {f: ds.frame(f).pose for f in frames}
     init = None
     if est_poses is not None:
-        from recon.pose_error import align, path_error
+        from recon.pose_error import align_poses, path_error
 
         out["path"] = path_error(est_poses, gt_poses, frames, metric)
         common = [f for f in frames if f in est_poses]
-        if len(common) >= 3:
-            init = align(np.array([est_poses[f] for f in common]), np.array([gt_poses[f] for f in common]),
-                         with_scale=not metric)
-            if not np.linalg.det(init[:3, :3]) > 0:  # a degenerate path (all centres at one point)
-                init = gt_poses[common[0]] @ np.linalg.inv(est_poses[common[0]])
-        elif common:
-            init = gt_poses[common[0]] @ np.linalg.inv(est_poses[common[0]])
+        if common:
+            init = align_poses(np.array([est_poses[f] for f in common]), np.array([gt_poses[f] for f in common]),
+                               with_scale=not metric)
     if mp.exists():
         if progress:
             print("scoring the map: ICP to the true mesh, then exact distances ...", flush=True)

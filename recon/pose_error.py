@@ -44,6 +44,35 @@ def align(est: np.ndarray, gt: np.ndarray, with_scale: bool) -> np.ndarray:
     return umeyama(np.asarray(est)[:, :3, 3], np.asarray(gt)[:, :3, 3], with_scale)
 
 
+def align_poses(est: np.ndarray, gt: np.ndarray, with_scale: bool) -> np.ndarray:
+    """(4, 4) transform ``S`` with ``S @ T_est ~ T_gt`` from whole poses: rotation from the orientations
+    (chordal mean of ``R_gt R_est^T``), scale from the Sim(3) fit of the centres, translation from the mean
+    centres. Unlike :func:`align` it is well posed for a straight or short path (the roll about a line of
+    centres comes from the orientations); it starts the map's ICP.
+
+    Parameters
+    ----------
+    est : (n, 4, 4) float, estimated ``T_wc``.
+    gt : (n, 4, 4) float, true ``T_wc``, mm.
+    with_scale : bool, estimate a scale (up-to-scale paths).
+
+    Returns
+    -------
+    (4, 4) float64, the scale folded into the rotation block.
+    """
+    est, gt = np.asarray(est, np.float64), np.asarray(gt, np.float64)
+    M = np.einsum("nij,nkj->ik", gt[:, :3, :3], est[:, :3, :3])
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    s = 1.0
+    if with_scale and len(est) >= 3 and not _is_point(est, gt):
+        s = float(np.cbrt(np.linalg.det(align(est, gt, True)[:3, :3])))
+    S = np.eye(4)
+    S[:3, :3] = s * R
+    S[:3, 3] = gt[:, :3, 3].mean(0) - s * R @ est[:, :3, 3].mean(0)
+    return S
+
+
 def apply(S: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """Poses moved by a similarity ``S``: centres ``S c``, rotations ``R_S R`` (the scale taken out of R_S)."""
     S = np.asarray(S, np.float64)

@@ -30,6 +30,8 @@ MATCHING = ("auto", "exhaustive", "sequential")
 THUMB_PX = 32
 #: A frame with fewer features than this is reported as "too few features".
 MIN_FEATURES = 30
+#: COLMAP two-view configurations that carry no parallax (PLANAR, PANORAMIC, PLANAR_OR_PANORAMIC).
+NO_PARALLAX_CONFIGS = {4, 5, 6}
 #: COLMAP's glog level shown on stderr (2 = errors only).
 LOG_LEVEL = 2
 
@@ -293,14 +295,19 @@ def _reasons(db_path: Path, names: list[str], frame_ids: list[int], registered: 
     try:
         ids = {im.name: im.image_id for im in db.read_all_images()}
         verified: dict[int, int] = {}
+        configs = set()
         pair_ids, geoms = db.read_two_view_geometries()
         for pid, g in zip(pair_ids, geoms, strict=True):
             n_in = int(len(g.inlier_matches))
             if n_in == 0:
                 continue
+            configs.add(int(g.config))
             a, b = pycolmap.pair_id_to_image_pair(pid)
             verified[a] = verified.get(a, 0) + 1
             verified[b] = verified.get(b, 0) + 1
+        # every verified pair explained by a homography (planar or panoramic, COLMAP configs 4-6): too little
+        # parallax to start a model, e.g. a short group in which the camera barely moved
+        no_parallax = bool(configs) and configs <= NO_PARALLAX_CONFIGS and not recs
         for nm, f in missing:
             iid = ids.get(nm)
             nk = int(db.num_keypoints_for_image(iid)) if iid is not None else 0
@@ -310,6 +317,9 @@ def _reasons(db_path: Path, names: list[str], frame_ids: list[int], registered: 
                 reasons[f] = f"no verified two-view geometry with any other frame ({nk} keypoints)"
             elif nm in in_other:
                 reasons[f] = f"registered in a smaller model ({in_other[nm]} frames) than the one kept"
+            elif no_parallax:
+                reasons[f] = ("no model could start: every verified pair is planar or panoramic (too little "
+                              "parallax; the camera barely moved)")
             else:
                 reasons[f] = (f"not registered by the incremental mapper ({verified[iid]} verified pairs, "
                               f"{nk} keypoints)")

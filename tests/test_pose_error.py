@@ -109,3 +109,15 @@ def test_matches_evo_on_a_noisy_similar_path():
     est[:, :3, 3] += rng.normal(0, 0.05, (len(gt), 3))
     est[:, :3, :3] = est[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.01, (len(gt), 3))).as_matrix()
     assert_matches_evo(est, gt)
+
+
+def test_align_poses_recovers_the_roll_of_a_straight_path():
+    """Centres on a line leave the roll about it free for Umeyama; the orientations fix it."""
+    gt = _path(20)
+    gt[:, :3, 3] = np.arange(20)[:, None] * np.array([1.0, 0.0, 0.0])  # a straight path
+    G = _similarity(1.0, seed=7)
+    est = pe.apply(np.linalg.inv(G), gt)
+    S = pe.align_poses(est, gt, with_scale=False)
+    assert np.allclose(S, G, atol=1e-9)
+    S2 = pe.align_poses(pe.apply(_similarity(0.25, seed=2), gt), gt, with_scale=True)
+    assert np.allclose(pe.apply(S2, pe.apply(_similarity(0.25, seed=2), gt)), gt, atol=1e-9)

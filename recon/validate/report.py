@@ -84,7 +84,7 @@ def path_rows(summary: dict) -> list[list[str]]:
     rows = []
     for r in summary.get("paths", []):
         def pm(k, nd=2, r=r):
-            return _pm(r[k], r[k + "_std"], nd)
+            return _pm(r[k], r[k + "_std"], nd, n=r["repeats"])
 
         rows.append([r["camera"], r["scene"], str(r["group"]), pm("registered_pct", 1), pm("ate_sim3_mm", 3),
                      pm("ate_sim3_pct"), pm("ate_se3_mm", 3), f"{pm('rpe_mm', 3)} / {pm('rpe_deg', 3)}",
