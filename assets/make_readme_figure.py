@@ -23,6 +23,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--work", default=str(REPO / "bench" / "_work" / "readme"))
+    ap.add_argument("--reuse", action="store_true", help="keep an earlier reconstruction in --work")
     ap.add_argument("-o", "--out", default=str(REPO / "assets" / "overview.png"))
     a = ap.parse_args(argv)
 
@@ -43,14 +44,15 @@ def main(argv=None) -> int:
     cfg = load_scene(REPO / "scenes" / "open_stomach.toml", ["render.quality=preview", "render.spp=16"])
     ds_path, _ = ensure_rendered(cfg, a.frames, work / "cache", quiet=False)
     run = work / "run"
-    reconstruct(ds_path, RunConfig(sfm=SfmOptions(deterministic=True), quiet=False), run)
+    if not (a.reuse and (run / "map.ply").exists()):
+        reconstruct(ds_path, RunConfig(sfm=SfmOptions(deterministic=True), quiet=False), run)
     m = evaluate_run(ds_path, run)
     overlay = work / "overlay.png"
     overlay_png(ds_path, run, np.asarray(m["map"]["alignment"]["T"]), overlay,
-                title=f"map from {a.frames} frames, estimated path: RMS {m['map']['rms_mm']:.2f} mm to the true mesh")
+                title="")
     ds = simgi.dataset.open(ds_path)
     fr = ds[a.frames // 2]
-    fig = plt.figure(figsize=(13, 4.2))
+    fig = plt.figure(figsize=(14, 3.9))
     gs = fig.add_gridspec(1, 5, width_ratios=[1, 1, 1, 1, 1.9])
     depth = np.where(fr.depth > 0, fr.depth, np.nan)
     panels = [(np.clip(fr.image * 1.6, 0, 1), "rgb (display gain x1.6)", None),
@@ -67,7 +69,8 @@ def main(argv=None) -> int:
     ax = fig.add_subplot(gs[0, 4])
     ax.imshow(plt.imread(overlay))
     ax.axis("off")
-    ax.set_title("recon: SfS depth + SfM path, fused (colour: distance to the true mesh)", fontsize=9)
+    ax.set_title(f"recon's map from the {a.frames} frames alone, on the true mesh\n(RMS {m['map']['rms_mm']:.2f} mm; "
+                 "colour: distance to the mesh, mm)", fontsize=9)
     fig.suptitle(f"simgi NanEye frame {fr.index} of the open wall patch, with its exact labels; recon's map from the "
                  "frames alone", fontsize=10)
     fig.tight_layout()
