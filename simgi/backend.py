@@ -36,7 +36,13 @@ What is rendered (all exact, no resampling)
   looked up either through the mesh uv or (``Material.triplanar_tile_mm > 0``, used for anatomies) by a
   triplanar projection of the periodic tile onto the mesh's rest positions (``simgi_triplanar``: blend
   weights ``|n_rest|^4``, normalised; the three projections offset so they show different patches).
-  Shading uses the geometric (face) normals: meshes are loaded without vertex normals.
+  Shading normals (``Material.shading``): ``flat`` loads the mesh without vertex normals (every facet shaded
+  with its face normal); ``smooth`` passes area-weighted vertex normals (:class:`VertexNormals`, seam
+  duplicates welded, recomputed when the vertices move), which Mitsuba interpolates across each triangle.
+  A bump map (``Material.bump``, ``bump_mm``) then tilts that normal in the integrator (``_shade``, at
+  every surface interaction, radiance and GT alike): the blended triplanar slope ``g`` of a unit-height
+  relief tile, projected onto the tangent plane, ``n' = normalize(n - bump_mm * (g - (g . n) n))``. Depth
+  is always on the triangles (the geometry is never displaced).
   What a pixel then shows (Mitsuba 3 BSDFs, ``eval`` includes ``cos(theta_o)``): film off,
   ``rho / pi * cos(theta_o)``; film on (``roughplastic``, ``nonlinear = false``), the diffuse part is
   ``rho / pi * cos(theta_o) * t(theta_i) * t(theta_o) / (eta^2 * (1 - R_int))`` (``t`` = Mitsuba's
@@ -47,7 +53,9 @@ What is rendered (all exact, no resampling)
   next-event estimation of every LED at every vertex, no Russian roulette) with ``max_depth`` surface
   interactions.
 * Ground truth (a second set of rays, 1 per pixel through the exact pixel centre): z-depth of the hit point in
-  the camera frame (mm), the geometric face normal in the camera frame flipped towards the camera, the
+  the camera frame (mm), a normal in the camera frame flipped towards the camera (``RenderSettings.gt_normal``:
+  ``shading`` = the normal the BSDF was evaluated with, i.e. the face normal of a flat mesh, the
+  interpolated and bump-tilted normal of a smooth one; ``geometric`` = the face normal), the
   diffuse albedo (``bsdf.eval_diffuse_reflectance``).
 * Specular part (ground-truth pass): the direct radiance through the exact pixel centre from every LED,
   and its glossy part (the film's specular lobe alone, ``BSDFContext.type_mask = GlossyReflection |
@@ -506,7 +514,47 @@ def _register_plugins() -> None:
             self.n_lights = int(props.get("n_lights", 0))
             self.all_lights = bool(props.get("all_lights", False))
             self.has_glossy = bool(props.get("has_glossy", True))
+            self.gt_normal = str(props.get("gt_normal", "shading"))
+            self.bump_mm = 0.0
             self.set_frame(np.eye(4), np.zeros((self.n_lights, 3)))
+
+        # The bump mesh is held behind a closure (as in SimgiTriplanar): dr.freeze traverses attributes.
+        def set_bump(self, mesh, texture, bump_mm: float, tile_mm: float, only_mesh: bool = True) -> None:
+            """Triplanar bump map on ``mesh`` (None = none): slope tile ``texture``, amplitude ``bump_mm``."""
+            self.bump_mm = float(bump_mm) if mesh is not None else 0.0
+            self.bump_tex = texture
+            self.bump_inv_tile = 1.0 / float(tile_mm)
+            self.bump_only_mesh = bool(only_mesh)
+            self.__dict__["_bump_mesh_get"] = lambda: mesh
+
+        def _shade(self, si, ray, active):
+            """Perturb ``si``'s shading frame by the bump map (see :class:`Material`); ``si`` otherwise as is."""
+            if self.bump_mm == 0:
+                return si
+            mesh = self.__dict__["_bump_mesh_get"]()
+            p = mesh.eval_attribute_3("vertex_rest", si, active)
+            nr = mesh.eval_attribute_3("vertex_restn", si, active)
+            w = dr.abs(nr)
+            w = w * w
+            w = w * w
+            w = w / dr.maximum(w.x + w.y + w.z, 1e-20)
+            s2 = mi.SurfaceInteraction3f(si)
+            g = [0.0, 0.0, 0.0]
+            for k, (a, b) in enumerate(((1, 2), (0, 2), (0, 1))):
+                ou, ov = SimgiTriplanar._OFFSETS[k]
+                s2.uv = mi.Point2f(p[a] * self.bump_inv_tile + ou, p[b] * self.bump_inv_tile + ov)
+                c = self.bump_tex.eval(s2, active)
+                g[a] = g[a] + w[k] * c[0]
+                g[b] = g[b] + w[k] * c[1]
+            gv = mi.Vector3f(g[0], g[1], g[2])
+            n = si.sh_frame.n
+            gs = gv - dr.dot(gv, n) * n
+            n2 = dr.normalize(n - self.bump_mm * gs)
+            if not self.bump_only_mesh and not scalar:
+                n2 = dr.select(si.shape == mi.ShapePtr(mesh), n2, n)
+            si.sh_frame = mi.Frame3f(n2)
+            si.wi = si.to_local(-ray.d)
+            return si
 
         def set_frame(self, T_wc: np.ndarray, lights_cam: np.ndarray) -> None:
             T = np.asarray(T_wc, np.float64)
@@ -585,12 +633,14 @@ def _register_plugins() -> None:
             valid = active & si.is_valid()
             if scalar and not valid:
                 return mi.Spectrum(0.0), False, [0.0] * len(self.aov_names())
+            si = self._shade(si, ray, valid)
             bsdf = si.bsdf(ray)
             if self.mode == "gt":
                 rel = si.p - self.cam_o
                 pc = mi.Vector3f(dr.dot(rel, self.cam_R[0]), dr.dot(rel, self.cam_R[1]), dr.dot(rel, self.cam_R[2]))
-                nc = mi.Vector3f(dr.dot(si.n, self.cam_R[0]), dr.dot(si.n, self.cam_R[1]),
-                                 dr.dot(si.n, self.cam_R[2]))
+                ng = si.sh_frame.n if self.gt_normal == "shading" else si.n
+                nc = mi.Vector3f(dr.dot(ng, self.cam_R[0]), dr.dot(ng, self.cam_R[1]),
+                                 dr.dot(ng, self.cam_R[2]))
                 nc = dr.select(dr.dot(nc, pc) > 0, -nc, nc)
                 alb = bsdf.eval_diffuse_reflectance(si, valid)
                 z = dr.select(valid, 1.0, 0.0)
@@ -622,6 +672,7 @@ def _register_plugins() -> None:
                 act = act & si.is_valid()
                 if scalar and not act:
                     break
+                si = self._shade(si, ray2, act)
                 bsdf = si.bsdf(ray2)
                 L = L + dr.select(act, throughput * self._nee(scene, sampler, si, bsdf, ctx, act)[0], 0.0)
             return L, valid, []
@@ -704,6 +755,18 @@ class Material:
     """> 0: ignore the mesh uv and map the (periodic) albedo tile, ``triplanar_tile_mm`` mm wide, by
     triplanar projection of the mesh's *rest* positions (the texture sticks to the tissue when it deforms,
     is isotropic in mm whatever the uv parametrisation, and has no seams)."""
+    shading: str = "flat"
+    """``flat``: shade with the geometric (face) normal; ``smooth``: with the vertex normals (area-weighted,
+    :func:`rest_normals`, recomputed after :meth:`MitsubaScene.set_vertices`) interpolated across each
+    face (Phong normals). The geometry, hence depth, is the same either way."""
+    bump: np.ndarray | None = None
+    """(h, w, 3) float32 periodic relief tile for a triplanar bump map, or None: channels 0, 1 = the slopes
+    ``dh/dx, dh/dy`` of a height field of unit amplitude (mm per mm), mapped like the albedo tile
+    (``triplanar_tile_mm`` wide, which must then be > 0); channel 2 unused."""
+    bump_mm: float = 0.0
+    """Amplitude (mm) of the bump map's height field: the shading normal is ``normalize(n - bump_mm *
+    grad_s h)`` (``grad_s``: the blended triplanar slope projected onto the tangent plane of ``n``, the
+    flat or smooth normal). 0 = no bump map."""
 
 
 def _bsdf_dict(mat: Material, triplanar=None) -> dict:
@@ -744,17 +807,55 @@ def rest_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n.astype(np.float32)
 
 
-def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf, rest: bool = False):
+class VertexNormals:
+    """Area-weighted unit vertex normals of a fixed triangulation, for any vertex positions.
+
+    The same normals as :func:`rest_normals` (coincident, seam-duplicated vertices share one normal), with
+    the grouping of coincident vertices computed once from the first positions, so that a deforming mesh
+    (peristalsis: same faces, new positions every frame) costs one cross product and three bincounts.
+
+    Parameters
+    ----------
+    vertices : (m, 3) float, mm, positions that define which vertices coincide (to 1e-4 mm).
+    faces : (k, 3) int, triangle vertex indices.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        v = np.asarray(vertices, np.float64).reshape(-1, 3)
+        self.faces = np.asarray(faces, np.int64).reshape(-1, 3)
+        _, group = np.unique(np.round(v / 1e-4).astype(np.int64), axis=0, return_inverse=True)
+        self.group = group.ravel()
+        self.n_groups = int(self.group.max()) + 1 if len(self.group) else 0
+
+    def __call__(self, vertices: np.ndarray) -> np.ndarray:
+        """Unit normals (m, 3) float32 of ``vertices`` (m, 3) mm, oriented by the face winding."""
+        v = np.asarray(vertices, np.float64).reshape(-1, 3)
+        f = self.faces
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 x area
+        idx = self.group[f]  # (k, 3)
+        acc = np.stack([np.bincount(idx.ravel(), weights=np.repeat(fn[:, c], 3), minlength=self.n_groups)
+                        for c in range(3)], 1)
+        n = acc[self.group]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        return n.astype(np.float32)
+
+
+def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf, rest: bool = False,
+          normals: np.ndarray | None = None):
     mi = _mi()
     v = np.ascontiguousarray(np.asarray(vertices, np.float32).reshape(-1, 3))
     f = np.ascontiguousarray(np.asarray(faces, np.uint32).reshape(-1, 3))
     props = mi.Properties()
     props["bsdf"] = bsdf
     has_uv = uv is not None
-    m = mi.Mesh(name, len(v), len(f), props=props, has_vertex_normals=False, has_vertex_texcoords=has_uv)
+    has_n = normals is not None
+    m = mi.Mesh(name, len(v), len(f), props=props, has_vertex_normals=has_n, has_vertex_texcoords=has_uv)
     params = mi.traverse(m)
     params["vertex_positions"] = mi.Float(v.ravel()) if not _is_scalar() else v.ravel().tolist()
     params["faces"] = mi.UInt32(f.ravel()) if not _is_scalar() else f.ravel().tolist()
+    if has_n:
+        nn = np.ascontiguousarray(np.asarray(normals, np.float32).reshape(-1, 3))
+        params["vertex_normals"] = mi.Float(nn.ravel()) if not _is_scalar() else nn.ravel().tolist()
     if has_uv:
         t = np.ascontiguousarray(np.asarray(uv, np.float32).reshape(-1, 2))
         params["vertex_texcoords"] = mi.Float(t.ravel()) if not _is_scalar() else t.ravel().tolist()
@@ -790,6 +891,10 @@ class RenderSettings:
     mode: str = "radiance"
     """``radiance`` (LEDs) or ``emit`` (self-lit target, radiance = emit_radiance * albedo)."""
     emit_radiance: float = 1.0
+    gt_normal: str = "shading"
+    """Which normal the ground truth holds: ``shading`` (the normal the BSDF was evaluated with: the face
+    normal of a flat mesh, the interpolated vertex normal of a smooth one, perturbed by the bump map if
+    any) or ``geometric`` (the face normal of the triangle hit, whatever the shading)."""
 
 
 @dataclass
@@ -803,7 +908,8 @@ class RenderOutput:
     depth_mm: np.ndarray
     """(H, W) camera-frame z of the surface seen through each pixel centre (0 = none)."""
     normals: np.ndarray
-    """(H, W, 3) camera-frame face normals facing the camera (0 = none)."""
+    """(H, W, 3) camera-frame unit normals facing the camera (0 = none): the shading or the geometric
+    normal (:attr:`RenderSettings.gt_normal`)."""
     albedo: np.ndarray
     """(H, W, 3) diffuse albedo at each pixel centre's hit (0 = none)."""
     direct: np.ndarray
@@ -837,6 +943,10 @@ class MitsubaScene:
         d = {"type": "scene"}
         self._meshes = []
         self._textures = []
+        self._normals: list[VertexNormals | None] = []
+        bump_mesh, bump_tex, bump = None, None, (0.0, 1.0)
+        if s.gt_normal not in ("shading", "geometric"):
+            raise ValueError(f"RenderSettings.gt_normal = {s.gt_normal!r}: expected 'shading' or 'geometric'")
         for k, (verts, faces, uv, mat) in enumerate(meshes):
             tri = None
             if mat.triplanar_tile_mm > 0 and np.asarray(mat.albedo).ndim == 3:
@@ -846,10 +956,26 @@ class MitsubaScene:
                 tri = mi.load_dict({"type": "simgi_triplanar", "inner": inner,
                                     "tile_mm": float(mat.triplanar_tile_mm),
                                     "mean_value": float(np.mean(mat.albedo))})
-            m = _mesh(f"mesh{k}", verts, faces, uv, mi.load_dict(_bsdf_dict(mat, tri)), rest=tri is not None)
+            if mat.shading not in ("flat", "smooth"):
+                raise ValueError(f"Material.shading = {mat.shading!r}: expected 'flat' or 'smooth'")
+            has_bump = mat.bump is not None and mat.bump_mm > 0
+            if has_bump and not mat.triplanar_tile_mm > 0:
+                raise ValueError("Material.bump needs triplanar_tile_mm > 0 (the bump tile is mapped like the albedo)")
+            if has_bump and bump_mesh is not None:
+                raise ValueError("Material.bump: at most one mesh of a scene may carry a bump map")
+            vn = VertexNormals(verts, faces) if mat.shading == "smooth" else None
+            self._normals.append(vn)
+            m = _mesh(f"mesh{k}", verts, faces, uv, mi.load_dict(_bsdf_dict(mat, tri)),
+                      rest=tri is not None or has_bump, normals=None if vn is None else vn(verts))
             if tri is not None:
                 tri.mesh = m
                 self._textures.append(tri)
+            if has_bump:
+                bump_mesh = m
+                bump_tex = mi.load_dict({"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(
+                    np.asarray(mat.bump, np.float32)[..., :3])), "raw": True, "filter_type": "bilinear",
+                    "wrap_mode": "repeat"})
+                bump = (float(mat.bump_mm), float(mat.triplanar_tile_mm))
             d[f"mesh{k}"] = m
             self._meshes.append(m)
         film = {"type": "hdrfilm", "width": s.width, "height": s.height, "rfilter": {"type": "box"},
@@ -869,7 +995,10 @@ class MitsubaScene:
                                         "has_glossy": any(m[3].film for m in meshes)})
         self.gt_integrator = mi.load_dict({"type": "simgi_integrator", "mode": "gt", "n_lights": n_l,
                                            "intensity": float(s.intensity), "mu": float(s.mu),
-                                           "has_glossy": any(m[3].film for m in meshes)})
+                                           "has_glossy": any(m[3].film for m in meshes),
+                                           "gt_normal": s.gt_normal})
+        for integ in (self.integrator, self.gt_integrator):
+            integ.set_bump(bump_mesh, bump_tex, *bump, only_mesh=len(self._meshes) == 1)
         K, dist, rays = np.asarray(s.K, float), np.asarray(s.dist, float), np.asarray(s.rays, float)
         for sen in (self.sensor, self.gt_sensor):
             sen.set_lens(K, dist, rays)
@@ -904,7 +1033,8 @@ class MitsubaScene:
     def set_vertices(self, vertices: np.ndarray, mesh_index: int = 0) -> None:
         """Replace the vertex positions of mesh ``mesh_index``: (m, 3) float, mm, world (same count).
 
-        Rebuilds the acceleration structure (about 90 ms per 80k faces on 2 cores)."""
+        Rebuilds the acceleration structure (about 90 ms per 80k faces on 2 cores); a smooth-shaded mesh also
+        gets the vertex normals of the new positions."""
         mi = self._activate()
         if not hasattr(self, "_scene_params"):
             self._scene_params = mi.traverse(self.scene)
@@ -913,6 +1043,10 @@ class MitsubaScene:
         if v.size != len(self._scene_params[key]):
             raise ValueError(f"set_vertices: expected {len(self._scene_params[key]) // 3} vertices, got {v.size // 3}")
         self._scene_params[key] = v.tolist() if _is_scalar() else mi.Float(v)
+        vn = self._normals[mesh_index]
+        if vn is not None:
+            n = np.ascontiguousarray(vn(v.reshape(-1, 3)).ravel())
+            self._scene_params[f"mesh{mesh_index}.vertex_normals"] = n.tolist() if _is_scalar() else mi.Float(n)
         self._scene_params.update()
         self._frozen = None  # the geometry changes: no frozen replay (see :meth:`render`)
 

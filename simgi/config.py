@@ -140,6 +140,16 @@ class MaterialConfig:
     """Density of the vessel network (1 = default)."""
     texture_px_per_mm: float = _f(8.0, lo=1.0, hi=64.0)
     """Resolution of the procedural albedo texture (texels per mm)."""
+    shading: str = _f("smooth", choices=("smooth", "flat"))
+    """Shading normals: ``smooth`` = area-weighted vertex normals interpolated across each triangle (Phong
+    normals; the geometry and depth are unchanged), ``flat`` = the triangles' face normals (the look before
+    issue 15: every facet shaded flat, highlights in bars)."""
+    bump_mm: float = _f(0.2, lo=0.0, hi=1.0)
+    """Height of the areae-gastricae relief as a bump map (mm; 0 = none): polygonal domes of
+    ``bump_cell_mm`` that tilt the shading normal, not the geometry (``simgi.texture.relief_tile``).
+    Real areae gastricae are 0.1-0.3 mm high."""
+    bump_cell_mm: float = _f(2.5, lo=0.5, hi=10.0)
+    """Cell size of the bump-map relief (mm); areae gastricae are 2-3 mm polygons."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +162,10 @@ class RenderConfig:
     """Path length limit for ``production``."""
     variant: str = _f("auto", choices=("auto", "scalar_rgb", "llvm_ad_rgb", "cuda_ad_rgb"))
     """Mitsuba variant; ``auto`` picks cuda, then llvm, then scalar."""
+    gt_normal: str = _f("shading", choices=("shading", "geometric"))
+    """What ``normal/`` holds: ``shading`` = the normal the renderer shaded with (interpolated vertex normal
+    perturbed by the bump map, see ``material.shading`` and ``material.bump_mm``), ``geometric`` = the face
+    normal of the triangle hit (the surface of the mesh itself, as depth is)."""
 
 
 @dataclass(frozen=True)

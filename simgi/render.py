@@ -30,7 +30,7 @@ import numpy as np
 from simgi import backend, sensor
 from simgi.camera import CameraModel
 from simgi.rng import stream
-from simgi.texture import mucosa_albedo
+from simgi.texture import mucosa_albedo, relief_tile
 
 #: A pixel is specular where the direct glossy radiance exceeds this fraction of the direct radiance.
 SPECULAR_MASK_FRACTION = 0.25
@@ -74,16 +74,17 @@ def specular_mask(direct: np.ndarray, specular_radiance: np.ndarray,
 
 
 def settings_for(camera: CameraModel, *, spp: int = 16, quality: str = "preview", max_depth: int = 6,
-                 mode: str = "radiance", emit_radiance: float = 1.0, all_lights: bool = False
-                 ) -> backend.RenderSettings:
-    """Backend settings of a camera model and render quality (``preview`` = direct only)."""
+                 mode: str = "radiance", emit_radiance: float = 1.0, all_lights: bool = False,
+                 gt_normal: str = "shading") -> backend.RenderSettings:
+    """Backend settings of a camera model and render quality (``preview`` = direct only); ``gt_normal``
+    as :attr:`simgi.backend.RenderSettings.gt_normal`."""
     lt = camera.lights
     return backend.RenderSettings(
         width=camera.width, height=camera.height, K=camera.K_array, dist=camera.dist_array,
         rays=camera.pixel_rays(), lights_cam=np.asarray(lt.positions_mm, float).reshape(-1, 3),
         intensity=float(lt.intensity), mu=float(lt.mu), spp=int(spp),
         max_depth=1 if quality == "preview" else int(max_depth), mode=mode, emit_radiance=float(emit_radiance),
-        all_lights=bool(all_lights))
+        all_lights=bool(all_lights), gt_normal=gt_normal)
 
 
 def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vignetting: np.ndarray | None = None
@@ -112,14 +113,16 @@ class ViewRenderer:
     variant : ``auto`` or a Mitsuba variant name.
     mode : ``radiance`` (LEDs) or ``emit`` (self-lit targets, radiance = ``emit_radiance * albedo``).
     all_lights : one shadow ray to every LED per sample (default: one LED per sample, chosen uniformly).
+    gt_normal : ``shading`` or ``geometric``, which normal the ground truth holds
+        (:attr:`simgi.backend.RenderSettings.gt_normal`).
     """
 
     def __init__(self, meshes, camera: CameraModel, *, spp: int = 16, quality: str = "preview",
                  max_depth: int = 6, variant: str = "auto", mode: str = "radiance", emit_radiance: float = 1.0,
-                 all_lights: bool = False):
+                 all_lights: bool = False, gt_normal: str = "shading"):
         self.camera = camera
         self.settings = settings_for(camera, spp=spp, quality=quality, max_depth=max_depth, mode=mode,
-                                     emit_radiance=emit_radiance, all_lights=all_lights)
+                                     emit_radiance=emit_radiance, all_lights=all_lights, gt_normal=gt_normal)
         self.scene = backend.MitsubaScene(meshes, self.settings, variant=variant)
         self.vignetting = camera.vignetting_field()
 
@@ -202,13 +205,20 @@ def material_from_config(mat_cfg, seed: int, tile_mm: float = TEXTURE_TILE_MM) -
     The albedo is a periodic ``tile_mm`` x ``tile_mm`` tile (:func:`simgi.texture.mucosa_albedo`, stream
     ``stream(seed, "texture")``) mapped by triplanar projection of the rest mesh, so texel size in mm is
     the same everywhere, whatever the anatomy's uv parametrisation (the procedural stomach's uv is up to 8x
-    anisotropic), with no seams, and the texture moves with the tissue under peristalsis.
+    anisotropic), with no seams, and the texture moves with the tissue under peristalsis. With
+    ``material.bump_mm > 0`` the areae-gastricae bump tile (:func:`simgi.texture.relief_tile`, stream
+    ``stream(seed, "relief")``) is mapped the same way; ``material.shading`` picks flat or smooth normals.
     """
     tex = mucosa_albedo((tile_mm, tile_mm), albedo_mean=mat_cfg.albedo_mean,
                         albedo_variation=mat_cfg.albedo_variation, vessel_density=mat_cfg.vessel_density,
                         px_per_mm=mat_cfg.texture_px_per_mm, rng=stream(seed, "texture"))
+    bump = None
+    if mat_cfg.bump_mm > 0:
+        bump = relief_tile(tile_mm, cell_mm=mat_cfg.bump_cell_mm, px_per_mm=mat_cfg.texture_px_per_mm,
+                           rng=stream(seed, "relief"))
     return backend.Material(albedo=tex, film=mat_cfg.film, film_ior=mat_cfg.film_ior,
-                            film_roughness=mat_cfg.film_roughness, triplanar_tile_mm=tile_mm)
+                            film_roughness=mat_cfg.film_roughness, triplanar_tile_mm=tile_mm,
+                            shading=mat_cfg.shading, bump=bump, bump_mm=float(mat_cfg.bump_mm))
 
 
 def frame_seed(seed: int, i: int) -> int:
@@ -240,7 +250,7 @@ class Renderer:
         self._current_frame_vertices = None
         self.view = ViewRenderer([(verts, anat.render_faces, anat.render_uv, material)], self.camera, spp=rc.spp,
                                  quality=rc.quality, max_depth=rc.max_depth,
-                                 variant=variant if variant is not None else rc.variant)
+                                 variant=variant if variant is not None else rc.variant, gt_normal=rc.gt_normal)
         self.quality = rc.quality
 
     @property

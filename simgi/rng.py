@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 #: Stream identifiers; never renumber (that would change every dataset's bytes).
-STREAMS = {"anatomy": 1, "trajectory": 2, "wave": 3, "texture": 4, "noise": 5, "calib": 6}
+STREAMS = {"anatomy": 1, "trajectory": 2, "wave": 3, "texture": 4, "noise": 5, "calib": 6, "relief": 7}
 
 
 def stream(seed: int, name: str, *index: int) -> np.random.Generator:

@@ -167,6 +167,41 @@ def mucosa_albedo(extent_mm: tuple[float, float], *, albedo_mean=(0.75, 0.35, 0.
     return np.clip(base * m, 0.02, 0.98).astype(np.float32)
 
 
+def relief_tile(extent_mm: float, *, cell_mm: float = 2.5, px_per_mm: float = 8.0, rng=None,
+                max_px: int = MAX_TEXTURE_PX) -> np.ndarray:
+    """A periodic bump-map tile of the areae gastricae: polygonal domes separated by furrows.
+
+    Height ``h = 1 - (1 - min(e / (0.4 cell), 1))^2`` of the distance ``e`` (mm) to the nearest border of a
+    periodic Voronoi pattern of ``cell_mm`` cells (:func:`voronoi_edges`): 0 in the furrows, rising smoothly
+    to 1 inside a cell (a flat-topped dome); then low-passed by a Gaussian of 0.15 mm (about 0.06 cells), so
+    the slopes are continuous and band-limited. Unit amplitude: scale the slopes by the relief height (mm).
+
+    Parameters
+    ----------
+    extent_mm : float, side of the square tile (mm); the pattern is periodic over it.
+    cell_mm : float, mean cell size (mm).
+    px_per_mm : float, texels per mm (reduced if the side would exceed ``max_px``).
+    rng : numpy Generator, int or None.
+    max_px : int, largest side (texels).
+
+    Returns
+    -------
+    (n, n, 3) float32: channel 0 = ``dh/dx`` along the columns, channel 1 = ``dh/dy`` along the rows (per
+    mm, for a height of amplitude 1 mm), channel 2 = ``h`` in [0, 1].
+    """
+    from scipy import ndimage
+
+    rng = np.random.default_rng(rng)
+    rows, cols = texture_shape((extent_mm, extent_mm), px_per_mm, max_px)
+    ppm = cols / float(extent_mm)
+    e_mm = voronoi_edges((rows, cols), cell_mm * ppm, rng) / ppm
+    t = 1.0 - np.minimum(e_mm / (0.4 * cell_mm), 1.0)
+    h = ndimage.gaussian_filter((1.0 - t * t).astype(np.float32), 0.15 * ppm, mode="wrap")
+    dy = (np.roll(h, -1, 0) - np.roll(h, 1, 0)) * (0.5 * ppm)  # central differences, periodic
+    dx = (np.roll(h, -1, 1) - np.roll(h, 1, 1)) * (0.5 * ppm)
+    return np.stack([dx, dy, h], -1).astype(np.float32)
+
+
 def chessboard(cols: int, rows: int, texels_per_square: int = 32, margin_squares: int = 1,
                black: float = 0.05, white: float = 0.9) -> np.ndarray:
     """A chessboard albedo texture of ``cols x rows`` squares plus a white margin, square edges on texel edges.
