@@ -44,10 +44,17 @@ class AnatomyConfig:
     """Uniform scale of the procedural stomach (1.0 = the documented adult size)."""
     distension: float = _f(0.7, lo=0.0, hi=1.0)
     """0 = collapsed (tall rugae), 1 = fully distended (rugae almost flat)."""
-    rugae_height_mm: float = _f(3.0, lo=0.0, hi=10.0)
-    """Height of the gastric rugae at zero distension (mm)."""
-    relief_mm: float = _f(0.3, lo=0.0, hi=2.0)
-    """Amplitude of the fine mucosal relief (areae gastricae) (mm)."""
+    rugae_height_mm: float = _f(10.0, lo=0.0, hi=20.0)
+    """Height of the gastric rugae at zero distension (mm); the folds protrude by up to ``rugae_height_mm *
+    (1 - 0.8 * distension)`` (4.4 mm at the default distension 0.7; the look before issue 15 had 3.0,
+    i.e. 1.3 mm)."""
+    rugae_width_mm: float = _f(3.5, lo=0.5, hi=20.0)
+    """Standard deviation of a fold's Gaussian cross profile (mm; times a per-fold factor 0.8-1.3): 3.5 mm
+    gives folds about 8 mm wide at half height, resolved by the 1.5 mm mesh (2.5 before issue 15)."""
+    relief_mm: float = _f(0.0, lo=0.0, hi=2.0)
+    """Amplitude of the fine mucosal relief (areae gastricae) in the mesh geometry (mm). 0 by default: a
+    2.5 mm relief aliases on a 1.5 mm mesh, so it is a bump map now (``material.bump_mm``); 0.3 was the
+    look before issue 15. Use it with a fine ``resolution_mm`` (<= 0.5) or on the open patch."""
     relief_scale_mm: float = _f(2.5, lo=0.5, hi=10.0)
     """Cell size of the mucosal relief (mm); areae gastricae are about 2-3 mm."""
     resolution_mm: float = _f(1.5, lo=0.2, hi=10.0)
@@ -82,8 +89,20 @@ class TrajectoryConfig:
     """Minimum distance from the camera centre to the wall, at every pose (mm)."""
     duration_s: float = _f(2.0, lo=0.0, lo_open=True)
     """Length of the sequence (s); frames = duration * fps."""
-    look: str = _f("lumen", choices=("lumen", "wall"))
-    """Orientation: look along the lumen, or sideways at the wall."""
+    look: str = _f("mixed", choices=("lumen", "wall", "mixed"))
+    """Orientation: ``lumen`` = along the centreline (the look before issue 15), ``wall`` = sideways at the
+    wall, ``mixed`` = a capsule lying near the wall (``wall_distance_mm``) whose optical axis swings
+    between down the lumen and at that wall (``look_angle_deg``, period ``look_period_s``), as a passive or
+    magnetically steered capsule sees: a bright near wall falling off to the dark lumen."""
+    wall_distance_mm: float = _f(10.0, lo=1.0, hi=50.0)
+    """For ``look = "mixed"``: distance from the camera centre to the rest wall, measured along the offset
+    direction from the centreline (mm); at least ``clearance_mm`` is kept in any case."""
+    look_angle_deg: tuple[float, float] = _f((0.0, 75.0), lo=0.0, hi=90.0)
+    """For ``look = "mixed"``: range of the angle between the optical axis and the centreline tangent,
+    tilted towards the near wall (deg): 0 = down the lumen, 90 = straight at the wall."""
+    look_period_s: float = _f(6.0, lo=0.1, hi=600.0)
+    """For ``look = "mixed"``: period of the swing through ``look_angle_deg`` (s); the phase is random
+    (trajectory stream), so different seeds start at different angles."""
     tumble_deg_s: float = _f(10.0, lo=0.0, hi=720.0)
     """Peak angular rate of the smooth random tumbling (deg/s)."""
     jitter_mm: float = _f(0.5, lo=0.0, hi=20.0)

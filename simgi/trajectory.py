@@ -4,7 +4,14 @@ Closed anatomies (``stomach``, ``mesh``): the camera centre moves along the cent
 ``trajectory.speed_mm_s`` from ``trajectory.start`` (fraction of the length), with a smooth random lateral
 wander of amplitude ``jitter_mm`` and a smooth random tumbling whose angular rate stays below
 ``tumble_deg_s``. Orientation ``look = "lumen"``: the optical axis along the centreline tangent (towards
-the pylorus); ``look = "wall"``: perpendicular to it, slowly sweeping around the lumen (15 deg/s).
+the pylorus); ``look = "wall"``: perpendicular to it, slowly sweeping around the lumen (15 deg/s);
+``look = "mixed"`` (the default): the capsule lies near the wall, about ``wall_distance_mm`` from it
+(the distance to the rest wall along ``d``, Gaussian-smoothed over 0.5 s so that folds passing by do not
+jolt the path) along a direction ``d`` around the lumen that turns at 10 deg/s from a random start, and
+its optical axis is ``cos(a) t + sin(a) d`` (``t`` the tangent) with ``a`` swinging smoothly (raised
+cosine, random phase) over
+``look_angle_deg`` with period ``look_period_s``: frames range from down the lumen along the near wall
+(bright wall, dark lumen) to looking straight at the wall; wander and tumbling are added as above.
 If the path would run past the usable part of the centreline (where the lumen is wide enough for the
 clearance) it turns back with a smooth cosine ping-pong (speed then varies, peaking at pi/2 * speed); the
 optical axis keeps pointing towards the pylorus on the way back. Tumbling is a bounded oscillation (three
@@ -211,6 +218,42 @@ def _enforce_clearance(centres: np.ndarray, positions: np.ndarray, clearance: fl
     return p
 
 
+def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
+                iters: int = 40) -> np.ndarray:
+    """Distance (mm) from each origin along its unit direction to the wall (first sign change of the signed
+    wall distance, found by marching in 1 mm steps up to 200 mm, then bisection).
+
+    Parameters
+    ----------
+    wall : WallQuery; vertices : (m, 3) float, mm, the mesh positions to use.
+    origins, dirs : (n, 3) float, mm and unit vectors; origins inside the cavity.
+    iters : int, bisection steps.
+
+    Returns
+    -------
+    (n,) float, mm (0 where the origin is not inside).
+    """
+    n = len(origins)
+    lo = np.zeros(n)
+    hi = np.full(n, np.nan)
+    for t in np.arange(1.0, 201.0, 1.0):
+        open_ = np.isnan(hi)
+        if not open_.any():
+            break
+        d = wall.signed_distance(vertices, origins[open_] + t * dirs[open_])
+        idx = np.flatnonzero(open_)
+        out = d <= 0
+        hi[idx[out]] = t
+        lo[idx[~out]] = t
+    hi = np.where(np.isnan(hi), lo, hi)
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        inside = wall.signed_distance(vertices, origins + mid[:, None] * dirs) > 0
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    return lo
+
+
 def closed_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, times: np.ndarray, rng: np.random.Generator,
                       vertices_at: Callable[[float], np.ndarray] | None = None) -> np.ndarray:
     """Poses along the centreline of a closed anatomy.
@@ -259,7 +302,22 @@ def closed_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, times: np.ndarray
     side = np.cross(U, T)
     wander = smooth_offsets(times, 2, cfg.jitter_mm, rng)
     positions = centres + wander[:, :1] * side + wander[:, 1:] * U
-    if cfg.look == "lumen":
+    if cfg.look == "mixed":
+        # the side of the lumen the capsule lies against turns slowly; the capsule sits wall_distance_mm
+        # from the rest wall in that direction; the axis swings between the tangent and that wall
+        psi = rng.uniform(0, 2 * np.pi) + np.radians(10.0) * times
+        dirn = np.cos(psi)[:, None] * U + np.sin(psi)[:, None] * side
+        reach = _wall_reach(wall, rest, centres, dirn)
+        fps_ = 1.0 / (times[1] - times[0]) if n > 1 else 1.0
+        reach = gaussian_filter1d(reach, sigma=max(0.5 * fps_, 1e-3), mode="nearest")  # smooth: folds pass by
+        offset = np.maximum(reach - max(cfg.wall_distance_mm, cfg.clearance_mm), 0.0)
+        positions = centres + offset[:, None] * dirn + wander[:, :1] * side + wander[:, 1:] * U
+        a_lo, a_hi = np.radians(cfg.look_angle_deg[0]), np.radians(cfg.look_angle_deg[1])
+        phase = rng.uniform(0, 2 * np.pi)
+        ang = a_lo + (a_hi - a_lo) * 0.5 * (1 - np.cos(2 * np.pi * times / cfg.look_period_s + phase))
+        forward = np.cos(ang)[:, None] * T + np.sin(ang)[:, None] * dirn
+        upv = np.cross(T, dirn)  # perpendicular to both: never parallel to forward
+    elif cfg.look == "lumen":
         forward, upv = T, U
     else:
         psi = rng.uniform(0, 2 * np.pi) + np.radians(15.0) * times

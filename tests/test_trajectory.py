@@ -67,7 +67,7 @@ def test_impossible_clearance_is_a_user_error():
 
 def test_speed_and_lumen_orientation():
     seq = seq_of("peristalsis.enabled=false", "trajectory.jitter_mm=0", "trajectory.tumble_deg_s=0",
-                 "trajectory.speed_mm_s=8")
+                 "trajectory.speed_mm_s=8", "trajectory.look=lumen")
     pos = seq.poses[:, :3, 3]
     v = np.linalg.norm(np.diff(pos, axis=0), axis=1) * seq.fps
     assert np.allclose(v, 8.0, rtol=TRAJECTORY_SPEED_RTOL)
@@ -150,3 +150,24 @@ def test_open_trajectory():
     assert np.median(v) == pytest.approx(30.0, rel=0.03)
     # it leaves the first row within the sequence (2 s at 30 mm/s is longer than a row)
     assert np.ptp(pos[:, 1]) > 5.0
+
+
+def test_mixed_look_swings_between_lumen_and_wall():
+    """look = mixed: the axis-to-tangent angle stays in look_angle_deg and covers it over one period; the
+    camera lies near the wall (wall_distance_mm, from the smoothed reach) and keeps the clearance."""
+    seq = seq_of("peristalsis.enabled=false", "trajectory.look=mixed", "trajectory.tumble_deg_s=0",
+                 "trajectory.jitter_mm=0", "trajectory.look_period_s=1.0", "trajectory.look_angle_deg=[5.0, 70.0]",
+                 "trajectory.wall_distance_mm=10.0")
+    C = seq.anatomy.centreline
+    pos = seq.poses[:, :3, 3]
+    _, k = cKDTree(C).query(pos)
+    tang = np.gradient(C, axis=0)[k]
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", seq.poses[:, :3, 2], tang), -1, 1)))
+    # the nearest centreline sample's tangent is not the path's exactly (the camera is off the centreline)
+    assert ang.min() > 5.0 - 3.0 and ang.max() < 70.0 + 3.0
+    assert ang.min() < 12.0 and ang.max() > 63.0  # one period of 44 frames covers the range
+    _, d, _ = trimesh.proximity.closest_point(seq.anatomy.mesh, pos)
+    assert d.min() >= seq.config.trajectory.clearance_mm
+    assert np.median(d) < 12.0  # near the wall (10 mm along the offset direction; the closest point is nearer)
+    assert np.linalg.norm(pos - C[k], axis=1).min() > 10.0  # far off the centreline of a ~50 mm lumen

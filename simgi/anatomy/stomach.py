@@ -20,13 +20,15 @@ Shape (world frame, mm): the J lies in the x-z plane (z up = cranial), y is ante
   seen from interior points (a fold would show its back face).
 - Rugae: 10-16 longitudinal folds, concentrated on the greater curvature (angular spread about 25 deg
   around it, three more anywhere on the anterior and posterior walls), meandering slowly, Gaussian cross
-  profile about 2.5 mm wide, protruding into the lumen by up to ``rugae_height_mm * (1 - 0.8 *
+  profile of standard deviation ``rugae_width_mm`` (times 0.8-1.3 per fold; 3.5 mm by default, folds about
+  8 mm wide at half height), protruding into the lumen by up to ``rugae_height_mm * (1 - 0.8 *
   distension)`` (per-fold factor 0.6-1, slow modulation 0.5-1, overlapping folds combine by their maximum),
   fading out towards the cardia and the pylorus.
 - Mucosal relief (areae gastricae): a 3D Worley (cellular) field with cell size ``relief_scale_mm``,
   sampled on the surface: raised polygonal areas separated by furrows, radial offsets within
-  ``+-relief_mm / 2``. With the default 1.5 mm edges a 2.5 mm cell is only just resolved by the mesh;
-  finer relief belongs in a normal map.
+  ``+-relief_mm / 2``. With 1.5 mm edges a 2.5 mm cell is not resolved by the mesh (it aliases into
+  streaks along the tube), so the default is 0 and the areae gastricae are a bump map of the material
+  (``material.bump_mm``, :func:`simgi.texture.relief_tile`).
 - Ends: the cardia and pylorus rings are closed with triangle fans to a centre vertex on the centreline,
   so the cavity is closed and the mesh watertight.
 
@@ -254,7 +256,7 @@ def build_stomach(cfg: AnatomyConfig, rng: np.random.Generator) -> Anatomy:
         period = rng.uniform(40.0, 90.0) * scale
         wander = rng.uniform(0.03, 0.10) * np.sin(2 * np.pi * s / period + rng.uniform(0, 2 * np.pi))
         th_k = th0 + wander
-        width = 2.5 * rng.uniform(0.8, 1.3)
+        width = float(cfg.rugae_width_mm) * rng.uniform(0.8, 1.3)
         amp = h_rugae * rng.uniform(0.6, 1.0)
         mod = 0.75 + 0.25 * np.sin(2 * np.pi * s / rng.uniform(30, 70) + rng.uniform(0, 2 * np.pi))
         dth = np.angle(np.exp(1j * (theta[None] - th_k[:, None])))
