@@ -64,7 +64,8 @@ DIAMETER = 288
 #: The look before issue 15: the old values of every key this change moved.
 BEFORE = ("material.shading=flat", "material.bump_mm=0", "anatomy.relief_mm=0.3", "anatomy.rugae_height_mm=3.0",
           "anatomy.rugae_width_mm=2.5", "trajectory.look=lumen", "material.film_roughness=0.08",
-          "lights.intensity=600", "camera.exposure=1.0", "material.vessel_density=1.0")
+          "lights.intensity=600", "material.vessel_density=1.0",
+          "material.albedo_mean=[0.75, 0.35, 0.30]")
 #: Dark lumen: L* below this.
 DARK_L = 20.0
 #: Clipped: every channel at or above this (8 bit).
@@ -182,7 +183,7 @@ def real_frames() -> list[tuple[str, np.ndarray, np.ndarray]]:
         bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         img, m = standardise(rgb, fov_mask(*rgb.shape[:2], overlays=True))
-        out.append((p.stem, img, m))
+        out.append((p.stem, img * m[..., None].astype(np.uint8), m))
     return out
 
 
@@ -200,7 +201,7 @@ def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: in
             fr = r.render(int(i))
             rgb8 = np.clip(fr.rgb.astype(np.float64) / top * 255 + 0.5, 0, 255).astype(np.uint8)
             img, m = standardise(rgb8, fov_mask(*rgb8.shape[:2], overlays=False))
-            out.append((f"{preset} s{seed} f{int(i)}", img, m))
+            out.append((f"{preset} s{seed} f{int(i)}", img * m[..., None].astype(np.uint8), m))
     return out
 
 
@@ -260,6 +261,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=3, help="frames per sequence, spread over it")
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--looks", nargs="+", default=["before", "after"], choices=["before", "after"])
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra scene override for the 'after' look (tuning; the default run uses none)")
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "realism.md")
     ap.add_argument("--grid", type=Path, default=ROOT / "assets" / "realism_grid.png")
@@ -280,7 +283,8 @@ def main(argv=None) -> int:
     for preset in args.presets:
         for look in args.looks:
             t0 = time.perf_counter()
-            frs = rendered_frames(preset, BEFORE if look == "before" else (), args.seeds, args.frames, args.spp)
+            frs = rendered_frames(preset, BEFORE if look == "before" else tuple(args.overrides), args.seeds,
+                                  args.frames, args.spp)
             print(f"bench_realism: {preset} {look}: {len(frs)} frames in {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr)
             stats = []

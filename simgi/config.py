@@ -163,7 +163,7 @@ class MaterialConfig:
     """Shading normals: ``smooth`` = area-weighted vertex normals interpolated across each triangle (Phong
     normals; the geometry and depth are unchanged), ``flat`` = the triangles' face normals (the look before
     issue 15: every facet shaded flat, highlights in bars)."""
-    bump_mm: float = _f(0.2, lo=0.0, hi=1.0)
+    bump_mm: float = _f(0.12, lo=0.0, hi=1.0)
     """Height of the areae-gastricae relief as a bump map (mm; 0 = none): polygonal domes of
     ``bump_cell_mm`` that tilt the shading normal, not the geometry (``simgi.texture.relief_tile``).
     Real areae gastricae are 0.1-0.3 mm high."""

@@ -219,15 +219,16 @@ def _enforce_clearance(centres: np.ndarray, positions: np.ndarray, clearance: fl
 
 
 def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
-                iters: int = 40) -> np.ndarray:
+                iters: int = 24, step_mm: float = 2.0) -> np.ndarray:
     """Distance (mm) from each origin along its unit direction to the wall (first sign change of the signed
-    wall distance, found by marching in 1 mm steps up to 200 mm, then bisection).
+    wall distance, found by marching in ``step_mm`` steps up to 200 mm, then bisection).
 
     Parameters
     ----------
     wall : WallQuery; vertices : (m, 3) float, mm, the mesh positions to use.
     origins, dirs : (n, 3) float, mm and unit vectors; origins inside the cavity.
     iters : int, bisection steps.
+    step_mm : float, marching step (mm); a wall thinner than this along the ray may be stepped over.
 
     Returns
     -------
@@ -236,7 +237,7 @@ def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs
     n = len(origins)
     lo = np.zeros(n)
     hi = np.full(n, np.nan)
-    for t in np.arange(1.0, 201.0, 1.0):
+    for t in np.arange(step_mm, 200.0 + step_mm, step_mm):
         open_ = np.isnan(hi)
         if not open_.any():
             break
