@@ -136,8 +136,13 @@ def test_stomach_scene_frame():
     from simgi.config import load_scene
     from simgi.sequence import Sequence
 
+    # normal/ as the face normals (render.gt_normal = geometric): checked against the mesh's face normals
+    # below; the shading normals have their own known answers (tests/test_render_shading.py)
     cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "material.texture_px_per_mm=6.0",
-                                             f"render.variant={FAST}"])
+                                             f"render.variant={FAST}", "render.gt_normal=geometric",
+                                             # the view down the lumen this test's SIFT floor was set for: the
+                                             # default near-wall view of frame 0 gives about 25 keypoints
+                                             "trajectory.look=lumen", "lights.intensity=600"])
     seq = Sequence.from_config(cfg, frames=2)
     r = Renderer(seq)
     fr = r.render(1)
