@@ -47,10 +47,17 @@ class AnatomyConfig:
     """Uniform scale of the procedural stomach (1.0 = the documented adult size)."""
     distension: float = _f(0.7, lo=0.0, hi=1.0)
     """0 = collapsed (tall rugae), 1 = fully distended (rugae almost flat)."""
-    rugae_height_mm: float = _f(3.0, lo=0.0, hi=10.0)
-    """Height of the gastric rugae at zero distension (mm)."""
-    relief_mm: float = _f(0.3, lo=0.0, hi=2.0)
-    """Amplitude of the fine mucosal relief (areae gastricae) (mm)."""
+    rugae_height_mm: float = _f(10.0, lo=0.0, hi=20.0)
+    """Height of the gastric rugae at zero distension (mm); the folds protrude by up to ``rugae_height_mm *
+    (1 - 0.8 * distension)`` (4.4 mm at the default distension 0.7; the earlier look had 3.0,
+    i.e. 1.3 mm)."""
+    rugae_width_mm: float = _f(3.5, lo=0.5, hi=20.0)
+    """Standard deviation of a fold's Gaussian cross profile (mm; times a per-fold factor 0.8-1.3): 3.5 mm
+    gives folds about 8 mm wide at half height, resolved by the 1.5 mm mesh (2.5 in the earlier look)."""
+    relief_mm: float = _f(0.0, lo=0.0, hi=2.0)
+    """Amplitude of the fine mucosal relief (areae gastricae) in the mesh geometry (mm). 0 by default: a
+    2.5 mm relief aliases on a 1.5 mm mesh, so it is a bump map now (``material.bump_mm``); 0.3 was the
+    earlier look. Use it with a fine ``resolution_mm`` (<= 0.5) or on the open patch."""
     relief_scale_mm: float = _f(2.5, lo=0.5, hi=10.0)
     """Cell size of the mucosal relief (mm); areae gastricae are about 2-3 mm."""
     resolution_mm: float = _f(1.5, lo=0.2, hi=10.0)
@@ -85,8 +92,20 @@ class TrajectoryConfig:
     """Minimum distance from the camera centre to the wall, at every pose (mm)."""
     duration_s: float = _f(2.0, lo=0.0, hi=36000.0, lo_open=True)
     """Length of the sequence (s), at most 10 h; frames = duration * fps (at most :data:`MAX_FRAMES`)."""
-    look: str = _f("lumen", choices=("lumen", "wall"))
-    """Orientation: look along the lumen, or sideways at the wall."""
+    look: str = _f("mixed", choices=("lumen", "wall", "mixed"))
+    """Orientation: ``lumen`` = along the centreline (the look of earlier versions), ``wall`` = sideways at the
+    wall, ``mixed`` = a capsule lying near the wall (``wall_distance_mm``) whose optical axis swings
+    between down the lumen and at that wall (``look_angle_deg``, period ``look_period_s``), as a passive or
+    magnetically steered capsule sees: a bright near wall falling off to the dark lumen."""
+    wall_distance_mm: float = _f(10.0, lo=1.0, hi=50.0)
+    """For ``look = "mixed"``: distance from the camera centre to the rest wall, measured along the offset
+    direction from the centreline (mm); at least ``clearance_mm`` is kept in any case."""
+    look_angle_deg: tuple[float, float] = _f((0.0, 75.0), lo=0.0, hi=90.0)
+    """For ``look = "mixed"``: range of the angle between the optical axis and the centreline tangent,
+    tilted towards the near wall (deg): 0 = down the lumen, 90 = straight at the wall."""
+    look_period_s: float = _f(6.0, lo=0.1, hi=600.0)
+    """For ``look = "mixed"``: period of the swing through ``look_angle_deg`` (s); the phase is random
+    (trajectory stream), so different seeds start at different angles."""
     tumble_deg_s: float = _f(10.0, lo=0.0, hi=720.0)
     """Peak angular rate of the smooth random tumbling (deg/s)."""
     jitter_mm: float = _f(0.5, lo=0.0, hi=20.0)
@@ -143,6 +162,16 @@ class MaterialConfig:
     """Density of the vessel network (1 = default)."""
     texture_px_per_mm: float = _f(8.0, lo=1.0, hi=64.0)
     """Resolution of the procedural albedo texture (texels per mm)."""
+    shading: str = _f("smooth", choices=("smooth", "flat"))
+    """Shading normals: ``smooth`` = area-weighted vertex normals interpolated across each triangle (Phong
+    normals; the geometry and depth are unchanged), ``flat`` = the triangles' face normals (the earlier look:
+    every facet shaded flat, highlights in bars)."""
+    bump_mm: float = _f(0.12, lo=0.0, hi=1.0)
+    """Height of the areae-gastricae relief as a bump map (mm; 0 = none): polygonal domes of
+    ``bump_cell_mm`` that tilt the shading normal, not the geometry (``simgi.texture.relief_tile``).
+    Real areae gastricae are 0.1-0.3 mm high."""
+    bump_cell_mm: float = _f(2.5, lo=0.5, hi=10.0)
+    """Cell size of the bump-map relief (mm); areae gastricae are 2-3 mm polygons."""
 
 
 @dataclass(frozen=True)
@@ -155,6 +184,10 @@ class RenderConfig:
     """Path length limit for ``production``."""
     variant: str = _f("auto", choices=("auto", "scalar_rgb", "llvm_ad_rgb", "cuda_ad_rgb"))
     """Mitsuba variant; ``auto`` picks cuda, then llvm, then scalar."""
+    gt_normal: str = _f("shading", choices=("shading", "geometric"))
+    """What ``normal/`` holds: ``shading`` = the normal the renderer shaded with (interpolated vertex normal
+    perturbed by the bump map, see ``material.shading`` and ``material.bump_mm``), ``geometric`` = the face
+    normal of the triangle hit (the surface of the mesh itself, as depth is)."""
 
 
 @dataclass(frozen=True)

@@ -346,7 +346,7 @@ def test_force_never_deletes_a_file_the_format_does_not_name(plane_ds, tmp_path,
 
 
 def test_force_on_a_fresh_user_folder_keeps_the_users_files(tmp_path):
-    """The reproduction of issue 14.1: u/rgb/holiday.jpg and u/mesh/model.obj survive --force."""
+    """The reported defect: u/rgb/holiday.jpg and u/mesh/model.obj survive --force."""
     out = tmp_path / "u"
     (out / "rgb").mkdir(parents=True)
     (out / "mesh").mkdir()

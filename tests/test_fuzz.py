@@ -1,4 +1,4 @@
-"""Property-based fuzzing of the command line (issue 14), with hypothesis.
+"""Property-based fuzzing of the command line, with hypothesis.
 
 Inputs: random scene files (every key of :class:`simgi.config.SceneConfig`, with values of any type, in and out
 of range, plus unknown keys and raw garbage) and random ``--set`` overrides; random damage to a small rendered
