@@ -266,7 +266,7 @@ def test_strict_json_writes_nan_as_null():
     from simgi.io import json_text
 
     text = json_text({"a": float("nan"), "b": [np.float32("inf"), np.int64(3)], "c": np.array([1.0, np.nan])})
-    assert json.loads(text) == {"a": None, "b": [None, 3], "c": [1.0, None]}
+    assert json.loads(text) == {"a": None, "a_note": "not finite (nan)", "b": [None, 3], "c": [1.0, None]}
     assert "NaN" not in text and "Infinity" not in text
 
 

@@ -284,11 +284,37 @@ def _solve_spd(A, b: np.ndarray) -> np.ndarray:
     return lu.solve(np.asarray(b, np.float64))
 
 
+def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape: tuple[int, int]):
+    """Depth anchors moved to a pyramid level: flat pixel indices, log depths and weights (``1 / sigma^2``)."""
+    if anchors is None or len(anchors) == 0:
+        return None
+    h, w = shape
+    H, W = full_shape
+    a = np.asarray(anchors, np.float64).reshape(-1, 4)
+    # pixel centres: a full-resolution coordinate u maps to (u + 0.5) * w / W - 0.5 on the level
+    uu = np.rint((a[:, 0] + 0.5) * w / W - 0.5).astype(int)
+    vv = np.rint((a[:, 1] + 0.5) * h / H - 0.5).astype(int)
+    ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h) & (a[:, 2] > 0) & (a[:, 3] > 0)
+    if not ok.any():
+        return None
+    return vv[ok] * w + uu[ok], np.log(a[ok, 2]), 1.0 / a[ok, 3] ** 2
+
+
 def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
-                 f_scale, edge_eps=None, smooth_scale=None):
-    """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse direct solves."""
+                 f_scale, edge_eps=None, smooth_scale=None, anchors=None):
+    """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse direct solves.
+    ``anchors`` (from :func:`_anchor_terms`) add ``(u_i - log z_a)^2 / sigma^2``, linear in ``u``."""
     h, w = L_obs.shape
     n = h * w
+    if anchors is not None:
+        a_idx, a_logz, a_w = anchors
+        a_diag = np.bincount(a_idx, a_w, minlength=n)
+
+        def anchor_cost(u):
+            return 0.5 * float(np.sum(a_w * (u[a_idx] - a_logz) ** 2))
+    else:
+        def anchor_cost(u):
+            return 0.0
     logL = np.log(np.where(valid, L_obs, 1.0))
     z_ref = float(np.nanmedian(z_init))
     # shot noise: std(log L) ~ 1 / sqrt(L); weight dark pixels down (1 at and above the median radiance)
@@ -320,9 +346,9 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
             wt[n:] = 1.0 / np.sqrt(1.0 + (r[n:] / smooth_scale) ** 2)
         return wt
 
-    def cost(r, wt):
+    def cost(r, wt, u):
         with np.errstate(over="ignore", invalid="ignore"):
-            return 0.5 * float(np.sum((wt * r) ** 2))
+            return 0.5 * float(np.sum((wt * r) ** 2)) + anchor_cost(u)
 
     lam = 1e-3
     eps = 1e-6
@@ -338,7 +364,10 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         rw = wt * r
         JtJ = (J.T @ J).tocsc()
         g = J.T @ rw
-        c0 = cost(r, wt)
+        if anchors is not None:
+            JtJ = (JtJ + sparse.diags(a_diag)).tocsc()
+            g = g + np.bincount(a_idx, a_w * (u[a_idx] - a_logz), minlength=n)
+        c0 = cost(r, wt, u)
         diag = JtJ.diagonal() + 1e-12
         improved = False
         for _ in range(10):
@@ -347,7 +376,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
             u_new = u + step
             with np.errstate(all="ignore"):
                 r_new = residuals(u_new)
-            c_new = cost(r_new, wt)
+            c_new = cost(r_new, wt, u_new)
             if np.isfinite(c_new) and c_new < c0:
                 improved = True
                 lam = max(lam / 3, 1e-9)
@@ -487,7 +516,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    edge_eps: float | None = DEFAULT_EDGE_EPS, smooth_scale: float | None = None,
                    upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
                    guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3,
-                   edge_min_side: int = DEFAULT_EDGE_MIN_SIDE) -> np.ndarray:
+                   edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
+                   z_init: np.ndarray | None = None) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -528,6 +558,12 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         subtract it from the image (keeping at least 20 % of it) and solve again from the current depth
         (Nayar et al. 1991's iteration). 0 = none (direct-light model only, right for preview renders).
     bounces : int, bounces of the interreflection estimate.
+    anchors : (m, 4) float or None, depth constraints ``(u_px, v_px, z_mm, sigma)`` at full-resolution pixel
+        positions (e.g. triangulated structure-from-motion points): each adds ``(log z - log z_mm)^2 /
+        sigma^2`` (``sigma``: relative depth uncertainty) to the cost at the pixel it falls in, on every
+        solve level, so the solution keeps the shading's detail and the points' shape.
+    z_init : (h, w) float or None, mm: start from this depth at the finest solve level (a warm start, e.g.
+        an earlier unanchored solve) with ``refine_iter`` iterations instead of the coarse-to-fine pyramid.
 
     Returns
     -------
@@ -565,7 +601,15 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     if max_side is not None:
         pyr = [lv for lv in pyr if max(lv[0].shape) <= max_side] or pyr[-1:]
     z = None
-    for level, (Lc, rc, vc, ac) in enumerate(reversed(pyr)):
+    levels_solved = list(reversed(pyr))
+    if z_init is not None:
+        zi = np.asarray(z_init, np.float64)
+        zi = np.where(np.isfinite(zi) & (zi > 0), zi, np.nan)
+        zi = np.where(np.isfinite(zi), zi, np.nanmedian(zi))
+        hh, ww = pyr[0][0].shape
+        z = cv2.resize(zi, (ww, hh), interpolation=cv2.INTER_AREA)
+        levels_solved = []
+    for level, (Lc, rc, vc, ac) in enumerate(levels_solved):
         hh, ww = Lc.shape
         if z is None:
             z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac)
@@ -575,7 +619,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
         iters = max_iter if level == 0 else refine_iter
         z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
-                         edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale)
+                         edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale,
+                         _anchor_terms(anchors, (hh, ww), (h, w)))
+    if z_init is not None:
+        Lc, rc, vc, ac = pyr[0]
+        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
+                         edge_eps if max(Lc.shape) >= edge_min_side else None, smooth_scale,
+                         _anchor_terms(anchors, Lc.shape, (h, w)))
     if max(pyr[0][0].shape) < edge_min_side:
         edge_eps = None
     if interreflections > 0:
@@ -584,12 +634,12 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
             L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
             z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
-                             edge_eps, smooth_scale)
+                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)))
         pyr[0] = (L_dir, rc, vc, ac)
     if robust:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
-                         edge_eps, smooth_scale)
+                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)))
     if z.shape != (h, w):
         if upsample == "joint-bilateral":
             Lc, vc = pyr[0][0], pyr[0][2]
