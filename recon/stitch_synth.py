@@ -283,5 +283,4 @@ def _rot_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
     """Rotation matrix to unit quaternion ``(qx, qy, qz, qw)`` with ``qw >= 0``."""
     from scipy.spatial.transform import Rotation
 
-    q = Rotation.from_matrix(R).as_quat()
-    return tuple(float(c) for c in (q if q[3] >= 0 else -q))
+    return tuple(float(c) for c in Rotation.from_matrix(R).as_quat(canonical=True))

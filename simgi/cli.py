@@ -1,7 +1,8 @@
 """The ``simgi`` command line: one subcommand per module in :mod:`simgi.commands`.
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
-User mistakes raise :class:`simgi.errors.UserError`; they are printed without a traceback, exit status 2.
+Library code refuses bad input with ``ValueError`` (or :class:`simgi.errors.UserError`, its older CLI form);
+the dispatcher prints either as ``error: <message>`` without a traceback, exit status 2.
 So is every ``OSError`` that reaches the dispatcher (an unreadable scene file, a dataset file without read
 permission, ``-o /proc/x``, a folder given for a file): ``error: <file>: <reason>``, never a traceback.
 """
@@ -31,6 +32,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser(prog: str, package: str, description: str) -> argparse.ArgumentParser:
     parser = _Parser(prog=prog, description=description)
+    version = importlib.import_module(package.split(".")[0]).__version__
+    parser.add_argument("--version", action="version", version=f"{prog} {version}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for mod in _command_modules(package):
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
@@ -60,7 +63,7 @@ def dispatch(prog: str, package: str, description: str, argv: list[str] | None =
         return EXIT_USER_ERROR
     try:
         return int(args._run(args) or 0)
-    except UserError as e:
+    except (UserError, ValueError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as e:

@@ -11,47 +11,29 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from simgi.errors import UserError
 from simgi.io import atomic_write_text
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices to unit quaternions ``(qx, qy, qz, qw)`` with ``qw >= 0`` (Shepperd's method).
+    """Rotation matrices to unit quaternions ``(qx, qy, qz, qw)`` with ``qw >= 0``.
+
+    SciPy's canonical form (``qw >= 0``; at ``qw = 0`` the first non-zero component positive) picks one
+    of the two quaternions of each rotation, so that a TUM file is reproducible.
 
     Parameters
     ----------
-    R : (3, 3) or (n, 3, 3) float, rotation matrices.
+    R : np.ndarray
+        (3, 3) or (n, 3, 3) float, rotation matrices.
 
     Returns
     -------
-    (4,) or (n, 4) float64.
+    np.ndarray
+        (4,) or (n, 4) float64, scalar last.
     """
-    R = np.asarray(R, np.float64)
-    single = R.ndim == 2
-    R = R.reshape(-1, 3, 3)
-    q = np.empty((len(R), 4))
-    tr = np.trace(R, axis1=1, axis2=2)
-    diag = np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2], tr], 1)
-    best = np.argmax(diag, 1)
-    for i, Ri in enumerate(R):
-        b = best[i]
-        if b == 3:
-            w = np.sqrt(1.0 + tr[i]) / 2
-            q[i] = [(Ri[2, 1] - Ri[1, 2]) / (4 * w), (Ri[0, 2] - Ri[2, 0]) / (4 * w),
-                    (Ri[1, 0] - Ri[0, 1]) / (4 * w), w]
-        else:
-            j, k = (b + 1) % 3, (b + 2) % 3
-            x = np.sqrt(max(1.0 + Ri[b, b] - Ri[j, j] - Ri[k, k], 0.0)) / 2
-            v = np.empty(3)
-            v[b] = x
-            v[j] = (Ri[j, b] + Ri[b, j]) / (4 * x)
-            v[k] = (Ri[k, b] + Ri[b, k]) / (4 * x)
-            w = (Ri[k, j] - Ri[j, k]) / (4 * x)
-            q[i] = [*v, w]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1
-    return q[0] if single else q
+    return Rotation.from_matrix(np.asarray(R, np.float64)).as_quat(canonical=True)
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -59,23 +41,15 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    q : (4,) or (n, 4) float
+    q : np.ndarray
+        (4,) or (n, 4) float, scalar last, any non-zero norm.
 
     Returns
     -------
-    (3, 3) or (n, 3, 3) float64.
+    np.ndarray
+        (3, 3) or (n, 3, 3) float64.
     """
-    q = np.asarray(q, np.float64)
-    single = q.ndim == 1
-    q = q.reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    R = np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], 1).reshape(-1, 3, 3)
-    return R[0] if single else R
+    return Rotation.from_quat(np.asarray(q, np.float64)).as_matrix()
 
 
 def poses_to_tum(times: np.ndarray, poses: np.ndarray) -> str:

@@ -143,9 +143,9 @@ def test_user_errors(tmp_path):
     (tmp_path / "x").mkdir()
     with pytest.raises(UserError, match="camera.json"):
         load_sequence(tmp_path / "x")
-    with pytest.raises(UserError, match="A:B"):
+    with pytest.raises(ValueError, match="A:B"):
         parse_frames("a:b", 10)
-    with pytest.raises(UserError, match="selects no frame"):
+    with pytest.raises(ValueError, match="selects no frame"):
         parse_frames("20:30", 10)
     assert parse_frames(":3", 10) == [0, 1, 2] and parse_frames("5:", 7) == [5, 6]
 

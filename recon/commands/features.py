@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simgi.commands._common import frame_range, path_arg, positive_int
+from recon.frames import frame_range_arg
+from simgi.commands._common import path_arg, positive_int
 
 NAME = "features"
 HELP = "benchmark feature detectors/descriptors on frame pairs (matches, inliers, reprojection and true error)"
@@ -30,7 +31,7 @@ COLUMNS = [("method", "method"), ("pairs", "pairs"), ("kp_a", "keypoints"), ("ma
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset folder (format v1)")
     p.add_argument("-o", "--out", type=path_arg, required=True, help="output folder")
-    p.add_argument("--frames", type=frame_range, default=None, metavar="A:B",
+    p.add_argument("--frames", type=frame_range_arg, default=None, metavar="A:B",
                    help="frame range (Python slice, end exclusive)")
     p.add_argument("--gaps", default="1,3,6", help="frame gaps of the pairs (comma list), default 1,3,6")
     p.add_argument("--pairs-per-gap", type=positive_int, default=5, help="pairs per gap, spread over the range")

@@ -16,7 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simgi.commands._common import frame_range, path_arg
+from recon.frames import frame_range_arg
+from simgi.commands._common import path_arg
 
 NAME = "stitch"
 HELP = "stitch frames of an (open-scene) dataset into a mosaic; score it against ground truth"
@@ -25,7 +26,7 @@ HELP = "stitch frames of an (open-scene) dataset into a mosaic; score it against
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset folder (format v1)")
     p.add_argument("-o", "--out", type=path_arg, required=True, help="output folder")
-    p.add_argument("--frames", type=frame_range, default=None, metavar="A:B",
+    p.add_argument("--frames", type=frame_range_arg, default=None, metavar="A:B",
                    help="frame range (Python slice, end exclusive)")
     p.add_argument("--method", default="SIFT-lowc",
                    help="feature method (see `recon features`), default SIFT-lowc")

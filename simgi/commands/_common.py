@@ -4,12 +4,27 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from simgi.config import SceneConfig, load_scene
+from simgi.presets import scene_names, scene_path
+
+
+def scene_arg(text: str) -> str:
+    """argparse ``type`` of the SCENE argument: a TOML file, or the name of a shipped preset (``stomach``).
+
+    Parameters
+    ----------
+    text : str
+        The argument as given; returned unchanged unless it names a preset and no such file exists.
+    """
+    p = scene_path(text)
+    return text if p == Path(text) else str(p)
 
 
 def add_scene_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scene", help="scene TOML file (see scenes/)")
+    p.add_argument("scene", type=scene_arg,
+                   help=f"scene TOML file, or a preset name ({', '.join(scene_names())}; scenes/)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene key, e.g. --set seed=3 (repeatable; seed changes the organ, trajectory, "
                         "texture and noise, anatomy.seed the organ alone: docs/seeds.md)")
@@ -81,27 +96,3 @@ def nonnegative_float(text: str) -> float:
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {v}")
     return v
-
-
-def frame_range(text: str) -> str:
-    """argparse ``type`` of ``--frames A:B[:S]`` (a Python slice of frame positions, end exclusive).
-
-    Parameters
-    ----------
-    text : str
-        ``A:B``, ``A:B:S`` or ``N``; either side of ``A:B`` may be empty; the step ``S`` must be >= 1 (a step of
-        0 used to crash, a negative one selects backwards, which no command expects).
-    """
-    parts = text.split(":")
-    try:
-        if len(parts) > 3 or any(p.strip() and int(p) != int(p) for p in parts):
-            raise ValueError
-        nums = [int(p) if p.strip() else None for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected A:B or A:B:STEP (integers, end exclusive), got {text!r}") \
-            from None
-    if len(nums) == 3 and nums[2] is not None and nums[2] < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: the step must be a positive integer")
-    if len(nums) == 1 and nums[0] is None:
-        raise argparse.ArgumentTypeError("expected A:B or a frame number, got an empty string")
-    return text

@@ -113,8 +113,11 @@ def _render_pyvista(mesh, centres, frusta, size: tuple[int, int]) -> np.ndarray:
     """Two views side by side: the whole mesh (semi-transparent), and a close-up of the trajectory with the
     mesh clipped to a box around it (so the wall next to the capsule shows from inside)."""
     import pyvista as pv
+    from vtkmodules.vtkCommonCore import vtkObject
 
     pv.OFF_SCREEN = True
+    # without an X display VTK warns "bad X server connection" on every window, then renders off screen anyway
+    vtkObject.GlobalWarningDisplayOff()
     faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(np.asarray(mesh.vertices, float), faces)
     centres = np.asarray(centres, float).reshape(-1, 3)
