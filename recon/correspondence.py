@@ -8,7 +8,7 @@ space can be the distorted one (``dist_out = dist``) or the undistorted pinhole 
 what ``cv2.undistort(image, K, dist)`` produces with ``K_out = K``); the two spaces are never mixed.
 
 Occlusion: when frame ``b``'s depth is given, a correspondence counts only where ``b`` sees the same
-surface (its depth at the projected pixel agrees within :data:`recon.tolerances.CORR_OCCLUSION_REL`).
+surface (its depth at the projected pixel agrees within :data:`OCCLUSION_REL`).
 
 Errors of homographies (the stitcher's output): frame ``a``'s pixels are mapped to frame ``b`` through the
 mosaic, ``H_b^-1 H_a``, and compared with the true correspondences: RMS in pixels and in mm on the wall

@@ -61,10 +61,8 @@ class PreprocessParams:
     detect_max_side: int | None = None
     """Run the specular detector on the frame area-averaged (in linear light) by the smallest integer factor
     that brings its longer side to at most this many px, and bring the mask back by bilinear interpolation
-    (>= 0.5); None (default) = full resolution. A speed option for large frames, not free: Potensic 1280 x 720
-    with 720 (half resolution), ratio detector 105 -> 33 ms CPU per frame, F1 against the renderer's masks
-    0.734 -> 0.707 (precision 0.61 -> 0.62, recall 0.92 -> 0.82; 4 preview frames of the tuning scene, anatomy
-    seed 3, seed 21)."""
+    (>= 0.5); None (default) = full resolution. A speed option for large frames that costs some recall.
+    Measurements: docs/notes.md#specular-detection-at-reduced-resolution"""
     inpaint_method: str = "telea"
     """``cv2.inpaint`` method: ``"telea"`` or ``"ns"``."""
     inpaint_radius_px: float = 3.0

@@ -98,9 +98,8 @@ class StitchParams:
     loop_holdout: bool = False
     """Keep the loop pairs only when a mosaic adjusted with half of them predicts the other half better
     (by ``loop_holdout_gain``) than the mosaic without them (held-out transfer error); otherwise the
-    mosaic of step 6 stays. Off by default: measured on the 100-frame open sequences, the held-out error
-    fell 21 % (Potensic), 4.9 % (Voyager) and 0.8 % (NanEye, where the loops cost 0.05 px of true
-    error); a gain threshold separating them was not validated beyond these three."""
+    mosaic of step 6 stays. Off by default: the gain threshold is not validated beyond three sequences.
+    Measurements: docs/notes.md#loop-hold-out"""
     loop_holdout_gain: float = 0.02
     """Relative held-out improvement the loop pairs must bring (``loop_holdout``), [0, 1)."""
     loop_rematch: bool = True

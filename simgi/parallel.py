@@ -8,19 +8,9 @@ same way for ``--workers 1``, ``--workers 8`` and ``--scheduler tcp://host:8786`
   127.0.0.1, started for the call and shut down after it;
 - ``scheduler="tcp://host:port"`` (or a ``distributed.Client``): an existing Dask cluster.
 
-Why Dask distributed (and not Ray, nor a bare ``concurrent.futures`` pool):
-
-- it is pure Python and pip-installable (``dask[distributed]``), with no daemon, object store or
-  native runtime to manage; a ``LocalCluster`` on loopback starts in a few seconds, so the tests exercise
-  the very code path that a real cluster runs;
-- it gives per-task retries on exceptions (``submit(..., retries=n)``) and, separately, *reschedules the
-  tasks of a worker that dies* (``distributed.scheduler.allowed-failures``) while its nanny restarts the
-  worker process. ``concurrent.futures.ProcessPoolExecutor`` instead breaks the whole pool when one worker
-  dies (``BrokenProcessPool``) and cannot tell which task killed it;
-- the same ``Client`` API talks to a cluster started by ``dask scheduler`` / ``dask worker`` on many
-  machines (or by dask-jobqueue / dask-kubernetes), so nothing here changes between laptop and cluster.
-  Ray would serve as well but brings a large binary runtime for no gain on this workload (independent
-  tasks, tiny results, files written by the tasks themselves).
+Dask distributed, not Ray nor a bare ``concurrent.futures`` pool: pure Python, per-task retries, the tasks of
+a dying worker rescheduled (a process pool breaks as a whole), and the same ``Client`` API on a laptop and a
+cluster. Measurements and the comparison: docs/notes.md#parallel-engine
 
 Contract for task functions (``fn``):
 
@@ -197,8 +187,8 @@ def _dask_config(retries: int, start_timeout: float) -> dict:
         # dying worker takes only its own task with it
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.comm.timeouts.connect": f"{start_timeout}s",
-        # Dask's fixed glibc trim threshold and 10 ms statistical profiler: together measured here at
-        # ~20 % extra CPU per numpy frame task (0.100 s vs 0.082 s); neither helps a render worker
+        # Dask's fixed glibc trim threshold and statistical profiler cost CPU per task and help no render
+        # worker (docs/notes.md#parallel-engine)
         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
         "distributed.worker.profile.enabled": False,
     }

@@ -8,13 +8,11 @@ import cv2
 import numpy as np
 import pytest
 
-from simgi import backend, sensor
+from simgi import sensor
 from simgi.calib import Board, sample_views, write_calibration
 from simgi.camera import CameraModel, preset
 from simgi.cli import main
-from simgi.tolerances import CALIB_CORNER_PX
-
-FAST = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()][-1]
+from tests.tolerances import CALIB_CORNER_PX
 
 
 def detect(path, pattern):
@@ -30,7 +28,7 @@ def corner_rms(found, truth):
     return min(np.sqrt(((found - truth) ** 2).sum(1).mean()), np.sqrt(((found[::-1] - truth) ** 2).sum(1).mean()))
 
 
-def _check_views(out, cam_name, variant=FAST):
+def _check_views(out, cam_name, variant):
     doc = json.loads((out / "board.json").read_text())
     cam = CameraModel.load(out / "camera.json")
     ref = preset(cam_name)
@@ -51,18 +49,19 @@ def _check_views(out, cam_name, variant=FAST):
 
 
 @pytest.mark.parametrize("cam_name,views,spp", [("naneye", 5, 32), ("voyager", 3, 16), ("potensic", 3, 16)])
-def test_chessboard_corners_match_projection(tmp_path, cam_name, views, spp):
+def test_chessboard_corners_match_projection(tmp_path, cam_name, views, spp, fast_variant):
     """The first views aim at the image corners, where the distortion is strongest."""
-    doc = write_calibration(tmp_path, preset(cam_name), n_views=views, seed=1, spp=spp, variant=FAST, quiet=True)
-    _check_views(tmp_path, cam_name)
+    doc = write_calibration(tmp_path, preset(cam_name), n_views=views, seed=1, spp=spp, variant=fast_variant,
+                            quiet=True)
+    _check_views(tmp_path, cam_name, fast_variant)
     assert doc["n_views"] == views and (tmp_path / "images" / f"{views - 1:06d}.png").is_file()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("cam_name", ["naneye", "voyager", "potensic"])
-def test_chessboard_corners_many_views(tmp_path, cam_name):
-    write_calibration(tmp_path, preset(cam_name), n_views=12, seed=2, spp=64, variant=FAST, quiet=True)
-    _check_views(tmp_path, cam_name)
+def test_chessboard_corners_many_views(tmp_path, cam_name, fast_variant):
+    write_calibration(tmp_path, preset(cam_name), n_views=12, seed=2, spp=64, variant=fast_variant, quiet=True)
+    _check_views(tmp_path, cam_name, fast_variant)
 
 
 @pytest.mark.slow
@@ -86,9 +85,9 @@ def test_views_cover_the_image_corners(cam_name, reach):
         assert r.max() > reach, (sx, sy, r.max())
 
 
-def test_flat_field_equals_vignetting(tmp_path):
+def test_flat_field_equals_vignetting(tmp_path, fast_variant):
     cam = preset("naneye")
-    doc = write_calibration(tmp_path, cam, n_views=4, seed=0, flat=True, variant=FAST, quiet=True)
+    doc = write_calibration(tmp_path, cam, n_views=4, seed=0, flat=True, variant=fast_variant, quiet=True)
     assert (tmp_path / "flat.json").is_file()
     ims = [cv2.imread(str(tmp_path / v["image"]), cv2.IMREAD_UNCHANGED)[..., ::-1] for v in doc["views"]]
     lin = np.mean([sensor.codes_to_linear(sensor.png_to_codes(im, 10), 10, cam.gain, cam.gamma) for im in ims], 0)
@@ -102,11 +101,11 @@ def test_flat_field_equals_vignetting(tmp_path):
     assert abs((eb / vb).mean() - 1) < 0.003
 
 
-def test_same_seed_same_bytes_and_cli(tmp_path, capsys):
+def test_same_seed_same_bytes_and_cli(tmp_path, capsys, fast_variant):
     a, b = tmp_path / "a", tmp_path / "b"
     for d in (a, b):
         assert main(["calib", "--camera", "naneye", "-o", str(d), "--views", "2", "--spp", "8", "-q",
-                     "--variant", FAST]) == 0
+                     "--variant", fast_variant]) == 0
     for k in range(2):
         assert (a / "images" / f"{k:06d}.png").read_bytes() == (b / "images" / f"{k:06d}.png").read_bytes()
     assert (a / "board.json").read_text() == (b / "board.json").read_text()

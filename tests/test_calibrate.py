@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.calibrate import (
     calibrate,
     corner_hull_mask,
@@ -24,6 +23,7 @@ from recon.calibrate import (
 from recon.undistort import undistort_image, undistorted_camera, valid_mask
 from simgi.camera import CameraModel, preset
 from simgi.errors import UserError
+from tests import tolerances as tol
 
 REPO = Path(__file__).resolve().parents[1]
 

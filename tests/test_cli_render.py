@@ -255,7 +255,7 @@ def test_real_scene_render_verify_resume_and_depth_on_mesh(real, tmp_path):
 
     import simgi.dataset
     from simgi.dataset import render_dataset
-    from simgi.tolerances import DEPTH_ON_MESH_MM
+    from tests.tolerances import DEPTH_ON_MESH_MM
 
     scene, cfg, sf, rf = real
     a, b = tmp_path / "a", tmp_path / "b"
@@ -319,7 +319,7 @@ def test_real_peristalsis_writes_per_frame_meshes_that_the_depth_lies_on(real, t
     import trimesh
 
     import simgi.dataset
-    from simgi.tolerances import DEPTH_ON_MESH_MM
+    from tests.tolerances import DEPTH_ON_MESH_MM
 
     scene = real[0]
     out = tmp_path / "peri"

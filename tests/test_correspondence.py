@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.correspondence import (
     Correspondences,
     grid_pixels,
@@ -21,6 +20,7 @@ from recon.correspondence import (
 )
 from recon.stitch_synth import serpentine_sequence, write_dataset
 from simgi.errors import UserError
+from tests import tolerances as tol
 
 NANEYE_DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 

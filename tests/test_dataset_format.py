@@ -8,7 +8,7 @@ import pytest
 
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
-from simgi.tolerances import POSE_ROUNDTRIP
+from tests.tolerances import POSE_ROUNDTRIP
 
 
 def test_depth_png_stores_round_z_times_100_and_zero_for_no_surface():

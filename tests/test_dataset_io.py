@@ -13,7 +13,7 @@ from simgi.config import load_scene
 from simgi.dataset import analytic, render_dataset, verify
 from simgi.dataset import format as fmt
 from simgi.errors import UserError
-from simgi.tolerances import DEPTH_ON_MESH_MM, POSE_ROUNDTRIP
+from tests.tolerances import DEPTH_ON_MESH_MM, POSE_ROUNDTRIP
 
 N = 4
 

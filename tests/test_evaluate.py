@@ -7,8 +7,8 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from recon import tolerances as tol
 from recon.evaluate import depth_error, fit_scale_offset, icp, map_error, surface_sample, transform, umeyama
+from tests import tolerances as tol
 
 
 def bumpy_mesh(n=60, size=40.0):

@@ -15,7 +15,7 @@ from simgi.config import load_scene
 from simgi.dataset import analytic, render_dataset
 from simgi.dataset.export import export
 from simgi.errors import UserError
-from simgi.tolerances import POSE_ROUNDTRIP
+from tests.tolerances import POSE_ROUNDTRIP
 
 
 def _quat_wxyz_to_R(qw, qx, qy, qz) -> np.ndarray:

@@ -7,7 +7,6 @@ import csv
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.cli import main as recon_main
 from recon.commands.features import choose_pairs
 from recon.correspondence import true_correspondences
@@ -21,6 +20,7 @@ from recon.features import (
     summarize,
 )
 from recon.stitch_synth import serpentine_sequence, write_dataset
+from tests import tolerances as tol
 
 DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 

@@ -6,9 +6,9 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from recon import tolerances as tol
 from recon.evaluate import map_error
 from recon.fusion import VoxelMap, backproject, fuse_depth_maps
+from tests import tolerances as tol
 
 RADIUS = 30.0
 

@@ -13,7 +13,7 @@ from simgi.config import AnatomyConfig, PeristalsisConfig
 from simgi.errors import ConfigError
 from simgi.peristalsis import PEAK_FRACTION, WaveParams, deform, displacement, sample_wave
 from simgi.rng import stream
-from simgi.tolerances import WAVE_AMPLITUDE_ATOL, WAVE_SPEED_RTOL
+from tests.tolerances import WAVE_AMPLITUDE_ATOL, WAVE_SPEED_RTOL
 
 
 @pytest.fixture(scope="module")

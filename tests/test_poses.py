@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from simgi.errors import UserError
 from simgi.poses import look_at_rotation, matrix_to_quaternion, parse_tum, quaternion_to_matrix, read_tum, write_tum
-from simgi.tolerances import POSE_ROUNDTRIP
+from tests.tolerances import POSE_ROUNDTRIP
 
 
 def random_poses(n, rng):

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from recon import preprocess as pp
-from recon import tolerances as tol
 from recon.cli import main as recon_main
 from recon.specular import mask_scores
 from recon.undistort import undistorted_camera
 from recon.vignetting import relative_rms
 from simgi.camera import CameraModel, preset
 from simgi.errors import UserError
+from tests import tolerances as tol
 from tests.test_specular import synthetic_frame
 
 REPO = Path(__file__).resolve().parents[1]

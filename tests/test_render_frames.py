@@ -14,15 +14,9 @@ from simgi import backend
 from simgi.camera import Lights, preset
 from simgi.config import SceneConfig
 from simgi.render import Renderer, ViewRenderer, box_cavity, plane_mesh
-from simgi.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
-
-VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
-FAST = VARIANTS[-1]
+from tests.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
 
 
-
-
-@pytest.mark.parametrize("variant", VARIANTS)
 def test_specular_mask_film_on_off(variant):
     cam = preset("naneye").resized(48 if variant == "scalar_rgb" else 128)
     v, f, uv = plane_mesh(15.0, 300.0, 10.0)
@@ -48,7 +42,6 @@ def test_specular_mask_film_on_off(variant):
     assert (out[True].radiance[m].sum(-1) > out[False].radiance[m].sum(-1)).all()
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 def test_same_seed_same_bytes(variant):
     cam = preset("naneye").resized(40 if variant == "scalar_rgb" else 100)
     v, f, uv = box_cavity((40.0, 40.0, 60.0), 1)
@@ -70,29 +63,30 @@ def test_same_seed_same_bytes(variant):
     assert a.rgb.tobytes() != d.rgb.tobytes()
 
 
-def test_production_adds_interreflections():
+def test_production_adds_interreflections(fast_variant):
     """Closed cavity: path-traced radiance exceeds direct light; both agree where nothing bounces (open plane)."""
     cam = preset("naneye").resized(64)
     v, f, uv = box_cavity((30.0, 30.0, 40.0), 1)
     mat = backend.Material(np.array([0.7, 0.7, 0.7]), film=False)
     T = np.eye(4)
     T[2, 3] = -10.0
-    pre = ViewRenderer([(v, f, uv, mat)], cam, spp=16, variant=FAST).render_raw(T, 1)
+    pre = ViewRenderer([(v, f, uv, mat)], cam, spp=16, variant=fast_variant).render_raw(T, 1)
     pro = ViewRenderer([(v, f, uv, mat)], cam, spp=16, quality="production", max_depth=6,
-                       variant=FAST).render_raw(T, 1)
+                       variant=fast_variant).render_raw(T, 1)
     ratio = pro.radiance.mean() / pre.radiance.mean()
     assert ratio > 1.5, ratio  # albedo 0.7 closed box: indirect light is comparable to direct
     pv, pf, _ = plane_mesh(20.0, 300.0)
-    a = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, variant=FAST).render_raw(np.eye(4), 1)
-    b = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, quality="production", variant=FAST).render_raw(np.eye(4), 1)
+    a = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, variant=fast_variant).render_raw(np.eye(4), 1)
+    b = ViewRenderer([(pv, pf, None, mat)], cam, spp=8, quality="production",
+                     variant=fast_variant).render_raw(np.eye(4), 1)
     np.testing.assert_allclose(b.radiance.mean(), a.radiance.mean(), rtol=0.01)
 
 
-def _fake_sequence(deforming: bool, n: int = 3):
+def _fake_sequence(deforming: bool, variant: str, n: int = 3):
     """A Sequence look-alike: a box cavity, camera moving forward, optional rigid 'deformation' in z."""
     v, f, uv = box_cavity((50.0, 50.0, 120.0), 2)
     cfg = SceneConfig()
-    cfg = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, spp=2, variant=FAST),
+    cfg = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render, spp=2, variant=variant),
                               material=dataclasses.replace(cfg.material, texture_px_per_mm=4.0))
     poses = np.repeat(np.eye(4)[None], n, 0)
     poses[:, 2, 3] = np.linspace(-30.0, -20.0, n)
@@ -103,10 +97,10 @@ def _fake_sequence(deforming: bool, n: int = 3):
     return seq, trimesh.Trimesh(v, f, process=False)
 
 
-def test_renderer_frame_order_does_not_matter():
-    seq, _ = _fake_sequence(False)
+def test_renderer_frame_order_does_not_matter(fast_variant):
+    seq, _ = _fake_sequence(False, fast_variant)
     r = Renderer(seq)
-    assert r.variant == FAST
+    assert r.variant == fast_variant
     f2 = r.render(2)
     r.render(0)
     f2b = r.render(2)
@@ -118,8 +112,8 @@ def test_renderer_frame_order_does_not_matter():
         r.render(3)
 
 
-def test_renderer_updates_vertices_when_deforming():
-    seq, mesh = _fake_sequence(True)
+def test_renderer_updates_vertices_when_deforming(fast_variant):
+    seq, mesh = _fake_sequence(True, fast_variant)
     r = Renderer(seq)
     for i in (2, 0, 1):
         fr = r.render(i)
@@ -131,13 +125,13 @@ def test_renderer_updates_vertices_when_deforming():
         assert dist.max() < DEPTH_ON_MESH_MM
 
 
-def test_stomach_scene_frame():
+def test_stomach_scene_frame(fast_variant):
     """The default stomach: GT depth on the mesh; enough SIFT features on the sensor image for matching."""
     from simgi.config import load_scene
     from simgi.sequence import Sequence
 
     cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "material.texture_px_per_mm=6.0",
-                                             f"render.variant={FAST}"])
+                                             f"render.variant={fast_variant}"])
     seq = Sequence.from_config(cfg, frames=2)
     r = Renderer(seq)
     fr = r.render(1)
@@ -161,11 +155,12 @@ def test_stomach_scene_frame():
     assert len(kp) >= 100, len(kp)
 
 
-def test_lights_follow_the_camera():
+def test_lights_follow_the_camera(fast_variant):
     """Moving camera and LEDs together towards a wall by d changes the centre radiance as 1/z^2 (mu = 0)."""
     cam = dataclasses.replace(preset("naneye").resized(32), lights=Lights(((0.0, 0.0, 0.0),), 10.0, 0.0))
     v, f, _ = plane_mesh(30.0, 300.0)
-    r = ViewRenderer([(v, f, None, backend.Material(np.array([0.5] * 3), film=False))], cam, spp=1, variant=FAST)
+    mat = backend.Material(np.array([0.5] * 3), film=False)
+    r = ViewRenderer([(v, f, None, mat)], cam, spp=1, variant=fast_variant)
     vals = []
     for z in (0.0, 10.0):
         T = np.eye(4)
@@ -188,7 +183,7 @@ def _bilinear_repeat(tex: np.ndarray, uv: np.ndarray) -> np.ndarray:
                                                                          + fx * g(y0 + 1, x0 + 1)))
 
 
-def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
+def test_triplanar_albedo_known_answer_and_sticks_to_tissue(fast_variant):
     """A z-facing plane: albedo = the tile at (x, y) / tile + offset; moving mesh and camera together
     (a deformation that is a translation) leaves the albedo image unchanged."""
     from simgi.texture import mucosa_albedo
@@ -198,7 +193,7 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     mat = backend.Material(tex, film=False, triplanar_tile_mm=tile)
     cam = preset("naneye").resized(64)
     v, f, uv = plane_mesh(12.0, 40.0)
-    r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=FAST)
+    r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=fast_variant)
     depth, _, alb, _, _ = r.scene.render_gt(np.eye(4))
     P = cam.backproject(depth).reshape(-1, 3)
     expect = _bilinear_repeat(tex, np.stack([P[:, 0] / tile + 0.71, P[:, 1] / tile + 0.23], 1))
@@ -211,12 +206,13 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue():
     np.testing.assert_allclose(alb2, alb, atol=2e-4)  # float32 barycentrics of the moved triangles
 
 
-@pytest.mark.skipif(len(VARIANTS) < 2, reason="needs scalar_rgb and a JIT variant")
-def test_scenes_of_two_variants_interleave():
+def test_scenes_of_two_variants_interleave(fast_variant):
+    if fast_variant == "scalar_rgb":
+        pytest.skip("needs scalar_rgb and a JIT variant")
     cam = preset("naneye").resized(32)
     v, f, uv = plane_mesh(20.0, 100.0)
     m = backend.Material(np.array([0.5] * 3), film=False)
-    a = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant=VARIANTS[-1])
+    a = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant=fast_variant)
     b = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant="scalar_rgb")
     ra, rb, ra2 = a.render_raw(np.eye(4)), b.render_raw(np.eye(4)), a.render_raw(np.eye(4))
     assert a.variant != b.variant
@@ -225,11 +221,11 @@ def test_scenes_of_two_variants_interleave():
     np.testing.assert_allclose(ra.radiance.mean(), rb.radiance.mean(), rtol=0.02)
 
 
-def test_frozen_frames_replay_bit_identical_to_traced_frames():
+def test_frozen_frames_replay_bit_identical_to_traced_frames(fast_variant):
     """JIT variants freeze the two render passes (dr.freeze): after the first frames they are replayed, not
     re-traced, and every output equals the traced (unfrozen) render of the same pose and seed, bit for bit;
     the GT pass without mi.render equals the mi.render GT pass through the centre-only camera."""
-    seq, mesh = _fake_sequence(False, n=6)
+    seq, mesh = _fake_sequence(False, fast_variant, n=6)
     sc = Renderer(seq).view.scene
     if sc._frozen is None:
         pytest.skip("no JIT variant")

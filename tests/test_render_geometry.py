@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import trimesh
 
 from simgi import backend
 from simgi.camera import preset
 from simgi.render import ViewRenderer, box_cavity, plane_mesh, sphere_cavity
-from simgi.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
-
-VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
+from tests.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -55,7 +52,6 @@ def check_geometry(mesh: trimesh.Trimesh, out, cam, T_wc):
     return hit
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 def test_box_cavity_depth_on_mesh(variant):
     v, f, uv = box_cavity((60.0, 50.0, 80.0), 2)
     mesh = trimesh.Trimesh(v, f, process=False)
@@ -69,8 +65,8 @@ def test_box_cavity_depth_on_mesh(variant):
     np.testing.assert_allclose(out.albedo[hit], np.broadcast_to([0.5, 0.3, 0.3], (hit.sum(), 3)), atol=1e-6)
 
 
-@pytest.mark.parametrize("variant", VARIANTS[-1:])
-def test_sphere_cavity_depth_and_normals(variant):
+def test_sphere_cavity_depth_and_normals(fast_variant):
+    variant = fast_variant
     R = 30.0
     v, f, uv = sphere_cavity(R, 4)
     mesh = trimesh.Trimesh(v, f, process=False)
@@ -85,7 +81,6 @@ def test_sphere_cavity_depth_and_normals(variant):
     assert rr.max() <= R + 1e-3 and rr.min() > R * 0.995
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 def test_partial_view_has_empty_pixels(variant):
     """A plane covering part of the view: pixels without surface have depth 0 and normal 0."""
     v, f, _ = plane_mesh(20.0, 5.0, 35.0)

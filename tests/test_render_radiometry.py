@@ -10,9 +10,7 @@ import pytest
 from simgi import backend
 from simgi.camera import Lights, preset
 from simgi.render import ViewRenderer, plane_mesh
-from simgi.tolerances import RADIOMETRY_RTOL
-
-VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
+from tests.tolerances import RADIOMETRY_RTOL
 
 
 def small_camera(name: str, width: int, lights: Lights, **kw):
@@ -51,7 +49,6 @@ def analytic_radiance(points: np.ndarray, normal: np.ndarray, lights: Lights, rh
     return L
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("tilt_deg,mu", [(0.0, 2.0), (30.0, 1.0)])
 def test_single_led_at_optical_centre_pixel_centres(variant, tilt_deg, mu):
     lights = Lights(((0.0, 0.0, 0.0),), 80.0, mu)
@@ -70,7 +67,6 @@ def test_single_led_at_optical_centre_pixel_centres(variant, tilt_deg, mu):
     assert spec.max() == 0.0  # film off: no specular part
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
 def test_ring_of_leds_box_filtered_pixels(variant):
     """Default ring of 4 LEDs at 2 mm, antialiased render vs the analytic radiance averaged over each pixel."""
     lights = Lights.ring(4, 2.0, 60.0, 1.0)
@@ -100,9 +96,9 @@ def test_ring_of_leds_box_filtered_pixels(variant):
         assert np.abs(rel).max() < RADIOMETRY_RTOL, np.abs(rel).max()
 
 
-@pytest.mark.parametrize("variant", VARIANTS[-1:])
-def test_led_shadow(variant):
+def test_led_shadow(fast_variant):
     """A small occluder between an LED and the wall casts a shadow with zero direct light."""
+    variant = fast_variant
     lights = Lights(((0.0, 0.0, 0.0),), 50.0, 0.0)
     cam = small_camera("naneye", 64, lights)
     wall = plane_mesh(20.0, 200.0)

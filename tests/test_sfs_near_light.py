@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.sfs.near_light import (
     DEFAULT_EDGE_MIN_SIDE,
     fronto_parallel_depth,
@@ -14,6 +13,7 @@ from recon.sfs.near_light import (
     render_radiance,
     surface_normals,
 )
+from tests import tolerances as tol
 
 RING = np.array([[1.414, 1.414, 0.0], [-1.414, 1.414, 0.0], [-1.414, -1.414, 0.0], [1.414, -1.414, 0.0]])
 CENTRE = np.zeros((1, 3))

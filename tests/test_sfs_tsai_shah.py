@@ -12,7 +12,6 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.sfs.illuminant import estimate_illuminant
 from recon.sfs.tsai_shah import (
     DEFAULT_DAMPING,
@@ -22,7 +21,8 @@ from recon.sfs.tsai_shah import (
     reflectance,
     tsai_shah,
 )
-from simgi import tolerances as simgi_tol
+from tests import tolerances as simgi_tol
+from tests import tolerances as tol
 
 N = 128
 

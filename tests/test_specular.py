@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.specular import (
     ArnoldParams,
     TuranParams,
@@ -20,6 +19,7 @@ from recon.specular import (
     scores_from_counts,
 )
 from simgi.errors import UserError
+from tests import tolerances as tol
 
 #: A pixel is specular in the synthetic ground truth where the specular term exceeds this (linear).
 SPEC_GT_LEVEL = 0.1
@@ -296,15 +296,14 @@ def test_ratio_finds_nothing_without_highlights():
 
 
 @pytest.fixture(scope="module")
-def naneye_film_frames():
+def naneye_film_frames(fast_variant):
     """A NanEye preview frame of the stomach (anatomy seed 5, seed 7: neither tuning nor scoring data),
     film on and film off. Returns [(display BGR (h, w, 3) float32, gt mask (h, w) bool)] for on, off."""
-    from simgi.backend import available_variants
     from simgi.config import load_scene
     from simgi.render import Renderer
     from simgi.sequence import Sequence
 
-    variant = "llvm_ad_rgb" if "llvm_ad_rgb" in available_variants() else "scalar_rgb"
+    variant = fast_variant
     out = []
     for film in ("true", "false"):
         cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "seed=7", "anatomy.seed=5",

@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.cli import main as recon_main
 from recon.commands.stitch import prepare_frames
 from recon.correspondence import grid_pixels, score_homographies, transfer
@@ -22,6 +21,7 @@ from recon.stitch import StitchParams, match_frames, stitch
 from recon.stitch_eval import compare_on_group
 from recon.stitch_peer import opencv_stitch
 from recon.stitch_synth import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
+from tests import tolerances as tol
 
 DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 

@@ -12,8 +12,8 @@ from simgi.camera import camera_from_config
 from simgi.config import load_scene
 from simgi.errors import UserError
 from simgi.sequence import Sequence
-from simgi.tolerances import TRAJECTORY_SPEED_RTOL
 from simgi.trajectory import WallQuery, camera_footprint, path_parameter, serpentine_path
+from tests.tolerances import TRAJECTORY_SPEED_RTOL
 
 COARSE = ["anatomy.resolution_mm=3.0"]
 

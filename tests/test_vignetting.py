@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.vignetting import (
     RGSParams,
     correct,
@@ -20,6 +19,7 @@ from recon.vignetting import (
 )
 from simgi.camera import preset
 from simgi.errors import UserError
+from tests import tolerances as tol
 from tests.test_specular import synthetic_frame
 
 

@@ -64,18 +64,12 @@ from scipy.sparse import linalg as splinalg
 #: Default weight of the inverse-depth curvature term.
 DEFAULT_SMOOTHNESS = 0.5
 #: Edge-aware normals: ``eps`` of the one-sided difference weights (relative depth change squared; 0.01 =
-#: 10 % per pixel), see :func:`_masked_diff`. Tuned on a stomach sequence of seed 7 / anatomy seed 5.
+#: 10 % per pixel), see :func:`_masked_diff`.
+#: Measurements: docs/notes.md#near-light-edge-weights
 DEFAULT_EDGE_EPS = 0.01
 #: Edge-aware normals only on pyramid levels whose longer side has at least this many pixels: on coarser
-#: ones a pixel spans millimetres and ordinary wall curvature looks like a jump (measured: the open-wall gate
-#: at 32 px, 8.4 % -> 10.7 % with them; the stomach tuning sequence at 64 px loses 7.98 -> 8.23 % by it).
-#: 96, not 48: at 64 px the edge-aware blend cost the full-sensor-path plane known answer its 2 % (2.54 %
-#: on llvm_ad_rgb, 0.71 % without). Cause, found later: the blend let the two darkest corner pixels detach
-#: from their neighbours (25-26 mm too far, see :func:`_masked_diff`); fixed there (0.74 % with edge-aware
-#: normals at every level, tests/test_sfs_near_light.py), so 48 is safe again: NanEye preview stomach
-#: (the error-budget bench's baseline sequence, frames 0/5/10/15, recon run --max-side 64) 8.69 % at 96 ->
-#: 7.53 % at 48.
-#: Kept at 96 here because recon run's published figures were measured with it.
+#: ones a pixel spans millimetres and ordinary wall curvature looks like a jump.
+#: Measurements: docs/notes.md#near-light-edge-weights
 DEFAULT_EDGE_MIN_SIDE = 96
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
 DEFAULT_SIGMA_R = 0.3

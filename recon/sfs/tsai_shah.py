@@ -26,77 +26,45 @@ applied to all pixels at once (Jacobi; Tsai and Shah's own C code also reads ``Z
 Kalman-style gain, ``K = S df / (W + S df^2)``; with a constant ``S = 1`` this is the damped Newton step
 ``-f df / (df^2 + W)`` (``damping = W``). This is ``scheme="paper"`` (default).
 
-Why the paper's scheme fails on steep surfaces (measured in tests/test_sfs_tsai_shah.py). Linearising the
-per-pixel equation in the neighbours, an error propagates as
-``dZ(x, y) = w_p dZ(x-1, y) + w_q dZ(x, y-1)`` with ``w_p = R_p / (R_p + R_q)``, ``w_q = R_q / (R_p + R_q)``.
-Where ``R_p`` and ``R_q`` have opposite signs one weight exceeds 1 and the other is negative: a checkerboard
-error grows by ``|w_p - w_q| > 1`` per pixel, and on the curve ``R_p + R_q = 0`` the update is singular.
-``(R_p, R_q)`` is, up to a positive factor, minus the image projection of the light's component tangent to the
-surface, so on a sphere these unstable wedges fan out from the brightest point over about half of the
-visible surface, whatever the light. Even started from the true sphere, with the true heights held outside
-0.9 of its radius, the paper's update drifts away from it (radius 50 px, slant 30, tilt 45 deg: 8.2 % of
-the radius after 50 sweeps, 15.5 % after 300, after a scale-and-offset fit; the upwind scheme below, started
-from the truth, stays at 0.3 %; test_true_sphere_is_unstable_under_the_paper_update). A fixed orientation
-cannot fix this (``orient``); Gauss-Seidel ordering does not either (same weights; measured 15.0 % from the
-truth, 15.8 % from zero).
+Why the paper's scheme fails on steep surfaces. Linearising the per-pixel equation in the neighbours, an
+error propagates as ``dZ(x, y) = w_p dZ(x-1, y) + w_q dZ(x, y-1)`` with ``w_p = R_p / (R_p + R_q)``,
+``w_q = R_q / (R_p + R_q)``. Where ``R_p`` and ``R_q`` have opposite signs one weight exceeds 1 and the other
+is negative: a checkerboard error grows by ``|w_p - w_q| > 1`` per pixel, and on ``R_p + R_q = 0`` the update
+is singular. On a sphere these unstable wedges fan out from the brightest point over about half of the
+visible surface, whatever the light; neither a fixed orientation nor Gauss-Seidel ordering removes them.
 
-``scheme="upwind"`` keeps Tsai and Shah's per-pixel equation ``f(Z(x, y)) = 0`` with one-sided
-differences and Jacobi sweeps from ``Z^0 = 0``, with two changes:
+``scheme="upwind"`` keeps Tsai and Shah's per-pixel equation with one-sided differences and Jacobi sweeps
+from ``Z^0 = 0``, with two changes:
 
-1. each axis's one-sided difference is taken towards the *brighter* of the two neighbours
-   (``p = Z(x, y) - Z(x-1, y)`` if ``E(x-1, y) > E(x+1, y)``, else ``p = Z(x+1, y) - Z(x, y)``; the same for
-   ``q``), so information flows outwards from the brightest point, the singular point of the image, as in
-   characteristic-strip methods: the weights ``w_p, w_q`` are then both in [0, 1] (a monotone scheme);
-2. the per-pixel equation is solved exactly on its upwind branch (the root where ``R`` increases with
-   ``Z(x, y)``, lit side), instead of taking one Newton step of it: for a Lambertian ``R`` it is a quadratic in
-   ``Z(x, y)`` (closed form). One Newton step, the paper's, jumps between the quadratic's two roots on steep
-   slopes (it reaches the wrong one on the far side of the sphere). Where the quadratic has no root on that
-   branch (the image is brighter than any slope allows, near the brightest point), the vertex of the
-   quadratic is used.
+1. each axis's one-sided difference is taken towards the *brighter* of the two neighbours, so information
+   flows outwards from the brightest point, as in characteristic-strip methods: the weights ``w_p, w_q`` are
+   then both in [0, 1] (a monotone scheme);
+2. the per-pixel equation is solved exactly on its upwind branch (for a Lambertian ``R`` a quadratic in
+   ``Z(x, y)``, closed form) instead of by one Newton step, which jumps between the two roots on steep
+   slopes; where that branch has no root (near the brightest point) the quadratic's vertex is used.
 
-Where the upwind rule holds and where it does not (measured in tests/test_sfs_tsai_shah.py). The stable
-direction is, per pixel, the sign of ``(R_p, R_q)`` at the *true* slope; "towards the brighter neighbour"
-equals it where the surface is a dome (negative curvature, ``grad E = Hess(Z) (R_p, R_q)``), e.g. a sphere,
-and is its opposite on convex (cup-like) parts. So the upwind scheme recovers an orthographic Lambertian
-sphere (0.3 % of the radius at slant 30 deg, module tests) but diverges on the convex skirt of a shallow
-Gaussian bump, which the paper's scheme recovers; and it also diverged at slant 45 deg and above in our
-runs without a bound on the slopes: from ``Z = 0`` the near-terminator pixels (E ~ 0) of the rim reach
-heights of 1e3-1e4 px within 10 sweeps and spread, although the true sphere is a stable fixed point (0.6 %
-at slant 40 deg started from the truth). Keeping each pixel's one-sided differences within ``max_slope`` of
-its neighbours (a safeguard, not in the paper; the scored region's true slopes are <= 2.1) removes that up
-to slant 45 deg; at slant 60 deg it still misses (measured 6.9 %). On a Mitsuba render of the sphere
-(:func:`simgi.backend.render_distant_light_view`, box-filtered pixels, tessellated sphere) it measures 0.10 %
-at slant 0, 0.45 % at 30 and 0.83 % at 45 deg; at 60 deg 2.2 % there against 6.9 % on the exact per-pixel
-render, i.e. that slant is at the edge of what the scheme does. Neither scheme is a general solver; the
-paper's stays the default.
+"Towards the brighter neighbour" is the stable direction where the surface is a dome (a sphere) and the
+unstable one on cup-like parts (the skirt of a bump), and one-sided differences are kept within
+``max_slope`` of the neighbours (a safeguard, not in the paper) so that near-terminator pixels cannot run
+away at oblique light.
 
-``scheme="boundary"`` (the bump's solver) keeps the same per-pixel equation and one-sided differences but lets
-information flow *in* from the mask's boundary, where ``Z = 0``, as Rouy and Tourin's viscosity-solution scheme
-does for the eikonal case (Rouy, E. and Tourin, A., "A viscosity solutions approach to shape-from-shading",
-SIAM J. Numer. Anal. 29(3), 1992), generalised here to an oblique light by enumerating the Godunov cases: per
-pixel, the four quadrants of one-sided differences (both axes upwinded, roots with ``s_x R_p <= 0`` and
-``s_y R_q <= 0``, i.e. the height rises from its neighbours) and the four single-axis cases (the other axis's
-slope at the value that maximises ``R``, kept only where it lies between that axis's two one-sided
-differences); the pixel takes the smallest candidate, starting from heights above any solution
-(``max_slope * max(h, w)``), so heights only decrease. It recovers the shallow bump (1.1 % of the amplitude at
-slant 30 deg, every tilt, no fit; 0.3 % at slant 0) and the sphere under a near-frontal light (2.2 % at slant 0,
-2.4 % at slant 5, Mitsuba render), but not an obliquely lit sphere (12.6 % at slant 30): there the edge of the
-attached shadow is a boundary whose heights the image does not give (with the true heights held in the shadow
-it reaches 3.5 %). It costs about 10 times a sweep of the other schemes, and needs about ``2 (h + w)`` sweeps
-where the light is oblique (information moves one pixel per sweep along each axis).
+``scheme="boundary"`` keeps the same per-pixel equation but lets information flow *in* from the mask's
+boundary, where ``Z = 0``, as Rouy and Tourin's viscosity-solution scheme does for the eikonal case (Rouy, E.
+and Tourin, A., "A viscosity solutions approach to shape-from-shading", SIAM J. Numer. Anal. 29(3), 1992),
+generalised to an oblique light by enumerating the Godunov cases: the four quadrants of one-sided
+differences (roots with ``s_x R_p <= 0`` and ``s_y R_q <= 0``) and the four single-axis cases (the other
+axis's slope at the value that maximises ``R``, kept only between that axis's one-sided differences); the
+pixel takes the smallest candidate, starting from heights above any solution (``max_slope * max(h, w)``), so
+heights only decrease. It recovers shallow bumps and frontally lit spheres, not an obliquely lit sphere,
+whose attached-shadow edge is a boundary the image does not give heights for.
 
 ``scheme="auto"`` runs ``upwind`` and ``boundary`` and keeps the height whose shading, computed with central
 differences (independent of either scheme's one-sided choices), explains the image better (median
-``|R - E|`` over the mask eroded by 2 px, :func:`shading_residual`): on the Mitsuba sphere it keeps upwind
-(median residual 0.003 vs 0.010 at slant 30), on the bump boundary (0.0003 vs 0.10). It is the one option
-that passes both known answers (sphere 0.1-0.8 % of the radius at slant 0-45 deg; bump 1.1 % at slant 30 deg).
-It cannot choose at slant 0, where a surface and its mirror image shade alike (the bump at slant 0: both
-residuals vanish and it keeps the wrong one, 51 %), and costs both solves. It is not the pipeline's default:
+``|R - E|`` over the mask eroded by 2 px, :func:`shading_residual`). It cannot choose at slant 0, where a
+surface and its mirror image shade alike, and costs both solves. Neither scheme is a general solver:
 ``recon run`` keeps the paper's scheme (the seed paper's method, whose figures the validation reproduces).
-On real-looking frames neither known answer's assumptions hold (a near light inside a cavity): NanEye
-preview stomach (scenes/stomach.toml, the error-budget bench's baseline sequence, frames 0/5/10/15,
-``recon run --sfs tsai-shah``, one scale per frame), depth RMS 47.0 % with ``paper``, 77.2 % with
-``upwind``, 55.9 % with ``auto``, at 1 : 6 : 27 times the run time (5.6, 35, 152 s for the 4 frames).
+
+Measurements of each scheme: docs/notes.md#tsai-shah-schemes
 
 The result is a height in pixel units, determined up to an additive constant and, in practice, a scale:
 score it after a fit (see :func:`recon.evaluate.fit_scale_offset`).
@@ -109,7 +77,7 @@ import numpy as np
 #: Default damping W of the Newton step (Tsai & Shah's Kalman gain with S = 1).
 DEFAULT_DAMPING = 1e-2
 #: Default bound on the one-sided slopes of ``scheme="upwind"`` (pixels per pixel; 5 = 79 deg from the view
-#: axis). Chosen among 5, 10, 20 on the test sphere (slant 45 deg: 0.5, 0.9, 4.4 % of the radius).
+#: axis). Chosen among 5, 10, 20 on the test sphere: docs/notes.md#tsai-shah-schemes
 DEFAULT_MAX_SLOPE = 5.0
 
 

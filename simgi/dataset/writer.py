@@ -13,7 +13,7 @@ Guarantees
 * ``--resume`` re-checks the checksums of the frames already marked done and re-renders any that fail, and
   refuses a different resolved config, frame count, variant or generator version (naming what differs).
 
-The integration with the geometry and rendering rooms is :func:`open_sequence` and :func:`make_renderer`;
+The integration with the geometry and the renderer is :func:`open_sequence` and :func:`make_renderer`;
 :func:`render_dataset` accepts replacements for both (tests use the exact analytic scene of
 :mod:`simgi.dataset.analytic`).
 
@@ -79,19 +79,19 @@ class RenderSummary:
 
 # ---- integration points -------------------------------------------------------------------------------------
 def open_sequence(cfg, frames: int | None = None):
-    """The scene's sequence (geometry room): ``simgi.sequence.Sequence.from_config``."""
+    """The scene's sequence (the geometry): ``simgi.sequence.Sequence.from_config``."""
     try:
         from simgi.sequence import Sequence
-    except ImportError as e:  # pragma: no cover - only while the geometry room has not landed
+    except ImportError as e:  # pragma: no cover - a broken install
         raise UserError(f"simgi.sequence is not available ({e}); cannot render a scene") from None
     return Sequence.from_config(cfg, frames=frames)
 
 
 def make_renderer(seq):
-    """The renderer of a sequence (rendering room): ``simgi.render.Renderer``."""
+    """The renderer of a sequence: ``simgi.render.Renderer``."""
     try:
         from simgi.render import Renderer
-    except ImportError as e:  # pragma: no cover - only while the rendering room has not landed
+    except ImportError as e:  # pragma: no cover - a broken install
         raise UserError(f"simgi.render is not available ({e}); cannot render a scene") from None
     return Renderer(seq)
 
@@ -537,8 +537,8 @@ def describe_renderer(renderer) -> dict:
 #: Bytes per pixel of one frame's files before PNG compression: rgb, clean, normal, albedo 6 each, depth 2,
 #: specular 1.
 RAW_BYTES_PER_PIXEL = 27
-#: Smallest PNG size / raw size expected of rendered frames (noisy 16-bit data barely compresses; measured
-#: 0.4-0.9 on NanEye renders): the disk estimate is a lower bound, so only jobs that cannot fit are refused.
+#: Smallest PNG size / raw size expected of rendered frames (noisy 16-bit data barely compresses): the disk
+#: estimate is a lower bound, so only jobs that cannot fit are refused. Measurements: docs/notes.md#disk-estimate
 PNG_MIN_RATIO = 0.25
 #: Bytes of memory per mesh vertex while rendering (trimesh arrays and caches, the Mitsuba copy, its BVH).
 BYTES_PER_VERTEX = 400

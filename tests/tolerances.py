@@ -1,13 +1,36 @@
-"""Named tolerances and targets of the reconstruction modules, in one place."""
+"""Test tolerances and targets, in one place: what a known answer or a benchmark check must meet.
+
+Thresholds the library needs at run time stay in the package (:mod:`simgi.tolerances`).
+"""
+
+# ---- geometry, rendering, dataset (simgi) ----------------------------------------------------------------
+#: TUM pose files round-trip translation (mm) and quaternion components to this.
+POSE_ROUNDTRIP = 1e-9
+#: Distance (mm) below which two vertices count as coincident when checking watertightness.
+MERGE_MM = 1e-6
+#: Relative tolerance of the peristaltic wave speed measured from the mesh over time.
+WAVE_SPEED_RTOL = 0.05
+#: Back-projected depth pixels must lie on the mesh within this distance (mm).
+DEPTH_ON_MESH_MM = 0.02
+#: Rendered normals must agree with mesh normals within this angle (degrees).
+NORMAL_DEG = 1.0
+#: Radiometric known-answer test (flat Lambertian wall, one point light): relative error.
+RADIOMETRY_RTOL = 0.02
+#: Chessboard corners found in rendered calibration views vs cv2.projectPoints (px RMS).
+CALIB_CORNER_PX = 0.3
+#: Peristalsis: measured peak contraction vs the documented amplitude profile (fraction of the radius).
+WAVE_AMPLITUDE_ATOL = 2e-3
+#: Capsule speed measured from consecutive poses (no wander) vs trajectory.speed_mm_s, relative.
+TRAJECTORY_SPEED_RTOL = 0.02
 
 # ---- preprocessing (recon.specular, recon.vignetting, recon.calibrate) ---------------------------------
-#: Target F1 of the default specular detector against ground-truth masks (issue 5).
+#: Target F1 of the default specular detector against ground-truth masks.
 SPECULAR_F1_MIN = 0.7
 #: On a frame without highlights a detector may flag at most this fraction of the pixels.
 SPECULAR_FP_FRAC_MAX = 0.01
 #: Inpainted highlights: RMS error against the diffuse signal under them, relative to its mean.
 INPAINT_REL_RMS_MAX = 0.1
-#: Vignetting: RMS of V_est / V_true - 1 after one global scale (issue 5).
+#: Vignetting: RMS of V_est / V_true - 1 after one global scale.
 VIGNETTING_REL_RMS_MAX = 0.05
 #: OpenCV's own calibration regression tolerances (modules/python/test/test_calibration.py):
 #: |rms - ref| < 0.01 px, L1 norm of K - K_ref < 10, L1 norm of dist - dist_ref < 0.05.
@@ -22,7 +45,7 @@ CALIB_INTRINSICS_RTOL = 0.005
 CALIB_DISTORTION_FIELD_PX = 0.5
 CALIB_RMS_PX = 0.3
 
-# ---- feature matching and stitching (recon.features, recon.stitch, recon.correspondence; issue 6) -----
+# ---- feature matching and stitching (recon.features, recon.stitch, recon.correspondence ) -----------
 #: True correspondences from depth + poses vs the closed-form homography of a plane (px).
 CORR_PLANE_PX = 1e-6
 #: Our stitcher on synthetic planar sequences (textured plane, known poses): RMS true error of all
@@ -35,16 +58,15 @@ PEER_RECOVERY_PX = 1.0
 #: Best feature method on a synthetic pair: RMS true error of its RANSAC inliers (px).
 FEATURES_BEST_TRUE_PX = 0.5
 
-# ---- shape-from-shading, map, evaluation (room E) ----------------------------------------------------
+# ---- shape-from-shading, map, evaluation ----------------------------------------------------------
 #: Near-light SfS on an exactly rendered sphere / tilted plane (co-located or ring LEDs, known photometry):
-#: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit (brief: 2 %).
+#: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit.
 SFS_NEAR_LIGHT_REL = 0.02
 #: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset
-#: fit, as a fraction of the radius, over r < 0.9 R and lit pixels (brief: 3 %; met by scheme="upwind" at
-#: slant <= 45 deg, 0.08-0.53 %, not at 60 deg, 6.9 %; NOT met by the paper's scheme, 15.5 %; see
-#: tests/test_sfs_tsai_shah.py).
+#: fit, as a fraction of the radius, over r < 0.9 R and lit pixels (which scheme meets it:
+#: docs/notes.md#tsai-shah-schemes).
 SFS_TSAI_SHAH_SPHERE_REL = 0.03
-#: Tsai-Shah height is in pixels: on that sphere the fitted scale must be within this of 1 (measured 0.975-0.99).
+#: Tsai-Shah height is in pixels: on that sphere the fitted scale must be within this of 1.
 SFS_TSAI_SHAH_SPHERE_SCALE = 0.05
 #: Tsai-Shah on a shallow bump (slopes <= 0.15) under an oblique distant light: RMS height error, no fit,
 #: as a fraction of the bump's amplitude.
@@ -66,5 +88,5 @@ SPECULAR_RATIO_FAINT_RECALL_MIN = 0.7
 #: Intensity-ratio detector on a rendered NanEye preview frame (film on): F1 floor against the renderer's mask.
 SPECULAR_RATIO_RENDER_F1_MIN = 0.6
 #: Intensity-ratio detector on a rendered frame with the film OFF: largest detected fraction of the field
-#: (pale albedo patches look like faint neutral sheen; measured 0.24 % on the test's NanEye preview frame).
+#: (pale albedo patches look like faint neutral sheen).
 SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.01
