@@ -1,4 +1,4 @@
-"""User-facing errors: raised for bad input, printed by the CLI without a traceback (exit status 2)."""
+"""Errors of bad input: the CLI prints them without a traceback (exit status 2)."""
 
 from __future__ import annotations
 
@@ -18,3 +18,10 @@ class ConfigError(UserError):
     def __init__(self, source: str, key: str, value: object, expected: str):
         self.source, self.key, self.value, self.expected = source, key, value, expected
         super().__init__(f"{source}: key '{key}' = {value!r}: expected {expected}")
+
+
+class DatasetError(ValueError):
+    """A dataset folder, file or manifest that is missing, corrupt, inconsistent or cannot be written.
+
+    A ``ValueError``, so library callers need no simgi class to catch it; the CLI prints it as ``error: ...``.
+    """

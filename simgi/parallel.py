@@ -60,7 +60,10 @@ import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
 
-from simgi.errors import UserError
+from simgi.errors import DatasetError, UserError
+
+#: Exceptions of a task that are a mistake in the input (re-raised, never retried): not a flaky worker.
+INPUT_ERRORS = (UserError, DatasetError)
 
 #: Seconds to wait for a local cluster's workers, or for a connection to an existing scheduler.
 START_TIMEOUT_S = 60.0
@@ -261,7 +264,7 @@ def _run_serial(fn, items, retries, record, fail) -> None:
         for attempt in range(retries + 1):
             try:
                 result = fn(item)
-            except UserError as e:  # a mistake in the input: retrying cannot help
+            except INPUT_ERRORS as e:  # a mistake in the input: retrying cannot help
                 fail(item, e)
                 break
             except Exception as e:  # reported per item, like the distributed path
@@ -375,7 +378,7 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
         Some tasks still failed after their retries; every other task completed and was reported.
     UserError
         Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached, or a task
-        raised a :class:`UserError` (re-raised here, after the other tasks completed; not retried
+        raised one of :data:`INPUT_ERRORS` (re-raised here, after the other tasks completed; not retried
         when serial).
     ValueError
         Duplicate items.
@@ -416,7 +419,7 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
                 _run_dask(client, fn, items, retries, timeout, record, fail)
 
     ordered = {item: results[item] for item in items if item in results}
-    user_errors = [failed[item] for item in items if isinstance(failed.get(item), UserError)]
+    user_errors = [failed[item] for item in items if isinstance(failed.get(item), INPUT_ERRORS)]
     if user_errors:  # the CLI prints it and exits 2; the completed tasks were reported all the same
         raise user_errors[0]
     if failed:

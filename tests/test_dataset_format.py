@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from simgi.dataset import format as fmt
-from simgi.errors import UserError
 from tests.tolerances import POSE_ROUNDTRIP
 
 
@@ -78,7 +77,7 @@ def test_png_encoding_is_deterministic_and_header_is_read_without_decoding():
     assert fmt.png_header(a) == (11, 7, 16, 0)
     assert fmt.png_header(fmt.png_bytes(fmt.encode_mask(np.ones((3, 5), bool)))) == (5, 3, 8, 0)
     assert fmt.png_header(b"not a png at all, definitely not one") is None
-    with pytest.raises(UserError, match="x.png"):
+    with pytest.raises(ValueError, match="x.png"):
         fmt.png_decode(a[:40] + b"\0" * 10, "x.png")
 
 

@@ -12,7 +12,6 @@ import simgi.dataset
 from simgi.config import load_scene
 from simgi.dataset import analytic, render_dataset, verify
 from simgi.dataset import format as fmt
-from simgi.errors import UserError
 from tests.tolerances import DEPTH_ON_MESH_MM, POSE_ROUNDTRIP
 
 N = 4
@@ -201,11 +200,11 @@ def test_reader_refuses_an_invalid_dataset_and_checks_lazily_without_checksums(d
     b = bytearray(p.read_bytes())
     b[-20] ^= 0xFF
     p.write_bytes(bytes(b))
-    with pytest.raises(UserError, match=r"normal/000000.png: sha256 mismatch"):
+    with pytest.raises(ValueError, match=r"normal/000000.png: sha256 mismatch"):
         simgi.dataset.open(ds_copy)
     ds = simgi.dataset.open(ds_copy, verify_checksums=False)
     assert ds[1].normals.shape == (30, 40, 3)
-    with pytest.raises(UserError, match=r"normal/000000.png: checksum does not match"):
+    with pytest.raises(ValueError, match=r"normal/000000.png: checksum does not match"):
         _ = ds[0].normals
 
 
@@ -218,15 +217,15 @@ def test_reader_tolerates_a_file_the_manifest_does_not_list_but_verify_names_it(
 
 # ---- writer: refusals, failures, resume -----------------------------------------------------------------
 def test_non_empty_folder_is_refused_and_force_refuses_foreign_files(plane_ds, tmp_path):
-    with pytest.raises(UserError, match="not empty; use --resume .* or --force"):
+    with pytest.raises(ValueError, match="not empty; use --resume .* or --force"):
         render(plane_ds)
     other = tmp_path / "mine"
     other.mkdir()
     (other / "thesis.tex").write_text("precious")
-    with pytest.raises(UserError, match="--force refused.*thesis.tex"):
+    with pytest.raises(ValueError, match="--force refused.*thesis.tex"):
         render(other, force=True)
     assert (other / "thesis.tex").read_text() == "precious"
-    with pytest.raises(UserError, match="--resume needs a simgi dataset"):
+    with pytest.raises(ValueError, match="--resume needs a simgi dataset"):
         render(other, resume=True)
 
 
@@ -267,7 +266,7 @@ def test_failure_mid_render_counts_only_finished_frames_and_resume_gives_same_by
     assert len(part) == 2 and part.indices == [0, 1] and part.frame(1).index == 1
     with pytest.raises(IndexError, match="no finished frame 2"):
         part.frame(2)
-    with pytest.raises(UserError, match="not rendered"):
+    with pytest.raises(ValueError, match="not rendered"):
         simgi.dataset.open(out)
     s = render(out, resume=True)
     assert (s.rendered, s.reused) == (2, 2)
@@ -286,7 +285,7 @@ def test_write_failure_is_a_user_error_and_the_frame_is_not_done(tmp_path, monke
 
     monkeypatch.setattr(w, "atomic_write_bytes", flaky)
     out = tmp_path / "full"
-    with pytest.raises(UserError, match=r"depth/000001.png: cannot write \(No space left on device\)"):
+    with pytest.raises(ValueError, match=r"depth/000001.png: cannot write \(No space left on device\)"):
         render(out)
     m = json.loads((out / "manifest.json").read_text())
     assert [fr["status"] for fr in m["frames"]] == ["done", "pending", "pending", "pending"]
@@ -312,9 +311,9 @@ def test_resume_with_a_different_config_or_frame_count_is_refused(plane_ds, tmp_
     shutil.copytree(plane_ds, out)
     cfg = load_scene(None, ["seed=8", "name='plane'"])
     sf, rf = analytic.factories()
-    with pytest.raises(UserError, match=r"config differs.*seed \(7 -> 8\)"):
+    with pytest.raises(ValueError, match=r"config differs.*seed \(7 -> 8\)"):
         render_dataset(cfg, out, frames=N, resume=True, quiet=True, sequence_factory=sf, renderer_factory=rf)
-    with pytest.raises(UserError, match=r"--resume refused.*n_frames \(4 -> 5\)"):
+    with pytest.raises(ValueError, match=r"--resume refused.*n_frames \(4 -> 5\)"):
         render(out, n=N + 1, resume=True)
     assert tree_bytes(out) == tree_bytes(plane_ds)  # nothing touched
 
@@ -340,7 +339,7 @@ def test_force_never_deletes_a_file_the_format_does_not_name(plane_ds, tmp_path,
     (out / foreign).parent.mkdir(parents=True, exist_ok=True)
     (out / foreign).write_text("the user's own file\n")
     before = tree_bytes(out)
-    with pytest.raises(UserError, match=rf"--force refused: .*{foreign.split('/')[0]}/.*nothing was deleted"):
+    with pytest.raises(ValueError, match=rf"--force refused: .*{foreign.split('/')[0]}/.*nothing was deleted"):
         render(out, n=2, force=True)
     assert tree_bytes(out) == before
 
@@ -352,7 +351,7 @@ def test_force_on_a_fresh_user_folder_keeps_the_users_files(tmp_path):
     (out / "mesh").mkdir()
     (out / "rgb" / "holiday.jpg").write_text("x\n")
     (out / "mesh" / "model.obj").write_text("y\n")
-    with pytest.raises(UserError, match="--force refused"):
+    with pytest.raises(ValueError, match="--force refused"):
         render(out, n=1, force=True)
     assert (out / "rgb" / "holiday.jpg").read_text() == "x\n"
     assert (out / "mesh" / "model.obj").read_text() == "y\n"
@@ -370,7 +369,7 @@ def test_force_does_not_follow_a_symlinked_frame_folder(plane_ds, tmp_path):
     shutil.copytree(plane_ds, out)
     shutil.rmtree(out / "rgb")
     (out / "rgb").symlink_to(elsewhere, target_is_directory=True)
-    with pytest.raises(UserError, match=r"--force refused: .*rgb \(a symlink to a folder\)"):
+    with pytest.raises(ValueError, match=r"--force refused: .*rgb \(a symlink to a folder\)"):
         render(out, n=2, force=True)
     assert (elsewhere / "000000.png").read_bytes() == b"precious"
 

@@ -368,7 +368,7 @@ def test_camera_json_is_checked_for_meaning_by_verify_open_and_export(capsys, ds
     edit_json(ds / "camera.json", set_camera(key, value), resum=ds)
     problems = verify(ds)
     assert any(p.startswith("camera.json: ") and p.endswith(expected) for p in problems), problems
-    with pytest.raises(UserError, match=re.escape(expected)):
+    with pytest.raises(ValueError, match=re.escape(expected)):
         simgi.dataset.open(ds)
     line = user_error(capsys, "export", ds, "--to", "colmap", "-o", tmp_path / "exp")
     assert expected in line
@@ -443,7 +443,7 @@ def test_a_symlinked_frame_folder_leaving_the_dataset_is_refused(ds, tmp_path):
     assert f"rgb/000000.png: leaves the dataset through a symlink (resolves to {outside / '000000.png'}); " \
            "not read" in problems
     assert not any("extra file" in p for p in problems)
-    with pytest.raises(UserError, match="leaves the dataset through a symlink"):
+    with pytest.raises(ValueError, match="leaves the dataset through a symlink"):
         simgi.dataset.open(ds, verify_checksums=False)
 
 

@@ -151,15 +151,14 @@ def test_frame_task_returns_the_serial_render_files(reference):
 
 
 def test_frame_task_refuses_another_variant_or_version(reference):
-    from simgi.errors import UserError
 
     sf, rf = analytic.factories()
     m = json.loads((reference / "manifest.json").read_text())
     kw = dict(cfg=m["config"], frames=FRAMES, kinds=m["frame_kinds"], bit_depth=10, cache_key="test-refuse",
               sequence_factory=sf, renderer_factory=rf)
-    with pytest.raises(UserError, match="variant 'analytic', the manifest says 'llvm_ad_rgb'"):
+    with pytest.raises(ValueError, match="variant 'analytic', the manifest says 'llvm_ad_rgb'"):
         frame_task(0, variant="llvm_ad_rgb", version=m["generator"]["version"], **kw)
-    with pytest.raises(UserError, match="the render was started with simgi 0.0.0-other"):
+    with pytest.raises(ValueError, match="the render was started with simgi 0.0.0-other"):
         frame_task(0, variant="analytic", version="0.0.0-other", **kw)
 
 

@@ -163,7 +163,7 @@ def _run(args: argparse.Namespace) -> int:
     field = np.ones(shape)
     try:
         gt_field = np.asarray(ds.vignetting, np.float64)
-    except UserError:
+    except (UserError, ValueError):
         gt_field = None
     vmet: dict = {"enabled": params.vignetting}
     if params.vignetting:

@@ -34,7 +34,7 @@ import struct
 import cv2
 import numpy as np
 
-from simgi.errors import UserError
+from simgi.errors import DatasetError
 from simgi.io import relative_path_problem
 
 #: Version of this format; readers refuse other versions.
@@ -82,14 +82,14 @@ def png_decode(data: bytes, name: str = "<png>") -> np.ndarray:
 
     Raises
     ------
-    UserError
+    DatasetError
         ``data`` is not a readable PNG; the message names ``name``.
     """
     if not data.startswith(_PNG_SIGNATURE):
-        raise UserError(f"{name}: not a PNG file")
+        raise DatasetError(f"{name}: not a PNG file")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise UserError(f"{name}: corrupt PNG (OpenCV cannot decode it)")
+        raise DatasetError(f"{name}: corrupt PNG (OpenCV cannot decode it)")
     return img
 
 
@@ -295,7 +295,7 @@ def ply_decode(data: bytes, name: str = "<ply>"):
     try:
         return trimesh.load(io.BytesIO(data), file_type="ply", process=False)
     except Exception as e:  # trimesh raises many types on malformed input
-        raise UserError(f"{name}: unreadable PLY mesh ({type(e).__name__}: {e})") from None
+        raise DatasetError(f"{name}: unreadable PLY mesh ({type(e).__name__}: {e})") from None
 
 
 # ---- poses --------------------------------------------------------------------------------------------------

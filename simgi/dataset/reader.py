@@ -26,7 +26,7 @@ import numpy as np
 
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
-from simgi.errors import UserError
+from simgi.errors import DatasetError
 from simgi.io import inside
 from simgi.poses import read_tum
 
@@ -54,7 +54,7 @@ class Frame:
     def pose(self) -> np.ndarray:
         """(4, 4) float64 camera-to-world ``T_wc`` (mm)."""
         if self.ds.poses is None:
-            raise UserError(f"{self.ds.root}: the dataset has no ground-truth poses (imported frames)")
+            raise DatasetError(f"{self.ds.root}: the dataset has no ground-truth poses (imported frames)")
         return self.ds.poses[self.index].copy()
 
     @cached_property
@@ -132,12 +132,12 @@ class Dataset:
 
         self.root = Path(root)
         if not self.root.is_dir():
-            raise UserError(f"{self.root}: dataset folder not found")
+            raise DatasetError(f"{self.root}: dataset folder not found")
         problems = verify(self.root, checksums=verify_checksums, decode=False, allow_incomplete=allow_incomplete,
                           allow_extra=True)
         if problems:
             more = f" (and {len(problems) - 8} more)" if len(problems) > 8 else ""
-            raise UserError(f"{self.root}: not a valid dataset: " + "; ".join(problems[:8]) + more
+            raise DatasetError(f"{self.root}: not a valid dataset: " + "; ".join(problems[:8]) + more
                             + "; run `simgi verify` for the full list")
         self.manifest: dict = json.loads((self.root / "manifest.json").read_text(encoding="utf-8"))
         self.camera: CameraModel = CameraModel.load(self.root / "camera.json")
@@ -236,9 +236,9 @@ class Dataset:
         try:
             data = p.read_bytes()
         except FileNotFoundError:
-            raise UserError(f"{p}: missing file") from None
+            raise DatasetError(f"{p}: missing file") from None
         if not self._verified and fmt.sha256(data) != self.manifest["files"].get(rel):
-            raise UserError(f"{p}: checksum does not match manifest.json (corrupt or modified file)")
+            raise DatasetError(f"{p}: checksum does not match manifest.json (corrupt or modified file)")
         return data
 
     def _png(self, rel: str) -> np.ndarray:
@@ -260,7 +260,7 @@ def open_dataset(root: str | Path, *, verify_checksums: bool = True, allow_incom
 
     Raises
     ------
-    UserError
+    DatasetError
         Missing folder, invalid manifest, missing/extra/corrupt files, or an incomplete render.
     """
     return Dataset(root, verify_checksums=verify_checksums, allow_incomplete=allow_incomplete)

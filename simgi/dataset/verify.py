@@ -19,7 +19,7 @@ import numpy as np
 from simgi import tolerances as tol
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
-from simgi.errors import UserError
+from simgi.errors import DatasetError, UserError
 from simgi.io import path_problem
 from simgi.poses import parse_tum
 
@@ -88,14 +88,14 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
     escape = path_problem(root, "camera.json")
     try:
         if escape and (root / "camera.json").exists():
-            raise UserError(f"camera.json: {escape}")
+            raise DatasetError(f"camera.json: {escape}")
         cam = CameraModel.from_json_dict(json.loads((root / "camera.json").read_text(encoding="utf-8")),
                                          "camera.json")
     except FileNotFoundError:
         problems.append("camera.json: missing")
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         problems.append(f"camera.json: not valid JSON ({e})")
-    except UserError as e:
+    except (DatasetError, UserError) as e:
         problems.append(str(e))
     except OSError as e:
         problems.append(f"camera.json: cannot read ({e.strerror or e})")
@@ -185,7 +185,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
         poses_text = data["poses.txt"].decode("utf-8", "replace")
         try:
             times, _ = parse_tum(poses_text, "poses.txt")
-        except UserError as e:
+        except (DatasetError, UserError) as e:
             problems.append(str(e))
         else:
             if len(times) != m["n_frames"]:
@@ -229,7 +229,7 @@ def _check_static(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
     if "vignetting.png" in data:
         try:
             v = fmt.decode_unit(fmt.png_decode(data["vignetting.png"], "vignetting.png")).astype(np.float64)
-        except UserError as e:
+        except (DatasetError, UserError) as e:
             problems.append(str(e))
         else:
             err = np.abs(v - np.clip(cam.vignetting_field(), 0, 1)).max()
@@ -277,7 +277,7 @@ class _GoodFiles:
         try:
             return (self.root / rel).read_bytes()
         except OSError as e:  # changed under our feet: a problem, not a crash
-            raise UserError(f"{rel}: cannot read ({e.strerror or e})") from None
+            raise DatasetError(f"{rel}: cannot read ({e.strerror or e})") from None
 
 
 def _check_pixels(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:

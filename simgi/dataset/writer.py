@@ -51,7 +51,7 @@ import numpy as np
 
 import simgi
 from simgi.dataset import format as fmt
-from simgi.errors import UserError
+from simgi.errors import DatasetError
 from simgi.io import atomic_write_bytes, make_output_dir, output_lock, path_problem
 from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
 
@@ -83,7 +83,7 @@ def open_sequence(cfg, frames: int | None = None):
     try:
         from simgi.sequence import Sequence
     except ImportError as e:  # pragma: no cover - a broken install
-        raise UserError(f"simgi.sequence is not available ({e}); cannot render a scene") from None
+        raise DatasetError(f"simgi.sequence is not available ({e}); cannot render a scene") from None
     return Sequence.from_config(cfg, frames=frames)
 
 
@@ -92,7 +92,7 @@ def make_renderer(seq):
     try:
         from simgi.render import Renderer
     except ImportError as e:  # pragma: no cover - a broken install
-        raise UserError(f"simgi.render is not available ({e}); cannot render a scene") from None
+        raise DatasetError(f"simgi.render is not available ({e}); cannot render a scene") from None
     return Renderer(seq)
 
 
@@ -113,10 +113,10 @@ def _read_manifest(root: Path) -> dict | None:
     try:
         m = json.loads(p.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UserError(f"{p}: unreadable manifest ({e}); use --force to start again") from None
+        raise DatasetError(f"{p}: unreadable manifest ({e}); use --force to start again") from None
     problems = fmt.validate_manifest(m, str(p))
     if problems:
-        raise UserError("; ".join(problems) + "; use --force to start again")
+        raise DatasetError("; ".join(problems) + "; use --force to start again")
     return m
 
 
@@ -148,7 +148,7 @@ def _clear(root: Path) -> None:
             (doomed if fmt.is_format_path(rel) else foreign).append(rel)
     if foreign:
         foreign.sort()
-        raise UserError(f"{root}: --force refused: the folder holds files that are not part of a simgi dataset "
+        raise DatasetError(f"{root}: --force refused: the folder holds files that are not part of a simgi dataset "
                         f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); nothing was deleted: "
                         "choose another output folder or remove them yourself")
     for rel in sorted(doomed):
@@ -168,12 +168,12 @@ def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
 
     Raises
     ------
-    UserError
+    DatasetError
         ``out`` is a file, is not writable, is non-empty without ``resume``/``force``, or ``resume`` finds
         something that is not a simgi dataset.
     """
     if resume and force:
-        raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
+        raise DatasetError("--resume and --force exclude each other: --resume keeps finished frames, --force "
                         "deletes them")
     make_output_dir(out, "output")
     if not _entries(out):
@@ -184,11 +184,11 @@ def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
         _clear(out)
         return None
     if not resume:
-        raise UserError(f"{out}: output folder is not empty; use --resume to continue an interrupted render or "
+        raise DatasetError(f"{out}: output folder is not empty; use --resume to continue an interrupted render or "
                         "--force to delete it and start again")
     m = _read_manifest(out)
     if m is None:
-        raise UserError(f"{out}: --resume needs a simgi dataset, but there is no manifest.json in the folder")
+        raise DatasetError(f"{out}: --resume needs a simgi dataset, but there is no manifest.json in the folder")
     return m
 
 
@@ -220,7 +220,7 @@ class DatasetWriter:
     times : (n,) float, s.
     existing : dict or None
         A previous manifest of this folder (``--resume``); its done frames whose files still match their
-        checksums are kept. Any header key that differs raises :class:`UserError`.
+        checksums are kept. Any header key that differs raises :class:`DatasetError`.
     """
 
     def __init__(self, root: Path, header: dict, times: np.ndarray, existing: dict | None = None):
@@ -245,7 +245,7 @@ class DatasetWriter:
             diffs += _diff_keys(old.get(key), self.manifest[key], key + ".")
         if diffs:
             shown = "; ".join(diffs[:6]) + ("; ..." if len(diffs) > 6 else "")
-            raise UserError(f"{self.root}: --resume refused: this render differs from the one in the folder "
+            raise DatasetError(f"{self.root}: --resume refused: this render differs from the one in the folder "
                             f"({shown}); use --force to start again or render into another folder")
         files = old.get("files", {})
         for fr, ofr in zip(self.manifest["frames"], old["frames"], strict=True):
@@ -270,12 +270,12 @@ class DatasetWriter:
     def _write(self, rel: str, data: bytes) -> None:
         problem = path_problem(self.root, rel)
         if problem:  # e.g. --resume into a folder whose rgb/ is a symlink to somewhere else
-            raise UserError(f"{self.root / rel}: refusing to write: the path {problem}; the output folder must "
+            raise DatasetError(f"{self.root / rel}: refusing to write: the path {problem}; the output folder must "
                             "not hold symlinks out of it")
         try:
             atomic_write_bytes(self.root / rel, data)
         except OSError as e:
-            raise UserError(f"{self.root / rel}: cannot write ({e.strerror or e})") from None
+            raise DatasetError(f"{self.root / rel}: cannot write ({e.strerror or e})") from None
         self.manifest["files"][rel] = fmt.sha256(data)
 
     def write_manifest(self) -> None:
@@ -283,11 +283,11 @@ class DatasetWriter:
         text = json.dumps(self.manifest, indent=1, sort_keys=True) + "\n"
         problem = path_problem(self.root, "manifest.json")
         if problem:
-            raise UserError(f"{self.root / 'manifest.json'}: refusing to write: the path {problem}")
+            raise DatasetError(f"{self.root / 'manifest.json'}: refusing to write: the path {problem}")
         try:
             atomic_write_bytes(self.root / "manifest.json", text.encode("utf-8"))
         except OSError as e:
-            raise UserError(f"{self.root / 'manifest.json'}: cannot write ({e.strerror or e})") from None
+            raise DatasetError(f"{self.root / 'manifest.json'}: cannot write ({e.strerror or e})") from None
 
     def write_static(self, camera, times: np.ndarray, poses: np.ndarray, rest_mesh) -> None:
         """camera.json, poses.txt, vignetting.png and mesh/rest.ply; then the manifest.
@@ -358,7 +358,7 @@ def encode_frame_files(kinds, i: int, truth, mesh=None, bit_depth: int = 10) -> 
             try:
                 out[rel] = fmt.png_bytes(enc[kind]())
             except ValueError as e:
-                raise UserError(f"frame {i}: cannot store {kind}: {e}") from None
+                raise DatasetError(f"frame {i}: cannot store {kind}: {e}") from None
     return out
 
 
@@ -414,16 +414,16 @@ def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_d
 
     Raises
     ------
-    UserError
+    DatasetError
         The worker runs another simgi version, or its renderer picked another variant than the parent's.
     """
     if simgi.__version__ != version:
-        raise UserError(f"worker runs simgi {simgi.__version__}, the render was started with simgi {version}; "
+        raise DatasetError(f"worker runs simgi {simgi.__version__}, the render was started with simgi {version}; "
                         "install the same version on every worker")
     seq, renderer = process_cache(("simgi-frame-renderer", cache_key),
                                   lambda: _build_frame_renderer(cfg, frames, sequence_factory, renderer_factory))
     if str(renderer.variant) != variant:
-        raise UserError(f"worker renders with Mitsuba variant {renderer.variant!r}, the manifest says {variant!r}: "
+        raise DatasetError(f"worker renders with Mitsuba variant {renderer.variant!r}, the manifest says {variant!r}: "
                         "the frames would differ; make the variant available on every worker")
     _cap_render_threads(threads)
     truth = renderer.render(i)
@@ -449,7 +449,7 @@ SCHEDULER_PROBE_TIMEOUT_S = 10.0
 
 
 def check_scheduler_reachable(scheduler) -> None:
-    """Raise :class:`UserError` unless a ``tcp://host[:port]`` scheduler accepts a TCP connection.
+    """Raise :class:`DatasetError` unless a ``tcp://host[:port]`` scheduler accepts a TCP connection.
 
     Run before the output folder is touched, so a mistyped address leaves nothing behind. Other schemes
     (tls, ucx...) and ``distributed.Client`` objects are not probed; :func:`simgi.parallel.run_tasks`
@@ -466,7 +466,7 @@ def check_scheduler_reachable(scheduler) -> None:
         with socket.create_connection((host, port), timeout=SCHEDULER_PROBE_TIMEOUT_S):
             pass
     except OSError as e:
-        raise UserError(f"--scheduler: {scheduler!r}: nothing accepts connections at {host}:{port} "
+        raise DatasetError(f"--scheduler: {scheduler!r}: nothing accepts connections at {host}:{port} "
                         f"({e.strerror or e}); start one with `dask scheduler` (and `dask worker {scheduler}` "
                         "on each machine) or check the address") from None
 
@@ -629,18 +629,18 @@ def preflight(cfg, out: str | Path, frames: int | None = None) -> dict:
 
     Raises
     ------
-    UserError
+    DatasetError
         The lower-bound estimate exceeds the available memory or the free disk space; the message gives both.
     """
     from simgi.config import MAX_FRAMES
 
     est = estimate_render(cfg, frames)
     if est["n_frames"] > MAX_FRAMES:
-        raise UserError(f"{cfg.source}: {est['n_frames']} frames: at most {MAX_FRAMES} frames per dataset "
+        raise DatasetError(f"{cfg.source}: {est['n_frames']} frames: at most {MAX_FRAMES} frames per dataset "
                         "(shorten trajectory.duration_s or pass --frames)")
     mem = _available_memory()
     if mem is not None and est["memory_bytes"] > mem:
-        raise UserError(f"{cfg.source}: this render needs at least {_gib(est['memory_bytes'])} of memory (estimate: "
+        raise DatasetError(f"{cfg.source}: this render needs at least {_gib(est['memory_bytes'])} of memory (estimate: "
                         f"{est['vertices']} mesh vertices, {est['n_frames']} frames), {_gib(mem)} is available; "
                         "use a coarser anatomy.resolution_mm, a smaller patch or texture, or fewer frames")
     probe = Path(out).absolute()
@@ -651,7 +651,7 @@ def preflight(cfg, out: str | Path, frames: int | None = None) -> dict:
     except OSError:
         free = None
     if free is not None and est["disk_bytes"] > free:
-        raise UserError(f"{out}: this render needs at least {_gib(est['disk_bytes'])} of disk (estimate: "
+        raise DatasetError(f"{out}: this render needs at least {_gib(est['disk_bytes'])} of disk (estimate: "
                         f"{est['n_frames']} frames of {est['width']}x{est['height']}), {_gib(free)} is free there; "
                         "render fewer frames or into another folder")
     return est
@@ -698,7 +698,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     t0 = time.perf_counter()
     check_scheduler_reachable(scheduler)
     if resume and force:
-        raise UserError("--resume and --force exclude each other: --resume keeps finished frames, --force "
+        raise DatasetError("--resume and --force exclude each other: --resume keeps finished frames, --force "
                         "deletes them")
     if sequence_factory is None:  # the real scene: refuse impossible jobs before building anything
         preflight(cfg, out, frames)
@@ -706,7 +706,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
         existing = prepare_output(out, resume=resume, force=force)
         if existing is not None and existing.get("config_hash") != cfg.hash():
             diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
-            raise UserError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
+            raise DatasetError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
                             f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
         seq = (sequence_factory or open_sequence)(cfg, frames)
         renderer = (renderer_factory or make_renderer)(seq)
