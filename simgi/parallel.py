@@ -8,19 +8,9 @@ same way for ``--workers 1``, ``--workers 8`` and ``--scheduler tcp://host:8786`
   127.0.0.1, started for the call and shut down after it;
 - ``scheduler="tcp://host:port"`` (or a ``distributed.Client``): an existing Dask cluster.
 
-Why Dask distributed (and not Ray, nor a bare ``concurrent.futures`` pool):
-
-- it is pure Python and pip-installable (``dask[distributed]``), with no daemon, object store or
-  native runtime to manage; a ``LocalCluster`` on loopback starts in a few seconds, so the tests exercise
-  the very code path that a real cluster runs;
-- it gives per-task retries on exceptions (``submit(..., retries=n)``) and, separately, *reschedules the
-  tasks of a worker that dies* (``distributed.scheduler.allowed-failures``) while its nanny restarts the
-  worker process. ``concurrent.futures.ProcessPoolExecutor`` instead breaks the whole pool when one worker
-  dies (``BrokenProcessPool``) and cannot tell which task killed it;
-- the same ``Client`` API talks to a cluster started by ``dask scheduler`` / ``dask worker`` on many
-  machines (or by dask-jobqueue / dask-kubernetes), so nothing here changes between laptop and cluster.
-  Ray would serve as well but brings a large binary runtime for no gain on this workload (independent
-  tasks, tiny results, files written by the tasks themselves).
+Dask distributed, not Ray nor a bare ``concurrent.futures`` pool: pure Python, per-task retries, the tasks of
+a dying worker rescheduled (a process pool breaks as a whole), and the same ``Client`` API on a laptop and a
+cluster. Measurements and the comparison: docs/notes.md#parallel-engine
 
 Contract for task functions (``fn``):
 
@@ -70,7 +60,10 @@ import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
 
-from simgi.errors import UserError
+from simgi.errors import DatasetError, UserError
+
+#: Exceptions of a task that are a mistake in the input (re-raised, never retried): not a flaky worker.
+INPUT_ERRORS = (UserError, DatasetError)
 
 #: Seconds to wait for a local cluster's workers, or for a connection to an existing scheduler.
 START_TIMEOUT_S = 60.0
@@ -197,8 +190,8 @@ def _dask_config(retries: int, start_timeout: float) -> dict:
         # dying worker takes only its own task with it
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.comm.timeouts.connect": f"{start_timeout}s",
-        # Dask's fixed glibc trim threshold and 10 ms statistical profiler: together measured here at
-        # ~20 % extra CPU per numpy frame task (0.100 s vs 0.082 s); neither helps a render worker
+        # Dask's fixed glibc trim threshold and statistical profiler cost CPU per task and help no render
+        # worker (docs/notes.md#parallel-engine)
         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
         "distributed.worker.profile.enabled": False,
     }
@@ -271,7 +264,7 @@ def _run_serial(fn, items, retries, record, fail) -> None:
         for attempt in range(retries + 1):
             try:
                 result = fn(item)
-            except UserError as e:  # a mistake in the input: retrying cannot help
+            except INPUT_ERRORS as e:  # a mistake in the input: retrying cannot help
                 fail(item, e)
                 break
             except Exception as e:  # reported per item, like the distributed path
@@ -385,7 +378,7 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
         Some tasks still failed after their retries; every other task completed and was reported.
     UserError
         Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached, or a task
-        raised a :class:`UserError` (re-raised here, after the other tasks completed; not retried
+        raised one of :data:`INPUT_ERRORS` (re-raised here, after the other tasks completed; not retried
         when serial).
     ValueError
         Duplicate items.
@@ -426,7 +419,7 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
                 _run_dask(client, fn, items, retries, timeout, record, fail)
 
     ordered = {item: results[item] for item in items if item in results}
-    user_errors = [failed[item] for item in items if isinstance(failed.get(item), UserError)]
+    user_errors = [failed[item] for item in items if isinstance(failed.get(item), INPUT_ERRORS)]
     if user_errors:  # the CLI prints it and exits 2; the completed tasks were reported all the same
         raise user_errors[0]
     if failed:

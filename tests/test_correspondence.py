@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon import tolerances as tol
 from recon.correspondence import (
     Correspondences,
     grid_pixels,
@@ -21,6 +20,7 @@ from recon.correspondence import (
 )
 from recon.stitch_synth import serpentine_sequence, write_dataset
 from simgi.errors import UserError
+from tests import tolerances as tol
 
 NANEYE_DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 
@@ -143,9 +143,9 @@ def test_user_errors(tmp_path):
     (tmp_path / "x").mkdir()
     with pytest.raises(UserError, match="camera.json"):
         load_sequence(tmp_path / "x")
-    with pytest.raises(UserError, match="A:B"):
+    with pytest.raises(ValueError, match="A:B"):
         parse_frames("a:b", 10)
-    with pytest.raises(UserError, match="selects no frame"):
+    with pytest.raises(ValueError, match="selects no frame"):
         parse_frames("20:30", 10)
     assert parse_frames(":3", 10) == [0, 1, 2] and parse_frames("5:", 7) == [5, 6]
 
