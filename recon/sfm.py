@@ -49,6 +49,11 @@ class SfmOptions:
     """Sequential matching: each frame is matched with this many successors."""
     loop_pairs: int = 3
     """Sequential matching: loop pairs per frame (most similar thumbnails at least ``overlap`` frames away)."""
+    quadratic: bool = True
+    """Sequential matching: also pair frames ``2^k`` apart (the parallax to start a model: neighbouring capsule
+    frames differ by a fraction of a millimetre)."""
+    init_min_tri_angle_deg: float = 16.0
+    """Smallest triangulation angle of the pair that starts a model (COLMAP's default 16 deg)."""
     max_features: int = 8192
     """SIFT features per frame at most."""
     peak_threshold: float = 0.004
@@ -132,8 +137,8 @@ def thumbnails(images: list[np.ndarray], side: int = THUMB_PX) -> np.ndarray:
     return np.array(out).reshape(len(images), side * side)
 
 
-def sequential_pairs(n: int, overlap: int, loop_pairs: int = 0, thumbs: np.ndarray | None = None
-                     ) -> list[tuple[int, int]]:
+def sequential_pairs(n: int, overlap: int, loop_pairs: int = 0, thumbs: np.ndarray | None = None,
+                     quadratic: bool = False) -> list[tuple[int, int]]:
     """Image pairs (indices ``i < j``) of sequential matching with loop pairs.
 
     Parameters
@@ -143,12 +148,22 @@ def sequential_pairs(n: int, overlap: int, loop_pairs: int = 0, thumbs: np.ndarr
     loop_pairs : int, per frame, this many more pairs with the most similar thumbnails at least ``overlap``
         frames away (0: none).
     thumbs : (n, d) float or None, :func:`thumbnails` of the frames (needed when ``loop_pairs`` > 0).
+    quadratic : bool, also pair each frame with the frames ``2^k`` after it (k >= 0, gaps beyond ``overlap``).
 
     Returns
     -------
     Sorted list of unique ``(i, j)`` pairs.
     """
     pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + overlap))}
+    if quadratic:
+        # gaps 2^k beyond the overlap (COLMAP's quadratic overlap): pairs far enough apart in time to have the
+        # parallax a model needs to start, in a capsule video whose neighbours differ by a fraction of a mm
+        for i in range(n):
+            k = 1
+            while i + k < n:
+                if k > overlap:
+                    pairs.add((i, i + k))
+                k *= 2
     if loop_pairs > 0 and thumbs is not None and n > overlap + 1:
         S = thumbs @ thumbs.T
         idx = np.arange(n)
@@ -227,7 +242,7 @@ def estimate_path(images: list[np.ndarray], masks: list[np.ndarray] | None, K: n
     if matching == "exhaustive":
         pycolmap.match_exhaustive(db_path, matching_options=match, device=pycolmap.Device.cpu)
     else:
-        pairs = sequential_pairs(n, options.overlap, options.loop_pairs, thumbnails(images))
+        pairs = sequential_pairs(n, options.overlap, options.loop_pairs, thumbnails(images), options.quadratic)
         pairs_path = work / "pairs.txt"
         pairs_path.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pairs))
         imported = pycolmap.ImportedPairingOptions()
@@ -237,6 +252,7 @@ def estimate_path(images: list[np.ndarray], masks: list[np.ndarray] | None, K: n
     mapper = pycolmap.IncrementalPipelineOptions()
     mapper.num_threads = threads
     mapper.random_seed = int(options.seed)
+    mapper.mapper.init_min_tri_angle = float(options.init_min_tri_angle_deg)
     mapper.ba_refine_focal_length = False
     mapper.ba_refine_principal_point = False
     mapper.ba_refine_extra_params = False

@@ -280,3 +280,34 @@ def test_interreflections_inside_a_sphere_match_the_form_factor_closed_form():
         rel = np.abs(L_ind[inside] / expect - 1)
         # median 0.9 %, worst 6.6 % (the cap's rim pixels: one-sided normals, partial pixel areas)
         assert np.median(rel) < 0.02 and rel.max() < 0.1, (k, np.median(rel), rel.max())
+
+
+#: Anchored error over free error on a sphere solved with a 44 % wrong albedo (40 exact anchors, sigma 1 %).
+ANCHOR_GAIN = 0.35
+
+
+def test_depth_anchors_correct_a_wrong_albedo():
+    """A wrong albedo scales near-light depth by sqrt(rho_assumed / rho_true); a few exact depth anchors (as
+    triangulated points give) pull the solution back to the true depth, warm-started or from scratch."""
+    rays = pinhole_rays(64, 40.0)
+    z, n, hit = sphere(rays, np.array([1.0, -0.5, 30.0]), 12.0)
+    L = exact_radiance(np.where(hit, z, 30.0), n, rays, RING)
+    facing = np.sum(-n * rays, 2) / np.linalg.norm(rays, axis=2)
+    mask = hit & (facing > 0.2)
+    L[~hit] = 0.0
+    wrong = RHO * 1.44  # depth comes out 20 % too far without anchors
+    free = near_light_sfs(L, rays, RING, I0, MU, wrong, mask=mask)
+
+    def rel(ze):
+        return np.sqrt(np.mean((ze - z)[mask] ** 2)) / z[mask].mean()
+
+    rng = np.random.default_rng(0)
+    vv, uu = np.nonzero(mask)
+    pick = rng.choice(len(uu), 40, replace=False)
+    anchors = np.column_stack([uu[pick], vv[pick], z[vv[pick], uu[pick]], np.full(40, 0.01)])
+    warm = near_light_sfs(L, rays, RING, I0, MU, wrong, mask=mask, anchors=anchors, z_init=free)
+    cold = near_light_sfs(L, rays, RING, I0, MU, wrong, mask=mask, anchors=anchors)
+    assert rel(free) > 0.15
+    # measured 20.4 % -> 6.0 % (warm) / 5.9 % (cold): the anchors hold the scale, the shading still pulls
+    assert rel(warm) < ANCHOR_GAIN * rel(free) and rel(cold) < ANCHOR_GAIN * rel(free), (rel(free), rel(warm),
+                                                                                        rel(cold))
