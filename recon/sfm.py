@@ -52,8 +52,10 @@ class SfmOptions:
     quadratic: bool = True
     """Sequential matching: also pair frames ``2^k`` apart (the parallax to start a model: neighbouring capsule
     frames differ by a fraction of a millimetre)."""
-    init_min_tri_angle_deg: float = 16.0
-    """Smallest triangulation angle of the pair that starts a model (COLMAP's default 16 deg)."""
+    init_min_tri_angle_deg: float = 4.0
+    """Smallest triangulation angle of the pair that starts a model (COLMAP's default is 16 deg, more parallax
+    than a capsule's slow forward motion gives: 100 NanEye closed-stomach frames registered 2 at 16 deg and
+    all 100 at 4 deg)."""
     max_features: int = 8192
     """SIFT features per frame at most."""
     peak_threshold: float = 0.004
