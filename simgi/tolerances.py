@@ -10,9 +10,3 @@ DATASET_TIME_S = 1e-9
 DATASET_NORMAL_NORM = 1e-3
 #: Dataset verify: vignetting.png vs camera.json's model, max abs difference (one 16-bit count).
 DATASET_VIGNETTING = 1.0 / 65535
-#: Interpolated (Phong) shading normal of a subdivision-2 icosphere vs the analytic sphere normal, 99th
-#: percentile (degrees); the face normals are off by several degrees there.
-SMOOTH_SPHERE_NORMAL_DEG = 1.5
-#: Bump-mapped GT normal vs the documented formula with a numpy bilinear lookup of the slope tile (degrees;
-#: float32 texture coordinates at a few hundred mm/tile leave about 1e-3 texel of difference).
-BUMP_NORMAL_DEG = 0.5

@@ -13,8 +13,8 @@ import trimesh
 from simgi import backend
 from simgi.camera import preset
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
-from simgi.tolerances import BUMP_NORMAL_DEG, DEPTH_ON_MESH_MM, NORMAL_DEG, RADIOMETRY_RTOL, SMOOTH_SPHERE_NORMAL_DEG
 from tests.test_render_geometry import check_geometry, look_at
+from tests.tolerances import BUMP_NORMAL_DEG, DEPTH_ON_MESH_MM, NORMAL_DEG, RADIOMETRY_RTOL, SMOOTH_SPHERE_NORMAL_DEG
 
 VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
 JIT = VARIANTS[-1:]

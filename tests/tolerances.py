@@ -90,3 +90,9 @@ SPECULAR_RATIO_RENDER_F1_MIN = 0.6
 #: Intensity-ratio detector on a rendered frame with the film OFF: largest detected fraction of the field
 #: (pale albedo patches look like faint neutral sheen).
 SPECULAR_RATIO_FILM_OFF_FRAC_MAX = 0.01
+#: Interpolated (Phong) shading normal of a subdivision-2 icosphere vs the analytic sphere normal, 99th
+#: percentile (degrees); the face normals are off by several degrees there.
+SMOOTH_SPHERE_NORMAL_DEG = 1.5
+#: Bump-mapped GT normal vs the documented formula with a numpy bilinear lookup of the slope tile (degrees;
+#: float32 texture coordinates at a few hundred mm/tile leave about 1e-3 texel of difference).
+BUMP_NORMAL_DEG = 0.5
