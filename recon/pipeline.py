@@ -53,6 +53,8 @@ SATURATED_FRACTION = 0.5
 #: A frame is flat when the standard deviation of its lit pixels is below this fraction of full scale.
 FLAT_STD = 0.002
 RUN_FORMAT = 1
+#: A given camera path farther than this from its origin (mm) is refused (a capsule path spans centimetres).
+MAX_POSE_MM = 1e6
 
 
 @dataclass(frozen=True)
@@ -514,6 +516,10 @@ def _camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: li
             if len(P) < max(frames) + 1:
                 raise ValueError(f"{cfg.poses}: {len(P)} poses, need {max(frames) + 1} for the frames selected")
             poses = {i: P[i] for i in frames}
+            far = [i for i in frames if not np.abs(P[i][:3, 3]).max() < MAX_POSE_MM]
+            if far:
+                raise ValueError(f"{cfg.poses}: the pose of frame {far[0]} is {P[far[0]][:3, 3].tolist()} mm from the "
+                                 f"origin; expected less than {MAX_POSE_MM:g} mm")
             meta = {"source": str(cfg.poses), "metric": True, "units": "mm (as given)", "origin_frame": None}
         write_tum(out / "poses.txt", np.array([times[f] for f in frames]), np.array([poses[f] for f in frames]))
         return poses, meta

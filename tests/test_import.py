@@ -168,3 +168,16 @@ def test_saturated_and_flat_frames_are_named(tmp_path, rendered):
     assert main(["run", str(ds), "-o", str(tmp_path / "r"), "-q"]) == 2
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert all(v.startswith("saturated frame") for v in m["left_out"].values())
+
+
+def test_a_pose_file_far_from_any_stomach_is_refused(rendered, tmp_path, capsys):
+    from recon.cli import main
+    from simgi.dataset import open as open_dataset
+    from simgi.poses import write_tum
+
+    ds = open_dataset(rendered, verify_checksums=False)
+    P = np.array([ds.frame(i).pose for i in range(8)])
+    P[:, 0, 3] = 1e300
+    write_tum(tmp_path / "far.txt", ds.times, P)
+    assert main(["run", str(rendered), "-o", str(tmp_path / "r"), "--poses", str(tmp_path / "far.txt"), "-q"]) == 2
+    assert "expected less than 1e+06 mm" in capsys.readouterr().err
