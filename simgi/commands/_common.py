@@ -47,6 +47,17 @@ def path_arg(text: str) -> str:
     return text
 
 
+def _number(text: str, cast, ok, expected: str):
+    """``cast(text)`` when ``ok`` of it holds, else an argparse usage error saying what was expected."""
+    try:
+        v = cast(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {v}")
+    return v
+
+
 def positive_int(text: str) -> int:
     """argparse ``type``: an integer >= 1 (``--frames 0``, ``--max-side -5`` are usage errors, exit 2).
 
@@ -55,13 +66,7 @@ def positive_int(text: str) -> int:
     text : str
         The argument as given.
     """
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
+    return _number(text, int, lambda v: v >= 1, "a positive integer")
 
 
 def unit_interval(text: str) -> float:
@@ -72,13 +77,7 @@ def unit_interval(text: str) -> float:
     text : str
         The argument as given.
     """
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {v}")
-    return v
+    return _number(text, float, lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
 
 
 def nonnegative_float(text: str) -> float:
@@ -89,10 +88,15 @@ def nonnegative_float(text: str) -> float:
     text : str
         The argument as given.
     """
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {v}")
-    return v
+    return _number(text, float, lambda v: math.isfinite(v) and v >= 0, "a finite number >= 0")
+
+
+def positive_seconds(text: str) -> float:
+    """argparse ``type``: a positive number of seconds.
+
+    Parameters
+    ----------
+    text : str
+        The argument as given.
+    """
+    return _number(text, float, lambda v: v > 0, "a positive number of seconds")

@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from simgi import parallel
-from simgi.commands._common import add_scene_arguments, path_arg
+from simgi.commands._common import add_scene_arguments, path_arg, positive_int, positive_seconds
 from simgi.config import load_scene
 from simgi.dataset.writer import render_dataset
 
@@ -25,24 +25,6 @@ SEQUENCE_FACTORY = None
 RENDERER_FACTORY = None
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {v}")
-    return v
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,8 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", type=path_arg, required=True, metavar="DIR", help="output dataset folder")
     p.add_argument("--camera", metavar="NAME", help="camera preset (shorthand for --set camera.preset=NAME)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--frames", type=_positive_int, metavar="N", help="number of frames (default: duration * fps)")
-    g.add_argument("--duration", type=_positive_float, metavar="S",
+    g.add_argument("--frames", type=positive_int, metavar="N", help="number of frames (default: duration * fps)")
+    g.add_argument("--duration", type=positive_seconds, metavar="S",
                    help="sequence length in seconds (shorthand for --set trajectory.duration_s=S)")
     p.add_argument("--quality", metavar="Q", help="preview | production (shorthand for --set render.quality=Q)")
     p.add_argument("--spp", metavar="N", help="samples per pixel (shorthand for --set render.spp=N)")
