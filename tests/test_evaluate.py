@@ -237,3 +237,15 @@ def test_evaluate_of_an_empty_run_json_says_there_is_nothing_to_score(plane_data
     assert main(["evaluate", str(plane_dataset), str(run), "-q"]) == 2
     assert "nothing to score" in capsys.readouterr().err
     assert sorted(p.name for p in run.iterdir()) == ["run.json"]  # nothing written there
+
+
+def test_evaluate_says_what_it_does_while_it_scores_the_map(plane_dataset, tmp_path, capsys):
+    from recon.cli import main
+
+    run = tmp_path / "run"
+    assert main(["run", str(plane_dataset), "-o", str(run), "--sfs", "gt", "--poses", "gt", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(plane_dataset), str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "scoring the map: ICP to the true mesh" in out and "map (icp-rigid)" in out
+    assert "oracle inputs: true poses, true depth" in out
