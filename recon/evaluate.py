@@ -30,8 +30,6 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from simgi.errors import UserError
-
 #: Thresholds (mm) of accuracy and completeness.
 THRESHOLDS_MM = (1.0, 2.0, 5.0)
 ALIGNMENTS = ("none", "scale-per-frame")
@@ -80,7 +78,7 @@ def depth_error(est: np.ndarray, gt: np.ndarray, alignment: str = "none",
     ``n_px``, ``coverage`` (scored / true pixels), ``alignment``, ``scale``.
     """
     if alignment not in ALIGNMENTS:
-        raise UserError(f"alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
+        raise ValueError(f"alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
     e = np.asarray(est, np.float64)
     g = np.asarray(gt, np.float64)
     have_gt = np.isfinite(g) & (g > 0)
@@ -242,7 +240,7 @@ def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, 
     P = np.asarray(points, np.float64)
     P = P[np.all(np.isfinite(P), 1)]
     if len(P) == 0:
-        raise UserError("map_error: the map has no points")
+        raise ValueError("map_error: the map has no points")
     sub = P if len(P) <= max_points else P[rng.choice(len(P), max_points, replace=False)]
     T = np.eye(4) if init is None else np.asarray(init, np.float64)
     ref = np.asarray(reference, np.float64)
@@ -277,7 +275,7 @@ def read_depth_png(path: Path) -> np.ndarray:
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.ndim != 2:
-        raise UserError(f"{path}: not a 16-bit single-channel depth PNG")
+        raise ValueError(f"{path}: not a 16-bit single-channel depth PNG")
     return img.astype(np.float64) / 100.0
 
 
@@ -286,7 +284,7 @@ def read_ply_points(path: Path) -> np.ndarray:
     try:
         obj = trimesh.load(str(path), process=False)
     except Exception as e:  # trimesh raises many kinds
-        raise UserError(f"{path}: cannot read PLY ({e})") from None
+        raise ValueError(f"{path}: cannot read PLY ({e})") from None
     return np.asarray(obj.vertices, np.float64)
 
 
@@ -300,9 +298,9 @@ def _read_run_meta(run_dir: Path) -> dict:
     try:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as e:
-        raise UserError(f"{meta_path}: not valid JSON ({e})") from None
+        raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
     if not isinstance(meta, dict):
-        raise UserError(f"{meta_path}: expected a JSON object")
+        raise ValueError(f"{meta_path}: expected a JSON object")
     return meta
 
 
@@ -314,14 +312,14 @@ def check_same_dataset(meta: dict, ds, run_dir: Path) -> None:
         return
     mine = ds.manifest.get("config_hash")
     if rid.get("config_hash") and mine and rid["config_hash"] != mine:
-        raise UserError(f"{run_dir / 'run.json'}: the run was made from another dataset ({meta.get('dataset')}, "
+        raise ValueError(f"{run_dir / 'run.json'}: the run was made from another dataset ({meta.get('dataset')}, "
                         f"config hash {rid['config_hash'][:12]}...), not {ds.root} (config hash {mine[:12]}...)")
 
 
 def _frame_of_time(times: np.ndarray, t: float, source: str) -> int:
     k = int(np.argmin(np.abs(times - t)))
     if abs(times[k] - t) > 1e-6 * max(1.0, abs(t)) + 1e-9:
-        raise UserError(f"{source}: time {t!r} s is not the time of any frame of the dataset")
+        raise ValueError(f"{source}: time {t!r} s is not the time of any frame of the dataset")
     return k
 
 
@@ -370,21 +368,21 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
-        raise UserError(f"{run_dir}: run folder not found")
+        raise ValueError(f"{run_dir}: run folder not found")
     meta = _read_run_meta(run_dir)
     ds = simgi.dataset.open(dataset_dir, verify_checksums=False)
     if not has_ground_truth(ds):
-        raise UserError(f"{dataset_dir}: the dataset has no ground truth (imported frames); there is nothing to "
+        raise ValueError(f"{dataset_dir}: the dataset has no ground truth (imported frames); there is nothing to "
                         "score against")
     check_same_dataset(meta, ds, run_dir)
     alignment = depth_alignment or meta.get("depth_alignment", "none")
     if alignment not in ALIGNMENTS:
-        raise UserError(f"depth alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
+        raise ValueError(f"depth alignment '{alignment}': expected one of {', '.join(ALIGNMENTS)}")
     depth_files = sorted(run_dir.glob("depth/[0-9]*.png"))
     est_poses = read_run_poses(run_dir / "poses.txt", ds) if (run_dir / "poses.txt").exists() else None
     mp = run_dir / "map.ply"
     if not depth_files and est_poses is None and not mp.exists():
-        raise UserError(f"{run_dir}: nothing to score: expected depth/NNNNNN.png, map.ply or poses.txt "
+        raise ValueError(f"{run_dir}: nothing to score: expected depth/NNNNNN.png, map.ply or poses.txt "
                         "(see docs/format.md, 'Scoring your own method')")
     frames = meta.get("frames")
     if frames is None:
@@ -393,7 +391,7 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
     frames = [int(f) for f in frames]
     bad = [f for f in frames if f not in set(ds.indices)]
     if bad:
-        raise UserError(f"{run_dir}: frame {bad[0]} is not in {dataset_dir}")
+        raise ValueError(f"{run_dir}: frame {bad[0]} is not in {dataset_dir}")
     per_frame = []
     for i in tqdm(frames, disable=not progress, desc="depth"):
         p = run_dir / "depth" / f"{int(i):06d}.png"
@@ -402,7 +400,7 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
         gt = ds.frame(int(i)).depth.astype(np.float64)
         est = read_depth_png(p)
         if est.shape != gt.shape:
-            raise UserError(f"{p}: {est.shape[1]}x{est.shape[0]} px, expected the dataset's "
+            raise ValueError(f"{p}: {est.shape[1]}x{est.shape[0]} px, expected the dataset's "
                             f"{gt.shape[1]}x{gt.shape[0]}")
         e = depth_error(est, gt, alignment)
         e["frame"] = int(i)
@@ -445,7 +443,7 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
         ref_pts, _, _ = ref.points()
         ref_depth = float(np.concatenate(depths).mean()) if depths else float("nan")
         if map_scale not in (None, "metric", "up-to-scale"):
-            raise UserError(f"map scale '{map_scale}': expected metric or up-to-scale")
+            raise ValueError(f"map scale '{map_scale}': expected metric or up-to-scale")
         up_to_scale = bool(meta.get("map_up_to_scale", False)) if map_scale is None else map_scale == "up-to-scale"
         if meta.get("map_reference_frame") is not None:
             # mosaic map: reference camera frame in plane units (that camera's height = 1): start ICP from

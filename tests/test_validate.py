@@ -13,7 +13,6 @@ import pytest
 from recon.pipeline import RunConfig, check_config
 from recon.validate import experiments as ex
 from recon.validate import report as rp
-from simgi.errors import UserError
 
 
 def test_mean_std_known_values():
@@ -67,9 +66,9 @@ def test_run_config_rejects_impossible_routes():
 
 
 def test_plan_checks_and_scene_overrides():
-    with pytest.raises(UserError, match="olympus"):
+    with pytest.raises(ValueError, match="olympus"):
         ex.check_plan(ex.Plan(cameras=("olympus",)))
-    with pytest.raises(UserError, match="--groups"):
+    with pytest.raises(ValueError, match="--groups"):
         ex.check_plan(ex.Plan(groups=(0, 5)))
     q = ex.quick_plan()
     assert q.cameras == ("naneye",) and q.ablation_group == 10 and q.n_frames == 10

@@ -37,7 +37,6 @@ import numpy as np
 from recon.pipeline import RunConfig
 from recon.sfm import SfmOptions
 from recon.validate.pipeline import reconstruct_and_score
-from simgi.errors import UserError
 
 CAMERAS = ("naneye", "potensic", "voyager")
 #: The seed paper's mean RMS error (% ) for 1 / 50 / 100 stitched frames (stomach simulator).
@@ -87,18 +86,18 @@ def quick_plan() -> Plan:
 
 
 def check_plan(plan: Plan) -> None:
-    """Raise UserError for an invalid plan (names the option and the value)."""
+    """Raise ValueError for an invalid plan (names the option and the value)."""
     for c in plan.cameras:
         if c not in CAMERAS:
-            raise UserError(f"--cameras: '{c}' is not a camera preset; expected some of {', '.join(CAMERAS)}")
+            raise ValueError(f"--cameras: '{c}' is not a camera preset; expected some of {', '.join(CAMERAS)}")
     if not plan.cameras:
-        raise UserError("--cameras: expected at least one camera preset")
+        raise ValueError("--cameras: expected at least one camera preset")
     if not plan.groups or any(g < 1 for g in plan.groups):
-        raise UserError(f"--groups {','.join(map(str, plan.groups))}: expected positive frame counts")
+        raise ValueError(f"--groups {','.join(map(str, plan.groups))}: expected positive frame counts")
     if plan.repeats < 1:
-        raise UserError(f"--repeats {plan.repeats}: expected a value >= 1")
+        raise ValueError(f"--repeats {plan.repeats}: expected a value >= 1")
     if plan.ablations_at is not None and plan.ablations_at < 1:
-        raise UserError(f"--ablations-at {plan.ablations_at}: expected a positive frame count")
+        raise ValueError(f"--ablations-at {plan.ablations_at}: expected a positive frame count")
 
 
 def scene_config(kind: str, camera: str, seed: int, plan: Plan, extra: tuple[str, ...] = ()):
@@ -284,17 +283,17 @@ def merge_results(results: list[dict], names: list[str]) -> tuple[dict, list[dic
     Returns
     -------
     (plan dict: the first report's, with the cameras of all and the largest repeat count; records of all).
-    Raises UserError when a report has no records, or two reports hold the same (camera, repeat) job.
+    Raises ValueError when a report has no records, or two reports hold the same (camera, repeat) job.
     """
     plan, records, seen = None, [], {}
     for res, name in zip(results, names, strict=True):
         recs = list(res.get("records") or [])
         if not recs or not res.get("plan"):
-            raise UserError(f"{name}: no experiment records (a --stress-only report, or not a validate report)")
+            raise ValueError(f"{name}: no experiment records (a --stress-only report, or not a validate report)")
         jobs = {(r.get("camera"), r.get("repeat")) for r in recs if r.get("camera") is not None}
         for j in sorted(jobs, key=str):
             if j in seen:
-                raise UserError(f"{name}: camera {j[0]}, repeat {j[1]} is also in {seen[j]}; merge each job once")
+                raise ValueError(f"{name}: camera {j[0]}, repeat {j[1]} is also in {seen[j]}; merge each job once")
             seen[j] = name
         records += recs
         if plan is None:

@@ -46,12 +46,9 @@ def reconstruct_and_score(ds_dir: str | Path, frames: list[int], cfg: RunConfig,
 
     frames = [int(f) for f in frames]
     if not frames:
-        raise UserError("reconstruct_and_score: empty group of frames")
+        raise ValueError("reconstruct_and_score: empty group of frames")
     cfg = dataclasses.replace(cfg, frames=tuple(frames), quiet=quiet)
-    try:
-        check_config(cfg)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    check_config(cfg)
     ds_dir, out = Path(ds_dir), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
