@@ -7,7 +7,8 @@ Real frames: the 8 crops of ``../shared/data/endoscopy_frames/`` (4 cameras, ex-
 Rendered frames: ``scenes/stomach.toml`` at preview quality, for each camera preset, seeds ``--seeds``,
 ``--frames`` frames spread evenly over each sequence, the delivered ``rgb/`` image (10-bit codes shown as
 8 bit). ``before`` renders the earlier look through the ``--set`` keys in
-:data:`BEFORE` (the old values of every key this change moved); ``after`` the current defaults.
+:data:`BEFORE` (the old values of every key the realism change moved); ``after`` the realism-tuned look:
+the current defaults plus :data:`TUNED` (view, light and material values not yet the default, docs/realism.md).
 
 Every frame is compared inside its circular field of view only: the largest centred circle (radius 0.47 of
 the shorter side), without the real crops' overlay text rows (top 8 %, the bottom 10 % left third where
@@ -66,6 +67,10 @@ BEFORE = ("material.shading=flat", "material.bump_mm=0", "anatomy.relief_mm=0.3"
           "anatomy.rugae_width_mm=2.5", "trajectory.look=lumen", "material.film_roughness=0.08",
           "lights.intensity=600", "material.vessel_density=1.0",
           "material.albedo_mean=[0.75, 0.35, 0.30]")
+#: The realism-tuned view, light and material, held back from the defaults until the downstream methods are
+#: re-tuned on them (docs/realism.md).
+TUNED = ("trajectory.look=mixed", "lights.intensity=50", "material.film_roughness=0.05",
+         "material.albedo_mean=[0.70, 0.40, 0.45]", "material.vessel_density=0.4")
 #: Dark lumen: L* below this.
 DARK_L = 20.0
 #: Clipped: every channel at or above this (8 bit).
@@ -208,7 +213,7 @@ def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: in
 def timing(n: int = 6) -> tuple[float, float]:
     """Seconds per NanEye preview frame (spp 16, peristalsis on, after 2 warm-up frames): before, after."""
     res = []
-    for ov in (BEFORE, ()):
+    for ov in (BEFORE, TUNED):
         cfg = load_scene(SCENE, list(ov))
         r = Renderer(Sequence.from_config(cfg, frames=n + 2))
         r.render(0)
@@ -283,7 +288,7 @@ def main(argv=None) -> int:
     for preset in args.presets:
         for look in args.looks:
             t0 = time.perf_counter()
-            frs = rendered_frames(preset, BEFORE if look == "before" else tuple(args.overrides), args.seeds,
+            frs = rendered_frames(preset, BEFORE if look == "before" else TUNED + tuple(args.overrides), args.seeds,
                                   args.frames, args.spp)
             print(f"bench_realism: {preset} {look}: {len(frs)} frames in {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr)

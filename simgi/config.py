@@ -92,7 +92,7 @@ class TrajectoryConfig:
     """Minimum distance from the camera centre to the wall, at every pose (mm)."""
     duration_s: float = _f(2.0, lo=0.0, hi=36000.0, lo_open=True)
     """Length of the sequence (s), at most 10 h; frames = duration * fps (at most :data:`MAX_FRAMES`)."""
-    look: str = _f("mixed", choices=("lumen", "wall", "mixed"))
+    look: str = _f("lumen", choices=("lumen", "wall", "mixed"))
     """Orientation: ``lumen`` = along the centreline (the look of earlier versions), ``wall`` = sideways at the
     wall, ``mixed`` = a capsule lying near the wall (``wall_distance_mm``) whose optical axis swings
     between down the lumen and at that wall (``look_angle_deg``, period ``look_period_s``), as a passive or
