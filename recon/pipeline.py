@@ -543,6 +543,9 @@ def _camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: li
     if cfg.features == "undistorted":
         imgs, masks, K, undist = _undistort_for_features(images, masks, ds.camera)
         dist = np.zeros(5)
+    if not cfg.quiet:
+        print(f"camera path: structure from motion on {len(ids)} frames (pycolmap, "
+              f"{'1 thread, deterministic' if cfg.sfm.deterministic else 'all threads'}) ...", flush=True)
     try:
         res = estimate_path(imgs, masks, K, dist, ids, work, cfg.sfm)
         if undist is not None:
