@@ -39,6 +39,9 @@ sys.exit(main(sys.argv[2:]))
 #: Seconds a subprocess may take (the analytic scene renders a frame in milliseconds plus the delay).
 SUBPROCESS_TIMEOUT_S = 120
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
+#: Seconds per frame of the first of two concurrent writers (12 frames: it must still be writing while the
+#: second writers start, each a Python start-up of a few seconds on a loaded machine).
+FIRST_WRITER_DELAY_S = 2.0
 
 
 @pytest.fixture()
@@ -165,12 +168,14 @@ def _done_frames(out: Path) -> int:
 
 
 def test_two_concurrent_renders_into_one_folder(tmp_path, plane_scene):
-    """Issue 14.2: both used to print success and leave a 'complete' dataset that fails verify."""
+    """The reported defect: both used to print success and leave a 'complete' dataset that fails verify."""
     driver = tmp_path / "driver.py"
     driver.write_text(DRIVER)
     out = tmp_path / "c"
     cmd = [sys.executable, str(driver), "0.6", "render", str(plane_scene), "-o", str(out), "--frames", "12", "-q"]
-    first = subprocess.Popen(cmd + ["--seed", "1"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    # the first writer is slow enough (2 s a frame) to outlive three refused writers on a loaded machine
+    slow = [sys.executable, str(driver), str(FIRST_WRITER_DELAY_S), *cmd[3:]]
+    first = subprocess.Popen(slow + ["--seed", "1"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
     t0 = time.monotonic()
     while _done_frames(out) < 1 and first.poll() is None and time.monotonic() - t0 < SUBPROCESS_TIMEOUT_S:
