@@ -331,7 +331,7 @@ def test_force_replaces_a_dataset(plane_ds, tmp_path):
 
 @pytest.mark.parametrize("foreign", ["rgb/holiday.jpg", "mesh/model.obj", "rgb/stale.tmp", "depth/notes/a.txt"])
 def test_force_never_deletes_a_file_the_format_does_not_name(plane_ds, tmp_path, foreign):
-    """Issue 14.1: --force used to check top-level names only and then delete whole folders."""
+    """Reported: --force used to check top-level names only and then delete whole folders."""
     import shutil
 
     out = tmp_path / "forced"

@@ -207,7 +207,7 @@ def test_two_concurrent_renders_into_one_folder(tmp_path, plane_scene):
     ("lights.intensity=1e300", "expected a value <= 1000000.0"),
 ])
 def test_out_of_range_scene_keys_are_refused_before_any_work(capsys, tmp_path, override, expected):
-    """Issue 14.5: these gave a ValueError, a 3 TiB allocation, a MemoryError, or were silently clamped."""
+    """Reported: these gave a ValueError, a 3 TiB allocation, a MemoryError, or were silently clamped."""
     line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--set", override, "-q")
     assert f"key '{override.split('=')[0]}'" in line and expected in line, line
     assert not (tmp_path / "o").exists()
@@ -253,7 +253,7 @@ def blank_plain_dataset(tmp_path) -> Path:
 
 
 def test_recon_stitch_registering_nothing_exits_2_with_metrics_saying_why(capsys, tmp_path, blank_plain_dataset):
-    """Issue 14.8: `recon stitch` exited 0 after registering 0 frames."""
+    """Reported: `recon stitch` exited 0 after registering 0 frames."""
     from recon.cli import main as recon_main
 
     out = tmp_path / "o"
@@ -367,7 +367,7 @@ def set_camera(key, value):
     ("response.gamma", 0, "response.gamma = 0: expected a finite number > 0"),
 ])
 def test_camera_json_is_checked_for_meaning_by_verify_open_and_export(capsys, ds, tmp_path, key, value, expected):
-    """Issue 14.6: K = NaN gave nonsense or crashes downstream, width = -5 crashed verify."""
+    """Reported: K = NaN gave nonsense or crashes downstream, width = -5 crashed verify."""
     import simgi.dataset
 
     edit_json(ds / "camera.json", set_camera(key, value), resum=ds)
@@ -381,7 +381,7 @@ def test_camera_json_is_checked_for_meaning_by_verify_open_and_export(capsys, ds
 
 
 def test_verify_reports_a_wrong_size_png_among_other_problems(capsys, ds):
-    """Issue 14.7: a depth PNG of the wrong size crashed verify, losing every problem found so far."""
+    """Reported: a depth PNG of the wrong size crashed verify, losing every problem found so far."""
     import cv2
 
     from simgi.dataset import format as fmt
@@ -405,7 +405,7 @@ def test_verify_reports_a_wrong_size_png_among_other_problems(capsys, ds):
 
 
 def test_a_truncated_mesh_with_a_correct_checksum_fails_verify(ds):
-    """Issue 14.11: verify read only the PLY header."""
+    """Reported: verify read only the PLY header."""
     from simgi.dataset import format as fmt
 
     b = (ds / "mesh" / "000001.ply").read_bytes()[:-100]
@@ -424,7 +424,7 @@ def test_a_nan_frame_time_is_refused(ds):
 
 @pytest.mark.parametrize("rel", ["../outside.png", "/etc/passwd", "rgb/../../outside.png", "rgb//000000.png"])
 def test_manifest_paths_outside_the_dataset_are_refused_unread(ds, tmp_path, rel):
-    """Issue 14.10: verify used to read absolute or ../ paths listed in manifest.json."""
+    """Reported: verify used to read absolute or ../ paths listed in manifest.json."""
     (tmp_path / "outside.png").write_bytes(b"secret")
     edit_json(ds / "manifest.json", lambda m: m["files"].__setitem__(rel, "0" * 64))
     problems = verify(ds)
@@ -434,7 +434,7 @@ def test_manifest_paths_outside_the_dataset_are_refused_unread(ds, tmp_path, rel
 
 
 def test_a_symlinked_frame_folder_leaving_the_dataset_is_refused(ds, tmp_path):
-    """Issue 14.10/11: frames symlinked outside were read silently, and the folder was called an 'extra file'."""
+    """Reported: frames symlinked outside were read silently, and the folder was called an 'extra file'."""
     import shutil
 
     import simgi.dataset
@@ -461,7 +461,7 @@ def test_a_symlinked_frame_file_leaving_the_dataset_is_refused(ds, tmp_path):
 
 
 def test_resume_never_writes_through_a_symlinked_folder(capsys, analytic_cli, tmp_path, plane_scene):
-    """Issue 14.10: --resume wrote through a symlinked rgb/ into a folder outside -o."""
+    """Reported: --resume wrote through a symlinked rgb/ into a folder outside -o."""
     import shutil
 
     out = tmp_path / "d"
@@ -479,7 +479,7 @@ def test_resume_never_writes_through_a_symlinked_folder(capsys, analytic_cli, tm
 
 
 def test_an_error_about_the_centreline_file_never_prints_its_contents(capsys, tmp_path):
-    """Issue 14.10: the error about anatomy.centreline_path echoed the first line of the file it names."""
+    """Reported: the error about anatomy.centreline_path echoed the first line of the file it names."""
     secret = tmp_path / "secret.txt"
     secret.write_text("root:x:0:0:root:/root:/bin/bash\n")
     mesh = tmp_path / "tube.ply"
