@@ -245,8 +245,12 @@ def stress_png(sweep: dict, path: Path) -> None:
     st = sweep["rows"][0]
     a = [r["amplitude"] for r in rows]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
-    for key, lab in (("map_rms_pct", "near-light fusion: map RMS %"), ("depth_rms_pct", "near-light depth RMS %"),
+    for key, lab in (("est_map_rms_pct", "near-light fusion, estimated path: map RMS %"),
+                     ("map_rms_pct", "near-light fusion, true path (oracle): map RMS %"),
+                     ("depth_rms_pct", "near-light depth RMS %"),
                      ("ts_depth_rms_pct", "Tsai-Shah depth RMS % (scale-per-frame)")):
+        if any(r.get(key) is None for r in rows) or st.get(key) is None:
+            continue  # a sweep recorded before that figure existed
         line = ax1.plot(a, [r[key] for r in rows], "o-", label=lab)[0]
         ax1.axhline(st[key], color=line.get_color(), ls=":", lw=1)
     ax1.set_xlabel("peristalsis amplitude (fraction of local radius)")
@@ -255,7 +259,9 @@ def stress_png(sweep: dict, path: Path) -> None:
     ax1.legend(fontsize=7)
     ax1.grid(alpha=0.3)
     ax2.plot(a, [r["stitch_share"] for r in rows], "o-", label="registered by the stitcher")
-    ax2.plot(a, [r["fusion_share"] for r in rows], "s-", label="usable in fusion")
+    ax2.plot(a, [r["fusion_share"] for r in rows], "s-", label="usable in fusion (true path)")
+    if all(r.get("est_registered") is not None for r in rows):
+        ax2.plot(a, [r["est_registered"] / r["n_frames"] for r in rows], "^-", label="registered by SfM")
     ax2.set_ylim(-0.05, 1.05)
     ax2.set_xlabel("peristalsis amplitude")
     ax2.set_ylabel("share of frames")
