@@ -37,12 +37,12 @@ import numpy as np
 from recon.pipeline import RunConfig
 from recon.sfm import SfmOptions
 from recon.validate.pipeline import reconstruct_and_score
+from simgi.presets import SCENES_DIR  # the presets shipped with the package (a checkout or an install)
 
 CAMERAS = ("naneye", "potensic", "voyager")
 #: The seed paper's mean RMS error (% ) for 1 / 50 / 100 stitched frames (stomach simulator).
 PAPER_RMS_PCT = {1: 2.2, 50: 2.6, 100: 5.1}
 ABLATIONS = ("full", "-specular", "-vignetting", "-unsharp")
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 
 
 @dataclass(frozen=True)
