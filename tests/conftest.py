@@ -60,3 +60,14 @@ def variant(request, variant_status) -> str:
     if not ok:
         pytest.skip(reason)  # the probe names the variant and why
     return request.param
+
+
+def analytic_moving_dataset(out: Path, seed: int) -> Path:
+    """A complete 3-frame analytic dataset (40x30, a moving plane with per-frame meshes, no Mitsuba) at ``out``."""
+    from simgi.config import load_scene
+    from simgi.dataset import analytic, render_dataset
+
+    sf, rf = analytic.factories(moving_plane=True)
+    render_dataset(load_scene(None, [f"seed={seed}"]), out, frames=3, quiet=True, sequence_factory=sf,
+                   renderer_factory=rf)
+    return out

@@ -307,14 +307,9 @@ def test_fuzz_mesh_scene_files_and_set_values(data, capsys):
 @pytest.fixture(scope="module")
 def base_dataset(tmp_path_factory) -> Path:
     """A complete 3-frame analytic dataset (40x30, per-frame meshes): the thing the damage is done to."""
-    from simgi.config import load_scene
-    from simgi.dataset import render_dataset
+    from tests.conftest import analytic_moving_dataset
 
-    out = tmp_path_factory.mktemp("fuzzbase") / "ds"
-    sf, rf = analytic.factories(moving_plane=True)
-    render_dataset(load_scene(None, ["seed=3"]), out, frames=3, quiet=True, sequence_factory=sf,
-                   renderer_factory=rf)
-    return out
+    return analytic_moving_dataset(tmp_path_factory.mktemp("fuzzbase") / "ds", seed=3)
 
 
 _JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-(2 ** 70), 2 ** 70),

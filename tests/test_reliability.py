@@ -316,14 +316,9 @@ def test_recon_output_in_proc_or_on_a_file_is_a_clear_error(capsys, tmp_path, bl
 @pytest.fixture(scope="module")
 def moving_ds(tmp_path_factory) -> Path:
     """A complete 3-frame analytic dataset with per-frame meshes (made once; tests work on copies)."""
-    from simgi.config import load_scene
-    from simgi.dataset import render_dataset
+    from tests.conftest import analytic_moving_dataset
 
-    out = tmp_path_factory.mktemp("rel") / "moving"
-    sf, rf = analytic.factories(moving_plane=True)
-    render_dataset(load_scene(None, ["seed=5"]), out, frames=3, quiet=True, sequence_factory=sf,
-                   renderer_factory=rf)
-    return out
+    return analytic_moving_dataset(tmp_path_factory.mktemp("rel") / "moving", seed=5)
 
 
 @pytest.fixture()

@@ -175,9 +175,9 @@ def run(args: argparse.Namespace) -> int:
     from simgi.io import output_lock
 
     out = Path(args.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and not out.is_dir():
         raise UserError(f"{out}: exists and is not an empty folder; choose a new dataset folder")
-    with output_lock(out, "dataset"):
+    with output_lock(out, "dataset"):  # import_frames refuses a folder that holds anything
         n = import_frames(args.source, args.camera, out, args.fps, args.max_frames, args.quiet)
     if not args.quiet:
         print(f"imported {n} frames into {args.out} (no ground truth: recon evaluate has nothing to score)")
