@@ -28,7 +28,6 @@ import cv2
 import numpy as np
 
 from simgi.camera import undistort_normalized
-from simgi.errors import UserError
 
 #: Corner-detection methods understood by :func:`find_chessboard`.
 METHODS = ("auto", "classic", "sb")
@@ -47,12 +46,12 @@ def parse_pattern(text: str) -> tuple[int, int]:
 
     Raises
     ------
-    UserError
+    ValueError
         When ``text`` is not two integers >= 2 separated by ``x``.
     """
     m = re.fullmatch(r"\s*(\d+)\s*[xX*,]\s*(\d+)\s*", str(text))
     if not m or int(m.group(1)) < 2 or int(m.group(2)) < 2:
-        raise UserError(f"--pattern '{text}': expected COLSxROWS inner corners, two integers >= 2, e.g. 9x6")
+        raise ValueError(f"--pattern '{text}': expected COLSxROWS inner corners, two integers >= 2, e.g. 9x6")
     return int(m.group(1)), int(m.group(2))
 
 
@@ -121,7 +120,7 @@ def find_chessboard(image: np.ndarray, pattern: tuple[int, int], method: str = "
     (cols * rows, 2) float32 pixel coordinates in OpenCV's order, or None when no board is found.
     """
     if method not in METHODS:
-        raise UserError(f"corner method '{method}': expected one of {', '.join(METHODS)}")
+        raise ValueError(f"corner method '{method}': expected one of {', '.join(METHODS)}")
     gray = to_gray8(image)
     term = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
     if method in ("auto", "sb"):
@@ -229,19 +228,19 @@ def calibrate(images: list[np.ndarray], pattern: tuple[int, int], square_mm: flo
 
     Raises
     ------
-    UserError
+    ValueError
         No images, images of different sizes, or no board in enough views (the message lists the views
         where the board was not found).
     """
     if not images:
-        raise UserError("no calibration images given")
+        raise ValueError("no calibration images given")
     names = list(names) if names is not None else [f"view{i}" for i in range(len(images))]
     sizes = {(im.shape[1], im.shape[0]) for im in images}
     if len(sizes) != 1:
-        raise UserError(f"calibration images differ in size: {sorted(sizes)}; expected one camera's views")
+        raise ValueError(f"calibration images differ in size: {sorted(sizes)}; expected one camera's views")
     size = sizes.pop()
     if not square_mm > 0:
-        raise UserError(f"--square {square_mm}: expected a positive square size in mm")
+        raise ValueError(f"--square {square_mm}: expected a positive square size in mm")
     obj = board_points(pattern, square_mm)
     used, failed, ips = [], [], []
     for name, im in zip(names, images, strict=True):
@@ -250,7 +249,7 @@ def calibrate(images: list[np.ndarray], pattern: tuple[int, int], square_mm: flo
         if c is not None:
             ips.append(c)
     if len(ips) < 3:
-        raise UserError(f"chessboard {pattern[0]}x{pattern[1]} found in {len(ips)} of {len(images)} images "
+        raise ValueError(f"chessboard {pattern[0]}x{pattern[1]} found in {len(ips)} of {len(images)} images "
                         f"(need at least 3); not found in: {', '.join(failed)}. Check --pattern (inner corners, "
                         "COLSxROWS) and the images")
     rms, K, dist, rvecs, tvecs, std_in, _std_ex, _ = cv2.calibrateCameraExtended(

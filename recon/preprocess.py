@@ -31,7 +31,6 @@ from recon import specular as spec
 from recon import undistort as und
 from recon import unsharp as ush
 from recon import vignetting as vig
-from simgi.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -117,7 +116,7 @@ def make_undistorter(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int
 
 def _bgr(image: np.ndarray, order: str) -> np.ndarray:
     if order not in ("rgb", "bgr"):
-        raise UserError(f"channel order '{order}': expected 'rgb' or 'bgr'")
+        raise ValueError(f"channel order '{order}': expected 'rgb' or 'bgr'")
     return image[..., ::-1] if (order == "rgb" and image.ndim == 3) else image
 
 
@@ -171,7 +170,7 @@ def _detect_factor(w: int, h: int, max_side: int | None) -> int:
     if max_side is None:
         return 1
     if int(max_side) < 16:
-        raise UserError(f"PreprocessParams.detect_max_side = {max_side}: expected None or at least 16 px")
+        raise ValueError(f"PreprocessParams.detect_max_side = {max_side}: expected None or at least 16 px")
     return max(1, -(-max(w, h) // int(max_side)))
 
 

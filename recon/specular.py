@@ -44,8 +44,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from simgi.errors import UserError
-
 #: Detector names understood by :func:`detect_specular`.
 DETECTORS = ("ratio", "turan", "arnold")
 
@@ -351,17 +349,17 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
     p = params
     img = np.asarray(image, np.float32)
     if img.ndim != 3 or img.shape[2] < 3:
-        raise UserError(f"ratio specular detector: expected an (h, w, 3) colour image, got shape {img.shape}")
+        raise ValueError(f"ratio specular detector: expected an (h, w, 3) colour image, got shape {img.shape}")
     ok = _valid(img, valid)
     if p.median_px not in (1, 3, 5):
-        raise UserError(f"RatioParams.median_px = {p.median_px}: expected 1, 3 or 5")
+        raise ValueError(f"RatioParams.median_px = {p.median_px}: expected 1, 3 or 5")
     if linear is None:
         lin = np.clip(img[..., :3], 0.0, 1.0)
         np.power(lin, np.float32(p.gamma), out=lin)
     else:
         lin = np.asarray(linear, np.float32)[..., :3]
         if lin.shape != img[..., :3].shape:
-            raise UserError(f"ratio specular detector: linear image of shape {lin.shape}, "
+            raise ValueError(f"ratio specular detector: linear image of shape {lin.shape}, "
                             f"expected {img[..., :3].shape}")
     if p.pre_sigma > 0:
         lin = cv2.GaussianBlur(np.ascontiguousarray(lin), (0, 0), p.pre_sigma)
@@ -437,7 +435,7 @@ def detect_specular(image: np.ndarray, detector: str = "turan", params=None,
         return detect_arnold(image, params or ArnoldParams(), valid)
     if detector == "ratio":
         return detect_ratio(image, params or RatioParams(), valid)
-    raise UserError(f"specular detector '{detector}': expected one of {', '.join(DETECTORS)}")
+    raise ValueError(f"specular detector '{detector}': expected one of {', '.join(DETECTORS)}")
 
 
 def inpaint(image: np.ndarray, mask: np.ndarray, method: str = "telea", radius_px: float = 3.0) -> np.ndarray:
@@ -456,7 +454,7 @@ def inpaint(image: np.ndarray, mask: np.ndarray, method: str = "telea", radius_p
     """
     flags = {"telea": cv2.INPAINT_TELEA, "ns": cv2.INPAINT_NS}
     if method not in flags:
-        raise UserError(f"inpainting method '{method}': expected one of {', '.join(flags)}")
+        raise ValueError(f"inpainting method '{method}': expected one of {', '.join(flags)}")
     img = np.asarray(image, np.float32)
     m = np.asarray(mask, bool)
     if not m.any():

@@ -22,7 +22,6 @@ import cv2
 import numpy as np
 
 from simgi.camera import undistort_normalized
-from simgi.errors import UserError
 
 
 def _border_pixels(width: int, height: int) -> dict[str, np.ndarray]:
@@ -56,7 +55,7 @@ def undistorted_camera(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, i
     (3, 3) float64 ``K_new`` (zero skew, same ``fy / fx`` as ``K``); its distortion is zero.
     """
     if not 0.0 <= float(alpha) <= 1.0:
-        raise UserError(f"undistortion alpha {alpha}: expected a value in [0, 1] (1 = full view, 0 = cropped)")
+        raise ValueError(f"undistortion alpha {alpha}: expected a value in [0, 1] (1 = full view, 0 = cropped)")
     K = np.asarray(K, np.float64)
     dist = np.asarray(dist, np.float64).ravel()
     w, h = image_size

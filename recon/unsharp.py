@@ -7,8 +7,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from simgi.errors import UserError
-
 
 @dataclass(frozen=True)
 class UnsharpParams:
@@ -38,7 +36,7 @@ def unsharp_mask(image: np.ndarray, params: UnsharpParams = UnsharpParams(), lo:
     float32 array of ``image``'s shape, clipped to ``[lo, hi]``.
     """
     if not params.sigma_px > 0 or params.amount < 0:
-        raise UserError(f"unsharp masking sigma {params.sigma_px} px, amount {params.amount}: "
+        raise ValueError(f"unsharp masking sigma {params.sigma_px} px, amount {params.amount}: "
                         "expected sigma > 0 and amount >= 0")
     img = np.asarray(image, np.float32)
     r = int(np.ceil(3 * params.sigma_px))

@@ -43,8 +43,6 @@ import cv2
 import numpy as np
 from scipy import optimize
 
-from simgi.errors import UserError
-
 #: Asymmetry objectives understood by :func:`estimate_rgs`.
 OBJECTIVES = ("odd", "kl")
 
@@ -180,7 +178,7 @@ def estimate_rgs(images, center: tuple[float, float] | None = None, norm_radius:
     """
     p = params
     if p.objective not in OBJECTIVES:
-        raise UserError(f"vignetting objective '{p.objective}': expected one of {', '.join(OBJECTIVES)}")
+        raise ValueError(f"vignetting objective '{p.objective}': expected one of {', '.join(OBJECTIVES)}")
     arr = np.asarray(images) if not isinstance(images, list | tuple) else None
     if arr is not None and (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[-1] in (3, 4))):
         frames = [arr]
@@ -200,7 +198,7 @@ def estimate_rgs(images, center: tuple[float, float] | None = None, norm_radius:
         gs.append(g)
     r, g = np.concatenate(rs).astype(np.float64), np.concatenate(gs).astype(np.float64)
     if r.size < 100:
-        raise UserError("vignetting estimate: fewer than 100 usable pixels (image too dark, saturated or masked)")
+        raise ValueError("vignetting estimate: fewer than 100 usable pixels (image too dark, saturated or masked)")
     if r.size > p.max_pixels:
         idx = np.linspace(0, r.size - 1, p.max_pixels).astype(np.int64)
         r, g = r[idx], g[idx]
@@ -267,7 +265,7 @@ def estimate_flat_field(flat: np.ndarray, sigma_px: float = 3.0, fit: str = "smo
         V = np.clip(sm / sm.max(), 1e-3, 1.0)
         return VignettingEstimate(V, (np.nan, np.nan, np.nan), c, R)
     if fit != "radial_poly":
-        raise UserError(f"flat-field fit '{fit}': expected 'smooth' or 'radial_poly'")
+        raise ValueError(f"flat-field fit '{fit}': expected 'smooth' or 'radial_poly'")
     h, w = shape
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     r2 = (((u - c[0]) ** 2 + (v - c[1]) ** 2) / R ** 2).ravel()

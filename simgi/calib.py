@@ -53,7 +53,6 @@ import numpy as np
 
 from simgi import backend, sensor
 from simgi.camera import CameraModel
-from simgi.errors import UserError
 from simgi.io import atomic_write_bytes, atomic_write_text
 from simgi.render import ViewRenderer
 from simgi.rng import stream
@@ -157,7 +156,7 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
 
     Raises
     ------
-    UserError
+    ValueError
         When no pose fits for some target (board too large for this camera).
     """
     rng = np.random.default_rng(rng)
@@ -217,7 +216,7 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
             if best is not None and not coverage:
                 break
         if best is None:
-            raise UserError(f"calib: no board pose fits camera '{camera.name}' for view {k} "
+            raise ValueError(f"calib: no board pose fits camera '{camera.name}' for view {k} "
                             f"(board {board.cols}x{board.rows}, square {board.square_mm} mm); use a smaller --square")
         poses.append(best)
     return poses
@@ -286,7 +285,7 @@ def write_calibration(out_dir: str | Path, camera: CameraModel, *, n_views: int 
     out = Path(out_dir)
     board = board or Board()
     if n_views < 1:
-        raise UserError(f"--views {n_views}: expected at least 1")
+        raise ValueError(f"--views {n_views}: expected at least 1")
     from tqdm import tqdm
 
     bar = tqdm(total=n_views, disable=quiet, desc="calib", unit="view")

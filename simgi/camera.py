@@ -40,8 +40,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simgi.errors import UserError
-
 
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Apply Brown-Conrady distortion to normalised pinhole coordinates (OpenCV's model).
@@ -407,7 +405,7 @@ class CameraModel:
 
     @staticmethod
     def from_json_dict(d: dict, source: str = "camera.json") -> CameraModel:
-        """Inverse of :meth:`to_json_dict`; a missing, malformed or meaningless value raises :class:`UserError`.
+        """Inverse of :meth:`to_json_dict`; a missing, malformed or meaningless value raises :class:`ValueError`.
 
         Parameters
         ----------
@@ -419,7 +417,7 @@ class CameraModel:
         problems = camera_problems(d, source)
         if problems:
             more = f" (and {len(problems) - 6} more)" if len(problems) > 6 else ""
-            raise UserError("; ".join(problems[:6]) + more)
+            raise ValueError("; ".join(problems[:6]) + more)
         try:
             lights = d.get("lights") or {}
             lt = Lights(tuple(tuple(float(c) for c in p) for p in lights.get("positions_mm", [[0, 0, 0]])),
@@ -439,7 +437,7 @@ class CameraModel:
                 full_well_e=float(noise.get("full_well_e", 1e9)), read_noise_e=float(noise.get("read_noise_e", 0)),
                 noise=bool(noise.get("enabled", False)), bit_depth=int(d.get("bit_depth", BIT_DEPTH)), lights=lt)
         except (KeyError, TypeError, ValueError) as e:
-            raise UserError(f"{source}: malformed camera description ({type(e).__name__}: {e}); "
+            raise ValueError(f"{source}: malformed camera description ({type(e).__name__}: {e}); "
                             "expected the camera.json schema of dataset format v1") from None
 
     def save(self, path: str | Path) -> None:
@@ -461,9 +459,9 @@ class CameraModel:
         try:
             d = json.loads(p.read_text(encoding="utf-8"), parse_constant=_reject_constant)
         except FileNotFoundError:
-            raise UserError(f"{p}: camera file not found") from None
+            raise ValueError(f"{p}: camera file not found") from None
         except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as e:
-            raise UserError(f"{p}: not valid JSON ({e})") from None
+            raise ValueError(f"{p}: not valid JSON ({e})") from None
         return CameraModel.from_json_dict(d, str(p))
 
 
@@ -473,9 +471,9 @@ def _reject_constant(name: str):
 
 
 def preset(name: str) -> CameraModel:
-    """The camera preset ``name`` with default lights; unknown names raise :class:`UserError`."""
+    """The camera preset ``name`` with default lights; unknown names raise :class:`ValueError`."""
     if name not in PRESETS:
-        raise UserError(f"unknown camera '{name}': expected one of {', '.join(PRESETS)}")
+        raise ValueError(f"unknown camera '{name}': expected one of {', '.join(PRESETS)}")
     p = PRESETS[name]
     K = ((p["fx"], 0.0, (p["width"] - 1) / 2), (0.0, p["fy"], (p["height"] - 1) / 2), (0.0, 0.0, 1.0))
     return CameraModel(name=name, width=p["width"], height=p["height"], fps=p["fps"],

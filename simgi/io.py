@@ -17,8 +17,6 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
-from simgi.errors import UserError
-
 
 def _umask() -> int:
     """The process umask, read without changing it where ``/proc`` tells it."""
@@ -51,7 +49,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """
     p = Path(path)
     if str(path) == "":
-        raise UserError("empty output path: give a file name")
+        raise ValueError("empty output path: give a file name")
     if p.is_dir():
         raise IsADirectoryError(errno.EISDIR, "is a folder, expected a file path", str(p))
     try:
@@ -88,7 +86,7 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def make_output_dir(path: str | Path, what: str = "output") -> Path:
-    """Create folder ``path`` (and parents) for writing; a file in the way or an OS refusal is a UserError.
+    """Create folder ``path`` (and parents) for writing; a file in the way or an OS refusal is a ValueError.
 
     Parameters
     ----------
@@ -103,14 +101,14 @@ def make_output_dir(path: str | Path, what: str = "output") -> Path:
         ``path`` as a Path.
     """
     if str(path) == "":
-        raise UserError(f"empty {what} path: give a folder name")
+        raise ValueError(f"empty {what} path: give a folder name")
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise UserError(f"{p}: {what} path exists and is not a folder")
+        raise ValueError(f"{p}: {what} path exists and is not a folder")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise UserError(f"{p}: cannot create the {what} folder ({e.strerror or e})") from None
+        raise ValueError(f"{p}: cannot create the {what} folder ({e.strerror or e})") from None
     return p
 
 
@@ -137,7 +135,7 @@ def output_lock(folder: str | Path, what: str = "output") -> Iterator[Path]:
 
     Raises
     ------
-    UserError
+    ValueError
         Another process holds the lock (before anything is written), or the folder cannot be opened.
     """
     import fcntl
@@ -146,12 +144,12 @@ def output_lock(folder: str | Path, what: str = "output") -> Iterator[Path]:
     try:
         fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY)
     except OSError as e:
-        raise UserError(f"{root}: cannot open the {what} folder to lock it ({e.strerror or e})") from None
+        raise ValueError(f"{root}: cannot open the {what} folder to lock it ({e.strerror or e})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise UserError(f"{root}: another process is writing into this {what} folder (it holds the folder's "
+            raise ValueError(f"{root}: another process is writing into this {what} folder (it holds the folder's "
                             "lock); wait for it to finish or choose another folder") from None
         yield root
     finally:
@@ -181,13 +179,13 @@ def inside(root: str | Path, rel: str, what: str = "file") -> Path:
 
     Raises
     ------
-    UserError
+    ValueError
         ``rel`` is empty, absolute, has a ``..`` or empty component, or resolves (through a symlink of it or
         of one of its folders) outside ``root``.
     """
     problem = path_problem(root, rel)
     if problem:
-        raise UserError(f"{Path(root) / rel if isinstance(rel, str) else root}: {what} {problem}")
+        raise ValueError(f"{Path(root) / rel if isinstance(rel, str) else root}: {what} {problem}")
     return Path(root) / rel
 
 

@@ -60,10 +60,10 @@ import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
 
-from simgi.errors import DatasetError, UserError
+from simgi.errors import ConfigError, DatasetError
 
 #: Exceptions of a task that are a mistake in the input (re-raised, never retried): not a flaky worker.
-INPUT_ERRORS = (UserError, DatasetError)
+INPUT_ERRORS = (ConfigError, DatasetError)
 
 #: Seconds to wait for a local cluster's workers, or for a connection to an existing scheduler.
 START_TIMEOUT_S = 60.0
@@ -160,7 +160,7 @@ def options_from_args(args: argparse.Namespace) -> dict:
 
     Raises
     ------
-    UserError
+    ValueError
         ``--workers`` < 1, ``--retries`` < 0, or a malformed ``--scheduler`` address.
     """
     opts = {"workers": args.workers, "scheduler": args.scheduler, "retries": args.retries}
@@ -170,11 +170,11 @@ def options_from_args(args: argparse.Namespace) -> dict:
 
 def _validate(workers: Any, scheduler: Any, retries: Any) -> None:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise UserError(f"--workers: {workers!r}: expected an integer >= 1")
+        raise ValueError(f"--workers: {workers!r}: expected an integer >= 1")
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-        raise UserError(f"--retries: {retries!r}: expected an integer >= 0")
+        raise ValueError(f"--retries: {retries!r}: expected an integer >= 0")
     if isinstance(scheduler, str) and not _ADDRESS_RE.match(scheduler):
-        raise UserError(f"--scheduler: {scheduler!r}: expected a Dask scheduler address such as "
+        raise ValueError(f"--scheduler: {scheduler!r}: expected a Dask scheduler address such as "
                         "tcp://host:8786")
 
 
@@ -244,7 +244,7 @@ def _connect(scheduler: Any, start_timeout: float) -> Iterator[Any]:
     try:
         client = Client(scheduler, timeout=start_timeout)
     except (OSError, TimeoutError) as e:
-        raise UserError(f"--scheduler: {scheduler!r}: cannot connect to a Dask scheduler there within "
+        raise ValueError(f"--scheduler: {scheduler!r}: cannot connect to a Dask scheduler there within "
                         f"{start_timeout:g} s ({type(e).__name__}: {e})") from e
     try:
         yield client
@@ -376,7 +376,7 @@ def run_tasks(fn: Callable[[Any], Any], items: Iterable[Hashable], *, workers: i
     ------
     TasksFailed
         Some tasks still failed after their retries; every other task completed and was reported.
-    UserError
+    ValueError
         Bad ``workers``/``retries``/``scheduler`` value, or the scheduler cannot be reached, or a task
         raised one of :data:`INPUT_ERRORS` (re-raised here, after the other tasks completed; not retried
         when serial).

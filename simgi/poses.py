@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from simgi.errors import UserError
 from simgi.io import atomic_write_text
 
 
@@ -93,7 +92,7 @@ def parse_tum(text: str, source: str = "<tum>") -> tuple[np.ndarray, np.ndarray]
 
     Raises
     ------
-    UserError
+    ValueError
         A line without 8 finite numbers, or a zero quaternion (names file and line).
     """
     times, rows = [], []
@@ -108,10 +107,10 @@ def parse_tum(text: str, source: str = "<tum>") -> tuple[np.ndarray, np.ndarray]
             vals = []
         if len(vals) != 8 or not np.all(np.isfinite(vals)):
             n_num = sum(1 for v in vals if np.isfinite(v))
-            raise UserError(f"{source}:{no}: expected 8 numbers 't tx ty tz qx qy qz qw' (finite), got {len(parts)} "
+            raise ValueError(f"{source}:{no}: expected 8 numbers 't tx ty tz qx qy qz qw' (finite), got {len(parts)} "
                             f"fields ({n_num if vals else 'not all'} numbers)")
         if np.linalg.norm(vals[4:]) < 1e-12:
-            raise UserError(f"{source}:{no}: quaternion is zero, expected a unit quaternion")
+            raise ValueError(f"{source}:{no}: quaternion is zero, expected a unit quaternion")
         times.append(vals[0])
         rows.append(vals[1:])
     a = np.array(rows, np.float64).reshape(-1, 7)
@@ -123,14 +122,14 @@ def parse_tum(text: str, source: str = "<tum>") -> tuple[np.ndarray, np.ndarray]
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM file (see :func:`parse_tum`); a missing or unreadable file raises :class:`UserError`."""
+    """Read a TUM file (see :func:`parse_tum`); a missing or unreadable file raises :class:`ValueError`."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise UserError(f"{p}: pose file not found") from None
+        raise ValueError(f"{p}: pose file not found") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"{p}: cannot read pose file ({e})") from None
+        raise ValueError(f"{p}: cannot read pose file ({e})") from None
     return parse_tum(text, str(p))
 
 

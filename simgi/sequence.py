@@ -88,7 +88,7 @@ class Sequence:
 
         Raises
         ------
-        UserError
+        ValueError
             Unusable mesh files, clearance that cannot be kept, peristalsis on an open patch.
         """
         camera = camera_from_config(cfg)

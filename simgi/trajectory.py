@@ -28,7 +28,7 @@ Every position is a C2 function of time (splines and sums of sinusoids). Clearan
 centre is checked against the wall at that frame's time (the deformed mesh when peristalsis is on) with
 an exact point-to-triangle distance (:class:`WallQuery`); where it is too close the lateral offset is
 pulled smoothly towards the centreline, and if even the centreline point lacks the clearance a
-:class:`simgi.errors.UserError` names the keys to change.
+:class:`simgi.errors.ValueError` names the keys to change.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ from scipy.spatial.transform import Rotation
 from simgi.anatomy import Anatomy
 from simgi.camera import CameraModel
 from simgi.config import TrajectoryConfig
-from simgi.errors import UserError
 from simgi.poses import look_at_rotation
 
 
@@ -200,7 +199,7 @@ def _enforce_clearance(centres: np.ndarray, positions: np.ndarray, clearance: fl
         for i in np.flatnonzero(bad):
             d0 = distance(i, centres[i])
             if d0 < clearance:
-                raise UserError(
+                raise ValueError(
                     f"trajectory: at frame {i} even the centreline point is only {d0:.2f} mm from the wall, "
                     f"less than trajectory.clearance_mm = {clearance}; lower trajectory.clearance_mm, "
                     "peristalsis.amplitude or trajectory.start, or raise anatomy.size_scale")
@@ -213,7 +212,7 @@ def _enforce_clearance(centres: np.ndarray, positions: np.ndarray, clearance: fl
     d = np.array([distance(i, p[i]) for i in range(n)])
     if (d < clearance).any():
         i = int(np.argmin(d))
-        raise UserError(f"trajectory: could not keep trajectory.clearance_mm = {clearance} at frame {i} "
+        raise ValueError(f"trajectory: could not keep trajectory.clearance_mm = {clearance} at frame {i} "
                         f"({d[i]:.2f} mm); lower the clearance or trajectory.jitter_mm")
     return p
 
@@ -284,7 +283,7 @@ def closed_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, times: np.ndarray
     d_probe = wall.signed_distance(rest, probe)
     ok = d_probe >= cfg.clearance_mm + cfg.jitter_mm + 1.0
     if not ok.any():
-        raise UserError(f"trajectory: no part of the centreline keeps trajectory.clearance_mm = {cfg.clearance_mm} "
+        raise ValueError(f"trajectory: no part of the centreline keeps trajectory.clearance_mm = {cfg.clearance_mm} "
                         f"+ jitter_mm = {cfg.jitter_mm} from the wall (widest point {d_probe.max():.1f} mm)")
     good = np.flatnonzero(ok)
     # the longest run of usable probes
@@ -439,7 +438,7 @@ def open_trajectory(anatomy: Anatomy, cfg: TrajectoryConfig, camera: CameraModel
     d = wall.signed_distance(anatomy.mesh.vertices, positions) if n else np.zeros(0)
     if n and d.min() < cfg.clearance_mm:
         i = int(np.argmin(d))
-        raise UserError(f"trajectory: frame {i} is {d[i]:.2f} mm above the wall, less than trajectory.clearance_mm"
+        raise ValueError(f"trajectory: frame {i} is {d[i]:.2f} mm above the wall, less than trajectory.clearance_mm"
                         f" = {cfg.clearance_mm}; raise trajectory.working_distance_mm = {h} or lower the clearance")
     out = np.tile(np.eye(4), (n, 1, 1))
     out[:, :3, :3] = R

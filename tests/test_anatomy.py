@@ -12,7 +12,6 @@ from simgi.anatomy import build_anatomy
 from simgi.anatomy.centreline import read_polyline
 from simgi.anatomy.usermesh import load_mesh_file
 from simgi.config import AnatomyConfig
-from simgi.errors import UserError
 from simgi.rng import stream
 from simgi.trajectory import WallQuery
 
@@ -209,33 +208,33 @@ def test_user_mesh_centreline_file(ct_path, tmp_path):
     assert a.info["centreline_source"] == str(p)
     bad = tmp_path / "bad.txt"
     bad.write_text("1 2 3\n4 5\n")
-    with pytest.raises(UserError, match=r"bad.txt:2"):
+    with pytest.raises(ValueError, match=r"bad.txt:2"):
         read_polyline(str(bad))
-    with pytest.raises(UserError, match="not found"):
+    with pytest.raises(ValueError, match="not found"):
         read_polyline(str(tmp_path / "none.txt"))
 
 
 def test_user_mesh_errors(ct_path, tmp_path):
-    with pytest.raises(UserError, match="not found"):
+    with pytest.raises(ValueError, match="not found"):
         load_mesh_file(str(tmp_path / "missing.obj"))
     garbage = tmp_path / "garbage.stl"
     garbage.write_bytes(b"\x00\x01 not a mesh at all" * 3)
-    with pytest.raises(UserError, match="garbage.stl"):
+    with pytest.raises(ValueError, match="garbage.stl"):
         load_mesh_file(str(garbage))
     m = trimesh.load(ct_path, force="mesh")
     holed = trimesh.Trimesh(m.vertices, m.faces[10:], process=False)
     p = tmp_path / "holed.ply"
     holed.export(p)
-    with pytest.raises(UserError, match="not watertight"):
+    with pytest.raises(ValueError, match="not watertight"):
         load_mesh_file(str(p))
     # a flat, doubly-covered square: closed but encloses nothing
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     f = np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]])
     flat = tmp_path / "flat.obj"
     trimesh.Trimesh(v, f, process=False).export(flat)
-    with pytest.raises(UserError, match="flat.obj"):
+    with pytest.raises(ValueError, match="flat.obj"):
         load_mesh_file(str(flat))
-    with pytest.raises(UserError, match="anatomy.path"):
+    with pytest.raises(ValueError, match="anatomy.path"):
         build_anatomy(AnatomyConfig(kind="mesh", path=""))
 
 

@@ -22,7 +22,6 @@ from recon.calibrate import (
 )
 from recon.undistort import undistort_image, undistorted_camera, valid_mask
 from simgi.camera import CameraModel, preset
-from simgi.errors import UserError
 from tests import tolerances as tol
 
 REPO = Path(__file__).resolve().parents[1]
@@ -73,15 +72,15 @@ def test_parse_pattern():
     assert parse_pattern("9x6") == (9, 6)
     assert parse_pattern(" 8X6 ") == (8, 6)
     for bad in ["9", "9x", "axb", "1x6", "9x6x2"]:
-        with pytest.raises(UserError, match="--pattern"):
+        with pytest.raises(ValueError, match="--pattern"):
             parse_pattern(bad)
 
 
 def test_no_board_lists_failed_views():
     blank = [np.full((120, 160), 128, np.uint8)] * 4
-    with pytest.raises(UserError, match=r"not found in: a, b, c, d"):
+    with pytest.raises(ValueError, match=r"not found in: a, b, c, d"):
         calibrate(blank, (9, 6), 1.0, names=["a", "b", "c", "d"])
-    with pytest.raises(UserError, match="no calibration images"):
+    with pytest.raises(ValueError, match="no calibration images"):
         calibrate([], (9, 6), 1.0)
 
 
@@ -149,7 +148,7 @@ def test_undistorted_camera_alpha_range():
     K0 = undistorted_camera(cam.K_array, cam.dist_array, (cam.width, cam.height), 0.0)
     assert K1[0, 0] < K0[0, 0]  # the full view needs a shorter focal length
     assert K1[1, 1] / K1[0, 0] == pytest.approx(cam.K[1][1] / cam.K[0][0])
-    with pytest.raises(UserError, match="alpha"):
+    with pytest.raises(ValueError, match="alpha"):
         undistorted_camera(cam.K_array, cam.dist_array, (cam.width, cam.height), 1.5)
 
 

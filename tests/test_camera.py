@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from simgi.camera import PRESETS, CameraModel, preset
-from simgi.errors import UserError
 
 #: Projecting the undistorted ray of a pixel centre must land back on it (px).
 PIXEL_ROUNDTRIP_PX = 1e-9
@@ -32,9 +31,9 @@ def test_camera_json_round_trip(name, tmp_path):
 def test_malformed_camera_json_is_a_user_error(tmp_path):
     p = tmp_path / "camera.json"
     p.write_text('{"width": 10, "height": 10, "K": [[1, 0, 0]], "dist": [0, 0, 0, 0, 0]}')
-    with pytest.raises(UserError, match="camera.json"):
+    with pytest.raises(ValueError, match="camera.json"):
         CameraModel.load(p)
-    with pytest.raises(UserError, match="unknown camera"):
+    with pytest.raises(ValueError, match="unknown camera"):
         preset("gopro")
 
 

@@ -41,3 +41,13 @@ def test_errors_name_file_key_value(tmp_path, text, key):
 def test_hash_changes_with_content():
     assert SceneConfig().hash() != scene_from_dict({"seed": 1}).hash()
     assert SceneConfig().hash() == scene_from_dict({}).hash()
+
+
+def test_config_error_is_a_value_error_that_survives_pickling():
+    """Workers of simgi.parallel send a task's ConfigError back to the caller pickled: its fields must survive."""
+    import pickle
+
+    e = pickle.loads(pickle.dumps(ConfigError("scene.toml", "camera.preset", "nope", "naneye")))
+    assert isinstance(e, ValueError)
+    assert (e.source, e.key, e.value, e.expected) == ("scene.toml", "camera.preset", "nope", "naneye")
+    assert str(e) == "scene.toml: key 'camera.preset' = 'nope': expected naneye"

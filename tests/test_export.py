@@ -14,7 +14,6 @@ from simgi.cli import main
 from simgi.config import load_scene
 from simgi.dataset import analytic, render_dataset
 from simgi.dataset.export import export
-from simgi.errors import UserError
 from tests.tolerances import POSE_ROUNDTRIP
 
 
@@ -126,9 +125,9 @@ def test_full_opencv_when_k3_is_set(tmp_path):
 
 
 def test_export_refuses_bad_targets(ds_root, tmp_path, capsys):
-    with pytest.raises(UserError, match="must not be inside the dataset"):
+    with pytest.raises(ValueError, match="must not be inside the dataset"):
         export(ds_root, "tum", ds_root / "tum")
-    with pytest.raises(UserError, match="unknown export format 'ply'"):
+    with pytest.raises(ValueError, match="unknown export format 'ply'"):
         export(ds_root, "ply")
     assert main(["export", str(tmp_path / "missing"), "--to", "tum"]) == 2
     assert "dataset folder not found" in capsys.readouterr().err

@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from simgi.errors import UserError
+from simgi.errors import ConfigError
 from simgi.io import atomic_write_bytes
 from simgi.parallel import TasksFailed, clear_process_cache, local_cluster, process_cache, run_tasks
 
@@ -294,7 +294,7 @@ def test_frames_of_several_sequences_in_one_run(tmp_path, cluster_address):
 
 def user_mistake(i: int, *, out: str) -> str:
     if i == 2:
-        raise UserError("scene.toml: key 'camera.preset' = 'nope': expected naneye, potensic or voyager")
+        raise ConfigError("scene.toml", "camera.preset", "nope", "naneye, potensic or voyager")
     return fake_frame(i, out=out)
 
 
@@ -302,7 +302,7 @@ def user_mistake(i: int, *, out: str) -> str:
 def test_a_user_error_in_a_task_reaches_the_caller(tmp_path, engine, request):
     kw = {"scheduler": request.getfixturevalue("cluster_address")} if engine == "cluster" else {}
     rec = Recorder()
-    with pytest.raises(UserError, match="camera.preset"):
+    with pytest.raises(ValueError, match="camera.preset"):
         run_tasks(functools.partial(user_mistake, out=str(tmp_path)), range(N_ITEMS), on_result=rec,
                   progress=False, timeout=RUN_TIMEOUT_S, **kw)
     assert sorted(i for i, _ in rec.calls) == [0, 1, 3, 4, 5]
@@ -427,13 +427,13 @@ def test_process_cache_is_lru():
     ({"scheduler": "localhost:8786"}, "--scheduler"),
 ])
 def test_bad_options_are_user_errors(kwargs, fragment):
-    with pytest.raises(UserError, match=fragment):
+    with pytest.raises(ValueError, match=fragment):
         run_tasks(whoami, [0], progress=False, **kwargs)
 
 
 def test_unreachable_scheduler_is_a_user_error():
     t0 = time.monotonic()
-    with pytest.raises(UserError, match="cannot connect"):
+    with pytest.raises(ValueError, match="cannot connect"):
         run_tasks(whoami, [0], scheduler="tcp://127.0.0.1:9", start_timeout=2, progress=False)
     assert time.monotonic() - t0 < 20
 
@@ -549,7 +549,7 @@ def test_command_line_options_are_validated():
     assert options_from_args(p.parse_args(["--workers", "3", "--retries", "0"])) == {
         "workers": 3, "scheduler": None, "retries": 0}
     assert options_from_args(p.parse_args(["--scheduler", "tcp://10.0.0.5:8786"]))["scheduler"] == "tcp://10.0.0.5:8786"
-    with pytest.raises(UserError, match="--workers: 0"):
+    with pytest.raises(ValueError, match="--workers: 0"):
         options_from_args(p.parse_args(["--workers", "0"]))
-    with pytest.raises(UserError, match="--scheduler: 'http://x:1/a'"):
+    with pytest.raises(ValueError, match="--scheduler: 'http://x:1/a'"):
         options_from_args(p.parse_args(["--scheduler", "http://x:1/a"]))

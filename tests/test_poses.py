@@ -8,7 +8,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from simgi.errors import UserError
 from simgi.poses import look_at_rotation, matrix_to_quaternion, parse_tum, quaternion_to_matrix, read_tum, write_tum
 from tests.tolerances import POSE_ROUNDTRIP
 
@@ -52,13 +51,13 @@ def test_tum_roundtrip(tmp_path):
 
 
 def test_tum_errors(tmp_path):
-    with pytest.raises(UserError, match="not found"):
+    with pytest.raises(ValueError, match="not found"):
         read_tum(tmp_path / "none.txt")
-    with pytest.raises(UserError, match=r"x.txt:2: expected 8 numbers .*, got 3 fields \(3 numbers\)$"):
+    with pytest.raises(ValueError, match=r"x.txt:2: expected 8 numbers .*, got 3 fields \(3 numbers\)$"):
         parse_tum("0 0 0 0 0 0 0 1\n0 1 2\n", "x.txt")
-    with pytest.raises(UserError, match=r":1: quaternion is zero"):
+    with pytest.raises(ValueError, match=r":1: quaternion is zero"):
         parse_tum("0 0 0 0 0 0 0 0\n", "y.txt")
-    with pytest.raises(UserError, match=r":1:"):
+    with pytest.raises(ValueError, match=r":1:"):
         parse_tum("0 0 0 nan 0 0 0 1\n", "z.txt")
 
 
@@ -67,7 +66,7 @@ def test_tum_errors(tmp_path):
 def test_tum_parser_never_crashes(text):
     try:
         t, T = parse_tum(text, "fuzz.txt")
-    except UserError as e:
+    except ValueError as e:
         assert "fuzz.txt:" in str(e)
     else:
         assert T.shape == (len(t), 4, 4)

@@ -17,7 +17,6 @@ from recon.specular import mask_scores
 from recon.undistort import undistorted_camera
 from recon.vignetting import relative_rms
 from simgi.camera import CameraModel, preset
-from simgi.errors import UserError
 from tests import tolerances as tol
 from tests.test_specular import synthetic_frame
 
@@ -173,7 +172,7 @@ def test_downsampled_detection_keeps_the_highlights(detector):
     np.testing.assert_array_equal(same, full)  # 720 px already fits: factor 1, the same detector
     assert pp._detect_factor(1280, 720, 720) == 2 and pp._detect_factor(1280, 720, 600) == 3
     assert pp._detect_factor(250, 250, None) == 1
-    with pytest.raises(UserError, match="detect_max_side"):
+    with pytest.raises(ValueError, match="detect_max_side"):
         pp.preprocess_frame(img, cam.K_array, cam.dist_array, 2.2,
                             pp.PreprocessParams(**{**base.__dict__, "detect_max_side": 4}))
 

@@ -23,7 +23,6 @@ import pytest
 from simgi.cli import main
 from simgi.commands import render as render_cmd
 from simgi.dataset import analytic, verify
-from simgi.errors import UserError
 from simgi.io import atomic_write_bytes, output_lock
 
 REPO = Path(__file__).resolve().parents[1]
@@ -152,7 +151,7 @@ def test_an_empty_output_path_is_refused(capsys, tmp_path, plane_scene, argv):
 # ---- 2. the output-folder lock ------------------------------------------------------------------------------
 def test_the_lock_refuses_a_second_holder_and_is_released(tmp_path):
     with output_lock(tmp_path / "o"):
-        with pytest.raises(UserError, match="another process is writing into this output folder"):
+        with pytest.raises(ValueError, match="another process is writing into this output folder"):
             with output_lock(tmp_path / "o"):
                 pass  # pragma: no cover - never reached
     with output_lock(tmp_path / "o"):  # released: a later writer gets it

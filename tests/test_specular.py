@@ -18,7 +18,6 @@ from recon.specular import (
     mask_scores,
     scores_from_counts,
 )
-from simgi.errors import UserError
 from tests import tolerances as tol
 
 #: A pixel is specular in the synthetic ground truth where the specular term exceeds this (linear).
@@ -139,9 +138,9 @@ def test_params_change_result():
 
 
 def test_unknown_detector_is_user_error():
-    with pytest.raises(UserError, match="detector 'bogus'"):
+    with pytest.raises(ValueError, match="detector 'bogus'"):
         detect_specular(np.zeros((8, 8, 3), np.float32), "bogus")
-    with pytest.raises(UserError, match="inpainting method"):
+    with pytest.raises(ValueError, match="inpainting method"):
         inpaint(np.zeros((8, 8), np.float32), np.ones((8, 8), bool), "bogus")
 
 
@@ -284,7 +283,7 @@ def test_ratio_specular_component_known_value():
 
 
 def test_ratio_needs_colour():
-    with pytest.raises(UserError, match="colour image"):
+    with pytest.raises(ValueError, match="colour image"):
         detect_specular(np.zeros((8, 8), np.float32), "ratio")
 
 

@@ -10,7 +10,6 @@ from scipy.spatial.transform import Rotation
 
 from simgi.camera import camera_from_config
 from simgi.config import load_scene
-from simgi.errors import UserError
 from simgi.sequence import Sequence
 from simgi.trajectory import WallQuery, camera_footprint, path_parameter, serpentine_path
 from tests.tolerances import TRAJECTORY_SPEED_RTOL
@@ -61,7 +60,7 @@ def test_clearance_with_strong_peristalsis_and_wander():
 
 
 def test_impossible_clearance_is_a_user_error():
-    with pytest.raises(UserError, match="clearance_mm"):
+    with pytest.raises(ValueError, match="clearance_mm"):
         seq_of("peristalsis.enabled=false", "trajectory.clearance_mm=49", "trajectory.jitter_mm=5", frames=3)
 
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from recon.unsharp import UnsharpParams, unsharp_mask
-from simgi.errors import UserError
 
 
 def test_constant_image_unchanged():
@@ -53,5 +52,5 @@ def test_threshold_leaves_small_detail():
 
 
 def test_bad_params():
-    with pytest.raises(UserError, match="sigma"):
+    with pytest.raises(ValueError, match="sigma"):
         unsharp_mask(np.zeros((4, 4)), UnsharpParams(sigma_px=0))

@@ -18,7 +18,6 @@ from recon.vignetting import (
     relative_rms,
 )
 from simgi.camera import preset
-from simgi.errors import UserError
 from tests import tolerances as tol
 from tests.test_specular import synthetic_frame
 
@@ -99,9 +98,9 @@ def test_flat_field(fit):
 
 
 def test_bad_inputs_are_user_errors():
-    with pytest.raises(UserError, match="objective"):
+    with pytest.raises(ValueError, match="objective"):
         estimate_rgs(np.ones((32, 32)), params=RGSParams(objective="nope"))
-    with pytest.raises(UserError, match="usable pixels"):
+    with pytest.raises(ValueError, match="usable pixels"):
         estimate_rgs(np.zeros((32, 32)))
-    with pytest.raises(UserError, match="fit"):
+    with pytest.raises(ValueError, match="fit"):
         estimate_flat_field(np.ones((8, 8)), fit="nope")

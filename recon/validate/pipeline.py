@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 from recon.pipeline import RunConfig, check_config, reconstruct
-from simgi.errors import UserError
 
 
 def reconstruct_and_score(ds_dir: str | Path, frames: list[int], cfg: RunConfig, out: str | Path,
@@ -55,7 +54,7 @@ def reconstruct_and_score(ds_dir: str | Path, frames: list[int], cfg: RunConfig,
     fail, res = None, None
     try:
         res = reconstruct(ds_dir, cfg, out)
-    except (ValueError, UserError) as e:  # e.g. the frames could not be stitched: a result, not a crash
+    except ValueError as e:  # e.g. the frames could not be stitched: a result, not a crash
         fail = str(e)
     t_rec = time.perf_counter() - t0
     nan = float("nan")

@@ -24,7 +24,6 @@ import numpy as np
 import trimesh
 
 from simgi.config import AnatomyConfig
-from simgi.errors import UserError
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +88,7 @@ def build_anatomy(cfg: AnatomyConfig, rng: np.random.Generator | int | None = No
 
     Raises
     ------
-    UserError
+    ValueError
         For ``kind = "mesh"``: missing, unreadable, non-watertight or degenerate mesh files.
     """
     rng = np.random.default_rng(rng)
@@ -105,7 +104,7 @@ def build_anatomy(cfg: AnatomyConfig, rng: np.random.Generator | int | None = No
         from simgi.anatomy.usermesh import load_user_mesh
 
         return load_user_mesh(cfg)
-    raise UserError(f"anatomy.kind = {cfg.kind!r}: expected 'stomach', 'open' or 'mesh'")
+    raise ValueError(f"anatomy.kind = {cfg.kind!r}: expected 'stomach', 'open' or 'mesh'")
 
 
 def tube_render_arrays(n_rings: int, n_around: int, u: np.ndarray, caps: bool = True):

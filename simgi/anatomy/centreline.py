@@ -9,8 +9,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from simgi.errors import UserError
-
 
 def arclength(points: np.ndarray) -> np.ndarray:
     """Cumulative arc length of a polyline.
@@ -128,15 +126,15 @@ def read_polyline(path: str) -> np.ndarray:
 
     Raises
     ------
-    UserError
+    ValueError
         Missing or unreadable file, a malformed line (named by number), or fewer than 2 points.
     """
     try:
         text = open(path, encoding="utf-8").read()
     except FileNotFoundError:
-        raise UserError(f"{path}: centreline file not found (anatomy.centreline_path)") from None
+        raise ValueError(f"{path}: centreline file not found (anatomy.centreline_path)") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"{path}: cannot read centreline file ({e})") from None
+        raise ValueError(f"{path}: cannot read centreline file ({e})") from None
     pts = []
     for no, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
@@ -148,9 +146,9 @@ def read_polyline(path: str) -> np.ndarray:
         except ValueError:
             xyz = []
         if len(xyz) != 3 or not np.all(np.isfinite(xyz)):
-            raise UserError(f"{path}:{no}: expected 'x y z' (three finite numbers, mm), got {_describe(parts)} "
+            raise ValueError(f"{path}:{no}: expected 'x y z' (three finite numbers, mm), got {_describe(parts)} "
                             "(anatomy.centreline_path)")
         pts.append(xyz)
     if len(pts) < 2:
-        raise UserError(f"{path}: a centreline needs at least 2 points, found {len(pts)}")
+        raise ValueError(f"{path}: a centreline needs at least 2 points, found {len(pts)}")
     return np.array(pts, float)

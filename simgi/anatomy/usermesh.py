@@ -2,7 +2,7 @@
 
 Loading: ``trimesh.load(..., force="mesh")`` (duplicate vertices merged, so STL works), degenerate and
 duplicate faces and unreferenced vertices removed. The mesh must be watertight with consistent winding
-and enclose a non-trivial volume, else :class:`simgi.errors.UserError` names the file and the problem.
+and enclose a non-trivial volume, else :class:`simgi.errors.ValueError` names the file and the problem.
 Outward-facing meshes (positive volume) are flipped so that normals point into the lumen.
 
 Centreline: read from ``anatomy.centreline_path`` (one ``x y z`` per line, mm) or estimated as the
@@ -37,7 +37,6 @@ from simgi.anatomy.centreline import (
     rotation_minimising_normals,
 )
 from simgi.config import AnatomyConfig
-from simgi.errors import UserError
 
 
 def load_mesh_file(path: str) -> trimesh.Trimesh:
@@ -45,34 +44,34 @@ def load_mesh_file(path: str) -> trimesh.Trimesh:
 
     Raises
     ------
-    UserError
+    ValueError
         Missing or unreadable file, no triangles, not watertight, inconsistent winding, degenerate.
     """
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: mesh file not found (anatomy.path)")
+        raise ValueError(f"{p}: mesh file not found (anatomy.path)")
     try:
         m = trimesh.load(str(p), force="mesh")
     except Exception as e:  # trimesh raises many types for bad files
-        raise UserError(f"{p}: cannot read mesh ({type(e).__name__}: {e}); expected OBJ, PLY or STL") from None
+        raise ValueError(f"{p}: cannot read mesh ({type(e).__name__}: {e}); expected OBJ, PLY or STL") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-        raise UserError(f"{p}: no triangles found; expected a closed triangle mesh (OBJ, PLY or STL, mm)")
+        raise ValueError(f"{p}: no triangles found; expected a closed triangle mesh (OBJ, PLY or STL, mm)")
     m.update_faces(m.nondegenerate_faces())
     m.update_faces(m.unique_faces())
     m.remove_unreferenced_vertices()
     if len(m.faces) < 4:
-        raise UserError(f"{p}: degenerate mesh ({len(m.faces)} non-degenerate faces); expected a closed surface")
+        raise ValueError(f"{p}: degenerate mesh ({len(m.faces)} non-degenerate faces); expected a closed surface")
     if not m.is_watertight:
         from trimesh.grouping import group_rows
 
         n_open = len(group_rows(m.edges_sorted, require_count=1))
-        raise UserError(f"{p}: mesh is not watertight ({n_open} boundary edges); expected a closed surface")
+        raise ValueError(f"{p}: mesh is not watertight ({n_open} boundary edges); expected a closed surface")
     if not m.is_winding_consistent:
-        raise UserError(f"{p}: inconsistent face winding; expected a consistently oriented closed surface")
+        raise ValueError(f"{p}: inconsistent face winding; expected a consistently oriented closed surface")
     vol = float(m.volume)
     ext = m.extents
     if not np.isfinite(vol) or abs(vol) < 1e-3 * float(np.prod(ext)) or ext.min() <= 0:
-        raise UserError(f"{p}: degenerate mesh (volume {vol:.3g} mm^3, extents {np.round(ext, 3).tolist()} mm)")
+        raise ValueError(f"{p}: degenerate mesh (volume {vol:.3g} mm^3, extents {np.round(ext, 3).tolist()} mm)")
     faces = np.asarray(m.faces, np.int64)
     if vol > 0:
         faces = faces[:, ::-1].copy()
@@ -98,7 +97,7 @@ def estimate_centreline(mesh: trimesh.Trimesh, pitch_mm: float | None = None) ->
     dist = ndimage.distance_transform_edt(occ) * pitch
     idx = np.argwhere(occ)
     if len(idx) < 2:
-        raise UserError("mesh too small for its centreline estimate: set anatomy.centreline_path")
+        raise ValueError("mesh too small for its centreline estimate: set anatomy.centreline_path")
     lin = -np.ones(occ.shape, np.int64)
     lin[tuple(idx.T)] = np.arange(len(idx))
     rows, cols, w_len, w_med = [], [], [], []
@@ -163,7 +162,7 @@ def mesh_render_arrays(vertices: np.ndarray, faces: np.ndarray, u: np.ndarray, v
 def load_user_mesh(cfg: AnatomyConfig) -> Anatomy:
     """The user's mesh of ``cfg.path`` as an :class:`Anatomy` (see the module docstring)."""
     if not cfg.path:
-        raise UserError("anatomy.path is empty: expected a mesh file (OBJ/PLY/STL, mm) for anatomy.kind = 'mesh'")
+        raise ValueError("anatomy.path is empty: expected a mesh file (OBJ/PLY/STL, mm) for anatomy.kind = 'mesh'")
     mesh = load_mesh_file(cfg.path)
     if cfg.centreline_path:
         raw = read_polyline(cfg.centreline_path)
@@ -171,7 +170,7 @@ def load_user_mesh(cfg: AnatomyConfig) -> Anatomy:
         raw = estimate_centreline(mesh)
     C, cs = resample(raw, max(float(cfg.resolution_mm), 0.5))
     if cs[-1] <= 0:
-        raise UserError(f"{cfg.centreline_path or cfg.path}: centreline has zero length")
+        raise ValueError(f"{cfg.centreline_path or cfg.path}: centreline has zero length")
     up = rotation_minimising_normals(C)
     V = np.asarray(mesh.vertices)
     foot, s = project_to_polyline(V, C, cs)

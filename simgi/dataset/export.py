@@ -38,7 +38,6 @@ import numpy as np
 
 from simgi.dataset import format as fmt
 from simgi.dataset.reader import Dataset, open_dataset
-from simgi.errors import UserError
 from simgi.io import atomic_write_bytes, atomic_write_text, make_output_dir
 from simgi.poses import matrix_to_quaternion, poses_to_tum
 
@@ -77,7 +76,7 @@ def tum_depth_png(depth_mm: np.ndarray) -> np.ndarray:
     valid = np.isfinite(d) & (d > 0)
     counts = d[valid] * (TUM_DEPTH_FACTOR_PER_M / 1000.0)
     if counts.size and counts.max() > 65535:
-        raise UserError(f"depth {d[valid].max():.1f} mm exceeds what the TUM encoding can store "
+        raise ValueError(f"depth {d[valid].max():.1f} mm exceeds what the TUM encoding can store "
                         f"({65535 / TUM_DEPTH_FACTOR_PER_M:.3f} m)")
     out = np.zeros(d.shape, np.uint16)
     out[valid] = np.maximum(np.rint(counts), 1).astype(np.uint16)
@@ -149,7 +148,7 @@ def colmap_camera_line(ds: Dataset, camera_id: int = 1) -> str:
     """The ``cameras.txt`` data line of the dataset's camera (OPENCV, or FULL_OPENCV when k3 != 0)."""
     K, (k1, k2, p1, p2, k3) = ds.K, ds.dist
     if abs(K[0, 1]) > 0:
-        raise UserError(f"{ds.root / 'camera.json'}: K has skew {K[0, 1]}; COLMAP's camera models have none")
+        raise ValueError(f"{ds.root / 'camera.json'}: K has skew {K[0, 1]}; COLMAP's camera models have none")
     fx, fy = K[0, 0], K[1, 1]
     cx, cy = K[0, 2] + PIXEL_CENTRE_SHIFT, K[1, 2] + PIXEL_CENTRE_SHIFT
     if k3 == 0:
@@ -232,14 +231,14 @@ def export(root: str | Path, to: str, out: str | Path | None = None, *, verify_c
     The files written.
     """
     if to not in FORMATS:
-        raise UserError(f"unknown export format '{to}': expected one of {', '.join(FORMATS)}")
+        raise ValueError(f"unknown export format '{to}': expected one of {', '.join(FORMATS)}")
     if tum_benchmark and to != "tum":
-        raise UserError(f"--tum-benchmark applies to --to tum only, not --to {to}")
+        raise ValueError(f"--tum-benchmark applies to --to tum only, not --to {to}")
     ds = open_dataset(root, verify_checksums=verify_checksums)
     out = Path(out) if out is not None else default_out(root, to)
     r, o = ds.root.resolve(), out.resolve()
     if o == r or r in o.parents:
-        raise UserError(f"{out}: the export folder must not be inside the dataset {ds.root}")
+        raise ValueError(f"{out}: the export folder must not be inside the dataset {ds.root}")
     make_output_dir(out, "export")
     if to == "tum":
         return export_tum(ds, out, benchmark=tum_benchmark)

@@ -17,7 +17,6 @@ import numpy as np
 
 from simgi.dataset import format as fmt
 from simgi.dataset.reader import Dataset, open_dataset
-from simgi.errors import UserError
 from simgi.io import atomic_write_bytes
 
 
@@ -228,5 +227,5 @@ def write_preview(root: str | Path, out: str | Path, every: int = 10, frustum_mm
     try:
         atomic_write_bytes(out, fmt.png_bytes(np.ascontiguousarray(img[..., ::-1])))
     except OSError as e:
-        raise UserError(f"{out}: cannot write ({e.strerror or e})") from None
+        raise ValueError(f"{out}: cannot write ({e.strerror or e})") from None
     return out, used

@@ -20,7 +20,6 @@ import numpy as np
 
 from simgi.dataset import format as fmt
 from simgi.dataset.reader import Dataset, open_dataset
-from simgi.errors import UserError
 from simgi.io import atomic_write_bytes
 
 COLUMNS = ("rgb", "depth", "normals", "specular")
@@ -174,7 +173,7 @@ def contact_sheet(ds: Dataset, count: int = 4, min_tile: int = 240, gap: int = 4
     (H, W, 3) uint8 RGB image: ``H = 28 + count * (gap + tile height) + gap + LEGEND_H``.
     """
     if len(ds) == 0:
-        raise UserError(f"{ds.root}: the dataset has no finished frames to show")
+        raise ValueError(f"{ds.root}: the dataset has no finished frames to show")
     picks = [ds[k] for k in pick_frames(len(ds), count)]
     depths = [f.depth for f in picks]
     vals = np.concatenate([d[d > 0] for d in depths]) if any((d > 0).any() for d in depths) else np.array([1.0])
@@ -223,5 +222,5 @@ def write_sheet(root: str | Path, out: str | Path, count: int = 4, min_tile: int
     try:
         atomic_write_bytes(out, fmt.png_bytes(img[..., ::-1]))
     except OSError as e:
-        raise UserError(f"{out}: cannot write ({e.strerror or e})") from None
+        raise ValueError(f"{out}: cannot write ({e.strerror or e})") from None
     return out

@@ -19,7 +19,7 @@ import numpy as np
 from simgi import tolerances as tol
 from simgi.camera import CameraModel
 from simgi.dataset import format as fmt
-from simgi.errors import DatasetError, UserError
+from simgi.errors import DatasetError
 from simgi.io import path_problem
 from simgi.poses import parse_tum
 
@@ -95,7 +95,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
         problems.append("camera.json: missing")
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         problems.append(f"camera.json: not valid JSON ({e})")
-    except (DatasetError, UserError) as e:
+    except (DatasetError, ValueError) as e:
         problems.append(str(e))
     except OSError as e:
         problems.append(f"camera.json: cannot read ({e.strerror or e})")
@@ -185,7 +185,7 @@ def verify(root: str | Path, *, checksums: bool = True, decode: bool = True,
         poses_text = data["poses.txt"].decode("utf-8", "replace")
         try:
             times, _ = parse_tum(poses_text, "poses.txt")
-        except (DatasetError, UserError) as e:
+        except (DatasetError, ValueError) as e:
             problems.append(str(e))
         else:
             if len(times) != m["n_frames"]:
@@ -229,7 +229,7 @@ def _check_static(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
     if "vignetting.png" in data:
         try:
             v = fmt.decode_unit(fmt.png_decode(data["vignetting.png"], "vignetting.png")).astype(np.float64)
-        except (DatasetError, UserError) as e:
+        except (DatasetError, ValueError) as e:
             problems.append(str(e))
         else:
             err = np.abs(v - np.clip(cam.vignetting_field(), 0, 1)).max()
@@ -315,6 +315,6 @@ def _check_pixels(data: _GoodFiles, m: dict, cam: CameraModel) -> list[str]:
                 if norm.size and np.max(np.abs(norm - 1)) > NORMAL_NORM_TOL:
                     problems.append(f"{rn}: normals are not unit vectors (|n| up to {norm.max():.4f}, down to "
                                     f"{norm.min():.4f})")
-        except (UserError, ValueError) as e:
+        except ValueError as e:
             problems.append(str(e))
     return problems
