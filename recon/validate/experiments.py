@@ -145,6 +145,43 @@ def _record(r: dict, **keys) -> dict:
     return r
 
 
+def _run_near_light_reusing_depth(ds_dir: Path, frames: list[int], cfg: RunConfig, out: Path,
+                                  depth: tuple[Path, int] | None, quiet: bool) -> dict:
+    """One near-light run; its per-frame SfS depth read from an earlier run of the same sequence where one has it.
+
+    Near-light SfS solves each frame on its own (the camera path and the group do not enter it), so the depth
+    maps of the largest group's run are the ones a smaller group or the true-pose run would compute again;
+    reading them (``RunConfig.depth_dir``) halves the validation's cost. The record keeps the route's own
+    label and says where the depth came from (``depth_from``).
+
+    Parameters
+    ----------
+    ds_dir : Path
+        Dataset folder.
+    frames : list of int
+        The group's frames.
+    cfg : RunConfig
+        The route (near-light SfS).
+    out : Path
+        Run folder.
+    depth : (Path, int) or None
+        Depth folder of an earlier run of this sequence and its frame count, or None to run SfS.
+    quiet : bool
+        No progress bars.
+
+    Returns
+    -------
+    dict
+        :func:`recon.validate.pipeline.reconstruct_and_score`'s record.
+    """
+    if depth is None or len(frames) > depth[1] or not all((depth[0] / f"{i:06d}.png").exists() for i in frames):
+        return reconstruct_and_score(ds_dir, frames, cfg, out, quiet=quiet)
+    r = reconstruct_and_score(ds_dir, frames, dataclasses.replace(cfg, depth_dir=str(depth[0])), out, quiet=quiet)
+    r["label"] = cfg.label()
+    r["depth_from"] = depth[0].parent.name
+    return r
+
+
 def run_job(job: Job) -> list[dict]:
     """Render (or reuse) the camera's two sequences for one repeat and run Fig. 9 and Fig. 10 on them."""
     from recon.validate.cache import ensure_rendered
@@ -169,14 +206,20 @@ def run_job(job: Job) -> list[dict]:
     mosaic = RunConfig(sfs="tsai-shah", map="mosaic", poses="none", max_side=plan.max_side)
     ts_depth = RunConfig(sfs="tsai-shah", map="none", poses="none", max_side=plan.max_side)
     keep: dict = {}
-    for g in sorted(set(plan.groups)):
+    depth_of: dict = {}  # scene -> (depth folder, frame count) of its largest near-light run
+    fig9 = []
+    for g in sorted(set(plan.groups), reverse=True):  # largest first: its SfS depth serves the smaller groups
         frames = list(range(g))
         for scene, pc in (("open", mosaic), ("open", base_nl), ("closed", base_nl), ("open", oracle_nl),
                           ("closed", oracle_nl)):
             tag = _tag(g, scene, pc)
-            r = reconstruct_and_score(ds[scene], frames, pc, work / tag, quiet=job.quiet)
+            r = _run_near_light_reusing_depth(ds[scene], frames, pc, work / tag, depth_of.get(scene), job.quiet) \
+                if pc.sfs == "near-light" else reconstruct_and_score(ds[scene], frames, pc, work / tag, quiet=job.quiet)
+            if pc is base_nl and scene not in depth_of and r.get("error") is None:
+                depth_of[scene] = (work / tag / "depth", g)
             keep[(scene, pc.label(), g)] = (r, work / tag, ds[scene])
-            out.append(_record(r, experiment="fig9", camera=job.camera, repeat=job.repeat, scene=scene, group=g))
+            fig9.append(_record(r, experiment="fig9", camera=job.camera, repeat=job.repeat, scene=scene, group=g))
+    out += sorted(fig9, key=lambda rec: rec["group"])
     ga = plan.ablation_group
     for pc0 in (base_nl, ts_depth):
         for name in ABLATIONS:
