@@ -41,7 +41,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy import optimize
 
 #: Asymmetry objectives understood by :func:`estimate_rgs`.
 OBJECTIVES = ("odd", "kl")
@@ -205,6 +204,7 @@ def estimate_rgs(images, center: tuple[float, float] | None = None, norm_radius:
     k = np.minimum((r * p.n_annuli).astype(np.int64), p.n_annuli - 1)
     counts = np.bincount(k, minlength=p.n_annuli).astype(np.float64)
     w = np.sqrt(counts / counts.sum())
+    from scipy import optimize  # here, not at import: it costs the command line seconds to start
 
     if p.objective == "odd":
         def resid(a):
