@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from simgi.io import atomic_write_text
 
@@ -32,6 +31,8 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     np.ndarray
         (4,) or (n, 4) float64, scalar last.
     """
+    from scipy.spatial.transform import Rotation  # here: importing scipy.spatial costs the CLI's start seconds
+
     return Rotation.from_matrix(np.asarray(R, np.float64)).as_quat(canonical=True)
 
 
@@ -48,6 +49,8 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     np.ndarray
         (3, 3) or (n, 3, 3) float64.
     """
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_quat(np.asarray(q, np.float64)).as_matrix()
 
 
