@@ -104,8 +104,8 @@ def tube_mesh(radius_mm: float = TUBE_RADIUS_MM, length_mm: float = TUBE_LENGTH_
 
 
 def _tube_renderer(spp: int):
-    from simgi.backend import Material
     from simgi.camera import preset
+    from simgi.material import Material
     from simgi.render import ViewRenderer
     from simgi.texture import mucosa_albedo
 

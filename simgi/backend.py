@@ -96,7 +96,9 @@ from pathlib import Path
 
 import numpy as np
 
+from simgi.anatomy.normals import VertexNormals, rest_normals
 from simgi.errors import UserError
+from simgi.material import Material
 
 VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 _LLVM_MIN_MAJOR = 16
@@ -737,38 +739,6 @@ def _register_plugins() -> None:
 # ---------------------------------------------------------------------------------------------------------
 # Scene description (numpy side) and the Mitsuba scene
 # ---------------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Material:
-    """The mucosa: diffuse albedo texture under an optional dielectric film.
-
-    albedo : (h, w, 3) float32 linear RGB texture over uv in [0, 1]^2 (u along columns, v along rows),
-        or (3,) constant albedo.
-    """
-
-    albedo: np.ndarray
-    film: bool = True
-    film_ior: float = 1.47
-    film_roughness: float = 0.08
-    nearest: bool = False
-    """Nearest-texel lookup (sharp chessboards); else bilinear."""
-    triplanar_tile_mm: float = 0.0
-    """> 0: ignore the mesh uv and map the (periodic) albedo tile, ``triplanar_tile_mm`` mm wide, by
-    triplanar projection of the mesh's *rest* positions (the texture sticks to the tissue when it deforms,
-    is isotropic in mm whatever the uv parametrisation, and has no seams)."""
-    shading: str = "flat"
-    """``flat``: shade with the geometric (face) normal; ``smooth``: with the vertex normals (area-weighted,
-    :func:`rest_normals`, recomputed after :meth:`MitsubaScene.set_vertices`) interpolated across each
-    face (Phong normals). The geometry, hence depth, is the same either way."""
-    bump: np.ndarray | None = None
-    """(h, w, 3) float32 periodic relief tile for a triplanar bump map, or None: channels 0, 1 = the slopes
-    ``dh/dx, dh/dy`` of a height field of unit amplitude (mm per mm), mapped like the albedo tile
-    (``triplanar_tile_mm`` wide, which must then be > 0); channel 2 unused."""
-    bump_mm: float = 0.0
-    """Amplitude (mm) of the bump map's height field: the shading normal is ``normalize(n - bump_mm *
-    grad_s h)`` (``grad_s``: the blended triplanar slope projected onto the tangent plane of ``n``, the
-    flat or smooth normal). 0 = no bump map."""
-
-
 def _bsdf_dict(mat: Material, triplanar=None) -> dict:
     mi = _mi()
     alb = np.asarray(mat.albedo, np.float32)
@@ -789,55 +759,6 @@ def _bsdf_dict(mat: Material, triplanar=None) -> dict:
                  "ext_ior": 1.0, "alpha": float(mat.film_roughness), "distribution": "ggx",
                  "nonlinear": False}
     return {"type": "twosided", "bsdf": inner}
-
-
-def rest_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals, (m, 3) float32; coincident (seam-duplicated) vertices share one."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    key = np.round(v / 1e-4).astype(np.int64)
-    _, group = np.unique(key, axis=0, return_inverse=True)
-    group = group.ravel()
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    acc = np.zeros((group.max() + 1, 3))
-    for c in range(3):
-        np.add.at(acc, group[f[:, c]], fn)
-    n = acc[group]
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-    return n.astype(np.float32)
-
-
-class VertexNormals:
-    """Area-weighted unit vertex normals of a fixed triangulation, for any vertex positions.
-
-    The same normals as :func:`rest_normals` (coincident, seam-duplicated vertices share one normal), with
-    the grouping of coincident vertices computed once from the first positions, so that a deforming mesh
-    (peristalsis: same faces, new positions every frame) costs one cross product and three bincounts.
-
-    Parameters
-    ----------
-    vertices : (m, 3) float, mm, positions that define which vertices coincide (to 1e-4 mm).
-    faces : (k, 3) int, triangle vertex indices.
-    """
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        v = np.asarray(vertices, np.float64).reshape(-1, 3)
-        self.faces = np.asarray(faces, np.int64).reshape(-1, 3)
-        _, group = np.unique(np.round(v / 1e-4).astype(np.int64), axis=0, return_inverse=True)
-        self.group = group.ravel()
-        self.n_groups = int(self.group.max()) + 1 if len(self.group) else 0
-
-    def __call__(self, vertices: np.ndarray) -> np.ndarray:
-        """Unit normals (m, 3) float32 of ``vertices`` (m, 3) mm, oriented by the face winding."""
-        v = np.asarray(vertices, np.float64).reshape(-1, 3)
-        f = self.faces
-        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 x area
-        idx = self.group[f]  # (k, 3)
-        acc = np.stack([np.bincount(idx.ravel(), weights=np.repeat(fn[:, c], 3), minlength=self.n_groups)
-                        for c in range(3)], 1)
-        n = acc[self.group]
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-        return n.astype(np.float32)
 
 
 def _mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None, bsdf, rest: bool = False,

@@ -51,10 +51,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from simgi import backend, sensor
+from simgi import sensor
 from simgi.camera import CameraModel
 from simgi.errors import UserError
 from simgi.io import atomic_write_bytes, atomic_write_text
+from simgi.material import Material
 from simgi.render import ViewRenderer
 from simgi.rng import stream
 from simgi.texture import chessboard
@@ -93,7 +94,7 @@ class Board:
         f = np.array([[0, 1, 2], [0, 2, 3]])
         uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)  # u along x (columns), v along y (rows)
         tex = chessboard(self.cols + 1, self.rows + 1, _TEXELS_PER_SQUARE, 1, _BLACK, _WHITE)
-        return v, f, uv, backend.Material(albedo=tex, film=False, nearest=True)
+        return v, f, uv, Material(albedo=tex, film=False, nearest=True)
 
     def to_json_dict(self) -> dict:
         return {"pattern": [self.cols, self.rows], "pattern_meaning": "inner corners, cols x rows",
@@ -260,7 +261,7 @@ def render_flat_views(camera: CameraModel, n_views: int, *, spp: int = 16, seed:
     s = 1e4
     v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], float)
     f = np.array([[0, 1, 2], [0, 2, 3]])
-    mat = backend.Material(albedo=np.array([1.0, 1.0, 1.0]), film=False)
+    mat = Material(albedo=np.array([1.0, 1.0, 1.0]), film=False)
     r = ViewRenderer([(v, f, None, mat)], camera, spp=spp, variant=variant, mode="emit",
                      emit_radiance=emit_radiance_for(camera) * _WHITE)
     T_cb = np.eye(4)

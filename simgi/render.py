@@ -29,6 +29,7 @@ import numpy as np
 
 from simgi import backend, sensor
 from simgi.camera import CameraModel
+from simgi.material import Material
 from simgi.rng import stream
 from simgi.texture import mucosa_albedo, relief_tile
 
@@ -107,7 +108,7 @@ class ViewRenderer:
     Parameters
     ----------
     meshes : list of (vertices (m, 3) float mm world, faces (k, 3) int, uv (m, 2) float or None,
-        :class:`simgi.backend.Material`).
+        :class:`simgi.material.Material`).
     camera : CameraModel (lens, sensor, LEDs).
     spp, quality, max_depth : sampling and light transport (``preview`` = direct light only).
     variant : ``auto`` or a Mitsuba variant name.
@@ -199,8 +200,8 @@ def sphere_cavity(radius_mm: float = 30.0, subdivisions: int = 4) -> tuple[np.nd
 TEXTURE_TILE_MM = 128.0
 
 
-def material_from_config(mat_cfg, seed: int, tile_mm: float = TEXTURE_TILE_MM) -> backend.Material:
-    """The mucosa :class:`simgi.backend.Material` of a :class:`simgi.config.MaterialConfig`.
+def material_from_config(mat_cfg, seed: int, tile_mm: float = TEXTURE_TILE_MM) -> Material:
+    """The mucosa :class:`simgi.material.Material` of a :class:`simgi.config.MaterialConfig`.
 
     The albedo is a periodic ``tile_mm`` x ``tile_mm`` tile (:func:`simgi.texture.mucosa_albedo`, stream
     ``stream(seed, "texture")``) mapped by triplanar projection of the rest mesh, so texel size in mm is
@@ -216,9 +217,9 @@ def material_from_config(mat_cfg, seed: int, tile_mm: float = TEXTURE_TILE_MM) -
     if mat_cfg.bump_mm > 0:
         bump = relief_tile(tile_mm, cell_mm=mat_cfg.bump_cell_mm, px_per_mm=mat_cfg.texture_px_per_mm,
                            rng=stream(seed, "relief"))
-    return backend.Material(albedo=tex, film=mat_cfg.film, film_ior=mat_cfg.film_ior,
-                            film_roughness=mat_cfg.film_roughness, triplanar_tile_mm=tile_mm,
-                            shading=mat_cfg.shading, bump=bump, bump_mm=float(mat_cfg.bump_mm))
+    return Material(albedo=tex, film=mat_cfg.film, film_ior=mat_cfg.film_ior,
+                    film_roughness=mat_cfg.film_roughness, triplanar_tile_mm=tile_mm,
+                    shading=mat_cfg.shading, bump=bump, bump_mm=float(mat_cfg.bump_mm))
 
 
 def frame_seed(seed: int, i: int) -> int:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from simgi import backend
 from simgi.camera import Lights, preset
 from simgi.config import SceneConfig
+from simgi.material import Material
 from simgi.render import Renderer, ViewRenderer, box_cavity, plane_mesh
 from tests.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
 
@@ -22,7 +22,7 @@ def test_specular_mask_film_on_off(variant):
     v, f, uv = plane_mesh(15.0, 300.0, 10.0)
     out = {}
     for film in (False, True):
-        mat = backend.Material(np.array([0.5, 0.25, 0.2]), film=film, film_roughness=0.08)
+        mat = Material(np.array([0.5, 0.25, 0.2]), film=film, film_roughness=0.08)
         r = ViewRenderer([(v, f, uv, mat)], cam, spp=4, variant=variant)
         out[film] = r.render(np.eye(4), seed=1, noise_rng=0)
     assert not out[False].specular.any()
@@ -45,7 +45,7 @@ def test_specular_mask_film_on_off(variant):
 def test_same_seed_same_bytes(variant):
     cam = preset("naneye").resized(40 if variant == "scalar_rgb" else 100)
     v, f, uv = box_cavity((40.0, 40.0, 60.0), 1)
-    mat = backend.Material(np.array([0.6, 0.3, 0.3]), film=True)
+    mat = Material(np.array([0.6, 0.3, 0.3]), film=True)
     T = np.eye(4)
     T[:3, 3] = [2.0, 1.0, -10.0]
     r1 = ViewRenderer([(v, f, uv, mat)], cam, spp=2, variant=variant)
@@ -67,7 +67,7 @@ def test_production_adds_interreflections(fast_variant):
     """Closed cavity: path-traced radiance exceeds direct light; both agree where nothing bounces (open plane)."""
     cam = preset("naneye").resized(64)
     v, f, uv = box_cavity((30.0, 30.0, 40.0), 1)
-    mat = backend.Material(np.array([0.7, 0.7, 0.7]), film=False)
+    mat = Material(np.array([0.7, 0.7, 0.7]), film=False)
     T = np.eye(4)
     T[2, 3] = -10.0
     pre = ViewRenderer([(v, f, uv, mat)], cam, spp=16, variant=fast_variant).render_raw(T, 1)
@@ -164,7 +164,7 @@ def test_lights_follow_the_camera(fast_variant):
     """Moving camera and LEDs together towards a wall by d changes the centre radiance as 1/z^2 (mu = 0)."""
     cam = dataclasses.replace(preset("naneye").resized(32), lights=Lights(((0.0, 0.0, 0.0),), 10.0, 0.0))
     v, f, _ = plane_mesh(30.0, 300.0)
-    mat = backend.Material(np.array([0.5] * 3), film=False)
+    mat = Material(np.array([0.5] * 3), film=False)
     r = ViewRenderer([(v, f, None, mat)], cam, spp=1, variant=fast_variant)
     vals = []
     for z in (0.0, 10.0):
@@ -195,7 +195,7 @@ def test_triplanar_albedo_known_answer_and_sticks_to_tissue(fast_variant):
 
     tile = 16.0
     tex = mucosa_albedo((tile, tile), px_per_mm=8.0, rng=0)
-    mat = backend.Material(tex, film=False, triplanar_tile_mm=tile)
+    mat = Material(tex, film=False, triplanar_tile_mm=tile)
     cam = preset("naneye").resized(64)
     v, f, uv = plane_mesh(12.0, 40.0)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=fast_variant)
@@ -216,7 +216,7 @@ def test_scenes_of_two_variants_interleave(fast_variant):
         pytest.skip("needs scalar_rgb and a JIT variant")
     cam = preset("naneye").resized(32)
     v, f, uv = plane_mesh(20.0, 100.0)
-    m = backend.Material(np.array([0.5] * 3), film=False)
+    m = Material(np.array([0.5] * 3), film=False)
     a = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant=fast_variant)
     b = ViewRenderer([(v, f, uv, m)], cam, spp=2, variant="scalar_rgb")
     ra, rb, ra2 = a.render_raw(np.eye(4)), b.render_raw(np.eye(4)), a.render_raw(np.eye(4))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from simgi import backend
 from simgi.camera import preset
+from simgi.material import Material
 from simgi.render import ViewRenderer, box_cavity, plane_mesh, sphere_cavity
 from tests.tolerances import DEPTH_ON_MESH_MM, NORMAL_DEG
 
@@ -57,7 +57,7 @@ def test_box_cavity_depth_on_mesh(variant):
     mesh = trimesh.Trimesh(v, f, process=False)
     cam = preset("naneye").resized(80 if variant == "scalar_rgb" else 250)
     T = look_at(np.array([5.0, -7.0, -20.0]), np.array([20.0, 10.0, 40.0]))
-    mat = backend.Material(np.array([0.5, 0.3, 0.3]), film=True)
+    mat = Material(np.array([0.5, 0.3, 0.3]), film=True)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=variant)
     out = GT(r.scene, T)
     hit = check_geometry(mesh, out, cam, T)
@@ -72,7 +72,7 @@ def test_sphere_cavity_depth_and_normals(fast_variant):
     mesh = trimesh.Trimesh(v, f, process=False)
     cam = preset("voyager")
     T = look_at(np.array([3.0, 4.0, -10.0]), np.array([-10.0, 0.0, 30.0]), up=(0.0, 1.0, 0.0))
-    r = ViewRenderer([(v, f, uv, backend.Material(np.array([0.6] * 3), film=False))], cam, spp=1, variant=variant)
+    r = ViewRenderer([(v, f, uv, Material(np.array([0.6] * 3), film=False))], cam, spp=1, variant=variant)
     out = GT(r.scene, T)
     hit = check_geometry(mesh, out, cam, T)
     # points lie on the (polygonal) sphere: between the inscribed and circumscribed radius
@@ -87,7 +87,7 @@ def test_partial_view_has_empty_pixels(variant):
     cam = preset("naneye")
     cam = cam.__class__(**{**cam.__dict__, "width": 64, "height": 64,
                            "K": ((30.0, 0, 31.5), (0, 30.0, 31.5), (0, 0, 1))})
-    r = ViewRenderer([(v, f, None, backend.Material(np.array([0.5] * 3), film=False))], cam, spp=1, variant=variant)
+    r = ViewRenderer([(v, f, None, Material(np.array([0.5] * 3), film=False))], cam, spp=1, variant=variant)
     out = GT(r.scene, np.eye(4))
     hit = check_geometry(trimesh.Trimesh(v, f, process=False), out, cam, np.eye(4))
     assert 0 < hit.sum() < hit.size

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from simgi import backend
 from simgi.camera import Lights, preset
+from simgi.material import Material
 from simgi.render import ViewRenderer, plane_mesh
 from tests.tolerances import RADIOMETRY_RTOL
 
@@ -55,7 +55,7 @@ def test_single_led_at_optical_centre_pixel_centres(variant, tilt_deg, mu):
     cam = small_camera("naneye", 48 if variant == "scalar_rgb" else 125, lights)
     rho, z0 = 0.6, 20.0
     v, f, _ = plane_mesh(z0, 500.0, tilt_deg)
-    r = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam, spp=1, variant=variant)
+    r = ViewRenderer([(v, f, None, Material(np.array([rho] * 3), film=False))], cam, spp=1, variant=variant)
     rad = r.scene.render_radiance(np.eye(4), seed=0, center=True)
     _, _, _, spec, direct = r.scene.render_gt(np.eye(4))
     pts, n = plane_points(cam, z0, tilt_deg)
@@ -73,11 +73,11 @@ def test_ring_of_leds_box_filtered_pixels(variant):
     cam = small_camera("naneye", 40 if variant == "scalar_rgb" else 100, lights)
     rho, z0, tilt = 0.5, 15.0, 20.0
     v, f, _ = plane_mesh(z0, 500.0, tilt)
-    r = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
+    r = ViewRenderer([(v, f, None, Material(np.array([rho] * 3), film=False))], cam,
                      spp=16 if variant == "scalar_rgb" else 64, variant=variant, all_lights=True)
     rad = r.scene.render_radiance(np.eye(4), seed=3)
     # the default estimator (one LED chosen per sample, weighted by the LED count) is unbiased
-    r1 = ViewRenderer([(v, f, None, backend.Material(np.array([rho] * 3), film=False))], cam,
+    r1 = ViewRenderer([(v, f, None, Material(np.array([rho] * 3), film=False))], cam,
                       spp=16 if variant == "scalar_rgb" else 64, variant=variant)
     rad1 = r1.scene.render_radiance(np.eye(4), seed=3)
     assert abs(rad1.mean() / rad.mean() - 1) < 0.1 * RADIOMETRY_RTOL
@@ -103,7 +103,7 @@ def test_led_shadow(fast_variant):
     cam = small_camera("naneye", 64, lights)
     wall = plane_mesh(20.0, 200.0)
     occ = plane_mesh(10.0, 1.0)
-    mat = backend.Material(np.array([0.5] * 3), film=False)
+    mat = Material(np.array([0.5] * 3), film=False)
     r = ViewRenderer([wall[:2] + (None, mat), occ[:2] + (None, mat)], cam, spp=1, variant=variant)
     out = r.render_raw(np.eye(4))
     rad = r.scene.render_radiance(np.eye(4), 0, center=True)

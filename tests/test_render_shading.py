@@ -11,7 +11,9 @@ import pytest
 import trimesh
 
 from simgi import backend
+from simgi.anatomy.normals import VertexNormals, rest_normals
 from simgi.camera import preset
+from simgi.material import Material
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
 from tests.test_render_geometry import check_geometry, look_at
 from tests.tolerances import BUMP_NORMAL_DEG, DEPTH_ON_MESH_MM, NORMAL_DEG, RADIOMETRY_RTOL, SMOOTH_SPHERE_NORMAL_DEG
@@ -28,13 +30,13 @@ def test_vertex_normals_match_rest_normals_and_trimesh():
     """VertexNormals (grouping computed once) = rest_normals, and radial on an icosphere's vertices."""
     s = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
     v, f = np.asarray(s.vertices), np.asarray(s.faces)
-    vn = backend.VertexNormals(v, f)
-    np.testing.assert_allclose(vn(v), backend.rest_normals(v, f), atol=1e-6)
+    vn = VertexNormals(v, f)
+    np.testing.assert_allclose(vn(v), rest_normals(v, f), atol=1e-6)
     radial = v / np.linalg.norm(v, axis=1, keepdims=True)  # icosphere winding: outward
     assert _angles_deg(vn(v), radial).max() < NORMAL_DEG  # area weighting on unequal faces: up to 0.7 deg
     # moved vertices: the same grouping, normals of the new positions (a scaled-in-x ellipsoid)
     w = v * [2.0, 1.0, 1.0]
-    np.testing.assert_allclose(vn(w), backend.rest_normals(w, f), atol=1e-6)
+    np.testing.assert_allclose(vn(w), rest_normals(w, f), atol=1e-6)
 
 
 def test_vertex_normals_shared_across_seams():
@@ -46,7 +48,7 @@ def test_vertex_normals_shared_across_seams():
                    [5 + 10 * np.cos(a), 5, 10 - 10 * np.sin(a)], [5, 5, 10]], float)
     V = np.concatenate([v, v2])
     F = np.concatenate([f, f + 4])
-    n = backend.VertexNormals(V, F)(V)
+    n = VertexNormals(V, F)(V)
     np.testing.assert_allclose(n[1], n[4], atol=1e-7)  # (5, -5, 10) appears as vertex 1 and 4
     np.testing.assert_allclose(n[2], n[7], atol=1e-7)
     assert _angles_deg(n[1], n[0]) > 5  # and it differs from the flat neighbour's
@@ -61,7 +63,7 @@ def test_smooth_sphere_normals_follow_the_analytic_normal(variant):
     mesh = trimesh.Trimesh(v, f, process=False)
     cam = preset("naneye").resized(120)
     T = look_at(np.array([3.0, 4.0, -10.0]), np.array([-10.0, 0.0, 30.0]), up=(0.0, 1.0, 0.0))
-    mat = backend.Material(np.array([0.6] * 3), film=False, shading="smooth")
+    mat = Material(np.array([0.6] * 3), film=False, shading="smooth")
     out = {}
     for gt in ("shading", "geometric"):
         r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=variant, gt_normal=gt)
@@ -92,7 +94,7 @@ def test_smooth_plane_radiance_equals_flat(variant):
     cam = preset("naneye").resized(48)
     res = {}
     for shading in ("flat", "smooth"):
-        mat = backend.Material(np.array([0.6, 0.4, 0.3]), film=True, shading=shading)
+        mat = Material(np.array([0.6, 0.4, 0.3]), film=True, shading=shading)
         r = ViewRenderer([(v, f, uv, mat)], cam, spp=4, variant=variant, all_lights=True)
         res[shading] = r.render_raw(np.eye(4), seed=3)
     a, b = res["flat"], res["smooth"]
@@ -124,7 +126,7 @@ def test_bump_map_normal_known_answer(variant):
     bump = relief_tile(tile_mm, cell_mm=2.5, px_per_mm=8.0, rng=5)
     v, f, uv = plane_mesh(20.0, 40.0)
     cam = preset("naneye").resized(64)
-    mat = backend.Material(np.array([0.6] * 3), film=True, shading="smooth", bump=bump, bump_mm=amp,
+    mat = Material(np.array([0.6] * 3), film=True, shading="smooth", bump=bump, bump_mm=amp,
                            triplanar_tile_mm=tile_mm)
     r = ViewRenderer([(v, f, uv, mat)], cam, spp=1, variant=variant)
     depth, normals = r.scene.render_gt(np.eye(4))[:2]

@@ -126,9 +126,9 @@ def _mitsuba_camera(lights, distorted=False):
 
 
 def _lambertian():
-    from simgi import backend
+    from simgi.material import Material
 
-    return backend.Material(albedo=np.array([RHO, RHO, RHO], np.float32), film=False)
+    return Material(albedo=np.array([RHO, RHO, RHO], np.float32), film=False)
 
 
 @pytest.fixture(scope="module")
