@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         rows += measure(fake_frame, args.frames, tmp, "fake (numpy 512x512, FFT, PNG)")
         if not args.skip_mitsuba:
             try:
-                from simgi.backend import choose_variant
+                from simgi.mitsuba import choose_variant
 
                 variant = choose_variant("auto").variant
             except ImportError as e:

@@ -142,8 +142,7 @@ def _breakdown(a) -> None:
 
 
 def _variants(a) -> None:
-    from simgi import backend
-    from simgi.errors import UserError
+    from simgi.mitsuba import choose_variant
 
     base = _cfg("naneye", "preview", a)
     seq = Sequence.from_config(base, frames=WARMUP + 2)
@@ -153,8 +152,8 @@ def _variants(a) -> None:
     res, why = {}, {}
     for v in ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb"):
         try:
-            backend.choose_variant(v)
-        except UserError as e:
+            choose_variant(v)
+        except ValueError as e:
             why[v] = str(e).split(": ", 1)[-1].split("; use render.variant")[0]
             continue
         vr = ViewRenderer(meshes, cam, spp=a.spp, variant=v)

@@ -57,18 +57,18 @@ VARIANT_PROBE_TIMEOUT_S = 120.0
 _VARIANT_PROBE = r"""
 import os
 try:
-    from simgi.backend import choose_variant
+    from simgi.mitsuba import choose_variant
 except ImportError:
     choose_variant = None
 if choose_variant is not None:
     rep = choose_variant("auto")
-    print(f"{rep.variant} (simgi.backend.choose_variant: {rep.reason})")
+    print(f"{rep.variant} (simgi.mitsuba.choose_variant: {rep.reason})")
     raise SystemExit(0)
 lib = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 if "DRJIT_LIBLLVM_PATH" not in os.environ and os.path.exists(lib):
     os.environ["DRJIT_LIBLLVM_PATH"] = lib
 import mitsuba as mi
-print(f"unknown (simgi.backend absent; mitsuba offers {', '.join(mi.variants())})")
+print(f"unknown (simgi.mitsuba absent; mitsuba offers {', '.join(mi.variants())})")
 """
 
 

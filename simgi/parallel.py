@@ -36,9 +36,9 @@ Sketch for many sequences: ``items = [(s, i) for s, cfg in enumerate(configs) fo
 ``fn = functools.partial(render_one, configs=[c.to_dict() for c in configs], out=...)`` where
 ``render_one((s, i), ...)`` gets its renderer from ``process_cache(("renderer", hash_of_config_s), ...)``.
 Workers must render with the same Mitsuba variant as the parent, else their bytes differ: resolve it
-once in the parent (``simgi.backend.choose_variant("auto").variant``), pass it explicitly
+once in the parent (``simgi.mitsuba.choose_variant("auto").variant``), pass it explicitly
 (``render.variant``) and compare ``Renderer.variant`` with the manifest's. (A process that imports
-``mitsuba`` before :mod:`simgi.backend` can only use ``scalar_rgb``; fresh workers would pick llvm.)
+``mitsuba`` before :mod:`simgi.mitsuba` can only use ``scalar_rgb``; fresh workers would pick llvm.)
 
 Worker processes are *spawned* (not forked: Mitsuba/LLVM state must not be copied), so a script that
 calls ``run_tasks(workers=N > 1)`` needs the usual ``if __name__ == "__main__":`` guard; the ``simgi``

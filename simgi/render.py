@@ -1,9 +1,9 @@
-"""Frames with exact ground truth: numpy-side orchestration of :mod:`simgi.backend` and :mod:`simgi.sensor`.
+"""Frames with exact ground truth: numpy-side orchestration of :mod:`simgi.mitsuba` and :mod:`simgi.sensor`.
 
 :class:`Renderer` renders frame ``i`` of a :class:`simgi.sequence.Sequence` into a :class:`FrameTruth`:
 linear radiance, the sensor image and the clean image (10-bit codes), z-depth, camera-frame normals, the
-specular-highlight mask and the albedo. What the backend renders (lens rays, LED model, BSDFs, the
-ground-truth pass) is documented in :mod:`simgi.backend`.
+specular-highlight mask and the albedo. What the renderer draws (lens rays, LED model, BSDFs, the
+ground-truth pass) is documented in :mod:`simgi.mitsuba` and its modules.
 
 Specular-highlight mask (exact criterion)
 -----------------------------------------
@@ -27,9 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simgi import backend, sensor
+from simgi import sensor
 from simgi.camera import CameraModel
 from simgi.material import Material
+from simgi.mitsuba import MitsubaScene, RenderOutput, RenderSettings, VariantReport
 from simgi.rng import stream
 from simgi.texture import mucosa_albedo, relief_tile
 
@@ -76,11 +77,11 @@ def specular_mask(direct: np.ndarray, specular_radiance: np.ndarray,
 
 def settings_for(camera: CameraModel, *, spp: int = 16, quality: str = "preview", max_depth: int = 6,
                  mode: str = "radiance", emit_radiance: float = 1.0, all_lights: bool = False,
-                 gt_normal: str = "shading") -> backend.RenderSettings:
+                 gt_normal: str = "shading") -> RenderSettings:
     """Backend settings of a camera model and render quality (``preview`` = direct only); ``gt_normal``
-    as :attr:`simgi.backend.RenderSettings.gt_normal`."""
+    as :attr:`simgi.mitsuba.RenderSettings.gt_normal`."""
     lt = camera.lights
-    return backend.RenderSettings(
+    return RenderSettings(
         width=camera.width, height=camera.height, K=camera.K_array, dist=camera.dist_array,
         rays=camera.pixel_rays(), lights_cam=np.asarray(lt.positions_mm, float).reshape(-1, 3),
         intensity=float(lt.intensity), mu=float(lt.mu), spp=int(spp),
@@ -88,13 +89,13 @@ def settings_for(camera: CameraModel, *, spp: int = 16, quality: str = "preview"
         all_lights=bool(all_lights), gt_normal=gt_normal)
 
 
-def finish_frame(out: backend.RenderOutput, camera: CameraModel, noise_rng, vignetting: np.ndarray | None = None
+def finish_frame(out: RenderOutput, camera: CameraModel, noise_rng, vignetting: np.ndarray | None = None
                  ) -> FrameTruth:
-    """Apply the sensor model to a backend output: sensor and clean images, specular mask."""
+    """Apply the sensor model to a render output: sensor and clean images, specular mask."""
     rgb = sensor.sensor_image(out.radiance, camera, vignetting, rng=noise_rng)
     clean = sensor.clean_image(out.radiance, camera)
     spec = specular_mask(out.direct, out.specular)
-    f32 = np.float32  # the backend's arrays are float32 already: no copies (they belong to this frame)
+    f32 = np.float32  # the renderer's arrays are float32 already: no copies (they belong to this frame)
     return FrameTruth(radiance=out.radiance.astype(f32, copy=False), rgb=rgb, clean=clean,
                       depth_mm=out.depth_mm.astype(f32, copy=False), normals=out.normals.astype(f32, copy=False),
                       specular=spec, albedo=out.albedo.astype(f32, copy=False),
@@ -115,7 +116,7 @@ class ViewRenderer:
     mode : ``radiance`` (LEDs) or ``emit`` (self-lit targets, radiance = ``emit_radiance * albedo``).
     all_lights : one shadow ray to every LED per sample (default: one LED per sample, chosen uniformly).
     gt_normal : ``shading`` or ``geometric``, which normal the ground truth holds
-        (:attr:`simgi.backend.RenderSettings.gt_normal`).
+        (:attr:`simgi.mitsuba.RenderSettings.gt_normal`).
     """
 
     def __init__(self, meshes, camera: CameraModel, *, spp: int = 16, quality: str = "preview",
@@ -124,14 +125,14 @@ class ViewRenderer:
         self.camera = camera
         self.settings = settings_for(camera, spp=spp, quality=quality, max_depth=max_depth, mode=mode,
                                      emit_radiance=emit_radiance, all_lights=all_lights, gt_normal=gt_normal)
-        self.scene = backend.MitsubaScene(meshes, self.settings, variant=variant)
+        self.scene = MitsubaScene(meshes, self.settings, variant=variant)
         self.vignetting = camera.vignetting_field()
 
     @property
     def variant(self) -> str:
         return self.scene.variant
 
-    def render_raw(self, T_wc: np.ndarray, seed: int = 0) -> backend.RenderOutput:
+    def render_raw(self, T_wc: np.ndarray, seed: int = 0) -> RenderOutput:
         """Backend output (radiance, specular part, depth, normals, albedo) for pose ``T_wc`` (4, 4)."""
         return self.scene.render(np.asarray(T_wc, float), seed)
 
@@ -260,7 +261,7 @@ class Renderer:
         return self.view.variant
 
     @property
-    def variant_report(self) -> backend.VariantReport:
+    def variant_report(self) -> VariantReport:
         return self.view.scene.report
 
     def render(self, i: int) -> FrameTruth:

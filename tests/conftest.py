@@ -1,6 +1,6 @@
 """Shared fixtures: external test data, and the Mitsuba variants usable on this machine.
 
-The variants are probed once per test run (in subprocesses, through :func:`simgi.backend.choose_variant`, so
+The variants are probed once per test run (in subprocesses, through :func:`simgi.mitsuba.choose_variant`, so
 no variant is loaded into the pytest process by the probe). A test that takes ``variant`` runs once per
 variant, ``cuda_ad_rgb`` included, and is skipped with the probe's reason where that variant is not usable.
 Fixtures used by a single test module live in that module.
@@ -30,12 +30,12 @@ def shared_data() -> Path:
 @pytest.fixture(scope="session")
 def variant_status() -> dict[str, tuple[bool, str]]:
     """``{variant: (usable, reason)}`` for every variant in :data:`ALL_VARIANTS`, probed once per run."""
-    from simgi import backend
+    from simgi.mitsuba import choose_variant
 
     out = {}
     for v in ALL_VARIANTS:
         try:
-            out[v] = (True, backend.choose_variant(v).reason)
+            out[v] = (True, choose_variant(v).reason)
         except Exception as e:  # the probe's verdict: not usable here, and why
             out[v] = (False, str(e))
     return out

@@ -518,12 +518,12 @@ def scene_frame(i: int, *, cfg: dict, frames: int, out: str) -> dict[str, str]:
 def test_renderer_frames_on_two_workers_are_byte_identical_to_serial(tmp_path, cluster_address):
     """simgi.render.Renderer on a simgi.sequence.Sequence (stomach, peristalsis on): 4 frames, same bytes."""
     pytest.importorskip("simgi.sequence")
-    from simgi.backend import choose_variant
     from simgi.config import load_scene
+    from simgi.mitsuba import choose_variant
 
     # the parent resolves the variant once and hands it to the workers (as a dataset writer should):
     # a fresh worker could otherwise pick llvm where this process, if drjit was imported before
-    # simgi.backend, can only use scalar_rgb
+    # simgi.mitsuba, can only use scalar_rgb
     variant = choose_variant("auto").variant
     if variant == "scalar_rgb":  # measured: ~170 s here instead of ~15 s with llvm_ad_rgb
         pytest.skip("only scalar_rgb is usable in this process: too slow for the default suite")

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from simgi import backend
 from simgi.anatomy.normals import VertexNormals, rest_normals
 from simgi.camera import preset
 from simgi.material import Material
+from simgi.mitsuba import available_variants
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
 from tests.test_render_geometry import check_geometry, look_at
 from tests.tolerances import BUMP_NORMAL_DEG, DEPTH_ON_MESH_MM, NORMAL_DEG, RADIOMETRY_RTOL, SMOOTH_SPHERE_NORMAL_DEG
 
-VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in backend.available_variants()]
+VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in available_variants()]
 JIT = VARIANTS[-1:]
 
 

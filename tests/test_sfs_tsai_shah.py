@@ -2,7 +2,7 @@
 
 Two renders of the sphere: an exact per-pixel formula in numpy (:func:`sphere_image`) and a Mitsuba render
 (:func:`mitsuba_sphere`: ``directional`` emitter, ``orthographic`` sensor, ``diffuse`` BSDF on a tessellated
-sphere with its exact vertex normals, box-filtered pixels; :func:`simgi.backend.render_distant_light_view`).
+sphere with its exact vertex normals, box-filtered pixels; :func:`simgi.mitsuba.render_distant_light_view`).
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ def mitsuba_sphere(slant_deg: float, tilt_deg: float):
     height (N, N) px, hit mask)."""
     import trimesh
 
-    from simgi.backend import render_distant_light_view
+    from simgi.mitsuba import render_distant_light_view
 
     s = trimesh.creation.icosphere(subdivisions=5, radius=MI_RADIUS_PX * MI_PIXEL_MM)
     sl, tl = np.radians(slant_deg), np.radians(tilt_deg)
@@ -201,12 +201,12 @@ def test_distant_light_view_on_scalar_variant_matches_the_llvm_one():
     sampling noise of the box-filtered pixels."""
     import trimesh
 
-    from simgi import backend
+    from simgi.mitsuba import render_distant_light_view
 
     s = trimesh.creation.icosphere(subdivisions=4, radius=1.2)  # 15 px: inside the 64 x 48 frame
     args = (s.vertices + [0.4, -0.3, 10.0], s.faces, 0.5, [0.3, 0.2, -0.9], 64, 48, 0.08)
-    auto = backend.render_distant_light_view(*args, spp=16)
-    scal = backend.render_distant_light_view(*args, spp=16, variant="scalar_rgb")
+    auto = render_distant_light_view(*args, spp=16)
+    scal = render_distant_light_view(*args, spp=16, variant="scalar_rgb")
     hit = auto.depth_mm > 0
     assert np.array_equal(hit, scal.depth_mm > 0) and hit.sum() > 500
     np.testing.assert_allclose(scal.depth_mm[hit], auto.depth_mm[hit], atol=1e-4)

@@ -15,12 +15,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from simgi import backend
+    from simgi.mitsuba import choose_variant, find_libllvm, versions
 
-    vers = backend.versions()
-    rep = backend.choose_variant(args.variant)
+    vers = versions()
+    rep = choose_variant(args.variant)
     if args.json:
-        print(json.dumps({"versions": vers, "variant": rep.as_dict(), "libllvm_found": backend.find_libllvm()},
+        print(json.dumps({"versions": vers, "variant": rep.as_dict(), "libllvm_found": find_libllvm()},
                          indent=1))
         return 0
     for k, v in vers.items():

@@ -77,9 +77,9 @@ def run(args: argparse.Namespace) -> int:
     if RENDERER_FACTORY is None:
         # choose the Mitsuba variant before building the scene, so a slow scalar_rgb fallback is the first
         # thing printed (with its fix), not news at the end of a long render
-        from simgi import backend
+        from simgi.mitsuba import choose_variant
 
-        backend.choose_variant(cfg.render.variant)
+        choose_variant(cfg.render.variant)
     try:
         s = render_dataset(cfg, args.out, frames=args.frames, resume=args.resume, force=args.force,
                            quiet=args.quiet, albedo=not args.no_albedo, sequence_factory=SEQUENCE_FACTORY,

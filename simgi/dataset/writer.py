@@ -40,7 +40,6 @@ import json
 import os
 import re
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -369,12 +368,12 @@ def _is_deforming(seq) -> bool:
 def _cap_render_threads(threads: int | None) -> None:
     """Limit Dr.Jit's CPU thread pool in this worker process (``None`` = leave it).
 
-    Only touches Dr.Jit when the renderer has already loaded it (this module never imports it; the
-    analytic scene never loads it). Measured here: the thread count does not change a frame's bytes.
+    Only touches Dr.Jit when the renderer has already loaded it (the analytic scene never loads it).
+    Measured here: the thread count does not change a frame's bytes.
     """
-    dr = sys.modules.get("drjit")
-    if threads is not None and dr is not None and hasattr(dr, "set_thread_count"):
-        dr.set_thread_count(int(threads))
+    from simgi.mitsuba import set_thread_count
+
+    set_thread_count(threads)
 
 
 def _build_frame_renderer(cfg_dict: dict, frames: int | None, sequence_factory, renderer_factory):
