@@ -104,8 +104,8 @@ def tube_mesh(radius_mm: float = TUBE_RADIUS_MM, length_mm: float = TUBE_LENGTH_
 
 
 def _tube_renderer(spp: int):
-    from simgi.backend import Material
     from simgi.camera import preset
+    from simgi.material import Material
     from simgi.render import ViewRenderer
     from simgi.texture import mucosa_albedo
 
@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         rows += measure(fake_frame, args.frames, tmp, "fake (numpy 512x512, FFT, PNG)")
         if not args.skip_mitsuba:
             try:
-                from simgi.backend import choose_variant
+                from simgi.mitsuba import choose_variant
 
                 variant = choose_variant("auto").variant
             except ImportError as e:
