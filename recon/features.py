@@ -307,8 +307,6 @@ def benchmark(frames: list, pairs: list[tuple[int, int]], depths: list | None = 
     names = list(avail) if methods is None else methods
     for n in names:
         if n not in avail:
-            from simgi.errors import ValueError
-
             raise ValueError(f"unknown feature method '{n}': expected one of {', '.join(avail)}")
     rows = []
     if undistort and K is not None and dist is not None and np.any(np.asarray(dist) != 0):

@@ -19,11 +19,14 @@ them: ``render_vertices = mesh.vertices[render_to_mesh]``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from simgi.config import AnatomyConfig
+
+if TYPE_CHECKING:  # trimesh (and scipy with it) is imported by the builders, not by this package's import
+    import trimesh
 
 
 @dataclass(frozen=True, eq=False)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgi.anatomy.normals import rest_normals
 from simgi.material import Material
 from simgi.mitsuba.variant import is_scalar, mitsuba_module
 
@@ -152,6 +151,8 @@ def build_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarra
                                              mi.Float)
     params.update()
     if rest:
+        from simgi.anatomy.normals import rest_normals  # here: simgi.anatomy brings trimesh and scipy
+
         n = rest_normals(v, f)
         for attr, arr in (("vertex_rest", v), ("vertex_restn", n)):
             m.add_attribute(attr, 3, _buffer(arr, mi.Float))

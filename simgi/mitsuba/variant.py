@@ -275,7 +275,8 @@ def fallback_message(tried) -> str:
     """
     reasons = "; ".join(f"{v}: {str(d).strip().splitlines()[0] if str(d).strip() else '?'}"
                         for v, ok, d in tried if not ok)
-    return (f"simgi: rendering with scalar_rgb, the slow CPU fallback (about 2x slower than llvm_ad_rgb); fix: "
+    return (f"simgi: rendering with scalar_rgb, the slow CPU fallback (tens to hundreds of times slower than "
+            f"llvm_ad_rgb, see docs/results.md); fix: "
             f"{FALLBACK_FIX}\nsimgi: why no faster variant: {reasons}")
 
 
