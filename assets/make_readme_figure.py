@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from recon.pipeline import RunConfig, reconstruct
     from recon.sfm import SfmOptions
     from recon.validate.cache import ensure_rendered
-    from recon.validate.report import overlay_png
+    from recon.validate.plots import overlay_png
     from simgi.config import load_scene
 
     work = Path(a.work)

@@ -41,8 +41,8 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
     from recon.pipeline import RunConfig
     from recon.sfm import SfmOptions
     from recon.validate.cache import ensure_rendered
-    from recon.validate.experiments import Plan, scene_config
     from recon.validate.pipeline import reconstruct_and_score
+    from recon.validate.plan import Plan, scene_config
 
     plan = Plan(cameras=(preset,), groups=(frames,), repeats=1)
     cfg = scene_config(scene, preset, 0, plan)

@@ -12,6 +12,8 @@ import pytest
 
 from recon.pipeline import RunConfig, check_config
 from recon.validate import experiments as ex
+from recon.validate import plan as vp
+from recon.validate import plots as pl
 from recon.validate import report as rp
 
 
@@ -67,15 +69,15 @@ def test_run_config_rejects_impossible_routes():
 
 def test_plan_checks_and_scene_overrides():
     with pytest.raises(ValueError, match="olympus"):
-        ex.check_plan(ex.Plan(cameras=("olympus",)))
+        vp.check_plan(vp.Plan(cameras=("olympus",)))
     with pytest.raises(ValueError, match="--groups"):
-        ex.check_plan(ex.Plan(groups=(0, 5)))
-    q = ex.quick_plan()
+        vp.check_plan(vp.Plan(groups=(0, 5)))
+    q = vp.quick_plan()
     assert q.cameras == ("naneye",) and q.ablation_group == 10 and q.n_frames == 10
-    cfg = ex.scene_config("closed", "voyager", 2, q)
+    cfg = vp.scene_config("closed", "voyager", 2, q)
     assert cfg.camera.preset == "voyager" and cfg.seed == 2 and cfg.anatomy.seed == 2
     assert not cfg.peristalsis.enabled and cfg.render.spp == 4
-    assert ex.scene_config("open", "naneye", 0, q).anatomy.kind == "open"
+    assert vp.scene_config("open", "naneye", 0, q).anatomy.kind == "open"
 
 
 def test_interrupted_run_resumes_finished_jobs(tmp_path, monkeypatch):
@@ -87,7 +89,7 @@ def test_interrupted_run_resumes_finished_jobs(tmp_path, monkeypatch):
         return [_rec(camera=job.camera, repeat=job.repeat, map_rms_pct=float(job.repeat))]
 
     monkeypatch.setattr(ex, "run_job", fake_job)
-    plan = ex.Plan(cameras=("naneye", "voyager"), groups=(1,), repeats=2)
+    plan = vp.Plan(cameras=("naneye", "voyager"), groups=(1,), repeats=2)
     first = ex.run_plan(dataclasses.replace(plan, cameras=("naneye",)), tmp_path, tmp_path / "w", overlay_dir=tmp_path)
     assert calls == [("naneye", 0), ("naneye", 1)]
     calls.clear()
@@ -107,7 +109,7 @@ def test_merge_joins_reports_and_refuses_a_job_twice(tmp_path, capsys):
     """recon validate --merge: one report from finished ones (one camera per machine); a job twice is an error."""
     from recon.cli import main
 
-    plan = dataclasses.asdict(ex.Plan(repeats=1, groups=(1,)))
+    plan = dataclasses.asdict(vp.Plan(repeats=1, groups=(1,)))
     for name, cam, reps in (("a", "voyager", (0,)), ("b", "naneye", (0, 1))):
         d = tmp_path / name
         d.mkdir()
@@ -168,10 +170,10 @@ def test_write_report_files_and_summary(tmp_path):
 def dataclasses_plan():
     import dataclasses
 
-    return dataclasses.asdict(ex.quick_plan())
+    return dataclasses.asdict(vp.quick_plan())
 
 
-TINY = ex.Plan(cameras=("naneye",), groups=(2,), repeats=1, quality="preview", spp=1, max_side=16)
+TINY = vp.Plan(cameras=("naneye",), groups=(2,), repeats=1, quality="preview", spp=1, max_side=16)
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +182,7 @@ def static_and_zero(tmp_path_factory):
     from recon.validate.cache import ensure_rendered
 
     d = tmp_path_factory.mktemp("amp0")
-    cfgs = [ex.scene_config("closed", "naneye", 0, TINY, extra) for extra in
+    cfgs = [vp.scene_config("closed", "naneye", 0, TINY, extra) for extra in
             (("peristalsis.enabled=false",), ("peristalsis.enabled=true", "peristalsis.amplitude=0"))]
     return [ensure_rendered(c, 2, d / "cache") for c in cfgs], cfgs, d
 
@@ -210,7 +212,7 @@ def test_cache_reuses_by_scene_hash(static_and_zero):
     assert p == cache_path(cfg, 2, d / "cache") and is_complete(p, cfg)
     path, rendered = ensure_rendered(cfg, 2, d / "cache")
     assert path == p and rendered is False
-    other = ex.scene_config("closed", "naneye", 1, TINY, ("peristalsis.enabled=false",))
+    other = vp.scene_config("closed", "naneye", 1, TINY, ("peristalsis.enabled=false",))
     assert not is_complete(cache_path(other, 2, d / "cache"), other)
     assert not is_complete(p, other)
 
@@ -250,7 +252,7 @@ def test_small_run_report_says_what_it_cannot_show(tmp_path, capsys):
         assert text in fig10, text
     assert md.index("What this run can and cannot show") < md.index("## Experiment design")
     assert "not evidence" in rp.summary_table(s, None, quick)
-    big = dataclasses.asdict(ex.Plan(cameras=("naneye",), groups=(1, 50), repeats=3, spp=16))
+    big = dataclasses.asdict(vp.Plan(cameras=("naneye",), groups=(1, 50), repeats=3, spp=16))
     recs3 = _ablation_recs(3, group=50)
     s3 = ex.summarise(recs3)
     assert rp.small_run_caveat(big, s3) is None
@@ -258,7 +260,7 @@ def test_small_run_report_says_what_it_cannot_show(tmp_path, capsys):
     assert "What this run can and cannot show" not in (tmp_path / "b" / "report.md").read_text()
     assert "not evidence" not in rp.summary_table(s3, None, big)
     # each limit is named on its own: 3 repeats at 10 frames still gets the caveat, for the group size only
-    only_group = rp.small_run_caveat(dataclasses.asdict(ex.Plan(groups=(1, 10), repeats=3, spp=16)),
+    only_group = rp.small_run_caveat(dataclasses.asdict(vp.Plan(groups=(1, 10), repeats=3, spp=16)),
                                      ex.summarise(_ablation_recs(3)))
     assert "ablations at 10 frames" in only_group and "repeat" not in only_group.split("This is a small run:")[1][:40]
 
@@ -270,14 +272,14 @@ def test_fig10_and_fig9_draw_no_error_bars_from_one_repeat():
         return [c for c in ax.containers if isinstance(c, BarContainer)]
 
     one, three = ex.summarise(_ablation_recs(1)), ex.summarise(_ablation_recs(3))
-    fig = rp.fig10_figure(one)
+    fig = pl.fig10_figure(one)
     ax = fig.axes[0]
     assert len(bars(ax)) == 4 and all(c.errorbar is None for c in bars(ax)) and "1 repeat" in ax.get_title()
-    fig = rp.fig10_figure(three)
+    fig = pl.fig10_figure(three)
     ax = fig.axes[0]
     assert all(c.errorbar is not None for c in bars(ax)) and "1 repeat" not in ax.get_title()
-    assert not [c for c in rp.fig9_figure(one).axes[0].containers if c.has_yerr]
-    assert [c for c in rp.fig9_figure(three).axes[0].containers if c.has_yerr]
+    assert not [c for c in pl.fig9_figure(one).axes[0].containers if c.has_yerr]
+    assert [c for c in pl.fig9_figure(three).axes[0].containers if c.has_yerr]
     import matplotlib.pyplot as plt
 
     plt.close("all")

@@ -77,8 +77,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def plan_from_args(args: argparse.Namespace):
-    """The :class:`recon.validate.experiments.Plan` of the command line."""
-    from recon.validate.experiments import Plan, check_plan, quick_plan
+    """The :class:`recon.validate.plan.Plan` of the command line."""
+    from recon.validate.plan import Plan, check_plan, quick_plan
 
     base = quick_plan() if args.quick else Plan()
     kw = {}

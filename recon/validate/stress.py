@@ -31,8 +31,8 @@ import numpy as np
 
 from recon.pipeline import RunConfig
 from recon.sfm import SfmOptions
-from recon.validate.experiments import Plan, scene_config
 from recon.validate.pipeline import reconstruct_and_score
+from recon.validate.plan import Plan, quick_plan, scene_config
 
 AMPLITUDES = (0.0, 0.1, 0.2, 0.4)
 #: A frame counts as usable in fusion when the median distance of its points to the scored mesh is at most this
@@ -78,7 +78,7 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
     ----------
     amplitudes : iterable of float in [0, 1], ``peristalsis.amplitude`` values.
     camera : camera preset. n_frames : frames per sequence (= the fused / stitched group).
-    plan : render quality, spp and SfS resolution (:class:`recon.validate.experiments.Plan`); default quick.
+    plan : render quality, spp and SfS resolution (:class:`recon.validate.plan.Plan`); default quick.
     cache_dir, work_dir : folders of the rendered sequences and of the reconstructions.
     seed : scene seed (and anatomy seed).
 
@@ -90,7 +90,6 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
     ``amplitude0_max_abs_diff``.
     """
     from recon.validate.cache import ensure_rendered
-    from recon.validate.experiments import quick_plan
 
     plan = plan or quick_plan()
     frames = list(range(int(n_frames)))
