@@ -229,12 +229,12 @@ def test_preflight_refuses_a_render_that_cannot_fit_on_disk(capsys, tmp_path):
 
 
 def test_preflight_refuses_a_render_that_cannot_fit_in_memory(capsys, monkeypatch, tmp_path):
-    from simgi.dataset import writer
+    from simgi.dataset import resources
 
-    monkeypatch.setattr(writer, "_available_memory", lambda: 100 * 2 ** 20)
+    monkeypatch.setattr(resources, "_available_memory", lambda: 100 * 2 ** 20)
     line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--set", "anatomy.resolution_mm=0.2", "-q")
     assert "GiB of memory (estimate: " in line and "0.0977 GiB is available" in line, line
-    est = writer.estimate_render(__import__("simgi.config", fromlist=["load_scene"]).load_scene(
+    est = resources.estimate_render(__import__("simgi.config", fromlist=["load_scene"]).load_scene(
         STOMACH, ["anatomy.resolution_mm=0.2"]))
     assert est["memory_bytes"] > 100 * 2 ** 20 and est["vertices"] > 10 ** 6
     assert not (tmp_path / "o").exists()

@@ -13,6 +13,10 @@ Guarantees
 * ``--resume`` re-checks the checksums of the frames already marked done and re-renders any that fail, and
   refuses a different resolved config, frame count, variant or generator version (naming what differs).
 
+The output folder's checks, ``--force`` and the manifest header that ``--resume`` compares are in
+:mod:`simgi.dataset.output`; the memory / disk estimate and the scheduler probe, run before any work, in
+:mod:`simgi.dataset.resources`.
+
 The integration with the geometry and the renderer is :func:`open_sequence` and :func:`make_renderer`;
 :func:`render_dataset` accepts replacements for both (tests use the exact analytic scene of
 :mod:`simgi.dataset.analytic`).
@@ -38,8 +42,6 @@ import functools
 import hashlib
 import json
 import os
-import re
-import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -51,11 +53,11 @@ import numpy as np
 
 import simgi
 from simgi.dataset import format as fmt
+from simgi.dataset.output import describe_renderer, diff_keys, manifest_header, prepare_output, stale_tmp_files
+from simgi.dataset.resources import check_scheduler_reachable, preflight
 from simgi.errors import DatasetError
-from simgi.io import atomic_write_bytes, make_output_dir, output_lock, path_problem
+from simgi.io import atomic_write_bytes, output_lock, path_problem
 from simgi.parallel import DEFAULT_RETRIES, process_cache, run_tasks
-
-_TMP = re.compile(r"^\..+\.tmp$")
 
 
 @dataclass(frozen=True)
@@ -96,117 +98,6 @@ def make_renderer(seq):
     return Renderer(seq)
 
 
-# ---- output folder ------------------------------------------------------------------------------------------
-def _tmp_files(root: Path) -> list[Path]:
-    return [p for p in root.rglob(".*.tmp") if p.is_file() and _TMP.match(p.name)]
-
-
-def _entries(root: Path) -> list[str]:
-    """Names in ``root`` other than our own stale temp files."""
-    return sorted(p.name for p in root.iterdir() if not _TMP.match(p.name))
-
-
-def _read_manifest(root: Path) -> dict | None:
-    p = root / "manifest.json"
-    if not p.exists():
-        return None
-    try:
-        m = json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{p}: unreadable manifest ({e}); use --force to start again") from None
-    problems = fmt.validate_manifest(m, str(p))
-    if problems:
-        raise DatasetError("; ".join(problems) + "; use --force to start again")
-    return m
-
-
-#: Folders of a dataset (``--force`` deletes the format's files in them, then the folder when it is empty).
-DATASET_FOLDERS = frozenset({"mesh", *fmt.FRAME_KINDS})
-
-
-def _clear(root: Path) -> None:
-    """Delete a dataset folder's files for ``--force``: only the files format v1 names, by exact path.
-
-    Every file is checked first (:func:`simgi.dataset.format.is_format_path`); a file or folder the format
-    does not name (``rgb/holiday.jpg``, ``mesh/model.obj``, ``notes/``), or a frame folder that is a symlink,
-    makes it refuse before anything is deleted. Symlinked files are unlinked, never followed.
-    """
-    doomed, foreign = [], []
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        d = Path(dirpath)
-        rel_dir = d.relative_to(root).as_posix()
-        for name in list(dirnames):
-            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
-            if (d / name).is_symlink():
-                dirnames.remove(name)
-                foreign.append(f"{rel} (a symlink to a folder)")
-            elif rel_dir != "." or name not in DATASET_FOLDERS:
-                dirnames.remove(name)
-                foreign.append(rel + "/")
-        for name in filenames:
-            rel = name if rel_dir == "." else f"{rel_dir}/{name}"
-            (doomed if fmt.is_format_path(rel) else foreign).append(rel)
-    if foreign:
-        foreign.sort()
-        raise DatasetError(f"{root}: --force refused: the folder holds files that are not part of a simgi dataset "
-                        f"({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); nothing was deleted: "
-                        "choose another output folder or remove them yourself")
-    for rel in sorted(doomed):
-        (root / rel).unlink()
-    for name in sorted(DATASET_FOLDERS):
-        d = root / name
-        if d.is_dir() and not d.is_symlink():
-            d.rmdir()  # empty now: every file in it was the format's
-
-
-def prepare_output(out: Path, *, resume: bool, force: bool) -> dict | None:
-    """Check (and for ``force`` clear) the output folder before any work.
-
-    Returns
-    -------
-    The existing manifest when resuming a dataset, else ``None`` (start from scratch).
-
-    Raises
-    ------
-    DatasetError
-        ``out`` is a file, is not writable, is non-empty without ``resume``/``force``, or ``resume`` finds
-        something that is not a simgi dataset.
-    """
-    if resume and force:
-        raise DatasetError("--resume and --force exclude each other: --resume keeps finished frames, --force "
-                        "deletes them")
-    make_output_dir(out, "output")
-    if not _entries(out):
-        for p in _tmp_files(out):
-            p.unlink()
-        return None
-    if force:
-        _clear(out)
-        return None
-    if not resume:
-        raise DatasetError(f"{out}: output folder is not empty; use --resume to continue an interrupted render or "
-                        "--force to delete it and start again")
-    m = _read_manifest(out)
-    if m is None:
-        raise DatasetError(f"{out}: --resume needs a simgi dataset, but there is no manifest.json in the folder")
-    return m
-
-
-def _diff_keys(a: object, b: object, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two JSON-like trees."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _diff_keys(a.get(k), b.get(k), f"{prefix}{k}.")
-        return out
-    return [] if a == b else [f"{prefix.rstrip('.')} ({_short(a)} -> {_short(b)})"]
-
-
-def _short(v: object, n: int = 60) -> str:
-    r = repr(v)
-    return r if len(r) <= n else r[: n - 3] + "..."
-
-
 # ---- the writer ---------------------------------------------------------------------------------------------
 class DatasetWriter:
     """Writes one dataset folder: static files first, then frames in any order, each counted when complete.
@@ -214,9 +105,9 @@ class DatasetWriter:
     Parameters
     ----------
     root : Path
-        The dataset folder (prepared by :func:`prepare_output`).
+        The dataset folder (prepared by :func:`simgi.dataset.output.prepare_output`).
     header : dict
-        Manifest keys that identify the dataset (see :func:`manifest_header`).
+        Manifest keys that identify the dataset (see :func:`simgi.dataset.output.manifest_header`).
     times : (n,) float, s.
     existing : dict or None
         A previous manifest of this folder (``--resume``); its done frames whose files still match their
@@ -242,7 +133,7 @@ class DatasetWriter:
     def _adopt(self, old: dict) -> None:
         diffs = []
         for key in sorted(set(self.manifest) - {"frames", "files", "complete"}):
-            diffs += _diff_keys(old.get(key), self.manifest[key], key + ".")
+            diffs += diff_keys(old.get(key), self.manifest[key], key + ".")
         if diffs:
             shown = "; ".join(diffs[:6]) + ("; ..." if len(diffs) > 6 else "")
             raise DatasetError(f"{self.root}: --resume refused: this render differs from the one in the folder "
@@ -444,217 +335,12 @@ def _factories_token(sequence_factory, renderer_factory) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-#: Seconds to wait for a TCP connection to ``--scheduler`` before any work (a mistyped address fails fast).
-SCHEDULER_PROBE_TIMEOUT_S = 10.0
-
-
-def check_scheduler_reachable(scheduler) -> None:
-    """Raise :class:`DatasetError` unless a ``tcp://host[:port]`` scheduler accepts a TCP connection.
-
-    Run before the output folder is touched, so a mistyped address leaves nothing behind. Other schemes
-    (tls, ucx...) and ``distributed.Client`` objects are not probed; :func:`simgi.parallel.run_tasks`
-    reports their connection errors.
-    """
-    import socket
-    from urllib.parse import urlsplit
-
-    if not isinstance(scheduler, str) or not scheduler.startswith("tcp://"):
-        return
-    u = urlsplit(scheduler)
-    host, port = u.hostname, u.port or 8786
-    try:
-        with socket.create_connection((host, port), timeout=SCHEDULER_PROBE_TIMEOUT_S):
-            pass
-    except OSError as e:
-        raise DatasetError(f"--scheduler: {scheduler!r}: nothing accepts connections at {host}:{port} "
-                        f"({e.strerror or e}); start one with `dask scheduler` (and `dask worker {scheduler}` "
-                        "on each machine) or check the address") from None
-
-
 def _local_threads(workers: int) -> int:
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         cores = os.cpu_count() or 1
     return max(1, cores // max(1, workers))
-
-
-def manifest_header(cfg, *, n_frames: int, variant: str, camera, peristalsis: bool, albedo: bool) -> dict:
-    """The identifying part of the manifest (every key except ``frames``, ``files`` and ``complete``).
-
-    Parameters
-    ----------
-    cfg : simgi.config.SceneConfig, resolved.
-    n_frames : number of frames.
-    variant : the Mitsuba variant that renders (``Renderer.variant``).
-    camera : simgi.camera.CameraModel.
-    peristalsis : whether the mesh moves (then each frame has ``mesh/NNNNNN.ply``).
-    albedo : whether frames have ``albedo/NNNNNN.png``.
-    """
-    kinds = ["rgb", "clean", "depth", "normal", "specular"] + (["albedo"] if albedo else []) + \
-        (["mesh"] if peristalsis else [])
-    r = cfg.render
-    lighting = ("direct light only" if r.quality == "preview"
-                else f"path-traced interreflections, max_depth {r.max_depth}")
-    return {
-        "format": "simgi-dataset",
-        "format_version": fmt.FORMAT_VERSION,
-        "generator": {"name": "simgi", "version": simgi.__version__},
-        "name": cfg.name,
-        "seed": cfg.seed,
-        "config": cfg.to_dict(),
-        "config_hash": cfg.hash(),
-        "variant": variant,
-        "quality": r.quality,
-        "lighting": lighting,
-        "spp": r.spp,
-        "camera": camera.name,
-        "width": camera.width,
-        "height": camera.height,
-        "fps": camera.fps,
-        "n_frames": int(n_frames),
-        "peristalsis": bool(peristalsis),
-        "frame_kinds": kinds,
-        "depth_scale_mm": fmt.DEPTH_SCALE_MM,
-        "encodings": fmt.encodings(camera.bit_depth, albedo),
-        "reproducibility": "no timestamps are stored: the same config, frame count, variant and simgi version "
-                           "give the same bytes, also after an interrupted render resumed with --resume",
-    }
-
-
-#: Keys of ``Renderer.describe()`` left out of the manifest: they vary between runs of the same render (the
-#: variant probe says whether its result was cached), which would break byte-identical resume.
-VOLATILE_RENDERER_KEYS = ("variant_reason",)
-
-
-def describe_renderer(renderer) -> dict:
-    """What the renderer says it renders (``describe()``), without :data:`VOLATILE_RENDERER_KEYS`."""
-    d = renderer.describe() if hasattr(renderer, "describe") else {"variant": str(renderer.variant)}
-    return {k: v for k, v in json.loads(json.dumps(d)).items() if k not in VOLATILE_RENDERER_KEYS}
-
-
-# ---- pre-flight estimate -----------------------------------------------------------------------------------
-#: Bytes per pixel of one frame's files before PNG compression: rgb, clean, normal, albedo 6 each, depth 2,
-#: specular 1.
-RAW_BYTES_PER_PIXEL = 27
-#: Smallest PNG size / raw size expected of rendered frames (noisy 16-bit data barely compresses): the disk
-#: estimate is a lower bound, so only jobs that cannot fit are refused. Measurements: docs/notes.md#disk-estimate
-PNG_MIN_RATIO = 0.25
-#: Bytes of memory per mesh vertex while rendering (trimesh arrays and caches, the Mitsuba copy, its BVH).
-BYTES_PER_VERTEX = 400
-#: Bytes of memory per texel of the albedo tile (float32 RGB plus the noise layers that build it).
-BYTES_PER_TEXEL = 48
-#: Bytes of memory per frame of the sequence (times, poses, trajectory intermediates, manifest entry).
-BYTES_PER_FRAME = 2048
-#: Surface of the procedural stomach at ``size_scale = 1`` (mm^2), for its vertex count.
-STOMACH_AREA_MM2 = 60000.0
-
-
-def estimate_render(cfg, frames: int | None = None) -> dict:
-    """Lower-bound estimate of the memory and disk a render of ``cfg`` needs (nothing is built).
-
-    Parameters
-    ----------
-    cfg : simgi.config.SceneConfig
-        The resolved scene.
-    frames : int or None
-        Frame count; ``None`` = ``round(trajectory.duration_s * fps)``.
-
-    Returns
-    -------
-    dict
-        ``n_frames``, ``width``, ``height``, ``vertices`` (estimated mesh size), ``memory_bytes``,
-        ``disk_bytes``.
-    """
-    import math
-
-    from simgi.camera import camera_from_config
-
-    cam = camera_from_config(cfg)
-    n = int(frames) if frames is not None else max(1, int(round(cfg.trajectory.duration_s * cam.fps)))
-    a = cfg.anatomy
-    res = float(a.resolution_mm)
-    if a.kind == "open":
-        lx, ly = a.patch_size_mm
-        vertices = (math.ceil(lx / res) + 1) * (math.ceil(ly / res) + 1)
-    elif a.kind == "stomach":
-        vertices = int(STOMACH_AREA_MM2 * a.size_scale ** 2 / (res * res * math.sqrt(3) / 4) / 2)
-    else:
-        vertices = 0  # a user mesh: its size is known once it is read
-    from simgi.render import TEXTURE_TILE_MM
-
-    texels = int(TEXTURE_TILE_MM * cfg.material.texture_px_per_mm) ** 2
-    pixels = cam.width * cam.height
-    memory = vertices * BYTES_PER_VERTEX + texels * BYTES_PER_TEXEL + n * BYTES_PER_FRAME
-    mesh_bytes = vertices * 24 + 2 * vertices * 13  # float64 vertices, uchar + 3 int32 per face
-    per_frame = pixels * RAW_BYTES_PER_PIXEL * PNG_MIN_RATIO + (mesh_bytes if cfg.peristalsis.enabled else 0)
-    disk = n * per_frame + mesh_bytes
-    return {"n_frames": n, "width": cam.width, "height": cam.height, "vertices": vertices,
-            "memory_bytes": int(memory), "disk_bytes": int(disk)}
-
-
-def _gib(b: float) -> str:
-    return f"{b / 2 ** 30:.3g} GiB"
-
-
-def _available_memory() -> int | None:
-    """MemAvailable + SwapFree from /proc/meminfo (bytes), or None where it is not known."""
-    try:
-        info = {}
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                k, v = line.split(":", 1)
-                info[k] = int(v.split()[0]) * 1024
-        return info["MemAvailable"] + info.get("SwapFree", 0)
-    except (OSError, ValueError, KeyError):
-        return None
-
-
-def preflight(cfg, out: str | Path, frames: int | None = None) -> dict:
-    """Refuse a render that cannot fit in this machine's memory or on the output's disk.
-
-    Parameters
-    ----------
-    cfg : simgi.config.SceneConfig
-        The resolved scene.
-    out : str or Path
-        The output folder (its nearest existing parent is measured for free space).
-    frames : int or None
-        Frame count (``None`` = from the duration).
-
-    Returns
-    -------
-    dict
-        The estimate (:func:`estimate_render`).
-
-    Raises
-    ------
-    DatasetError
-        The lower-bound estimate exceeds the available memory or the free disk space; the message gives both.
-    """
-    from simgi.config import MAX_FRAMES
-
-    est = estimate_render(cfg, frames)
-    if est["n_frames"] > MAX_FRAMES:
-        raise DatasetError(f"{cfg.source}: {est['n_frames']} frames: at most {MAX_FRAMES} frames per dataset "
-                        "(shorten trajectory.duration_s or pass --frames)")
-    mem = _available_memory()
-    if mem is not None and est["memory_bytes"] > mem:
-        raise DatasetError(f"{cfg.source}: this render needs at least {_gib(est['memory_bytes'])} of memory (estimate: "
-                        f"{est['vertices']} mesh vertices, {est['n_frames']} frames), {_gib(mem)} is available; "
-                        "use a coarser anatomy.resolution_mm, a smaller patch or texture, or fewer frames")
-    probe = Path(out).absolute()
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    try:
-        free = shutil.disk_usage(probe).free
-    except OSError:
-        free = None
-    if free is not None and est["disk_bytes"] > free:
-        raise DatasetError(f"{out}: this render needs at least {_gib(est['disk_bytes'])} of disk (estimate: "
-                        f"{est['n_frames']} frames of {est['width']}x{est['height']}), {_gib(free)} is free there; "
-                        "render fewer frames or into another folder")
-    return est
 
 
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
@@ -705,7 +391,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     with output_lock(out, "output"):  # a second writer into the same folder fails here, before any work
         existing = prepare_output(out, resume=resume, force=force)
         if existing is not None and existing.get("config_hash") != cfg.hash():
-            diffs = _diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
+            diffs = diff_keys(existing.get("config"), json.loads(json.dumps(cfg.to_dict())), "")
             raise DatasetError(f"{out}: --resume refused: the resolved scene config differs from the one in the folder "
                             f"({'; '.join(diffs[:6]) or 'config hash differs'}); use --force to start again")
         seq = (sequence_factory or open_sequence)(cfg, frames)
@@ -719,7 +405,7 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
                                  peristalsis=peristalsis, albedo=albedo)
         header["renderer"] = describe_renderer(renderer)
         writer = DatasetWriter(out, header, times, existing)
-        for p in _tmp_files(out):
+        for p in stale_tmp_files(out):
             p.unlink()
         writer.write_manifest()  # a kill from here on leaves a resumable folder
         writer.write_static(camera, times, poses, seq.anatomy.mesh)
