@@ -19,6 +19,9 @@ From the frames and camera.json alone (ground truth is read only where the confi
    (:mod:`recon.fusion`); ``mosaic`` is the seed paper's route (stitch -> Tsai-Shah on the mosaic -> height
    map, up to scale).
 
+The options are :class:`recon.run_config.RunConfig` (importable from here too); step 3 is
+:func:`recon.camera_path.camera_path`.
+
 ``OUT/run.json`` holds the resolved config, the dataset's identity, the thread count and seed, timings and
 per-frame notes; ``OUT/metrics.json`` (strict JSON) what was built and what was left out, and why.
 """
@@ -26,25 +29,16 @@ per-frame notes; ``OUT/metrics.json`` (strict JSON) what was built and what was 
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from recon.sfm import SfmOptions
+from recon.camera_path import camera_path
+from recon.run_config import CHANNELS, MUCOSA_ALBEDO, RunConfig, check_config
 
-SFS_METHODS = ("near-light", "tsai-shah", "gt")
-MAPS = ("fusion", "mosaic", "none")
-POSE_SOURCES = ("estimate", "gt", "none")
-FEATURE_IMAGES = ("raw", "undistorted")
-DETECTORS = ("turan", "ratio", "arnold")
-CHANNELS = {"R": 0, "G": 1, "B": 2}
-#: Mean linear diffuse albedo (R, G, B) of gastric mucosa assumed by near-light SfS when none is given: the
-#: value simgi's tissue model renders by default. It is a prior of the method, not read from the dataset.
-MUCOSA_ALBEDO = (0.75, 0.35, 0.30)
 #: A frame is black when this fraction of its pixels is below ``DARK_LEVEL`` of full scale.
 BLACK_FRACTION = 0.99
 DARK_LEVEL = 0.01
@@ -53,114 +47,8 @@ SATURATED_FRACTION = 0.5
 #: A frame is flat when the standard deviation of its lit pixels is below this fraction of full scale.
 FLAT_STD = 0.002
 RUN_FORMAT = 1
-#: A given camera path farther than this from its origin (mm) is refused (a capsule path spans centimetres).
-MAX_POSE_MM = 1e6
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Every option of a reconstruction (``recon run``'s options, one field each)."""
-
-    sfs: str = "near-light"
-    """Depth per frame: ``near-light`` (metric), ``tsai-shah`` (the seed paper's, up to scale) or ``gt`` (the
-    dataset's true depth: an oracle input, to test the path and the map alone)."""
-    map: str = "fusion"
-    """3D map: ``fusion`` (per-frame depth and poses, voxel-merged), ``mosaic`` (the seed paper's route) or
-    ``none``."""
-    poses: str = "estimate"
-    """Camera path: ``estimate`` (structure from motion), ``gt`` (the true poses: an oracle input), ``none``
-    (no path; depth only) or the path of a TUM file (mm, camera-to-world, one line per frame)."""
-    frames: tuple[int, ...] | None = None
-    """Frame numbers to use (None: all)."""
-    channel: str = "R"
-    """Colour channel of SfS (mucosa reflects red most: the best signal)."""
-    albedo: float | None = None
-    """Mean albedo of that channel for near-light SfS (None: the prior :data:`MUCOSA_ALBEDO`)."""
-    specular: bool = True
-    """Reflection suppression: detect and inpaint highlights, leave them out of SfS and of the features."""
-    detector: str = "turan"
-    """Specular detector: the seed paper's ``turan`` (the default, since this reproduces its pipeline: the
-    better-F1 ``ratio`` masks ~15 % of an open-patch frame and the inpainted shading costs near-light SfS
-    about 2 points of depth error), ``ratio`` or ``arnold``."""
-    vignetting: bool = True
-    """Vignetting correction with the calibrated field (camera.json / vignetting.png)."""
-    unsharp: bool = True
-    """Unsharp masking."""
-    max_side: int = 64
-    """Near-light SfS solves at most at this resolution (px, longest side), then upsamples."""
-    smoothness: float | None = None
-    """Near-light SfS smoothness weight (None: the solver's default)."""
-    interreflections: int | None = None
-    """Near-light SfS rounds of interreflection correction (None: 1 for production-quality datasets, 0 for
-    preview, whose frames hold direct light only)."""
-    iterations: int = 300
-    """Tsai-Shah sweeps."""
-    ts_max_side: int = 256
-    """Per-frame Tsai-Shah solves at most at this resolution (px), then upsamples."""
-    voxel_mm: float = 0.5
-    """Fusion voxel edge (mm)."""
-    stride: int = 2
-    """Fusion: every k-th pixel of each depth map."""
-    max_depth_mm: float = 60.0
-    """Fusion: metric depth beyond this is ignored (mm)."""
-    features: str = "raw"
-    """Images the SfM features are found on: ``raw`` (the preprocessed frames, with the lens model in
-    COLMAP's camera) or ``undistorted`` (remapped to a pinhole camera first)."""
-    depth_dir: str | None = None
-    """Read each frame's depth from this folder (``NNNNNN.png`` in the dataset's depth encoding, e.g. the
-    ``depth/`` of an earlier run or of another method) instead of running SfS; taken as metric."""
-    sfm: SfmOptions = field(default_factory=SfmOptions)
-    """Structure-from-motion options (:class:`recon.sfm.SfmOptions`)."""
-    quiet: bool = True
-    """No progress bars."""
-
-    def label(self) -> str:
-        """Short name for tables, e.g. ``near-light/fusion``, ``near-light/fusion -vignetting`` or
-        ``near-light/fusion (true poses)``; ``depth`` stands for map ``none``."""
-        off = [n for n in ("specular", "vignetting", "unsharp") if not getattr(self, n)]
-        route = "depth" if self.map == "none" else self.map
-        tag = " (true poses)" if self.poses == "gt" and self.map == "fusion" else ""
-        sfs = "given-depth" if self.depth_dir is not None else self.sfs
-        return f"{sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
-
-
 class ReconstructionError(ValueError):
     """Nothing could be built from the input; ``OUT/metrics.json`` says why."""
-
-
-def check_config(cfg: RunConfig) -> None:
-    """Raise ValueError for an option out of range or an impossible combination (names option and value)."""
-    if cfg.sfs not in SFS_METHODS:
-        raise ValueError(f"sfs '{cfg.sfs}': expected one of {', '.join(SFS_METHODS)}")
-    if cfg.map not in MAPS:
-        raise ValueError(f"map '{cfg.map}': expected one of {', '.join(MAPS)}")
-    if cfg.channel not in CHANNELS:
-        raise ValueError(f"channel '{cfg.channel}': expected one of {', '.join(CHANNELS)}")
-    if cfg.detector not in DETECTORS:
-        raise ValueError(f"detector '{cfg.detector}': expected one of {', '.join(DETECTORS)}")
-    if cfg.features not in FEATURE_IMAGES:
-        raise ValueError(f"features '{cfg.features}': expected one of {', '.join(FEATURE_IMAGES)}")
-    if cfg.map == "mosaic" and cfg.sfs != "tsai-shah":
-        raise ValueError("map mosaic runs Tsai-Shah SfS on the mosaic (near-light SfS needs each frame's own rays "
-                         "and lights): use sfs tsai-shah with map mosaic (the paper's pipeline), or map fusion")
-    if cfg.map == "fusion" and cfg.sfs == "tsai-shah":
-        raise ValueError("map fusion needs metric depth; Tsai-Shah depth has an unknown scale per frame: use sfs "
-                         "near-light, or map none (depth only) / mosaic with tsai-shah")
-    if cfg.map == "fusion" and cfg.poses == "none":
-        raise ValueError("map fusion needs a camera path: poses estimate, gt or a TUM file")
-    for name, v, lo in (("max_side", cfg.max_side, 8), ("ts_max_side", cfg.ts_max_side, 16),
-                        ("iterations", cfg.iterations, 1), ("stride", cfg.stride, 1)):
-        if not int(v) >= lo:
-            raise ValueError(f"{name} {v}: expected at least {lo}")
-    for name, v in (("voxel_mm", cfg.voxel_mm), ("max_depth_mm", cfg.max_depth_mm)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} {v}: expected a positive number")
-    if cfg.albedo is not None and not (np.isfinite(cfg.albedo) and 0 < cfg.albedo <= 1):
-        raise ValueError(f"albedo {cfg.albedo}: expected a value in (0, 1]")
-    if cfg.interreflections is not None and not 0 <= int(cfg.interreflections) <= 10:
-        raise ValueError(f"interreflections {cfg.interreflections}: expected 0 to 10 rounds")
-    if cfg.smoothness is not None and not (np.isfinite(cfg.smoothness) and cfg.smoothness >= 0):
-        raise ValueError(f"smoothness {cfg.smoothness}: expected a number >= 0")
 
 
 @dataclass
@@ -426,8 +314,8 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
     poses, path_meta = None, {"source": cfg.poses}
     if cfg.map != "mosaic" and cfg.poses != "none":
         t1 = time.perf_counter()
-        poses, path_meta = _camera_path(ds, cfg, frames, depths, feat_images, feat_masks, feat_ids, out, metric,
-                                        left_out)
+        poses, path_meta = camera_path(ds, cfg, frames, depths, feat_images, feat_masks, feat_ids, out, metric,
+                                       left_out)
         timings["sfm_s"] = time.perf_counter() - t1
     meta["path"] = path_meta
     if cfg.map == "fusion":
@@ -499,120 +387,6 @@ def _progress(items, quiet: bool, desc: str):
     from tqdm import tqdm
 
     return tqdm(items, disable=quiet, desc=desc, leave=False)
-
-
-def _camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: list, masks: list, ids: list,
-                 out: Path, metric: bool, left_out: dict) -> tuple[dict | None, dict]:
-    """The poses of the map and what run.json says of them (``poses`` estimate / gt / TUM file)."""
-    from simgi.poses import read_tum, write_tum
-
-    times = {i: ds.frame(i).time for i in frames}
-    if cfg.poses != "estimate":
-        if cfg.poses == "gt":
-            poses = {i: ds.frame(i).pose for i in frames}
-            meta = {"source": "gt", "oracle": True, "metric": True, "units": "mm", "origin_frame": None}
-        else:
-            _, P = read_tum(cfg.poses)
-            if len(P) < max(frames) + 1:
-                raise ValueError(f"{cfg.poses}: {len(P)} poses, need {max(frames) + 1} for the frames selected")
-            poses = {i: P[i] for i in frames}
-            far = [i for i in frames if not np.abs(P[i][:3, 3]).max() < MAX_POSE_MM]
-            if far:
-                raise ValueError(f"{cfg.poses}: the pose of frame {far[0]} is {P[far[0]][:3, 3].tolist()} mm from the "
-                                 f"origin; expected less than {MAX_POSE_MM:g} mm")
-            meta = {"source": str(cfg.poses), "metric": True, "units": "mm (as given)", "origin_frame": None}
-        write_tum(out / "poses.txt", np.array([times[f] for f in frames]), np.array([poses[f] for f in frames]))
-        return poses, meta
-    if len(ids) <= 1 and len([f for f in frames if f not in left_out]) <= 1:
-        # one usable frame: its camera is the world frame, there is no path to estimate
-        only = [f for f in frames if f not in left_out]
-        poses = {only[0]: np.eye(4)} if only else {}
-        meta = {"source": "estimate", "method": "none (one frame: its camera is the world frame)",
-                "registered": len(poses), "of": len(frames), "metric": metric, "scale": 1.0,
-                "origin_frame": only[0] if only else None}
-        if poses:
-            write_tum(out / "poses.txt", np.array([times[f] for f in poses]), np.array(list(poses.values())))
-        return poses, meta
-    from recon.sfm import estimate_path, metric_scale, scaled_poses
-
-    work = out / ".sfm-work"
-    if work.exists():
-        shutil.rmtree(work)
-    imgs, K, dist = images, ds.camera.K_array, ds.camera.dist_array
-    undist = None
-    if cfg.features == "undistorted":
-        imgs, masks, K, undist = _undistort_for_features(images, masks, ds.camera)
-        dist = np.zeros(5)
-    if not cfg.quiet:
-        print(f"camera path: structure from motion on {len(ids)} frames (pycolmap, "
-              f"{'1 thread, deterministic' if cfg.sfm.deterministic else 'all threads'}) ...", flush=True)
-    try:
-        res = estimate_path(imgs, masks, K, dist, ids, work, cfg.sfm)
-        if undist is not None:
-            res.observations = {f: (undist(uv), idx) for f, (uv, idx) in res.observations.items()}
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    for f, why in res.left_out.items():
-        left_out.setdefault(f, f"not registered: {why}")
-    meta: dict = {"source": "estimate", "method": "pycolmap incremental SfM", "registered": len(res.poses),
-                  "of": len(frames), "model_sizes": res.model_sizes, "points3D": int(len(res.points)),
-                  "sfm": res.options, "metric": False, "scale": None,
-                  "left_out": {f"{k:06d}": v for k, v in sorted(res.left_out.items())}}
-    if len(res.poses) < 2:
-        return None, meta
-    scale = 1.0
-    if metric:
-        sc = metric_scale(depths, res)
-        meta["scale_fit"] = {k: v for k, v in sc.items() if k != "frame_scales"}
-        meta["frame_scales"] = {f"{k:06d}": v for k, v in sc["frame_scales"].items()}
-        if np.isfinite(sc["scale"]):
-            scale = float(sc["scale"])
-            meta["metric"] = True
-            meta["scale"] = scale
-        else:
-            meta["note"] = (f"too few triangulated points with SfS depth ({sc['n_samples']}) for a metric scale: "
-                            "the path is in model units")
-    origin = min(res.poses)
-    poses = scaled_poses(res.poses, scale, origin)
-    meta["origin_frame"] = int(origin)
-    meta["units"] = "mm" if meta["metric"] else "model units (up to scale)"
-    order = sorted(poses)
-    write_tum(out / "poses.txt", np.array([times[f] for f in order]), np.array([poses[f] for f in order]))
-    _write_sparse(res.reconstruction, out / "sparse")
-    return poses, meta
-
-
-def _undistort_for_features(images: list, masks: list, camera):
-    """Frames remapped to a pinhole camera with the same K, and the map of keypoints back to raw pixels."""
-    from simgi.camera import distort_normalized
-
-    K = np.asarray(camera.K_array, np.float64)
-    dist = np.asarray(camera.dist_array, np.float64)
-    h, w = images[0].shape[:2]
-    m1, m2 = cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_32FC1)
-    imgs = [cv2.remap(im, m1, m2, cv2.INTER_LINEAR) for im in images]
-    msk = [cv2.remap(m.astype(np.uint8), m1, m2, cv2.INTER_NEAREST) > 0 for m in masks]
-
-    def to_raw(uv: np.ndarray) -> np.ndarray:
-        xy = (uv - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])
-        xd = distort_normalized(xy, dist)
-        return xd * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
-
-    return imgs, msk, K, to_raw
-
-
-def _write_sparse(rec, folder: Path) -> None:
-    """The kept COLMAP model in COLMAP's text format (cameras.txt, images.txt, points3D.txt; model units)."""
-    if rec is None:
-        return
-    tmp = folder.with_name(folder.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    rec.write_text(str(tmp))
-    if folder.exists():
-        shutil.rmtree(folder)
-    tmp.rename(folder)
 
 
 def _write_json(path: Path, obj: dict) -> None:

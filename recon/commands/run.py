@@ -1,6 +1,6 @@
 """``recon run DATASET -o OUT``: per-frame depth by shape from shading, the camera path and the 3D map.
 
-The options are the fields of :class:`recon.pipeline.RunConfig`; the run is :func:`recon.pipeline.reconstruct`
+The options are the fields of :class:`recon.run_config.RunConfig`; the run is :func:`recon.pipeline.reconstruct`
 (the same code path as ``recon validate`` and the CI gate). Writes ``OUT/depth/NNNNNN.png`` (the dataset's
 depth encoding), ``OUT/poses.txt`` (TUM, mm, camera-to-world; the first registered camera is the world
 frame), ``OUT/sparse/`` (the COLMAP model, text), ``OUT/map.ply`` (points), ``OUT/mesh.ply`` (``--map
@@ -22,7 +22,8 @@ HELP = "reconstruct a dataset: per-frame SfS depth, the camera path and a 3D map
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from recon.pipeline import CHANNELS, FEATURE_IMAGES, MUCOSA_ALBEDO, TS_MAX_SIDE, RunConfig
+    from recon.pipeline import TS_MAX_SIDE
+    from recon.run_config import CHANNELS, FEATURE_IMAGES, MUCOSA_ALBEDO, RunConfig
     from recon.sfm import MATCHING, SfmOptions
 
     d, s = RunConfig(), SfmOptions()
@@ -73,9 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, n_frames: int):
-    """The :class:`recon.pipeline.RunConfig` of parsed ``recon run`` arguments."""
+    """The :class:`recon.run_config.RunConfig` of parsed ``recon run`` arguments."""
     from recon.frames import parse_frame_range
-    from recon.pipeline import RunConfig
+    from recon.run_config import RunConfig
     from recon.sfm import SfmOptions
 
     frames = None if args.frames is None else tuple(parse_frame_range(args.frames, n_frames))

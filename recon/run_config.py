@@ -1,0 +1,126 @@
+"""The options of one reconstruction: :class:`RunConfig` (``recon run``'s options, one field each), the
+values each option takes, and :func:`check_config`.
+
+Apart from :mod:`recon.pipeline` so that the command line, the validation plan and the benchmarks can build
+and check a configuration without importing the reconstruction itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from recon.sfm import SfmOptions
+
+SFS_METHODS = ("near-light", "tsai-shah", "gt")
+MAPS = ("fusion", "mosaic", "none")
+POSE_SOURCES = ("estimate", "gt", "none")
+FEATURE_IMAGES = ("raw", "undistorted")
+DETECTORS = ("turan", "ratio", "arnold")
+CHANNELS = {"R": 0, "G": 1, "B": 2}
+#: Mean linear diffuse albedo (R, G, B) of gastric mucosa assumed by near-light SfS when none is given: the
+#: value simgi's tissue model renders by default. It is a prior of the method, not read from the dataset.
+MUCOSA_ALBEDO = (0.75, 0.35, 0.30)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every option of a reconstruction (``recon run``'s options, one field each)."""
+
+    sfs: str = "near-light"
+    """Depth per frame: ``near-light`` (metric), ``tsai-shah`` (the seed paper's, up to scale) or ``gt`` (the
+    dataset's true depth: an oracle input, to test the path and the map alone)."""
+    map: str = "fusion"
+    """3D map: ``fusion`` (per-frame depth and poses, voxel-merged), ``mosaic`` (the seed paper's route) or
+    ``none``."""
+    poses: str = "estimate"
+    """Camera path: ``estimate`` (structure from motion), ``gt`` (the true poses: an oracle input), ``none``
+    (no path; depth only) or the path of a TUM file (mm, camera-to-world, one line per frame)."""
+    frames: tuple[int, ...] | None = None
+    """Frame numbers to use (None: all)."""
+    channel: str = "R"
+    """Colour channel of SfS (mucosa reflects red most: the best signal)."""
+    albedo: float | None = None
+    """Mean albedo of that channel for near-light SfS (None: the prior :data:`MUCOSA_ALBEDO`)."""
+    specular: bool = True
+    """Reflection suppression: detect and inpaint highlights, leave them out of SfS and of the features."""
+    detector: str = "turan"
+    """Specular detector: the seed paper's ``turan`` (the default, since this reproduces its pipeline; the
+    better-F1 ``ratio`` masks so much of an open-patch frame that near-light SfS loses accuracy: see
+    docs/notes.md#specular-detector-of-recon-run), ``ratio`` or ``arnold``."""
+    vignetting: bool = True
+    """Vignetting correction with the calibrated field (camera.json / vignetting.png)."""
+    unsharp: bool = True
+    """Unsharp masking."""
+    max_side: int = 64
+    """Near-light SfS solves at most at this resolution (px, longest side), then upsamples."""
+    smoothness: float | None = None
+    """Near-light SfS smoothness weight (None: the solver's default)."""
+    interreflections: int | None = None
+    """Near-light SfS rounds of interreflection correction (None: 1 for production-quality datasets, 0 for
+    preview, whose frames hold direct light only)."""
+    iterations: int = 300
+    """Tsai-Shah sweeps."""
+    ts_max_side: int = 256
+    """Per-frame Tsai-Shah solves at most at this resolution (px), then upsamples."""
+    voxel_mm: float = 0.5
+    """Fusion voxel edge (mm)."""
+    stride: int = 2
+    """Fusion: every k-th pixel of each depth map."""
+    max_depth_mm: float = 60.0
+    """Fusion: metric depth beyond this is ignored (mm)."""
+    features: str = "raw"
+    """Images the SfM features are found on: ``raw`` (the preprocessed frames, with the lens model in
+    COLMAP's camera) or ``undistorted`` (remapped to a pinhole camera first)."""
+    depth_dir: str | None = None
+    """Read each frame's depth from this folder (``NNNNNN.png`` in the dataset's depth encoding, e.g. the
+    ``depth/`` of an earlier run or of another method) instead of running SfS; taken as metric."""
+    sfm: SfmOptions = field(default_factory=SfmOptions)
+    """Structure-from-motion options (:class:`recon.sfm.SfmOptions`)."""
+    quiet: bool = True
+    """No progress bars."""
+
+    def label(self) -> str:
+        """Short name for tables, e.g. ``near-light/fusion``, ``near-light/fusion -vignetting`` or
+        ``near-light/fusion (true poses)``; ``depth`` stands for map ``none``."""
+        off = [n for n in ("specular", "vignetting", "unsharp") if not getattr(self, n)]
+        route = "depth" if self.map == "none" else self.map
+        tag = " (true poses)" if self.poses == "gt" and self.map == "fusion" else ""
+        sfs = "given-depth" if self.depth_dir is not None else self.sfs
+        return f"{sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
+
+
+def check_config(cfg: RunConfig) -> None:
+    """Raise ValueError for an option out of range or an impossible combination (names option and value)."""
+    if cfg.sfs not in SFS_METHODS:
+        raise ValueError(f"sfs '{cfg.sfs}': expected one of {', '.join(SFS_METHODS)}")
+    if cfg.map not in MAPS:
+        raise ValueError(f"map '{cfg.map}': expected one of {', '.join(MAPS)}")
+    if cfg.channel not in CHANNELS:
+        raise ValueError(f"channel '{cfg.channel}': expected one of {', '.join(CHANNELS)}")
+    if cfg.detector not in DETECTORS:
+        raise ValueError(f"detector '{cfg.detector}': expected one of {', '.join(DETECTORS)}")
+    if cfg.features not in FEATURE_IMAGES:
+        raise ValueError(f"features '{cfg.features}': expected one of {', '.join(FEATURE_IMAGES)}")
+    if cfg.map == "mosaic" and cfg.sfs != "tsai-shah":
+        raise ValueError("map mosaic runs Tsai-Shah SfS on the mosaic (near-light SfS needs each frame's own rays "
+                         "and lights): use sfs tsai-shah with map mosaic (the paper's pipeline), or map fusion")
+    if cfg.map == "fusion" and cfg.sfs == "tsai-shah":
+        raise ValueError("map fusion needs metric depth; Tsai-Shah depth has an unknown scale per frame: use sfs "
+                         "near-light, or map none (depth only) / mosaic with tsai-shah")
+    if cfg.map == "fusion" and cfg.poses == "none":
+        raise ValueError("map fusion needs a camera path: poses estimate, gt or a TUM file")
+    for name, v, lo in (("max_side", cfg.max_side, 8), ("ts_max_side", cfg.ts_max_side, 16),
+                        ("iterations", cfg.iterations, 1), ("stride", cfg.stride, 1)):
+        if not int(v) >= lo:
+            raise ValueError(f"{name} {v}: expected at least {lo}")
+    for name, v in (("voxel_mm", cfg.voxel_mm), ("max_depth_mm", cfg.max_depth_mm)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} {v}: expected a positive number")
+    if cfg.albedo is not None and not (np.isfinite(cfg.albedo) and 0 < cfg.albedo <= 1):
+        raise ValueError(f"albedo {cfg.albedo}: expected a value in (0, 1]")
+    if cfg.interreflections is not None and not 0 <= int(cfg.interreflections) <= 10:
+        raise ValueError(f"interreflections {cfg.interreflections}: expected 0 to 10 rounds")
+    if cfg.smoothness is not None and not (np.isfinite(cfg.smoothness) and cfg.smoothness >= 0):
+        raise ValueError(f"smoothness {cfg.smoothness}: expected a number >= 0")
