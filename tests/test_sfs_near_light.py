@@ -5,14 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon.sfs.near_light import (
-    DEFAULT_EDGE_MIN_SIDE,
-    fronto_parallel_depth,
-    near_light_sfs,
-    radiance_from_codes,
-    render_radiance,
-    surface_normals,
-)
+from recon.sfs.near_light import DEFAULT_EDGE_MIN_SIDE, near_light_sfs
+from recon.sfs.near_light_model import fronto_parallel_depth, radiance_from_codes, render_radiance, surface_normals
 from tests import tolerances as tol
 
 RING = np.array([[1.414, 1.414, 0.0], [-1.414, 1.414, 0.0], [-1.414, -1.414, 0.0], [1.414, -1.414, 0.0]])
@@ -203,7 +197,7 @@ def test_edge_aware_difference_keeps_border_pixels_coupled():
     """A plane whose last column is displaced by 20 mm (a border pixel that ran away): the edge-aware derivative
     of the column before it is the central difference (the border pixel is not treated as beyond a fold),
     while a step of the same size inside the image is still ignored by its neighbours (one-sided)."""
-    from recon.sfs.near_light import _masked_diff
+    from recon.sfs.near_light_model import _masked_diff
 
     rays = pinhole_rays(32, 30.0)
     z = np.full((32, 32), 30.0)
@@ -264,7 +258,7 @@ def test_interreflections_inside_a_sphere_match_the_form_factor_closed_form():
     half-angle a) is lit uniformly, E_d = I0 / R^2, and every patch's form factor to a patch of a sphere is
     dA / (4 pi R^2), so one bounce gives E_1 = rho E_d (1 - cos a) / 2 and k bounces the geometric series
     E_d (q + ... + q^k), q = rho (1 - cos a) / 2 (Nayar et al. 1991's forward model on a known answer)."""
-    from recon.sfs.near_light import interreflection_radiance
+    from recon.sfs.near_light_model import interreflection_radiance
 
     R, f, n = 20.0, 20.0, 48
     rays = pinhole_rays(n, f)
