@@ -53,13 +53,11 @@ class TuranParams:
     """Parameters of the seed paper's detector.
 
     Defaults chosen on data generated for the purpose, never the scoring scenes: the synthetic frames of
-    tests/test_specular.py (F1 0.84) and NanEye renders of the stomach with anatomy seed 3, seed 21 (smooth
-    film, roughness 0.02: F1 0.51 against the renderer's mask, 0.65 against an area-integrated mask from a
-    film-off twin render, ``bench/bench_preprocess.py --specular-pair``; default film roughness 0.08: 0.27 /
-    0.37). The rendered figures are capped by eq. 2 itself: only 27-46 % of the renderer's specular pixels
-    are brighter than ``mean + std`` (broad, faint sheen of the rough film). Known failure mode (the
-    method's, not the tuning's):
-    bright albedo patches enclosed by strong albedo edges, e.g. the analytic checkerboard plane (F1 0.57).
+    tests/test_specular.py and NanEye renders of the stomach with anatomy seed 3, seed 21. On renders the
+    score is capped by eq. 2 itself: much of the renderer's specular sheen (broad and faint on the rough
+    film) is not brighter than ``mean + std``. Known failure mode (the method's, not the tuning's): bright
+    albedo patches enclosed by strong albedo edges, e.g. the analytic checkerboard plane. Figures:
+    docs/notes.md#specular-detector-tuning
     """
 
     intensity_k: float = 1.0
@@ -108,16 +106,12 @@ class ArnoldParams:
 class RatioParams:
     """Parameters of the intensity-ratio detector (Shen & Zheng 2013 on linear colour, see the module docstring).
 
-    Defaults chosen on renders generated for the purpose, never the scoring scenes: stomach anatomy seed 3,
-    seed 21, production quality (NanEye 3 frames 16 spp: F1 0.71; Voyager 2 frames 8 spp: 0.76; Potensic
-    1 frame 4 spp: 0.82; the paper's detector 0.26 / 0.13 / 0.09 on the same frames), grids over
-    ``window_frac``, ``rel_threshold``, ``min_specular``, ``iterations``, ``pre_sigma``, ``median_px``,
-    ``seed_threshold`` and ``min_area_frac``; film-off false positives checked on a NanEye preview frame of
-    anatomy seed 5, seed 7 (0.24 % of the field; F1 0.69 with the film on). Scored by
-    ``bench/bench_specular.py`` on the default scene (anatomy seed 0, seed 0), production quality: see that
-    script's output (NanEye falls short of 0.7: its small full well, 2000 e-, makes the min channel, hence
-    ``m_s``, the noisiest; 15 % of its ground-truth pixels have a specular share within 2 sigma of noise of
-    the threshold).
+    Defaults chosen on renders generated for the purpose, never the scoring scenes (stomach anatomy seed 3,
+    seed 21, production quality), by grids over ``window_frac``, ``rel_threshold``, ``min_specular``,
+    ``iterations``, ``pre_sigma``, ``median_px``, ``seed_threshold`` and ``min_area_frac``; film-off false
+    positives checked on a NanEye preview frame. Scored by ``bench/bench_specular.py`` on the default scene.
+    NanEye scores lowest: its small full well makes the min channel, hence ``m_s``, the noisiest. Figures:
+    docs/notes.md#specular-detector-tuning
     """
 
     gamma: float = 2.2

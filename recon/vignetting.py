@@ -25,11 +25,9 @@ scene illumination that is not centred averages out. Illumination that IS radial
 centre (a co-located light looking down a tube) is indistinguishable from vignetting by this method: it
 is absorbed into the estimate, which then also flattens the illumination. The field is constrained to be
 non-increasing with radius (a lens' vignetting is), so illumination that brightens the periphery (near
-walls) cannot turn into a field that grows outwards. Measured on rendered simgi stomach frames (preview,
-default scene, pooled frames), relative RMS against the true field: NanEye 3.6 %, Potensic 4.9 %, Voyager
-7.3 % (uncorrected 11.5 %, 7.9 %, 9.6 %); with the earlier, dimmer LEDs the falloff dominated and the
-estimate stayed near V = 1. A rendered flat field (``simgi calib --flat``) gives 0.2 %: use a flat field
-where one exists.
+walls) cannot turn into a field that grows outwards. On rendered stomach frames the estimate is several
+times less accurate than a rendered flat field (``simgi calib --flat``): use a flat field where one exists
+(figures: docs/notes.md#vignetting-estimate).
 
 Flat-field estimate: ``V = smooth(flat) / max(smooth(flat))`` from an image of a uniform white target, or
 the radial polynomial fitted to it.

@@ -16,9 +16,8 @@ corner (or edge midpoint) as a pose allows, board edges near the image axes, cho
 depths the pose whose nearest inner corner is closest to the image corner. In odd passes the board centre
 aims at the target at the closest depth that fits (large boards) or a random depth, any in-plane rotation.
 A view is kept only if the whole board, margin included, lies inside the image (within the lens's
-monotonic field) and every square is at least ``MIN_SQUARE_PX`` wide. (NanEye's lens stretches the image
-corners so much that inner corners reach only about 60-65 % of the centre-to-corner distance; voyager and
-potensic reach about 82 %.)
+monotonic field) and every square is at least ``MIN_SQUARE_PX`` wide. A strongly distorting lens
+(NanEye's) keeps the inner corners well away from the image corners: docs/notes.md#calibration-coverage
 
 Illumination: calibration targets are *self-lit Lambertian emitters* (a light-box target): every surface
 point has radiance ``L0 * albedo`` whatever the viewing direction, no LEDs, no shadows. ``L0`` is chosen

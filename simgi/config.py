@@ -49,15 +49,15 @@ class AnatomyConfig:
     """0 = collapsed (tall rugae), 1 = fully distended (rugae almost flat)."""
     rugae_height_mm: float = _f(10.0, lo=0.0, hi=20.0)
     """Height of the gastric rugae at zero distension (mm); the folds protrude by up to ``rugae_height_mm *
-    (1 - 0.8 * distension)`` (4.4 mm at the default distension 0.7; the earlier look had 3.0,
-    i.e. 1.3 mm)."""
+    (1 - 0.8 * distension)`` (4.4 mm at the default distension 0.7). Earlier defaults:
+    docs/notes.md#stomach-look"""
     rugae_width_mm: float = _f(3.5, lo=0.5, hi=20.0)
     """Standard deviation of a fold's Gaussian cross profile (mm; times a per-fold factor 0.8-1.3): 3.5 mm
-    gives folds about 8 mm wide at half height, resolved by the 1.5 mm mesh (2.5 in the earlier look)."""
+    gives folds about 8 mm wide at half height, resolved by the 1.5 mm mesh."""
     relief_mm: float = _f(0.0, lo=0.0, hi=2.0)
     """Amplitude of the fine mucosal relief (areae gastricae) in the mesh geometry (mm). 0 by default: a
-    2.5 mm relief aliases on a 1.5 mm mesh, so it is a bump map now (``material.bump_mm``); 0.3 was the
-    earlier look. Use it with a fine ``resolution_mm`` (<= 0.5) or on the open patch."""
+    2.5 mm relief aliases on a 1.5 mm mesh, so the default relief is a bump map (``material.bump_mm``).
+    Use it with a fine ``resolution_mm`` (<= 0.5) or on the open patch."""
     relief_scale_mm: float = _f(2.5, lo=0.5, hi=10.0)
     """Cell size of the mucosal relief (mm); areae gastricae are about 2-3 mm."""
     resolution_mm: float = _f(1.5, lo=0.2, hi=10.0)
@@ -164,8 +164,8 @@ class MaterialConfig:
     """Resolution of the procedural albedo texture (texels per mm)."""
     shading: str = _f("smooth", choices=("smooth", "flat"))
     """Shading normals: ``smooth`` = area-weighted vertex normals interpolated across each triangle (Phong
-    normals; the geometry and depth are unchanged), ``flat`` = the triangles' face normals (the earlier look:
-    every facet shaded flat, highlights in bars)."""
+    normals; the geometry and depth are unchanged), ``flat`` = the triangles' face normals (every facet
+    shaded flat, highlights in bars)."""
     bump_mm: float = _f(0.12, lo=0.0, hi=1.0)
     """Height of the areae-gastricae relief as a bump map (mm; 0 = none): polygonal domes of
     ``bump_cell_mm`` that tilt the shading normal, not the geometry (``simgi.texture.relief_tile``).

@@ -1,4 +1,4 @@
-"""Camera poses: TUM trajectory files and rotation-matrix <-> quaternion helpers.
+"""Camera poses: TUM trajectory files and rotation-matrix <-> quaternion conversions.
 
 Conventions (DESIGN.md): poses are camera-to-world ``T_wc`` (4x4, OpenCV camera axes), translation in mm.
 A TUM file has one line per frame, ``t tx ty tz qx qy qz qw`` (t in s), the quaternion being the unit

@@ -116,9 +116,8 @@ def _solve_spd(A, b: np.ndarray) -> np.ndarray:
     """Solve ``A x = b`` for a sparse symmetric positive definite ``A`` (n, n) (the damped normal equations).
 
     SuperLU in symmetric mode (minimum degree on ``A + A^T``, diagonal pivots: no pivoting is needed for an
-    SPD matrix). Measured on the 90 x 60 level of a Voyager frame (5400 unknowns): 0.98 s with plain
-    ``spsolve(permc_spec="MMD_AT_PLUS_A")`` (its row pivoting destroys the symmetric ordering), 0.15 s with
-    COLAMD, 0.10 s like this; the same solution to 1e-14.
+    SPD matrix), several times faster than plain ``spsolve`` (whose row pivoting destroys the symmetric
+    ordering) for the same solution: docs/notes.md#near-light-sparse-solve
     """
     lu = splinalg.splu(sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})

@@ -36,15 +36,13 @@ Why these sizes: anatomy texts give an adult stomach of about 25-30 cm along the
 capacity of about 1-1.5 L when distended. A tube cannot have both a short greater curvature and a large
 volume: for a J that turns by Theta, ``greater curvature ~ L + r Theta`` while ``volume ~ pi r^2 L``; 1 L
 at 280 mm needs a bag about 110 mm wide and only 90 mm long. We chose a slightly longer, realistic J-shape
-instead: the defaults (``size_scale = 1``, ``distension = 0.7``) give 320-370 mm along the greater
-curvature (measured on the gross shape, before rugae and relief) and 0.83-1.05 L, for seeds 0-9; the tests
-accept 310-370 mm and 0.8-1.5 L for seeds 0-4 (``tests/test_anatomy.py``). ``size_scale = 0.85`` gives
-about 280-310 mm and 0.5-0.65 L.
+instead: the tests accept 310-370 mm along the greater curvature and 0.8-1.5 L for seeds 0-4 at the
+defaults (``size_scale = 1``, ``distension = 0.7``; ``tests/test_anatomy.py``); ``size_scale = 0.85`` gives
+a shorter, smaller stomach. Figures per seed: docs/notes.md#stomach-size-and-mesh
 
 Mesh: ``n_rings = ceil(length / resolution_mm) + 1`` rings of ``n_around = ceil(2 pi r_max /
-resolution_mm)`` (even) vertices, quads split into two triangles: about 36k vertices / 72k faces at the
-default 1.5 mm (rendering at ~80k faces was measured at NanEye frame rate, DESIGN.md).
-Measured for seeds 0-9 at 1.5 mm: 53-65k faces.
+resolution_mm)`` (even) vertices, quads split into two triangles; the default 1.5 mm keeps the mesh small
+enough to render at NanEye frame rate (face counts: docs/notes.md#stomach-size-and-mesh).
 
 Winding: faces are wound so that normals point into the lumen. Checked by the sign of the enclosed volume
 (``trimesh.Trimesh.volume < 0``) together with ``is_watertight`` and ``is_winding_consistent``; the

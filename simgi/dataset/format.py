@@ -46,8 +46,7 @@ DEPTH_MAX_MM = 65535 * DEPTH_SCALE_MM
 #: Normal PNG scale: ``n = png / NORMAL_SCALE - 1``.
 NORMAL_SCALE = 32767.5
 #: zlib level of every PNG, used with the PNG ``Sub`` row filter (both fixed: part of the byte-for-byte
-#: reproducibility). Measured on rendered NanEye frames: about half the encoding time of OpenCV's default
-#: filter choice at level 3, for files of about the same size.
+#: reproducibility); chosen for encoding speed at about the same file size: docs/notes.md#png-encoding
 PNG_COMPRESSION = 1
 #: Frame file kinds in the order they are written, with their folder names.
 FRAME_KINDS = ("rgb", "clean", "depth", "normal", "specular", "albedo")

@@ -261,7 +261,8 @@ def _cap_render_threads(threads: int | None) -> None:
     """Limit Dr.Jit's CPU thread pool in this worker process (``None`` = leave it).
 
     Only touches Dr.Jit when the renderer has already loaded it (this module never imports it; the
-    analytic scene never loads it). Measured here: the thread count does not change a frame's bytes.
+    analytic scene never loads it). The thread count does not change a frame's bytes
+    (``tests/test_render_workers.py::test_real_naneye_preview_two_workers_equal_serial``).
     """
     dr = sys.modules.get("drjit")
     if threads is not None and dr is not None and hasattr(dr, "set_thread_count"):
