@@ -192,8 +192,10 @@ def reprojection_errors(object_points: np.ndarray, image_points: list[np.ndarray
     ----------
     object_points : (n, 3) float, mm.
     image_points : list of (n, 2) float px.
-    rvecs, tvecs : lists of (3,) float (Rodrigues, mm).
-    K : (3, 3) float; dist : (5,) float.
+    rvecs : list of (3,) float, Rodrigues rotation of each view (board -> camera).
+    tvecs : list of (3,) float, mm, translation of each view (board -> camera).
+    K : (3, 3) float, px, intrinsics.
+    dist : (5,) float, OpenCV distortion coefficients.
 
     Returns
     -------
@@ -277,8 +279,9 @@ def distortion_displacement(K: np.ndarray, dist: np.ndarray, uv: np.ndarray) -> 
 
     Parameters
     ----------
-    K : (3, 3) float; dist : (5,) float.
-    uv : (n, 2) float, distorted pixel coordinates.
+    K : (3, 3) float, px, intrinsics.
+    dist : (5,) float, OpenCV distortion coefficients.
+    uv : (n, 2) float, px, distorted pixel coordinates.
 
     Returns
     -------
@@ -320,7 +323,10 @@ def distortion_field_error(K_est: np.ndarray, dist_est: np.ndarray, K_true: np.n
 
     Parameters
     ----------
-    K_est, K_true : (3, 3) float; dist_est, dist_true : (5,) float.
+    K_est : (3, 3) float, px, the estimated intrinsics.
+    dist_est : (5,) float, the estimated distortion coefficients.
+    K_true : (3, 3) float, px, the true intrinsics.
+    dist_true : (5,) float, the true distortion coefficients.
     mask : (h, w) bool, the pixels to compare (e.g. :func:`corner_hull_mask`).
 
     Returns

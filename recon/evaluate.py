@@ -43,7 +43,8 @@ def fit_scale(est: np.ndarray, gt: np.ndarray) -> float:
 
     Parameters
     ----------
-    est, gt : (n,) float.
+    est : (n,) float, the estimate (e.g. depth up to scale).
+    gt : (n,) float, the truth, same units as the result times ``est``.
 
     Returns
     -------
@@ -107,7 +108,8 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> np.nd
 
     Parameters
     ----------
-    src, dst : (n, 3) float, corresponding points.
+    src : (n, 3) float, points to move.
+    dst : (n, 3) float, the corresponding target points.
     with_scale : bool, estimate a uniform scale too.
 
     Returns
@@ -142,7 +144,10 @@ def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_p
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh, mm. spacing_mm : float. rng : seed or generator.
+    mesh : trimesh.Trimesh, mm.
+    spacing_mm : float, mm, target distance between samples.
+    rng : int seed or numpy Generator.
+    max_points : int, cap on the sampled points (the vertices come on top).
 
     Returns
     -------
@@ -173,15 +178,21 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
 
     Parameters
     ----------
-    points : (n, 3) float, mm. target : (m, 3) float, mm.
-    init : (4, 4) float initial transform or None (identity).
+    points : (n, 3) float, mm (or model units with ``with_scale``), the cloud to align.
+    target : (m, 3) float, mm, the dense target cloud.
+    init : (4, 4) float or None, initial transform (None: identity).
     with_scale : bool, similarity (up-to-scale maps) instead of rigid.
-    iterations : int. trim : float in (0, 1]. tol_mm : stop when the RMS of the used pairs changes less.
-    reference : (k, 3) float or None, see above.
+    iterations : int, most ICP iterations.
+    trim : float in (0, 1], fraction of the closest pairs used each iteration.
+    tol_mm : float, mm, stop when the RMS of the used pairs changes less than this.
+    reference : (k, 3) float, mm, or None, see above.
 
     Returns
     -------
-    T : (4, 4) float64, ``T @ points`` ~ target; rms : float, RMS distance of the used map -> target pairs (mm).
+    T : (4, 4) float64
+        ``T @ points`` ~ target.
+    rms : float
+        RMS distance of the used map -> target pairs, mm.
     """
     tree = cKDTree(np.asarray(target, np.float64))
     P = np.asarray(points, np.float64)
@@ -226,7 +237,8 @@ def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, 
     mesh : trimesh.Trimesh, the true surface (world frame, mm).
     reference : (k, 3) float, mm, the true surface the frames saw (for completeness).
     ref_depth_mm : float, reference depth of the percentage (mean true depth of the evaluated pixels).
-    with_scale : bool, similarity ICP (up-to-scale maps). init : (4, 4) initial alignment or None.
+    with_scale : bool, similarity ICP (up-to-scale maps).
+    init : (4, 4) float or None, initial alignment (None: identity).
     align : bool, run ICP (False: score the map where it is).
     max_points : int, random subset of the map used for ICP and exact distances.
     rng : seed or generator of that subset.

@@ -43,8 +43,13 @@ CORRECT_PX = 3.0
 class Method:
     """A detector/descriptor pair.
 
-    name : label; make : callable returning ``(detector, extractor)`` (same object for combined
-    methods; detector None = dense grid); norm : ``cv2.NORM_L2`` or ``cv2.NORM_HAMMING``.
+    Attributes
+    ----------
+    name : str, label.
+    make : callable returning ``(detector, extractor)`` (same object for combined methods; detector None =
+        dense grid).
+    norm : int, ``cv2.NORM_L2`` or ``cv2.NORM_HAMMING``.
+    note : str, free text: how the method is set up or what it stands in for.
     """
 
     name: str
@@ -116,7 +121,11 @@ def strongest_spread(points: np.ndarray, response: np.ndarray, k: int, size: tup
 
     Parameters
     ----------
-    points : (n, 2) float px; response : (n,) detector response; size : (width, height) px.
+    points : (n, 2) float, px, keypoint positions.
+    response : (n,) float, detector response (larger = stronger).
+    k : int, most keypoints kept.
+    size : (width, height), px, of the image.
+    cells : int, grid cells per side (0: no grid).
 
     Returns
     -------
@@ -146,15 +155,20 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
 
     Parameters
     ----------
-    image : (h, w[, 3]) uint8; method : a :class:`Method` or its name; mask : (h, w) uint8 or None.
-    dense_step : grid spacing (px) for ``DenseSIFT``.
-    max_features : keep at most this many, the strongest (detector response) first.
-    spread_cells : when capping, spread the kept features over a ``spread_cells`` square grid
+    image : (h, w[, 3]) uint8.
+    method : :class:`Method` or its name.
+    mask : (h, w) uint8 or None, where keypoints may be found (nonzero).
+    dense_step : int, px, grid spacing for ``DenseSIFT``.
+    max_features : int or None, keep at most this many, the strongest (detector response) first.
+    spread_cells : int, when capping, spread the kept features over a ``spread_cells`` square grid
         (:func:`strongest_spread`); 0: the globally strongest.
 
     Returns
     -------
-    points : (n, 2) float32 px; descriptors : (n, d) array or None when no keypoint was found.
+    points : (n, 2) float32
+        Keypoint positions, px.
+    descriptors : (n, d) array or None
+        None when no keypoint was found.
     """
     if isinstance(method, str):
         method = available_methods()[method]
@@ -208,12 +222,16 @@ def ransac_homography(pa: np.ndarray, pb: np.ndarray, thresh_px: float = RANSAC_
 
     Parameters
     ----------
-    pa, pb : (m, 2) float px; thresh_px : inlier threshold; rng : seeds OpenCV's RNG for repeatability.
+    pa : (m, 2) float, px, matched points in image a.
+    pb : (m, 2) float, px, their matches in image b.
+    thresh_px : float, px, inlier threshold.
+    rng : numpy Generator, int seed or None; seeds OpenCV's RNG for repeatability.
 
     Returns
     -------
-    H : (3, 3) float64 mapping ``pa`` to ``pb`` or None (fewer than 4 matches / failure);
-    inliers : (m,) bool.
+    H : (3, 3) float64 or None
+        Maps ``pa`` to ``pb``; None with fewer than 4 matches or on failure.
+    inliers : (m,) bool
     """
     if len(pa) < 4:
         return None, np.zeros(len(pa), bool)
@@ -243,9 +261,12 @@ def evaluate_pair(img_a: np.ndarray, img_b: np.ndarray, method: Method | str, tr
 
     Parameters
     ----------
-    img_a, img_b : (h, w[, 3]) uint8 frames (same pixel space as ``truth``).
-    truth : optional callable ``uv_a (n, 2) -> Correspondences`` giving the true positions in b
+    img_a : (h, w[, 3]) uint8, frame a (same pixel space as ``truth``).
+    img_b : (h, w[, 3]) uint8, frame b.
+    method : :class:`Method` or its name.
+    truth : callable or None, ``uv_a (n, 2) -> Correspondences`` giving the true positions in b
         (e.g. a closure over :func:`recon.correspondence.true_correspondences`).
+    rng : numpy Generator, int seed or None, for RANSAC.
 
     Returns
     -------
@@ -290,11 +311,16 @@ def benchmark(frames: list, pairs: list[tuple[int, int]], depths: list | None = 
     Parameters
     ----------
     frames : list of (h, w[, 3]) uint8 images, in the raw (distorted by ``dist``) pixel space of the depth.
-    pairs : (a, b) indices into ``frames``.
-    depths, poses, K, dist : ground truth (see :func:`recon.correspondence.true_correspondences`).
-    methods : names (default all available).
-    undistort : match on ``cv2.undistort(frame, K, dist)`` (pinhole pixels, ``K`` kept) and measure the
-        true error in that space; False: match on the raw distorted frames, true error in raw pixels.
+    pairs : list of (a, b) indices into ``frames``.
+    depths : list of (h, w) float z-depth, mm (0 = none), or None: ground truth of each frame.
+    poses : (n, 4, 4) float ``T_wc``, mm, or None: the true camera-to-world poses.
+    K : (3, 3) float, px, or None: intrinsics of the raw raster.
+    dist : (5,) float or None: its distortion (see :func:`recon.correspondence.true_correspondences`).
+    methods : list of str or None, method names (default all available).
+    undistort : bool, match on ``cv2.undistort(frame, K, dist)`` (pinhole pixels, ``K`` kept) and measure
+        the true error in that space; False: match on the raw distorted frames, true error in raw pixels.
+    rng : numpy Generator, int seed or None, for RANSAC.
+    progress : bool, show a progress bar.
 
     Returns
     -------

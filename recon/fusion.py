@@ -74,7 +74,8 @@ class VoxelMap:
 
         Parameters
         ----------
-        points : (n, 3) float, mm; normals : (n, 3) float or None.
+        points : (n, 3) float, mm, world frame.
+        normals : (n, 3) float or None, unit normals of the points.
         """
         P = np.asarray(points, np.float64).reshape(-1, 3)
         N = np.zeros_like(P) if normals is None else np.asarray(normals, np.float64).reshape(-1, 3)
@@ -116,8 +117,12 @@ class VoxelMap:
 
         Returns
         -------
-        points : (m, 3) float64 mean point per voxel, mm; normals : (m, 3) float64 mean unit normal (0 when
-        none were given); counts : (m,) int64 points merged per voxel.
+        points : (m, 3) float64
+            Mean point per voxel, mm.
+        normals : (m, 3) float64
+            Mean unit normal per voxel (0 when none were given).
+        counts : (m,) int64
+            Points merged per voxel.
         """
         self._flush()
         keep = self._count >= int(min_count)
@@ -145,7 +150,10 @@ def fuse_depth_maps(depths, poses, rays: np.ndarray, voxel_mm: float = 0.5, stri
 
     Returns
     -------
-    points : (m, 3) float64, mm, world frame; counts : (m,) int64.
+    points : (m, 3) float64
+        Mean point per voxel, mm, world frame.
+    counts : (m,) int64
+        Points merged per voxel.
     """
     vm = VoxelMap(voxel_mm)
     for d, T in zip(depths, poses, strict=True):

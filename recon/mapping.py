@@ -45,7 +45,10 @@ def height_map_points(Z: np.ndarray, mask: np.ndarray, A: np.ndarray | None = No
 
     Returns
     -------
-    points : (n, 3) float64 in plane coordinates; index : (n, 2) int (row, col) of each point.
+    points : (n, 3) float64
+        Plane coordinates.
+    index : (n, 2) int
+        (row, col) of each point in the height map.
     """
     A = np.eye(3) if A is None else np.asarray(A, np.float64)
     m = np.zeros_like(np.asarray(mask, bool))
@@ -68,7 +71,8 @@ def grid_mesh(index: np.ndarray, shape: tuple[int, int], stride: int = 1) -> np.
     Parameters
     ----------
     index : (n, 2) int (row, col) of the points, as from :func:`height_map_points`.
-    shape : (h, w) of the height map. stride : the sampling step used.
+    shape : (h, w), px, of the height map.
+    stride : int, the sampling step used by :func:`height_map_points`.
 
     Returns
     -------

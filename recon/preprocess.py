@@ -198,12 +198,14 @@ def preprocess_frame(image: np.ndarray, K: np.ndarray, dist: np.ndarray, gamma: 
     Parameters
     ----------
     image : (h, w, 3) float in [0, 1], display values (gamma-encoded), ``params.channel_order``.
-    K : (3, 3) float, px; dist : (5,) float; gamma : response exponent (``L = y ** gamma``).
+    K : (3, 3) float, px, intrinsics.
+    dist : (5,) float, OpenCV distortion coefficients.
+    gamma : float, response exponent (``L = y ** gamma``).
     params : PreprocessParams.
     field : (h, w) float in (0, 1], the vignetting field (input geometry); None = estimate it from this
         frame alone (pool several frames with :func:`estimate_vignetting` for a better field).
-    undistorter : precomputed tables (:func:`make_undistorter`), else computed here.
-    mask : precomputed specular mask (input geometry), else detected here.
+    undistorter : Undistorter or None, precomputed tables (:func:`make_undistorter`), else computed here.
+    mask : (h, w) bool or None, precomputed specular mask (input geometry), else detected here.
 
     Returns
     -------

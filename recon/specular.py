@@ -488,7 +488,8 @@ def mask_scores(pred: np.ndarray, gt: np.ndarray) -> dict:
 
     Parameters
     ----------
-    pred, gt : (h, w) bool (or arrays whose nonzero pixels count as set).
+    pred : (h, w) bool, the predicted mask (or an array whose nonzero pixels count as set).
+    gt : (h, w) bool, the ground-truth mask (likewise).
 
     Returns
     -------

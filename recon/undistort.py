@@ -89,12 +89,17 @@ def undistort_maps(K: np.ndarray, dist: np.ndarray, K_new: np.ndarray,
 
     Parameters
     ----------
-    K : (3, 3) float; dist : (5,) float; K_new : (3, 3) float.
-    new_size : (width, height) of the undistorted image.
+    K : (3, 3) float, px, intrinsics of the distorted image.
+    dist : (5,) float, its OpenCV distortion coefficients.
+    K_new : (3, 3) float, px, the undistorted (pinhole) camera.
+    new_size : (width, height), px, of the undistorted image.
 
     Returns
     -------
-    map_x, map_y : (height, width) float32 source pixel coordinates in the distorted image.
+    map_x : (height, width) float32
+        Source column (px) in the distorted image of each undistorted pixel.
+    map_y : (height, width) float32
+        Source row (px) in the distorted image.
     """
     return cv2.initUndistortRectifyMap(np.asarray(K, np.float64), np.asarray(dist, np.float64), None,
                                        np.asarray(K_new, np.float64), tuple(int(v) for v in new_size),
@@ -131,9 +136,11 @@ def undistort_image(image: np.ndarray, K: np.ndarray, dist: np.ndarray, alpha: f
     Parameters
     ----------
     image : (h, w) or (h, w, c) array.
-    K : (3, 3) float; dist : (5,) float; alpha : see :func:`undistorted_camera`.
-    new_size : (width, height) of the output (default the input's).
-    nearest : nearest-neighbour sampling (masks).
+    K : (3, 3) float, px, intrinsics.
+    dist : (5,) float, OpenCV distortion coefficients.
+    alpha : float in [0, 1], see :func:`undistorted_camera`.
+    new_size : (width, height), px, of the output (default the input's).
+    nearest : bool, nearest-neighbour sampling (masks).
 
     Returns
     -------
@@ -152,7 +159,11 @@ def valid_mask(K: np.ndarray, dist: np.ndarray, K_new: np.ndarray, image_size: t
 
     Parameters
     ----------
-    K, dist, K_new : the cameras; image_size, new_size : (width, height).
+    K : (3, 3) float, px, intrinsics of the distorted image.
+    dist : (5,) float, its OpenCV distortion coefficients.
+    K_new : (3, 3) float, px, the undistorted (pinhole) camera.
+    image_size : (width, height), px, of the distorted image.
+    new_size : (width, height), px, of the undistorted image (default ``image_size``).
 
     Returns
     -------

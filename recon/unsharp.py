@@ -29,7 +29,8 @@ def unsharp_mask(image: np.ndarray, params: UnsharpParams = UnsharpParams(), lo:
     ----------
     image : (h, w) or (h, w, c) float image.
     params : UnsharpParams (``sigma_px`` > 0, ``amount`` >= 0).
-    lo, hi : output clipping range (the image's valid range, default [0, 1]).
+    lo : float, lower end of the output clipping range (the image's valid range, default 0).
+    hi : float, upper end of that range (default 1).
 
     Returns
     -------

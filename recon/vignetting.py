@@ -248,7 +248,9 @@ def estimate_flat_field(flat: np.ndarray, sigma_px: float = 3.0, fit: str = "smo
     flat : (h, w) or (h, w, 3) linear image of a flat, uniformly lit target.
     sigma_px : Gaussian smoothing (px) against noise, for ``fit = "smooth"``.
     fit : ``"smooth"`` (``V = smooth(flat) / max``) or ``"radial_poly"`` (least-squares fit of the model).
-    center, norm_radius : as :func:`radial_poly_field` (used by ``radial_poly``).
+    center : (cx, cy), px, or None, centre of the radial model (default the image centre; ``radial_poly``).
+    norm_radius : float, px, or None, radius normalising ``r`` (default :func:`default_norm_radius`;
+        ``radial_poly``).
 
     Returns
     -------
@@ -328,7 +330,8 @@ def relative_rms(field_est: np.ndarray, field_true: np.ndarray, mask: np.ndarray
 
     Parameters
     ----------
-    field_est, field_true : (h, w) float, > 0.
+    field_est : (h, w) float > 0, the estimated vignetting field.
+    field_true : (h, w) float > 0, the true field.
     mask : (h, w) bool, pixels to evaluate (default all).
 
     Returns

@@ -147,11 +147,13 @@ def sample_views(camera: CameraModel, board: Board, n_views: int, rng=None, dept
 
     Parameters
     ----------
-    camera, board : the camera and the chessboard.
+    camera : CameraModel, the camera to calibrate.
+    board : Board, the chessboard.
     n_views : int, number of poses.
     rng : Generator / int / None (``stream(seed, "calib")``).
     depth_range : (min, max) mm, depth of the board centre.
-    max_tilt_deg : largest tilt of the board normal away from the viewing ray.
+    max_tilt_deg : float, degrees, largest tilt of the board normal away from the viewing ray.
+    tries : int, random board orientations tried per view.
 
     Raises
     ------

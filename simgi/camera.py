@@ -72,6 +72,7 @@ def undistort_normalized(xy_d: np.ndarray, dist: np.ndarray, iterations: int = 3
     ----------
     xy_d : (n, 2) float, distorted normalised coordinates.
     dist : (5,) float, ``[k1, k2, p1, p2, k3]``.
+    iterations : int, most Newton steps.
 
     Returns
     -------

@@ -109,10 +109,13 @@ class ViewRenderer:
     meshes : list of (vertices (m, 3) float mm world, faces (k, 3) int, uv (m, 2) float or None,
         :class:`simgi.backend.Material`).
     camera : CameraModel (lens, sensor, LEDs).
-    spp, quality, max_depth : sampling and light transport (``preview`` = direct light only).
-    variant : ``auto`` or a Mitsuba variant name.
+    spp : int, samples per pixel.
+    quality : ``preview`` (direct light only) or ``production`` (path-traced interreflections).
+    max_depth : int, path length of ``production`` (ignored by ``preview``).
+    variant : str, ``auto`` or a Mitsuba variant name.
     mode : ``radiance`` (LEDs) or ``emit`` (self-lit targets, radiance = ``emit_radiance * albedo``).
-    all_lights : one shadow ray to every LED per sample (default: one LED per sample, chosen uniformly).
+    emit_radiance : float, radiance of a white self-lit target (``mode="emit"``).
+    all_lights : bool, one shadow ray to every LED per sample (default: one LED per sample, chosen uniformly).
     gt_normal : ``shading`` or ``geometric``, which normal the ground truth holds
         (:attr:`simgi.backend.RenderSettings.gt_normal`).
     """

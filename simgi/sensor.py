@@ -64,7 +64,8 @@ def add_noise(s: np.ndarray, full_well_e: float, read_noise_e: float, rng=None) 
     Parameters
     ----------
     s : (...) float, signal (dimensionless, 1 = ``full_well_e`` electrons).
-    full_well_e, read_noise_e : float, electrons.
+    full_well_e : float, electrons, full-well capacity (the signal's 1).
+    read_noise_e : float, electrons, standard deviation of the read noise.
     rng : numpy Generator, int or None.
 
     Returns

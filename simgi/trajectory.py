@@ -159,7 +159,9 @@ def path_parameter(times: np.ndarray, start: float, lo: float, hi: float, speed:
     Parameters
     ----------
     times : (n,) float, s.
-    start, lo, hi : float, mm.
+    start : float, mm, distance at ``t = 0`` (clipped to ``[lo, hi]``).
+    lo : float, mm, start of the usable range.
+    hi : float, mm, end of the usable range.
     speed : float, mm/s.
 
     Returns
@@ -224,8 +226,10 @@ def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs
 
     Parameters
     ----------
-    wall : WallQuery; vertices : (m, 3) float, mm, the mesh positions to use.
-    origins, dirs : (n, 3) float, mm and unit vectors; origins inside the cavity.
+    wall : WallQuery, the wall's signed distance.
+    vertices : (m, 3) float, mm, the mesh positions to use.
+    origins : (n, 3) float, mm, ray origins inside the cavity.
+    dirs : (n, 3) float, unit ray directions.
     iters : int, bisection steps.
     step_mm : float, marching step (mm); a wall thinner than this along the ray may be stepped over.
 

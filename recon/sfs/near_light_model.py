@@ -29,7 +29,9 @@ def radiance_from_codes(png: np.ndarray, bit_depth: int, gain: float, gamma: flo
     ----------
     png : (h, w) or (h, w, c) uint16, codes shifted left by ``16 - bit_depth``.
     bit_depth : int.
-    gain, gamma, exposure : float, response parameters.
+    gain : float, response gain (camera.json ``response.gain``).
+    gamma : float, response exponent, ``L ~ y ** gamma``.
+    exposure : float, exposure factor (1 = the rendered exposure).
     vignetting : (h, w) float in (0, 1] or None.
 
     Returns
@@ -158,7 +160,10 @@ def fronto_parallel_depth(radiance: np.ndarray, rays: np.ndarray, n_lights: int,
     ----------
     radiance : (h, w) float.
     rays : (h, w, 3) float, z = 1.
-    n_lights : int; intensity, mu : LED photometry; albedo : float or (h, w).
+    n_lights : int, number of LEDs (all taken at the optical centre).
+    intensity : float, on-axis radiant intensity of each LED.
+    mu : float, LED angular profile exponent ``cos^mu``.
+    albedo : float or (h, w) float, diffuse albedo.
 
     Returns
     -------
@@ -190,10 +195,16 @@ def interreflection_radiance(depth: np.ndarray, rays: np.ndarray, light_position
 
     Parameters
     ----------
-    depth : (h, w) float, mm, z-depth (nan = none). rays : (h, w, 3) float, z = 1.
-    light_positions : (k, 3) float, mm. intensity, mu : LED photometry. albedo : float or (h, w).
+    depth : (h, w) float, mm, z-depth (nan = none).
+    rays : (h, w, 3) float, per-pixel rays with z = 1.
+    light_positions : (k, 3) float, mm, camera frame.
+    intensity : float, on-axis radiant intensity of each LED.
+    mu : float, LED angular profile exponent ``cos^mu``.
+    albedo : float or (h, w) float, diffuse albedo.
     mask : (h, w) bool or None, patches to use (None: finite depth).
-    bounces : int >= 1. edge_eps : normals as in :func:`surface_normals`. chunk : receivers per block.
+    bounces : int >= 1, light bounces within the seen surface.
+    edge_eps : float or None, normals as in :func:`surface_normals`.
+    chunk : int, receiver patches per block (bounds the memory of the pairwise terms).
 
     Returns
     -------

@@ -86,8 +86,10 @@ def reflectance(p: np.ndarray, q: np.ndarray, slant: float, tilt: float) -> np.n
 
     Parameters
     ----------
-    p, q : (h, w) float, surface gradients dZ/dx, dZ/dy (height per pixel).
-    slant, tilt : float, radians, light direction (module docstring).
+    p : (h, w) float, surface gradient dZ/dx (height per pixel).
+    q : (h, w) float, surface gradient dZ/dy (height per pixel).
+    slant : float, radians, angle between the light and the viewing direction (module docstring).
+    tilt : float, radians, angle of the light's image-plane component from +x towards +y.
 
     Returns
     -------
@@ -116,10 +118,14 @@ def _upwind_root(E: np.ndarray, Zx: np.ndarray, Zy: np.ndarray, sx: np.ndarray, 
     Parameters
     ----------
     E : (n,) float, reflectance in [0, 1].
-    Zx, Zy : (n,) float, pixel units, heights of the x and y neighbours the differences are taken towards.
-    sx, sy : (n,) int, +1 where the neighbour is at ``x-1`` (``p = Z - Zx``), -1 where at ``x+1``
-        (``p = Zx - Z``); the same for ``y``.
-    a, b, c : float, light direction components (module docstring).
+    Zx : (n,) float, pixel units, height of the x neighbour the difference is taken towards.
+    Zy : (n,) float, pixel units, height of the y neighbour the difference is taken towards.
+    sx : (n,) int, +1 where the x neighbour is at ``x-1`` (``p = Z - Zx``), -1 where at ``x+1``
+        (``p = Zx - Z``).
+    sy : (n,) int, the same for the y neighbour (``y-1`` or ``y+1``, ``q``).
+    a : float, x component of the light direction (``cos(tilt) sin(slant)``).
+    b : float, y component of the light direction (``sin(tilt) sin(slant)``).
+    c : float, component towards the viewer (``cos(slant)``).
 
     Returns
     -------
@@ -164,8 +170,9 @@ def tsai_shah(image: np.ndarray, slant: float, tilt: float, albedo: float = 1.0,
     Parameters
     ----------
     image : (h, w) float, linear image intensity (radiance-proportional, not gamma-encoded).
-    slant, tilt : float, radians, light direction (module docstring); estimate them with
-        :func:`recon.sfs.illuminant.estimate_illuminant` when unknown.
+    slant : float, radians, angle between the light and the viewing direction (module docstring);
+        estimate it with :func:`recon.sfs.illuminant.estimate_illuminant` when unknown.
+    tilt : float, radians, angle of the light's image-plane component from +x towards +y (same).
     albedo : float, so that ``image / albedo`` is the reflectance ``R`` in [0, 1] (light strength folded in).
     mask : (h, w) bool or None, pixels to reconstruct; outside it ``Z`` is held at 0 (a difference that
         reaches outside the mask uses that 0, a Dirichlet boundary).

@@ -50,7 +50,10 @@ def ensure_rendered(cfg: SceneConfig, frames: int, cache_dir: str | Path, quiet:
 
     Returns
     -------
-    path : Path of the dataset folder; rendered : bool, False when it was reused from the cache.
+    path : Path
+        The dataset folder.
+    rendered : bool
+        False when it was reused from the cache.
     """
     from simgi.dataset.writer import render_dataset
 

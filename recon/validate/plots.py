@@ -136,9 +136,12 @@ def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: st
 
     Parameters
     ----------
-    ds_dir : dataset folder; run_dir : reconstruction folder (``map.ply``, ``run.json``).
+    ds_dir : str or Path, the dataset folder.
+    run_dir : str or Path, the reconstruction folder (``map.ply``, ``run.json``).
     T : (4, 4) float, the alignment of the map found by the evaluation (map -> world).
-    path : output PNG. title : caption.
+    path : str or Path, the output PNG.
+    title : str, caption.
+    max_points : int, random subset of the map drawn (and scored for the colours).
 
     Returns
     -------

@@ -77,10 +77,14 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
     Parameters
     ----------
     amplitudes : iterable of float in [0, 1], ``peristalsis.amplitude`` values.
-    camera : camera preset. n_frames : frames per sequence (= the fused / stitched group).
-    plan : render quality, spp and SfS resolution (:class:`recon.validate.plan.Plan`); default quick.
-    cache_dir, work_dir : folders of the rendered sequences and of the reconstructions.
-    seed : scene seed (and anatomy seed).
+    camera : str, camera preset.
+    n_frames : int, frames per sequence (= the fused / stitched group).
+    plan : Plan or None, render quality, spp and SfS resolution (:class:`recon.validate.plan.Plan`);
+        default :func:`recon.validate.plan.quick_plan`.
+    cache_dir : str or Path, folder of the rendered sequences.
+    work_dir : str or Path, folder of the reconstructions.
+    seed : int, scene seed (and anatomy seed).
+    quiet : bool, no progress output.
 
     Returns
     -------

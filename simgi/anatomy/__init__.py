@@ -114,7 +114,8 @@ def tube_render_arrays(n_rings: int, n_around: int, u: np.ndarray, caps: bool = 
 
     Parameters
     ----------
-    n_rings, n_around : int
+    n_rings : int, rings along the tube.
+    n_around : int, vertices per ring.
     u : (n_rings,) float in [0, 1], the u coordinate of each ring.
     caps : bool, whether the watertight mesh has the two cap-centre vertices after the rings.
 

@@ -154,8 +154,11 @@ def _arm_limit(C: np.ndarray, s: np.ndarray, U: np.ndarray, r0: np.ndarray, rati
 
     Parameters
     ----------
-    C : (k, 3) float, mm, ring centres; s : (k,) float, mm; U : (k, m, 3) unit directions;
+    C : (k, 3) float, mm, ring centres (centreline points).
+    s : (k,) float, mm, arc length of each ring along the centreline.
+    U : (k, m, 3) float, unit directions from each ring centre to its ``m`` wall points.
     r0 : (k,) float, mm, the mean radius profile.
+    ratio : float, largest ratio of the distance to the own centreline point over that to another part's.
 
     Returns
     -------

@@ -143,11 +143,19 @@ def mesh_render_arrays(vertices: np.ndarray, faces: np.ndarray, u: np.ndarray, v
 
     Parameters
     ----------
-    vertices : (n, 3) float; faces : (f, 3) int; u, v : (n,) float in [0, 1).
+    vertices : (n, 3) float, mm, the watertight mesh's vertices.
+    faces : (f, 3) int, its faces.
+    u : (n,) float in [0, 1), texture coordinate u of each vertex.
+    v : (n,) float in [0, 1), texture coordinate v of each vertex (the seam is at v = 0 / 1).
 
     Returns
     -------
-    render_faces : (f, 3) int; render_uv : (m, 2) float; render_to_mesh : (m,) int.
+    render_faces : (f, 3) int
+        Faces over the render vertices.
+    render_uv : (m, 2) float
+        UV of the render vertices (v may exceed 1 across the seam).
+    render_to_mesh : (m,) int
+        Render vertex -> watertight vertex.
     """
     fv = v[faces]
     wrap = (fv.max(1) - fv.min(1)) > 0.5

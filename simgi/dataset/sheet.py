@@ -69,10 +69,14 @@ def depth_colorbar(lo: float, hi: float, width: int, height: int = LEGEND_H) -> 
 
     Parameters
     ----------
-    lo, hi : float
-        The depth range of the colour map (mm), as passed to :func:`depth_colormap`.
-    width, height : int
-        Size of the legend tile (px).
+    lo : float
+        Near end of the colour map's depth range (mm), as passed to :func:`depth_colormap`.
+    hi : float
+        Far end of that range (mm).
+    width : int
+        Width of the legend tile (px).
+    height : int
+        Height of the legend tile (px).
 
     Returns
     -------
@@ -104,8 +108,10 @@ def normals_legend(width: int, height: int = LEGEND_H) -> np.ndarray:
 
     Parameters
     ----------
-    width, height : int
-        Size of the legend tile (px).
+    width : int
+        Width of the legend tile (px).
+    height : int
+        Height of the legend tile (px).
 
     Returns
     -------

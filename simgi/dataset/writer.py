@@ -287,17 +287,19 @@ def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_d
 
     Parameters
     ----------
-    i : frame index.
-    cfg : the resolved scene config as a dict (``SceneConfig.to_dict()``), ``render.variant`` pinned to
-        the parent's variant.
-    frames : frame count given to the sequence factory (``None`` = the sequence decides).
-    kinds : the dataset's ``frame_kinds``.
-    bit_depth : the camera's bit depth.
-    variant : the variant the parent's renderer uses (written in the manifest).
-    version : the parent's ``simgi.__version__``.
-    cache_key : identity of (config, frames, factories) for the per-process cache.
-    sequence_factory, renderer_factory : as in :func:`render_dataset` (picklable; ``None`` = real).
-    threads : Dr.Jit CPU threads in this worker (``None`` = Dr.Jit's default, all cores).
+    i : int, frame index.
+    cfg : dict, the resolved scene config (``SceneConfig.to_dict()``), ``render.variant`` pinned to the
+        parent's variant.
+    frames : int or None, frame count given to the sequence factory (``None`` = the sequence decides).
+    kinds : list of str, the dataset's ``frame_kinds``.
+    bit_depth : int, the camera's bit depth.
+    variant : str, the variant the parent's renderer uses (written in the manifest).
+    version : str, the parent's ``simgi.__version__``.
+    cache_key : str, identity of (config, frames, factories) for the per-process cache.
+    sequence_factory : callable or None, ``(cfg, frames) -> sequence`` as in :func:`render_dataset`
+        (picklable; ``None`` = :func:`open_sequence`).
+    renderer_factory : callable or None, ``sequence -> renderer`` (picklable; ``None`` = :func:`make_renderer`).
+    threads : int or None, Dr.Jit CPU threads in this worker (``None`` = Dr.Jit's default, all cores).
 
     Returns
     -------
