@@ -35,6 +35,9 @@ with hysteresis: a connected region counts only where part of it exceeds ``seed_
 multiplies all channels alike, so the vignetted linear image serves.
 
 Inpainting: ``cv2.inpaint`` (Telea or Navier-Stokes) per channel (Telea through a 16-bit copy).
+
+One module of about 500 lines on purpose: the three detectors share its mask helpers and are chosen by
+name in :func:`detect_specular`, and the scores are what their defaults were tuned against.
 """
 
 from __future__ import annotations
