@@ -28,7 +28,7 @@ Every position is a C2 function of time (splines and sums of sinusoids). Clearan
 centre is checked against the wall at that frame's time (the deformed mesh when peristalsis is on) with
 an exact point-to-triangle distance (:class:`WallQuery`); where it is too close the lateral offset is
 pulled smoothly towards the centreline, and if even the centreline point lacks the clearance a
-:class:`simgi.errors.ValueError` names the keys to change.
+``ValueError`` names the keys to change.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 each sequence it renders.
 
 Kept apart from :mod:`recon.validate.experiments` (which runs a plan) and :mod:`recon.validate.report`
-(which writes one up), so that both import it and neither imports the other's callers: the import graph
-of the package is one-way.
+(which writes one up) so that both can import it without the report importing the experiments: imports
+in the package go one way.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Loading: ``trimesh.load(..., force="mesh")`` (duplicate vertices merged, so STL works), degenerate and
 duplicate faces and unreferenced vertices removed. The mesh must be watertight with consistent winding
-and enclose a non-trivial volume, else :class:`simgi.errors.ValueError` names the file and the problem.
+and enclose a non-trivial volume, else ``ValueError`` names the file and the problem.
 Outward-facing meshes (positive volume) are flipped so that normals point into the lumen.
 
 Centreline: read from ``anatomy.centreline_path`` (one ``x y z`` per line, mm) or estimated as the
