@@ -25,11 +25,9 @@ scene illumination that is not centred averages out. Illumination that IS radial
 centre (a co-located light looking down a tube) is indistinguishable from vignetting by this method: it
 is absorbed into the estimate, which then also flattens the illumination. The field is constrained to be
 non-increasing with radius (a lens' vignetting is), so illumination that brightens the periphery (near
-walls) cannot turn into a field that grows outwards. Measured on rendered simgi stomach frames (preview,
-default scene, pooled frames), relative RMS against the true field: NanEye 3.6 %, Potensic 4.9 %, Voyager
-7.3 % (uncorrected 11.5 %, 7.9 %, 9.6 %); with the earlier, dimmer LEDs the falloff dominated and the
-estimate stayed near V = 1. A rendered flat field (``simgi calib --flat``) gives 0.2 %: use a flat field
-where one exists.
+walls) cannot turn into a field that grows outwards. On rendered stomach frames the estimate is several
+times less accurate than a rendered flat field (``simgi calib --flat``): use a flat field where one exists
+(figures: docs/notes.md#vignetting-estimate).
 
 Flat-field estimate: ``V = smooth(flat) / max(smooth(flat))`` from an image of a uniform white target, or
 the radial polynomial fitted to it.
@@ -250,7 +248,9 @@ def estimate_flat_field(flat: np.ndarray, sigma_px: float = 3.0, fit: str = "smo
     flat : (h, w) or (h, w, 3) linear image of a flat, uniformly lit target.
     sigma_px : Gaussian smoothing (px) against noise, for ``fit = "smooth"``.
     fit : ``"smooth"`` (``V = smooth(flat) / max``) or ``"radial_poly"`` (least-squares fit of the model).
-    center, norm_radius : as :func:`radial_poly_field` (used by ``radial_poly``).
+    center : (cx, cy), px, or None, centre of the radial model (default the image centre; ``radial_poly``).
+    norm_radius : float, px, or None, radius normalising ``r`` (default :func:`default_norm_radius`;
+        ``radial_poly``).
 
     Returns
     -------
@@ -330,7 +330,8 @@ def relative_rms(field_est: np.ndarray, field_true: np.ndarray, mask: np.ndarray
 
     Parameters
     ----------
-    field_est, field_true : (h, w) float, > 0.
+    field_est : (h, w) float > 0, the estimated vignetting field.
+    field_true : (h, w) float > 0, the true field.
     mask : (h, w) bool, pixels to evaluate (default all).
 
     Returns

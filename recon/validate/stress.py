@@ -31,8 +31,8 @@ import numpy as np
 
 from recon.pipeline import RunConfig
 from recon.sfm import SfmOptions
-from recon.validate.experiments import Plan, scene_config
 from recon.validate.pipeline import reconstruct_and_score
+from recon.validate.plan import Plan, quick_plan, scene_config
 
 AMPLITUDES = (0.0, 0.1, 0.2, 0.4)
 #: A frame counts as usable in fusion when the median distance of its points to the scored mesh is at most this
@@ -77,10 +77,14 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
     Parameters
     ----------
     amplitudes : iterable of float in [0, 1], ``peristalsis.amplitude`` values.
-    camera : camera preset. n_frames : frames per sequence (= the fused / stitched group).
-    plan : render quality, spp and SfS resolution (:class:`recon.validate.experiments.Plan`); default quick.
-    cache_dir, work_dir : folders of the rendered sequences and of the reconstructions.
-    seed : scene seed (and anatomy seed).
+    camera : str, camera preset.
+    n_frames : int, frames per sequence (= the fused / stitched group).
+    plan : Plan or None, render quality, spp and SfS resolution (:class:`recon.validate.plan.Plan`);
+        default :func:`recon.validate.plan.quick_plan`.
+    cache_dir : str or Path, folder of the rendered sequences.
+    work_dir : str or Path, folder of the reconstructions.
+    seed : int, scene seed (and anatomy seed).
+    quiet : bool, no progress output.
 
     Returns
     -------
@@ -90,7 +94,6 @@ def run_sweep(amplitudes=AMPLITUDES, camera: str = "naneye", n_frames: int = 10,
     ``amplitude0_max_abs_diff``.
     """
     from recon.validate.cache import ensure_rendered
-    from recon.validate.experiments import quick_plan
 
     plan = plan or quick_plan()
     frames = list(range(int(n_frames)))
