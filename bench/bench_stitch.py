@@ -27,11 +27,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from recon.commands.stitch import prepare_frames  # noqa: E402
-from recon.correspondence import Sequence, load_sequence  # noqa: E402
 from recon.features import benchmark, best_method, summarize  # noqa: E402
-from recon.stitch_eval import compare_on_group  # noqa: E402
-from recon.stitch_synth import serpentine_sequence  # noqa: E402
+from recon.frames import DatasetFrames, read_frames  # noqa: E402
+from recon.stitch import compare_on_group, prepare_frames  # noqa: E402
 
 GROUPS = (2, 10, 50, 100)
 FEATURE_METHODS = ["SIFT", "SIFT-lowc", "ORB", "DenseSIFT", "FAST+SIFT", "GFTT+SIFT"]
@@ -44,20 +42,21 @@ def _render(preset: str, out: Path, frames: int) -> None:
     subprocess.run(cmd, check=True)
 
 
-def _synthetic(preset: str, frames: int) -> Sequence:
+def _synthetic(preset: str, frames: int) -> DatasetFrames:
     from simgi.camera import preset as cam_preset
+    from tests.synth_plane import serpentine_sequence
 
     cam = cam_preset(preset)
     s = serpentine_sequence(frames, size=(cam.width, cam.height), f_px=cam.K[0][0], dist=cam.dist,
                             step_mm=0.45 if preset == "naneye" else 1.3, mm_per_texel=0.03, rng=7)
-    return Sequence(s.images, s.depths, s.poses, s.K, s.dist, list(range(frames)), f"synthetic_{preset}")
+    return DatasetFrames(s.images, s.depths, s.poses, s.K, s.dist, list(range(frames)), f"synthetic_{preset}")
 
 
 def _fmt(v, spec=".3f"):
     return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
 
-def run_preset(preset: str, seq: Sequence, groups: tuple[int, ...], quiet: bool) -> dict:
+def run_preset(preset: str, seq: DatasetFrames, groups: tuple[int, ...], quiet: bool) -> dict:
     n_all = len(seq.images)
     frames, masks, K_new = prepare_frames(seq.images, seq.K, seq.dist, 0.5)
     pairs = [(i, i + g) for g in (1, 3, 6) for i in np.linspace(0, n_all - 1 - g, 5).round().astype(int)]
@@ -78,7 +77,7 @@ def run_preset(preset: str, seq: Sequence, groups: tuple[int, ...], quiet: bool)
     return res
 
 
-def robustness(preset: str, seq: Sequence, n: int = 20) -> dict:
+def robustness(preset: str, seq: DatasetFrames, n: int = 20) -> dict:
     """Both stitchers on ``n`` frames with a blank frame (index 5) and a heavily blurred one (index 12)
     inserted: are they reported and left out, and does the rest still register?"""
     import cv2
@@ -89,8 +88,7 @@ def robustness(preset: str, seq: Sequence, n: int = 20) -> dict:
     k = min(12, len(frames))
     frames.insert(k, cv2.GaussianBlur(frames[k - 1], (0, 0), 15))
     masks = [masks[0]] * len(frames)
-    from recon.stitch import StitchParams, stitch
-    from recon.stitch_peer import opencv_stitch
+    from recon.stitch import StitchParams, opencv_stitch, stitch
 
     r = stitch(frames, K_new, StitchParams(blend=False), masks)
     try:
@@ -115,7 +113,7 @@ def robustness_markdown(rows: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
-def floors(preset: str, seq: Sequence, groups: tuple[int, ...]) -> dict:
+def floors(preset: str, seq: DatasetFrames, groups: tuple[int, ...]) -> dict:
     """Parallax floor (best homography per pair from the true correspondences) for each group size."""
     from recon.correspondence import homography_floor
 
@@ -191,7 +189,7 @@ def markdown(results: list[dict], source: str) -> str:
     out += ["", "Error = RMS over every truly overlapping frame pair (a, b) of |H_b^-1 H_a p - q|, q the true "
             "correspondence of p from depth + poses (undistorted pixels); mm = px x depth / f. Peer homographies: "
             "the stitcher's registration R^-1 from stitcher.cameras(); 'as composed' = where OpenCV's affine "
-            "warper actually put the pixels (see recon/stitch_peer.py). DenseSIFT stands in for dense SURF "
+            "warper actually put the pixels (see recon/stitch/peer.py). DenseSIFT stands in for dense SURF "
             "(non-free). N = '1 pair' is the first two frames.", ""]
     return "\n".join(out)
 
@@ -218,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             root = data / f"open_{preset}"
             if not (root / "manifest.json").exists():
                 _render(preset, root, a.frames)
-            seq = load_sequence(root, f"0:{a.frames}")
+            seq = read_frames(root, f"0:{a.frames}")
         floor_rows.append(floors(preset, seq, groups))
         if a.floor_only:
             continue

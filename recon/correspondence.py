@@ -14,20 +14,18 @@ Errors of homographies (the stitcher's output): frame ``a``'s pixels are mapped 
 mosaic, ``H_b^-1 H_a``, and compared with the true correspondences: RMS in pixels and in mm on the wall
 (pixel error times the true depth in ``b`` divided by the focal length).
 
-The evaluation layer at the end (:func:`load_sequence`) is the only part that reads files.
+Nothing here reads files: datasets are read by :func:`recon.frames.read_frames` (through
+:func:`simgi.dataset.open`).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from simgi.camera import distort_normalized, undistort_normalized
-from simgi.errors import UserError
 
 #: Depth images: a bilinear sample is rejected where its 4 neighbours differ by more than this fraction.
 DEPTH_JUMP_REL = 0.02
@@ -303,147 +301,3 @@ def homography_floor(frames: list[int], depths: list, poses: np.ndarray, K: np.n
         return {"floor_rms_px": float("nan"), "floor_rms_mm": float("nan"), "pairs": 0, "pair_table": []}
     return {"floor_rms_px": rms(np.concatenate(px)), "floor_rms_mm": rms(np.concatenate(mm)), "pairs": len(table),
             "pair_table": table}
-
-
-# ---------------------------------------------------------------------------------------------------------
-# evaluation layer: reading a dataset (format v1)
-# ---------------------------------------------------------------------------------------------------------
-@dataclass
-class Sequence:
-    """Frames of a dataset, as arrays.
-
-    images : list of (h, w, 3) uint8 BGR (the 10-bit codes scaled to 8 bits); depths : list of (h, w)
-    float64 mm (empty without ground truth); poses : (n, 4, 4) ``T_wc`` or None (no ground truth);
-    K (3, 3); dist (5,); frames : dataset frame indices.
-    """
-
-    images: list
-    depths: list
-    poses: np.ndarray | None
-    K: np.ndarray
-    dist: np.ndarray
-    frames: list
-    name: str = ""
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.images[0].shape[1], self.images[0].shape[0]
-
-
-def _quat_to_rot(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(q).as_matrix()
-
-
-def read_tum(path: Path) -> np.ndarray:
-    """TUM ``t tx ty tz qx qy qz qw`` lines to (n, 4, 4) ``T_wc`` (translation mm)."""
-    try:
-        rows = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-        a = np.array(rows, np.float64)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: cannot read TUM poses ({e}); expected lines 't tx ty tz qx qy qz qw'") from None
-    if a.ndim != 2 or a.shape[1] != 8:
-        raise UserError(f"{path}: expected 8 columns 't tx ty tz qx qy qz qw', got shape {a.shape}")
-    T = np.tile(np.eye(4), (len(a), 1, 1))
-    T[:, :3, :3] = _quat_to_rot(a[:, 4:8])
-    T[:, :3, 3] = a[:, 1:4]
-    return T
-
-
-def parse_frames(spec: str | None, n: int) -> list[int]:
-    """``"A:B[:S]"`` to a list of frame indices (:func:`recon.frames.parse_frame_range`)."""
-    from recon.frames import parse_frame_range
-
-    return parse_frame_range(spec, n)
-
-
-def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_depth: bool = True) -> Sequence:
-    """Read frames of a dataset (format v1): images (8-bit BGR), z-depth (mm), poses, K, dist.
-
-    A simgi dataset (manifest with per-file checksums) is read through ``simgi.dataset.open``, which
-    validates the manifest and checksums; a folder without such a manifest (e.g. written by
-    :func:`recon.stitch_synth.write_dataset`) is read directly from camera.json, poses.txt, rgb/, depth/.
-
-    Parameters
-    ----------
-    root : dataset folder; frames : ``"A:B"`` or list of positions (default all).
-
-    Returns
-    -------
-    :class:`Sequence`.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"{root}: dataset folder not found")
-    man = None
-    if (root / "manifest.json").exists():
-        try:
-            man = json.loads((root / "manifest.json").read_text())
-        except json.JSONDecodeError as e:
-            raise UserError(f"{root / 'manifest.json'}: not valid JSON ({e})") from None
-    if isinstance(man, dict) and isinstance(man.get("files"), dict):
-        return _load_simgi(root, frames, with_depth)
-    return _load_plain(root, frames, with_depth)
-
-
-def _codes_to_bgr8(codes: np.ndarray, bit_depth: int, order: str) -> np.ndarray:
-    im = np.round(codes.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
-    if im.ndim == 2:
-        return cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
-    return im[..., ::-1].copy() if order == "rgb" else im
-
-
-def _load_simgi(root: Path, frames, with_depth: bool) -> Sequence:
-    from simgi.dataset import open as open_dataset
-
-    ds = open_dataset(root)
-    idx = parse_frames(frames, len(ds)) if not isinstance(frames, list) else frames
-    images, depths, poses = [], [], []
-    gt = ds.ground_truth  # imported frames: no poses or depth (nothing to score against)
-    for k in idx:
-        f = ds[k]
-        images.append(_codes_to_bgr8(f.rgb_codes, ds.bit_depth, "rgb"))
-        if gt:
-            poses.append(f.pose)
-            if with_depth:
-                depths.append(np.asarray(f.depth, np.float64))
-    return Sequence(images, depths, np.array(poses) if gt else None, np.asarray(ds.K, np.float64),
-                    np.asarray(ds.dist, np.float64), [ds.indices[k] for k in idx], root.name)
-
-
-def _load_plain(root: Path, frames, with_depth: bool) -> Sequence:
-    try:
-        cam = json.loads((root / "camera.json").read_text())
-        K = np.array(cam["K"], np.float64).reshape(3, 3)
-        dist = np.array(cam.get("dist", [0, 0, 0, 0, 0]), np.float64)
-        bit_depth = int(cam.get("bit_depth", 10))
-    except FileNotFoundError:
-        raise UserError(f"{root / 'camera.json'}: not found (is {root} a dataset folder?)") from None
-    except (KeyError, ValueError, json.JSONDecodeError) as e:
-        raise UserError(f"{root / 'camera.json'}: malformed ({e}); expected K (3x3) and dist (5)") from None
-    poses = read_tum(root / "poses.txt")
-    rgb = sorted((root / "rgb").glob("*.png"))
-    if not rgb:
-        raise UserError(f"{root / 'rgb'}: no frames found")
-    idx = parse_frames(frames, len(rgb)) if not isinstance(frames, list) else frames
-    if len(poses) < len(rgb):
-        raise UserError(f"{root / 'poses.txt'}: {len(poses)} poses for {len(rgb)} frames")
-    images, depths = [], []
-    for i in idx:
-        p = rgb[i]
-        im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if im is None:
-            raise UserError(f"{p}: cannot read image")
-        if im.dtype == np.uint16:
-            im = _codes_to_bgr8(im >> (16 - bit_depth), bit_depth, "bgr")
-        elif im.ndim == 2:
-            im = cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
-        images.append(im)
-        if with_depth:
-            dp = root / "depth" / p.name
-            d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
-            if d is None:
-                raise UserError(f"{dp}: depth image missing or unreadable")
-            depths.append(d.astype(np.float64) / 100.0)
-    return Sequence(images, depths, poses[idx], K, dist, list(idx), root.name)

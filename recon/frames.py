@@ -1,8 +1,14 @@
-"""The ``--frames A:B[:S]`` selection shared by every recon command: one parser for its syntax and its range."""
+"""The frames a recon command works on: the ``--frames A:B[:S]`` selection (one parser for its syntax and its
+range) and :func:`read_frames`, which reads the selected frames of a dataset into arrays through
+:func:`simgi.dataset.open`, the one reader of the format.
+"""
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+
+import numpy as np
 
 
 def frame_slice(spec: str) -> slice | int:
@@ -91,3 +97,87 @@ def parse_frame_range(spec: str | None, n: int) -> list[int]:
     if not idx:
         raise ValueError(f"--frames {spec!r}: selects no frame of the {n} in the dataset")
     return idx
+
+
+@dataclass
+class DatasetFrames:
+    """Selected frames of a dataset as arrays (what the stitcher and the feature benchmark take)."""
+
+    images: list
+    """(h, w, 3) uint8 frames, B, G, R: the sensor codes scaled to 8 bits."""
+    depths: list
+    """(h, w) float64 z-depth (mm, 0 = no surface) per frame; empty without ground truth or when not read."""
+    poses: np.ndarray | None
+    """(n, 4, 4) float64 ``T_wc`` (mm), or None without ground truth (imported frames)."""
+    K: np.ndarray
+    """(3, 3) float64 intrinsics of the raw frames (px)."""
+    dist: np.ndarray
+    """(5,) float64 Brown-Conrady distortion of the raw frames."""
+    frames: list[int]
+    """Dataset frame numbers of the selected frames."""
+    name: str = ""
+    """The dataset folder's name."""
+    gamma: float = 2.2
+    """Sensor response exponent (camera.json)."""
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frames (px)."""
+        return self.images[0].shape[1], self.images[0].shape[0]
+
+
+def codes_to_bgr8(codes: np.ndarray, bit_depth: int) -> np.ndarray:
+    """Sensor codes (R, G, B) to an 8-bit B, G, R image, ``round(code * 255 / (2**bit_depth - 1))``.
+
+    Parameters
+    ----------
+    codes : (h, w, 3) uint16
+        Sensor codes, R, G, B (``Frame.rgb_codes``).
+    bit_depth : int
+        Sensor bit depth.
+
+    Returns
+    -------
+    (h, w, 3) uint8, B, G, R (OpenCV's order).
+    """
+    im = np.round(codes.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
+    return np.ascontiguousarray(im[..., ::-1])
+
+
+def read_frames(dataset, spec: str | None = None, with_depth: bool = True) -> DatasetFrames:
+    """Read the frames ``spec`` selects from a dataset (format v1) into arrays.
+
+    Parameters
+    ----------
+    dataset : str, Path or simgi.dataset.Dataset
+        The dataset folder, or a dataset already opened (:func:`simgi.dataset.open`).
+    spec : str or None
+        ``A:B[:S]`` or ``N`` (:func:`parse_frame_range`); None: every frame.
+    with_depth : bool
+        Also decode the depth images (ground truth only).
+
+    Returns
+    -------
+    DatasetFrames
+
+    Raises
+    ------
+    ValueError
+        Not a valid dataset (:class:`simgi.errors.DatasetError`) or a bad frame selection.
+    """
+    import simgi.dataset
+
+    ds = dataset if hasattr(dataset, "manifest") else simgi.dataset.open(dataset, verify_checksums=False)
+    idx = parse_frame_range(spec, len(ds))
+    gt = ds.ground_truth  # imported frames: no poses or depth (nothing to score against)
+    images, depths, poses = [], [], []
+    for k in idx:
+        f = ds[k]
+        images.append(codes_to_bgr8(f.rgb_codes, ds.bit_depth))
+        if gt:
+            poses.append(f.pose)
+            if with_depth:
+                depths.append(np.asarray(f.depth, np.float64))
+    return DatasetFrames(images, depths, np.array(poses) if gt else None, np.asarray(ds.K, np.float64),
+                         np.asarray(ds.dist, np.float64), [ds.indices[k] for k in idx], ds.root.name,
+                         float(ds.camera.gamma))

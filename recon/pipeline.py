@@ -623,11 +623,10 @@ def _write_json(path: Path, obj: dict) -> None:
 
 def _mosaic_map(ds, frames: list[int], out: Path, cfg: RunConfig) -> dict:
     """The paper's map: stitch, Tsai-Shah on the mosaic, height map -> points and grid mesh."""
-    from recon.commands.stitch import prepare_frames
     from recon.mapping import grid_mesh, height_map_points, mosaic_to_plane, to_frame
     from recon.sfs.illuminant import estimate_illuminant
     from recon.sfs.tsai_shah import tsai_shah
-    from recon.stitch import StitchParams, stitch
+    from recon.stitch import StitchParams, prepare_frames, stitch
     from simgi.dataset import format as fmt
     from simgi.io import atomic_write_bytes
 

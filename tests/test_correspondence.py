@@ -1,4 +1,4 @@
-"""True correspondences from depth + poses, homography scoring, and the dataset edge (known answers)."""
+"""True correspondences from depth + poses, homography scoring, and reading a dataset into arrays (known answers)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,6 @@ from recon.correspondence import (
     Correspondences,
     grid_pixels,
     homography_errors,
-    load_sequence,
-    parse_frames,
     pixels_to_normalized,
     project_points,
     sample_depth,
@@ -18,9 +16,9 @@ from recon.correspondence import (
     transfer,
     true_correspondences,
 )
-from recon.stitch_synth import serpentine_sequence, write_dataset
-from simgi.errors import UserError
+from recon.frames import parse_frame_range, read_frames
 from tests import tolerances as tol
+from tests.synth_plane import serpentine_sequence, write_dataset
 
 NANEYE_DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 
@@ -129,7 +127,7 @@ def test_correspondences_subset_and_validity():
 
 def test_dataset_roundtrip(tmp_path, seq):
     root = write_dataset(seq, tmp_path / "ds")
-    s = load_sequence(root, "1:4")
+    s = read_frames(root, "1:4")
     assert s.frames == [1, 2, 3]
     assert np.allclose(s.poses, seq.poses[1:4], atol=1e-8)
     assert np.allclose(s.K, seq.K) and np.allclose(s.dist, seq.dist)
@@ -138,16 +136,16 @@ def test_dataset_roundtrip(tmp_path, seq):
 
 
 def test_user_errors(tmp_path):
-    with pytest.raises(UserError, match="not found"):
-        load_sequence(tmp_path / "nope")
+    with pytest.raises(ValueError, match="not found"):
+        read_frames(tmp_path / "nope")
     (tmp_path / "x").mkdir()
-    with pytest.raises(UserError, match="camera.json"):
-        load_sequence(tmp_path / "x")
+    with pytest.raises(ValueError, match="manifest.json"):
+        read_frames(tmp_path / "x")
     with pytest.raises(ValueError, match="A:B"):
-        parse_frames("a:b", 10)
+        parse_frame_range("a:b", 10)
     with pytest.raises(ValueError, match="selects no frame"):
-        parse_frames("20:30", 10)
-    assert parse_frames(":3", 10) == [0, 1, 2] and parse_frames("5:", 7) == [5, 6]
+        parse_frame_range("20:30", 10)
+    assert parse_frame_range(":3", 10) == [0, 1, 2] and parse_frame_range("5:", 7) == [5, 6]
 
 
 def test_homography_floor_is_zero_on_a_plane_and_positive_with_relief(seq):

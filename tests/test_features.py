@@ -19,8 +19,8 @@ from recon.features import (
     strongest_spread,
     summarize,
 )
-from recon.stitch_synth import serpentine_sequence, write_dataset
 from tests import tolerances as tol
+from tests.synth_plane import serpentine_sequence, write_dataset
 
 DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 

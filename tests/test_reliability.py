@@ -244,8 +244,8 @@ def test_preflight_refuses_a_render_that_cannot_fit_in_memory(capsys, monkeypatc
 # ---- recon: 0 registered frames, argument checks, output paths ----------------------------------------------
 @pytest.fixture()
 def blank_plain_dataset(tmp_path) -> Path:
-    """A plain (manifest-less) dataset of 3 all-black frames: nothing can be registered."""
-    from recon.stitch_synth import serpentine_sequence, write_dataset
+    """A dataset of 3 all-black frames: nothing can be registered."""
+    from tests.synth_plane import serpentine_sequence, write_dataset
 
     s = serpentine_sequence(3, size=(120, 120), f_px=60.0, rng=42)
     s.images = [np.zeros_like(im) for im in s.images]

@@ -1,7 +1,7 @@
 """Algorithm 2 (the stitcher), its ground-truth scoring, and the OpenCV Stitcher peer, on synthetic planes.
 
 The synthetic wall is the plane z = 0 seen from 18-22 mm by a camera with known poses, so every
-homography between undistorted frames is known in closed form (recon.stitch_synth).
+homography between undistorted frames is known in closed form (tests.synth_plane).
 """
 
 from __future__ import annotations
@@ -14,14 +14,11 @@ import numpy as np
 import pytest
 
 from recon.cli import main as recon_main
-from recon.commands.stitch import prepare_frames
 from recon.correspondence import grid_pixels, score_homographies, transfer
 from recon.features import detect_and_describe, match_descriptors, ransac_homography
-from recon.stitch import StitchParams, match_frames, stitch
-from recon.stitch_eval import compare_on_group
-from recon.stitch_peer import opencv_stitch
-from recon.stitch_synth import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
+from recon.stitch import StitchParams, compare_on_group, match_frames, opencv_stitch, prepare_frames, stitch
 from tests import tolerances as tol
+from tests.synth_plane import look_down_pose, render_plane_view, serpentine_sequence, wall_texture, write_dataset
 
 DIST = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
 
@@ -70,11 +67,11 @@ def test_loop_pairs_are_true_overlaps(pinhole, matched):
     """Loop pairs (guided matching around the adjusted mosaic) join the two serpentine rows, and every
     match they contribute is where the closed-form homography puts it."""
     fm, r, _ = matched
-    loop = [q for q in fm.pairs if q.get("guided")]
+    loop = [q for q in fm.pairs if q.guided]
     assert r.metrics["loop_pairs_added"] == len(loop) > 0
-    assert any(abs(q["a"] - q["b"]) > 5 for q in loop)  # across the rows, not only sequence neighbours
+    assert any(abs(q.a - q.b) > 5 for q in loop)  # across the rows, not only sequence neighbours
     for q in loop:
-        e = np.linalg.norm(transfer(pinhole.true_homography(q["a"], q["b"]), q["pa"]) - q["pb"], axis=1)
+        e = np.linalg.norm(transfer(pinhole.true_homography(q.a, q.b), q.pa) - q.pb, axis=1)
         assert np.median(e) < 1.0 and np.mean(e < 3.0) > 0.9
 
 

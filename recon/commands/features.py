@@ -118,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from recon.correspondence import load_sequence
     from recon.features import benchmark, best_method, summarize
+    from recon.frames import read_frames
     from simgi.errors import UserError
     from simgi.io import atomic_write_text, json_text
 
@@ -127,7 +127,7 @@ def _run(args: argparse.Namespace) -> int:
         gaps = [int(g) for g in args.gaps.split(",") if g.strip()]
     except ValueError:
         raise UserError(f"--gaps {args.gaps!r}: expected a comma list of integers, e.g. 1,3,6") from None
-    seq = load_sequence(args.dataset, args.frames)
+    seq = read_frames(args.dataset, args.frames)
     pairs = choose_pairs(len(seq.images), gaps, args.pairs_per_gap)
     if not pairs:
         raise UserError(f"--gaps {args.gaps}: no pair fits in {len(seq.images)} frames")

@@ -9,12 +9,10 @@ with ``--peer`` the same for OpenCV's Stitcher in SCANS mode on the same frames)
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from recon.frames import frame_range_arg
 from simgi.commands._common import path_arg
@@ -44,47 +42,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
-def prepare_frames(images: list, K: np.ndarray, dist: np.ndarray, alpha: float = 0.5, mode: str = "undistort",
-                   gamma: float = 2.2) -> tuple[list, list, np.ndarray]:
-    """Undistort (and optionally fully preprocess) frames for the stitcher.
-
-    Parameters
-    ----------
-    images : list of (h, w, 3) uint8 BGR raw frames; K, dist : the raw camera.
-    alpha : undistortion field of view (see :func:`recon.undistort.undistorted_camera`).
-    mode : ``undistort`` or ``full`` (:mod:`recon.preprocess`); gamma : response exponent for ``full``.
-
-    Returns
-    -------
-    frames : list of (h, w, 3) uint8 undistorted; masks : list of (h, w) uint8 valid pixels;
-    K_new : (3, 3) float64 camera of the undistorted frames.
-    """
-    from recon import undistort as und
-    from simgi.errors import UserError
-
-    if not 0.0 <= alpha <= 1.0:
-        raise UserError(f"--alpha {alpha}: expected a value in [0, 1]")
-    h, w = images[0].shape[:2]
-    K_new = und.undistorted_camera(K, dist, (w, h), alpha)
-    maps = und.undistort_maps(K, dist, K_new, (w, h))
-    valid = und.valid_mask(K, dist, K_new, (w, h))
-    mask = cv2.erode(valid.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
-    if mode == "full":
-        try:
-            from recon import preprocess as pre
-        except ImportError as e:
-            raise UserError(f"--preprocess full needs recon.preprocess ({e})") from None
-        params = pre.PreprocessParams(alpha=alpha, channel_order="bgr")
-        u = pre.make_undistorter(K, dist, (w, h), alpha)
-        f32 = [im.astype(np.float32) / 255 for im in images]
-        field = pre.estimate_vignetting(f32[:: max(1, len(f32) // 10)], K, gamma, params=params).field
-        frames = [pre.to_uint8(pre.preprocess_frame(im, K, dist, gamma, params, field, u).frame) for im in f32]
-        K_new = u.K_new
-    else:
-        frames = [und.remap(im, maps) for im in images]
-    return frames, [mask] * len(frames), K_new
-
-
 def run(args: argparse.Namespace) -> int:
     from simgi.io import output_lock
 
@@ -93,20 +50,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from recon.correspondence import load_sequence, score_homographies
-    from recon.stitch import StitchParams, stitch
+    from recon.correspondence import score_homographies
+    from recon.frames import read_frames
+    from recon.stitch import StitchParams, prepare_frames, stitch
     from simgi.errors import UserError
     from simgi.io import atomic_write_bytes, atomic_write_text, json_text
 
     out = Path(args.out)
-    seq = load_sequence(args.dataset, args.frames, with_depth=not args.no_score)
-    gamma = 2.2
-    try:
-        gamma = float(json.loads((Path(args.dataset) / "camera.json").read_text())["response"]["gamma"])
-    except (KeyError, TypeError, ValueError, OSError):
-        pass
+    seq = read_frames(args.dataset, args.frames, with_depth=not args.no_score)
     t0 = time.perf_counter()
-    frames, masks, K_new = prepare_frames(seq.images, seq.K, seq.dist, args.alpha, args.preprocess, gamma)
+    frames, masks, K_new = prepare_frames(seq.images, seq.K, seq.dist, args.alpha, args.preprocess, seq.gamma)
     t_pre = time.perf_counter() - t0
     params = StitchParams(method=args.method, model=args.model, blend=not args.no_blend)
     res = stitch(frames, K_new, params, masks, rng=args.seed, progress=not args.quiet)
@@ -142,7 +95,7 @@ def _run(args: argparse.Namespace) -> int:
         sc.pop("pair_table")
         metrics["truth"] = sc
     if args.peer:
-        from recon.stitch_peer import opencv_stitch
+        from recon.stitch import opencv_stitch
 
         pr = opencv_stitch(frames)
         pm = {"ok": pr.ok, "status": pr.status, "time_s": pr.time_s, "registered": len(pr.homographies),

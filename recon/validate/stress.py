@@ -53,8 +53,7 @@ def stitch_share(ds_dir: str | Path, frames: list[int], rng: int = 0) -> tuple[i
     import cv2
 
     import simgi.dataset
-    from recon.commands.stitch import prepare_frames
-    from recon.stitch import StitchParams, stitch
+    from recon.stitch import StitchParams, prepare_frames, stitch
 
     ds = simgi.dataset.open(ds_dir, verify_checksums=False)
     cam = ds.camera

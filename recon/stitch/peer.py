@@ -36,21 +36,22 @@ _STATUS = {0: "OK", 1: "ERR_NEED_MORE_IMGS", 2: "ERR_HOMOGRAPHY_EST_FAIL", 3: "E
 
 @dataclass
 class PeerResult:
-    """Result of :func:`opencv_stitch`.
-
-    ok : the stitcher returned a panorama; status : its status name (or the OpenCV error text).
-    homographies : {frame index: (3, 3)} input pixels -> panorama pixels, the stitcher's registration.
-    composed : {frame index: (3, 3)} where the compositor actually put the frame's pixels.
-    panorama : (H, W, 3) uint8 or None; time_s : wall time of ``stitch()``.
-    """
+    """Result of :func:`opencv_stitch`."""
 
     ok: bool
+    """The stitcher returned a panorama."""
     status: str
+    """Its status name, or the OpenCV error text."""
     homographies: dict[int, np.ndarray] = field(default_factory=dict)
+    """{frame index: (3, 3)} input pixels -> panorama pixels: the stitcher's registration."""
     composed: dict[int, np.ndarray] = field(default_factory=dict)
+    """{frame index: (3, 3)} where the compositor actually put the frame's pixels."""
     panorama: np.ndarray | None = None
+    """(H, W, 3) uint8, or None."""
     time_s: float = 0.0
+    """Wall time of ``stitch()`` (s)."""
     notes: list[str] = field(default_factory=list)
+    """What could not be recovered (frames left out, a mode without homographies)."""
 
 
 def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: float | None = None,
@@ -59,15 +60,20 @@ def opencv_stitch(images: list, mode: int = cv2.Stitcher_SCANS, confidence: floa
 
     Parameters
     ----------
-    images : list of (h, w, 3) uint8 frames (the same undistorted frames our stitcher gets).
-    mode : ``cv2.Stitcher_SCANS`` (default) or ``cv2.Stitcher_PANORAMA``.
-    confidence : optional ``panoConfidenceThresh`` (OpenCV's default 1.0 when None).
-    seed : OpenCV's global RNG is seeded with it before the stitcher runs (its RANSAC draws from that
-        RNG: unseeded, the same frames give different registrations from one call to the next).
+    images : list of (h, w, 3) uint8
+        Frames (the same undistorted frames our stitcher gets).
+    mode : int
+        ``cv2.Stitcher_SCANS`` (default) or ``cv2.Stitcher_PANORAMA``.
+    confidence : float or None
+        ``panoConfidenceThresh`` (OpenCV's default 1.0 when None).
+    seed : int
+        OpenCV's global RNG is seeded with it before the stitcher runs (its RANSAC draws from that RNG:
+        unseeded, the same frames give different registrations from one call to the next).
 
     Returns
     -------
-    :class:`PeerResult`; failures (status != OK, OpenCV exceptions) are reported, not raised.
+    PeerResult
+        Failures (status != OK, OpenCV exceptions) are reported in it, not raised.
     """
     st = cv2.Stitcher_create(mode)
     if confidence is not None:

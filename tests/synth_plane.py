@@ -8,12 +8,12 @@ camera-to-world pose, so the true homography between two undistorted frames is k
 (``R, t`` world-to-camera) and the true map from frame ``a`` to frame ``b`` is ``G_b G_a^-1``.
 
 This is test data, not a renderer: the radiometry is a plain texture lookup (no lights, no film). The
-real sequences come from ``simgi render``.
+real sequences come from ``simgi render``. :func:`write_dataset` stores a sequence as a dataset of
+format v1, so that the commands under test read it through the one dataset reader.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -243,44 +243,79 @@ def serpentine_sequence(n_frames: int = 30, size: tuple[int, int] = (250, 250), 
                              meta={"height_mm": height_mm, "step_mm": step_mm, "row_len": row_len})
 
 
-def write_dataset(seq: SyntheticSequence, root: str | Path, bit_depth: int = 10) -> Path:
-    """Write a synthetic sequence in the layout of dataset format v1 (the parts recon reads).
+class _PlaneFrames:
+    """A :class:`SyntheticSequence` with the interfaces the dataset writer takes (sequence and renderer).
 
-    Writes ``camera.json`` (K, dist, size, fps), ``poses.txt`` (TUM), ``rgb/NNNNNN.png`` (16-bit,
-    ``code << (16 - bit_depth)``) and ``depth/NNNNNN.png`` (16-bit, ``round(z_mm * 100)``), plus a
-    ``manifest.json`` that says it is synthetic test data (no checksums).
+    The frames are already rendered: ``render(i)`` hands out frame ``i`` as sensor codes, its depth and
+    the plane's normal; the renderer's variant is ``synthetic-plane`` (no Mitsuba).
+    """
+
+    variant = "synthetic-plane"
+
+    def __init__(self, seq: SyntheticSequence, bit_depth: int):
+        from types import SimpleNamespace
+
+        import trimesh
+
+        from simgi.camera import CameraModel
+
+        w, h = seq.size
+        self.seq = seq
+        self.camera = CameraModel(name="synthetic_plane", width=w, height=h, fps=seq.fps, pixel_size_um=3.0,
+                                  K=tuple(tuple(float(v) for v in row) for row in seq.K),
+                                  dist=tuple(float(v) for v in seq.dist), vignetting=(0.0, 0.0, 0.0),
+                                  noise=False, bit_depth=bit_depth)
+        self.n_frames = len(seq.images)
+        self.times = np.arange(self.n_frames) / seq.fps
+        self.poses = np.asarray(seq.poses, np.float64)
+        self.wave = None
+        quad = np.array([[-500.0, -500, 0], [500, -500, 0], [500, 500, 0], [-500, 500, 0]])  # the wall, mm
+        self.anatomy = SimpleNamespace(kind="open", mesh=trimesh.Trimesh(quad, [[0, 1, 2], [0, 2, 3]], process=False))
+
+    def describe(self) -> dict:
+        """What is rendered, for the manifest."""
+        return {"variant": self.variant, "scene": "textured plane z = 0, texture lookup (test data)"}
+
+    def render(self, i: int):
+        """Frame ``i`` as the writer's FrameTruth-like record (codes, depth, normals, no specular)."""
+        from types import SimpleNamespace
+
+        top = 2 ** self.camera.bit_depth - 1
+        bgr = self.seq.images[i]
+        codes = np.round(bgr[..., ::-1].astype(np.float64) / 255 * top).astype(np.uint16)
+        depth = np.asarray(self.seq.depths[i], np.float64)
+        n_cam = np.linalg.inv(self.poses[i])[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        normals = np.where((depth > 0)[..., None], n_cam, 0.0).astype(np.float32)
+        return SimpleNamespace(rgb=codes, clean=codes, depth_mm=depth.astype(np.float32), normals=normals,
+                               specular=np.zeros(depth.shape, bool), albedo=None)
+
+
+def write_dataset(seq: SyntheticSequence, root: str | Path, bit_depth: int = 10) -> Path:
+    """Write a synthetic sequence as a dataset (format v1) with :func:`simgi.dataset.render_dataset`.
+
+    The images become ``bit_depth``-bit sensor codes (``round(value / 255 * (2**bit_depth - 1))``, which
+    :func:`recon.frames.codes_to_bgr8` maps back to the same 8-bit values), the depth is quantised to
+    the format's 0.01 mm, the camera has no vignetting and no noise.
+
+    Parameters
+    ----------
+    seq : SyntheticSequence
+        The frames and their ground truth.
+    root : str or Path
+        Output folder (absent or empty).
+    bit_depth : int
+        Sensor bit depth of the stored codes.
 
     Returns
     -------
-    Path of the folder.
+    Path
+        The folder, readable by :func:`simgi.dataset.open`.
     """
-    from simgi.io import atomic_write_bytes, atomic_write_text
+    from simgi.config import load_scene
+    from simgi.dataset import render_dataset
 
     root = Path(root)
-    (root / "rgb").mkdir(parents=True, exist_ok=True)
-    (root / "depth").mkdir(parents=True, exist_ok=True)
-    w, h = seq.size
-    cam = {"name": "synthetic_plane", "width": w, "height": h, "fps": seq.fps, "bit_depth": bit_depth,
-           "K": seq.K.tolist(), "dist": seq.dist.tolist(), "dist_model": "opencv_brown_conrady_k1k2p1p2k3"}
-    atomic_write_text(root / "camera.json", json.dumps(cam, indent=2))
-    lines = []
-    for i, (img, dep, T) in enumerate(zip(seq.images, seq.depths, seq.poses, strict=True)):
-        code = np.round(img.astype(np.float64) / 255 * (2 ** bit_depth - 1)).astype(np.uint16)
-        ok, buf = cv2.imencode(".png", code << (16 - bit_depth))
-        atomic_write_bytes(root / "rgb" / f"{i:06d}.png", buf.tobytes())
-        ok, buf = cv2.imencode(".png", np.round(dep * 100).astype(np.uint16))
-        atomic_write_bytes(root / "depth" / f"{i:06d}.png", buf.tobytes())
-        q = _rot_to_quat(T[:3, :3])
-        lines.append(f"{i / seq.fps:.6f} " + " ".join(f"{c:.9f}" for c in (*T[:3, 3], *q)))
-    atomic_write_text(root / "poses.txt", "\n".join(lines) + "\n")
-    atomic_write_text(root / "manifest.json", json.dumps(
-        {"format_version": 1, "generator": "recon.stitch_synth (synthetic plane, test data)",
-         "frames": [f"{i:06d}" for i in range(len(seq.images))], "depth_scale_mm": 0.01}, indent=2))
+    frames = _PlaneFrames(seq, bit_depth)
+    render_dataset(load_scene(None, ["seed=0"]), root, frames=frames.n_frames, quiet=True, albedo=False,
+                   overlap=False, sequence_factory=lambda cfg, n: frames, renderer_factory=lambda s: s)
     return root
-
-
-def _rot_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix to unit quaternion ``(qx, qy, qz, qw)`` with ``qw >= 0``."""
-    from scipy.spatial.transform import Rotation
-
-    return tuple(float(c) for c in Rotation.from_matrix(R).as_quat(canonical=True))

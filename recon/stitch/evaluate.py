@@ -15,11 +15,13 @@ import time
 import numpy as np
 
 from recon.correspondence import score_homographies
-from recon.stitch import StitchParams, stitch
-from recon.stitch_peer import opencv_stitch
+from recon.stitch.params import StitchParams
+from recon.stitch.peer import opencv_stitch
+from recon.stitch.stitcher import stitch
 
 
 def _score(H: dict, depths: list, poses: np.ndarray, K: np.ndarray, dist: np.ndarray, size, K_new) -> dict:
+    """:func:`recon.correspondence.score_homographies` without its per-pair table."""
     sc = score_homographies(H, depths, poses, K, dist, size, K_new)
     sc.pop("pair_table", None)
     return sc
@@ -32,12 +34,33 @@ def compare_on_group(frames: list, masks: list, K_new: np.ndarray, depths: list,
 
     Parameters
     ----------
-    frames, masks : undistorted frames (uint8) and valid masks; K_new : their camera.
-    depths, poses, K, dist : ground truth on the raw raster (see :func:`score_homographies`).
+    frames : list of (h, w, 3) uint8
+        Undistorted frames.
+    masks : list of (h, w) uint8
+        Their valid-pixel masks.
+    K_new : (3, 3) float
+        Camera of the undistorted frames (px).
+    depths : list of (h, w) float
+        True z-depth (mm) on the raw raster.
+    poses : (n, 4, 4) float
+        True ``T_wc`` (mm).
+    K : (3, 3) float
+        Raw camera intrinsics (px).
+    dist : (5,) float or None
+        Raw camera distortion.
+    n : int
+        Frames of the group (the first ``n``).
+    params : StitchParams or None
+        Our stitcher's parameters (default: with blending).
+    peer : bool
+        Also run OpenCV's stitcher.
+    rng : int
+        Seed of our stitcher.
 
     Returns
     -------
-    dict with ``n``, ``ours`` and ``peer`` (each: ok, registered, time_s, rms_px, rms_mm, pairs, ...).
+    dict
+        ``n``, ``ours`` and ``peer`` (each: ok, registered, time_s, rms_px, rms_mm, pairs, ...).
     Where the two register different frames, ``ours["common"]`` holds our error over the pairs among the
     frames both registered (``frames``, ``rms_px``, ``rms_mm``, ``pairs``: the same full-sequence maps,
     fewer pairs scored), and ``peer["common"]`` the peer's there when it registered frames we did not.

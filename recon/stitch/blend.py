@@ -1,0 +1,78 @@
+"""Multi-band blending of the registered frames into the mosaic (Brown & Lowe's step 7).
+
+Each mosaic pixel goes to the frame whose warped distance to its own border is largest there (seams
+between frames: the maximum-weight assignment), and ``cv2.detail_MultiBandBlender`` blends each frequency
+band across the seams over a width that grows with the band's scale, so that exposure steps and small
+misregistrations are smoothed without blurring the detail.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from recon.stitch.models import frame_corners
+
+
+def blend_mosaic(images: list, masks: list, homographies: list, size: tuple[int, int], bands: int = 5
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Warp frames into the mosaic and blend them with ``cv2.detail_MultiBandBlender``.
+
+    Each mosaic pixel is assigned to the frame whose warped distance-to-border is largest there (seams
+    between frames, Brown & Lowe); the multi-band blender smooths each band across the seams.
+
+    Parameters
+    ----------
+    images : list of (h, w, 3) uint8
+        Undistorted frames.
+    masks : list of (h, w) uint8
+        Valid-pixel masks of the frames.
+    homographies : list of (3, 3) float
+        Frame pixels -> mosaic pixels.
+    size : (int, int)
+        (width, height) of the mosaic (px).
+    bands : int
+        Bands of the multi-band blender.
+
+    Returns
+    -------
+    mosaic : (height, width, 3) uint8
+        The blended mosaic.
+    mask : (height, width) uint8
+        255 where a frame covers the mosaic.
+    """
+    W, H = size
+    best = np.zeros((H, W), np.float32)
+    owner = np.full((H, W), -1, np.int32)
+    rois = []
+    for k, (im, m, Hk) in enumerate(zip(images, masks, homographies, strict=True)):
+        h, w = im.shape[:2]
+        c = cv2.perspectiveTransform(frame_corners(w, h).reshape(-1, 1, 2), Hk).reshape(-1, 2)
+        x0, y0 = np.maximum(np.floor(c.min(0)).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(c.max(0)).astype(int) + 1, [W, H])
+        if x1 <= x0 or y1 <= y0:
+            rois.append(None)
+            continue
+        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], np.float64) @ Hk
+        dist = cv2.distanceTransform((m > 0).astype(np.uint8), cv2.DIST_L2, 3).astype(np.float32) + 1e-3
+        dw = cv2.warpPerspective(dist * (m > 0), T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        sub = best[y0:y1, x0:x1]
+        upd = dw > sub
+        sub[upd] = dw[upd]
+        owner[y0:y1, x0:x1][upd] = k
+        rois.append((x0, y0, x1, y1, T))
+    blender = cv2.detail_MultiBandBlender(0, bands)
+    blender.prepare((0, 0, W, H))
+    for k, roi in enumerate(rois):
+        if roi is None:
+            continue
+        x0, y0, x1, y1, T = roi
+        warped = cv2.warpPerspective(images[k], T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REFLECT)
+        seam = (owner[y0:y1, x0:x1] == k).astype(np.uint8) * 255
+        if not seam.any():
+            continue
+        blender.feed(warped.astype(np.int16), seam, (int(x0), int(y0)))
+    dst, dmask = blender.blend(None, None)
+    out = np.clip(dst, 0, 255).astype(np.uint8)
+    return out, dmask

@@ -1,0 +1,449 @@
+"""Matching frames for the stitcher: features, candidate pairs, RANSAC-checked pairs and loop pairs.
+
+1. Features per frame (any method of :mod:`recon.features`); frames with too few are reported and left out.
+2. Candidate pairs (Brown & Lowe): every descriptor votes for the frames holding its nearest neighbours
+   (FLANN over all frames); each frame keeps the ``candidates`` frames with most votes, plus its successor
+   in the sequence (consecutive frames of a capsule video nearly always overlap).
+3. RANSAC homography per candidate pair; the pair is accepted when its inliers exceed
+   ``alpha + beta * matches`` (Brown & Lowe's probabilistic check) and ``min_inliers``.
+
+Loop pairs come later, once an adjusted mosaic says which registered frames overlap: guided matching
+compares each feature only with the features near where the mosaic puts it (:func:`guided_pair`), which
+finds the matches of far-apart frames that the candidate search, mostly sequence neighbours, missed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from recon.features import RATIO, available_methods, detect_and_describe, match_descriptors, ransac_homography
+from recon.stitch.models import hom_apply, overlap_fraction
+from recon.stitch.params import StitchParams
+
+
+@dataclass
+class Pair:
+    """An accepted pair of frames and the matches it gives the adjustment."""
+
+    a: int
+    """First frame (index into the stitched frames), ``a < b`` for pairs of the candidate search."""
+    b: int
+    """Second frame."""
+    matches: int
+    """Descriptor matches before RANSAC (or within the guided radius)."""
+    inliers: int
+    """Matches consistent with ``H``."""
+    H: np.ndarray
+    """(3, 3) map from frame-a to frame-b pixels: RANSAC's, or the mosaic's for a guided pair."""
+    pa: np.ndarray
+    """(m, 2) float64 px in frame a of the matches kept for the adjustment."""
+    pb: np.ndarray
+    """(m, 2) float64 px in frame b of the same matches."""
+    guided: bool = False
+    """Matched around the mosaic's prediction (loop pair or re-matched pair) rather than by RANSAC."""
+
+
+@dataclass
+class FrameMatches:
+    """Stages 1-3 of the stitcher (features, candidate pairs, RANSAC-checked pairs), reusable across runs."""
+
+    pts: dict[int, np.ndarray]
+    """{frame: (k, 2) float64 px} feature positions."""
+    descs: dict[int, np.ndarray]
+    """{frame: (k, d) descriptors}."""
+    norm: int
+    """Descriptor norm (``cv2.NORM_L2`` or ``cv2.NORM_HAMMING``)."""
+    pairs: list[Pair]
+    """Accepted pairs (loop pairs found later are appended)."""
+    tested: set[tuple[int, int]]
+    """Every frame pair matched so far, ``(a, b)``."""
+    unregistered: dict[int, str]
+    """{frame: reason} for frames left out here (too few features)."""
+    timings: dict[str, float]
+    """Seconds per stage."""
+    trees: dict = field(default_factory=dict)
+    """k-d trees of feature positions per frame (guided matching), built on demand."""
+
+
+def valid_mask(image: np.ndarray, erode_px: int = 3) -> np.ndarray:
+    """Pixels carrying image content (not the black fill of undistortion or of a missing texture).
+
+    The mask is eroded so that features on the border of the fill, whose descriptors see the edge, are
+    not detected.
+
+    Parameters
+    ----------
+    image : (h, w) or (h, w, 3) uint8
+        A frame.
+    erode_px : int
+        Erosion radius (px).
+
+    Returns
+    -------
+    (h, w) uint8 0/255.
+    """
+    g = image if image.ndim == 2 else image.max(axis=2)
+    m = (g > 0).astype(np.uint8) * 255
+    if erode_px > 0:
+        m = cv2.erode(m, np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8))
+    return m
+
+
+def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int) -> set[tuple[int, int]]:
+    """Frames with most nearest-neighbour votes for each frame (Brown & Lowe), plus sequence successors.
+
+    Parameters
+    ----------
+    descs : dict of int to (k, d) array
+        Descriptors per frame.
+    norm : int
+        Descriptor norm (Hamming descriptors use an LSH index).
+    candidates : int
+        Frames kept per frame.
+
+    Returns
+    -------
+    set of (a, b) with ``a < b``.
+    """
+    ids = sorted(descs)
+    pairs = {(a, b) for a, b in zip(ids[:-1], ids[1:], strict=True)}
+    if len(ids) < 3:
+        return pairs
+    if norm == cv2.NORM_HAMMING:
+        matcher = cv2.FlannBasedMatcher(dict(algorithm=6, table_number=6, key_size=12, multi_probe_level=1),
+                                        dict(checks=32))
+    else:
+        matcher = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=48))
+    matcher.add([descs[i] for i in ids])
+    matcher.train()
+    k = min(5, len(ids))
+    for qi, i in enumerate(ids):
+        votes = np.zeros(len(ids))
+        for ms in matcher.knnMatch(descs[i], k=k):
+            for m in ms:
+                if m.imgIdx != qi:
+                    votes[m.imgIdx] += 1
+        for b in np.argsort(-votes)[:candidates]:
+            if votes[b] > 0:
+                j = ids[int(b)]
+                pairs.add((min(i, j), max(i, j)))
+    return pairs
+
+
+def spread_subset(pts: np.ndarray, idx: np.ndarray, k: int, cells: int, rng: np.random.Generator) -> np.ndarray:
+    """At most ``k`` of the indices ``idx``, spread over a ``cells x cells`` grid of the points' bounding box.
+
+    Round robin over the cells (random within a cell), so that a textured corner does not outvote the rest
+    of the overlap in the adjustment.
+
+    Parameters
+    ----------
+    pts : (n, 2) float
+        Points (px).
+    idx : (j,) int
+        Candidate indices into ``pts``.
+    k : int
+        How many to keep.
+    cells : int
+        Grid cells per side; 0: a uniformly random subset.
+    rng : numpy.random.Generator
+        Random choice within cells.
+
+    Returns
+    -------
+    (min(j, k),) int, sorted.
+    """
+    if len(idx) <= k:
+        return idx
+    if cells <= 0:
+        return rng.choice(idx, k, replace=False)
+    q = pts[idx]
+    lo, hi = q.min(0), q.max(0)
+    c = np.minimum(((q - lo) / np.maximum(hi - lo, 1e-9) * cells).astype(int), cells - 1)
+    cell = c[:, 1] * cells + c[:, 0]
+    order = rng.permutation(len(idx))
+    cell_o = cell[order]
+    # rank of each point within its cell (in the random order): take all rank-0 points first, then rank 1...
+    srt = np.argsort(cell_o, kind="stable")
+    starts = np.searchsorted(cell_o[srt], cell_o[srt], side="left")
+    rank = np.empty(len(idx), int)
+    rank[srt] = np.arange(len(idx)) - starts
+    pick = order[np.lexsort((rng.random(len(idx)), rank))[:k]]
+    return idx[np.sort(pick)]
+
+
+def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random.Generator) -> Pair | None:
+    """Descriptor matching, RANSAC and the Brown-Lowe check of frames ``a`` and ``b``.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames; the pair is added to ``fm.tested``.
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    p : StitchParams
+        ``ransac_px``, ``min_inliers``, ``alpha``, ``beta``, ``max_matches_per_pair``, ``match_cells``.
+    rng : numpy.random.Generator
+        RANSAC and match subsampling.
+
+    Returns
+    -------
+    Pair or None
+        The accepted pair, None when it fails the check.
+    """
+    fm.tested.add((a, b))
+    m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True)
+    if len(m) < 4:
+        return None
+    qa, qb = fm.pts[a][m[:, 0]], fm.pts[b][m[:, 1]]
+    H, inl = ransac_homography(qa, qb, p.ransac_px, rng)
+    ni = int(inl.sum())
+    if H is None or ni < p.min_inliers or ni <= p.alpha + p.beta * len(m):
+        return None
+    sel = spread_subset(qa, np.flatnonzero(inl), p.max_matches_per_pair, p.match_cells, rng)
+    return Pair(a, b, int(len(m)), ni, H, qa[sel], qb[sel])
+
+
+def _nearest_by_descriptor(fm: FrameMatches, a: int, b: int, inside: np.ndarray, pred: np.ndarray, r: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Lowe's ratio test among the features of ``b`` within ``r`` px of ``pred``: (ia, ib) matched indices."""
+    from scipy.spatial import cKDTree
+
+    qb_all = fm.pts[b]
+    if b not in fm.trees:
+        fm.trees[b] = cKDTree(qb_all)
+    k = min(8, len(qb_all))
+    dist, nb = fm.trees[b].query(pred[inside], k=k, distance_upper_bound=r)
+    ok = np.isfinite(dist)
+    nb = np.where(ok, nb, 0)
+    if fm.norm == cv2.NORM_L2:
+        da = fm.descs[a][inside].astype(np.float32)
+        dd = np.linalg.norm(fm.descs[b][nb].astype(np.float32) - da[:, None, :], axis=2)
+    else:
+        x = np.bitwise_xor(fm.descs[b][nb], fm.descs[a][inside][:, None, :])
+        dd = np.unpackbits(x, axis=2).sum(axis=2).astype(np.float32)
+    dd = np.where(ok, dd, np.inf)
+    o = np.argsort(dd, axis=1)
+    best = np.take_along_axis(dd, o[:, :1], 1)[:, 0]
+    second = np.take_along_axis(dd, o[:, 1:2], 1)[:, 0] if k > 1 else np.full(len(best), np.inf)
+    good = np.isfinite(best) & (best < RATIO * second)
+    return inside[good], np.take_along_axis(nb, o[:, :1], 1)[:, 0][good]
+
+
+def guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[int, int], p: StitchParams,
+                rng: np.random.Generator, cap: int | None = None) -> Pair | None:
+    """Guided matching of frames ``a`` and ``b`` around the mosaic's map ``Hm``.
+
+    Each feature of ``a`` is compared only with the features of ``b`` within ``loop_radius_px`` of where
+    ``Hm`` puts it (Lowe's ratio test among those); a RANSAC homography at the loose ``loop_ransac_px``
+    then removes wrong matches but keeps the parallax of a long baseline (a 3-px RANSAC keeps one depth
+    layer of a wall with relief, which biases the mosaic against the pair's whole overlap).
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames; the pair is added to ``fm.tested``.
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    Hm : (3, 3) float
+        The mosaic's map from frame-a to frame-b pixels.
+    size : (int, int)
+        (width, height) of the frames (px).
+    p : StitchParams
+        ``loop_radius_px``, ``loop_ransac_px``, ``min_inliers``, ``loop_matches_per_pair``.
+    rng : numpy.random.Generator
+        RANSAC seed and match subsampling.
+    cap : int or None
+        Matches kept (default ``loop_matches_per_pair``).
+
+    Returns
+    -------
+    Pair or None
+        With ``guided=True`` and ``H = Hm``; None with fewer than ``min_inliers`` matches.
+    """
+    fm.tested.add((a, b))
+    qa_all, qb_all = fm.pts[a], fm.pts[b]
+    pred = hom_apply(np.repeat(Hm[None], len(qa_all), 0), qa_all)
+    w, h = size
+    r = p.loop_radius_px
+    inside = np.flatnonzero((pred[:, 0] > -r) & (pred[:, 0] < w + r) & (pred[:, 1] > -r) & (pred[:, 1] < h + r))
+    if len(inside) < p.min_inliers or len(qb_all) < 2:
+        return None
+    ia, ib = _nearest_by_descriptor(fm, a, b, inside, pred, r)
+    if len(ia) < p.min_inliers:
+        return None
+    n_m = len(ia)
+    if p.loop_ransac_px > 0:
+        # plain RANSAC: guided matches are mostly right, so it stops after a few iterations
+        cv2.setRNGSeed(int(rng.integers(2 ** 31)))
+        H, inl = cv2.findHomography(qa_all[ia], qb_all[ib], cv2.RANSAC, p.loop_ransac_px, maxIters=500)
+        if H is None or inl is None or inl.sum() < p.min_inliers:
+            return None
+        inl = inl.ravel() > 0
+        ia, ib = ia[inl], ib[inl]
+    sel = spread_subset(qa_all, np.arange(len(ia)), cap or p.loop_matches_per_pair, 0, rng)
+    return Pair(a, b, int(n_m), int(len(ia)), Hm, qa_all[ia[sel]], qb_all[ib[sel]], guided=True)
+
+
+def match_frames(images: list, params: StitchParams | None = None, masks: list | None = None,
+                 rng: np.random.Generator | int | None = 0, progress: bool = False) -> FrameMatches:
+    """Stages 1-3 of the stitcher: features per frame, candidate pairs, RANSAC and the pair check.
+
+    Parameters
+    ----------
+    images : list of (h, w, 3) uint8
+        Undistorted frames.
+    params : StitchParams or None
+        Defaults when None.
+    masks : list of (h, w) uint8 or None
+        Valid-pixel masks (default: :func:`valid_mask`, the non-black pixels).
+    rng : numpy.random.Generator, int or None
+        RANSAC and match subsampling.
+    progress : bool
+        Progress bars.
+
+    Returns
+    -------
+    FrameMatches
+
+    Raises
+    ------
+    ValueError
+        An unknown feature method.
+    """
+    from tqdm import tqdm
+
+    p = params or StitchParams()
+    rng = np.random.default_rng(rng)
+    t0 = time.perf_counter()
+    methods = available_methods()
+    if p.method not in methods:
+        raise ValueError(f"unknown feature method '{p.method}': expected one of {', '.join(methods)}")
+    method = methods[p.method]
+    masks = masks if masks is not None else [valid_mask(im) for im in images]
+    unregistered: dict[int, str] = {}
+    pts, descs = {}, {}
+    for i in tqdm(range(len(images)), disable=not progress, desc="features"):
+        q, d = detect_and_describe(images[i], method, masks[i], max_features=p.max_features,
+                                   spread_cells=p.feature_cells)
+        if d is None or len(q) < p.min_features:
+            unregistered[i] = f"too few features ({len(q)} < {p.min_features}: no texture or blur)"
+            continue
+        pts[i], descs[i] = q.astype(np.float64), d
+    fm = FrameMatches(pts, descs, method.norm, [], set(), unregistered, {})
+    fm.timings["features_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    cand = candidate_pairs(descs, method.norm, p.candidates) if descs else set()
+    for a, b in tqdm(sorted(cand), disable=not progress, desc="pairs"):
+        q = match_pair(fm, a, b, p, rng)
+        if q is not None:
+            fm.pairs.append(q)
+    fm.timings["matching_s"] = time.perf_counter() - t1
+    return fm
+
+
+def loop_pairs(fm: FrameMatches, G: np.ndarray, comp: list[int], size: tuple[int, int], p: StitchParams,
+               rng: np.random.Generator, progress: bool = False) -> list[Pair]:
+    """Pairs of registered frames that the adjusted mosaic says overlap and that were never matched.
+
+    Found by guided matching (``loop_guided``) or by full matching whose RANSAC map must agree with the
+    mosaic's (a guard against repeated texture); every pair found is also appended to ``fm.pairs``.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features and the pairs tested so far.
+    G : (nc, 3, 3) float
+        Plane-to-pixel matrices of the mosaic's frames, in the order of ``comp``.
+    comp : list of int
+        The mosaic's frames.
+    size : (int, int)
+        (width, height) of the frames (px).
+    p : StitchParams
+        ``loop_min_overlap``, ``loop_guided``, ``loop_radius_px`` and the matching parameters.
+    rng : numpy.random.Generator
+        Matching randomness.
+    progress : bool
+        A progress bar.
+
+    Returns
+    -------
+    list of Pair
+        The new pairs.
+    """
+    from tqdm import tqdm
+
+    w, h = size
+    nc = len(comp)
+    ia, ib = np.triu_indices(nc, 1)
+    ov = overlap_fraction(G[ib] @ np.linalg.inv(G[ia]), w, h)
+    todo = [(a, b) for a, b, o in zip(ia, ib, ov, strict=True)
+            if o >= p.loop_min_overlap and (comp[a], comp[b]) not in fm.tested]
+    new = []
+    for ka, kb in tqdm(todo, disable=not progress, desc="loop pairs"):
+        a, b = comp[ka], comp[kb]
+        Hm = G[kb] @ np.linalg.inv(G[ka])
+        if p.loop_guided:
+            q = guided_pair(fm, a, b, Hm, size, p, rng)
+        else:
+            q = match_pair(fm, a, b, p, rng)
+            if q is not None:
+                pred = hom_apply(np.repeat(Hm[None], len(q.pa), 0), q.pa)
+                if np.median(np.linalg.norm(pred - q.pb, axis=1)) > p.loop_radius_px:
+                    q = None
+        if q is not None:
+            new.append(q)
+            fm.pairs.append(q)
+    return new
+
+
+def rematch_pairs(fm: FrameMatches, pairs: list[Pair], G: np.ndarray, loc: dict[int, int], size: tuple[int, int],
+                  p: StitchParams, rng: np.random.Generator) -> tuple[list[Pair], int]:
+    """The RANSAC pairs again, by guided matching around the mosaic.
+
+    Their 3-px RANSAC inliers keep one depth layer of a wide baseline; the guided matches keep the whole
+    overlap, parallax included.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames.
+    pairs : list of Pair
+        The pairs of the adjustment (not changed).
+    G : (nc, 3, 3) float
+        Plane-to-pixel matrices of the mosaic's frames.
+    loc : dict of int to int
+        Frame -> row of ``G``.
+    size : (int, int)
+        (width, height) of the frames (px).
+    p : StitchParams
+        ``max_matches_per_pair`` caps the matches kept; the guided-matching parameters.
+    rng : numpy.random.Generator
+        Matching randomness.
+
+    Returns
+    -------
+    pairs : list of Pair
+        ``pairs`` with every re-matched pair replaced (``guided=True``).
+    n : int
+        How many were re-matched.
+    """
+    out, n = list(pairs), 0
+    for k, q in enumerate(pairs):
+        if q.guided:
+            continue
+        Hm = G[loc[q.b]] @ np.linalg.inv(G[loc[q.a]])
+        g = guided_pair(fm, q.a, q.b, Hm, size, p, rng, p.max_matches_per_pair)
+        if g is not None:
+            out[k] = dataclasses.replace(q, pa=g.pa, pb=g.pb, guided=True)
+            n += 1
+    return out, n
