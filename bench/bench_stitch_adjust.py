@@ -26,6 +26,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import cv2  # noqa: E402
+
 from recon.correspondence import score_homographies  # noqa: E402
 from recon.stitch import StitchParams, prepare_frames, stitch  # noqa: E402
 
@@ -44,7 +46,7 @@ def _old_module(rev: str):
     return mod
 
 
-def _cases(dataset: str | None, frames: str) -> list[dict]:
+def _cases(dataset: str | None, frames: str, synthetic: bool = True) -> list[dict]:
     from tests.synth_plane import serpentine_sequence
 
     dist = (-0.30, 0.08, 4e-4, -3e-4, 0.0)
@@ -57,6 +59,8 @@ def _cases(dataset: str | None, frames: str) -> list[dict]:
     fr, ms, K_new = prepare_frames(d.images, d.K, d.dist, alpha=0.5)
     out.append({"name": "synthetic distorted, 12 frames, plane", "images": fr, "K_new": K_new, "masks": ms,
                 "truth": (d.depths, d.poses, d.K, d.dist, d.size), "model": "plane"})
+    if not synthetic:
+        out = []
     if dataset:
         from recon.frames import read_frames
 
@@ -70,6 +74,7 @@ def _cases(dataset: str | None, frames: str) -> list[dict]:
 def _run(fn, params, case: dict, repeats: int) -> dict:
     best = None
     for _ in range(repeats):
+        cv2.setRNGSeed(0)  # the revision loaded from git does not reset OpenCV's RNG itself
         r = fn(case["images"], case["K_new"], params, case["masks"], rng=0)
         t = r.metrics["timings"]["adjustment_s"]
         if best is None or t < best[0]:
@@ -87,13 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", default=None, help="a rendered dataset (format v1) to add as a case")
     ap.add_argument("--frames", default="0:30", help="frames of --dataset (A:B)")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--adjusters", default=",".join(ADJUSTERS), help="comma list of adjusters to run")
+    ap.add_argument("--no-synthetic", action="store_true", help="only the --dataset case")
     a = ap.parse_args(argv)
     old = _old_module(a.old_rev) if a.old_rev else None
     rows = ["| case | adjuster | registered | true RMS px (pairs) | transfer RMS px | adjustment s |",
             "|---|---|---|---|---|---|"]
-    for case in _cases(a.dataset, a.frames):
+    for case in _cases(a.dataset, a.frames, not a.no_synthetic):
         runs = [(f"`{adj}`", stitch, StitchParams(model=case["model"], blend=False, adjuster=adj))
-                for adj in ADJUSTERS]
+                for adj in a.adjusters.split(",")]
         if old is not None:
             runs.insert(0, (f"{a.old_rev} `recon/stitch.py`", old.stitch,
                             old.StitchParams(model=case["model"], blend=False)))

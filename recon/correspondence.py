@@ -38,7 +38,12 @@ def pixels_to_normalized(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
 
     Parameters
     ----------
-    uv : (n, 2) float px; K : (3, 3); dist : (5,) or None.
+    uv : (n, 2) float
+        Pixels (px).
+    K : (3, 3) float
+        Intrinsics (px).
+    dist : (5,) float or None
+        Brown-Conrady distortion of the pixels; None or zero: pinhole.
 
     Returns
     -------
@@ -59,7 +64,12 @@ def project_points(X: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.
 
     Parameters
     ----------
-    X : (n, 3) float, mm, camera frame.
+    X : (n, 3) float
+        Points in the camera frame (mm).
+    K : (3, 3) float
+        Intrinsics (px).
+    dist : (5,) float or None
+        Brown-Conrady distortion; None or zero: pinhole.
 
     Returns
     -------
@@ -81,7 +91,12 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, jump_rel: float = DEPTH_JUMP
 
     Parameters
     ----------
-    depth : (h, w) float, mm, 0 = no surface; uv : (n, 2) float px on the same raster.
+    depth : (h, w) float
+        z-depth (mm), 0 = no surface.
+    uv : (n, 2) float
+        Pixels (px) on the same raster.
+    jump_rel : float
+        Largest relative spread of the 4 neighbours (a larger one is a depth edge).
 
     Returns
     -------
@@ -116,15 +131,16 @@ def relative_pose(T_wc_a: np.ndarray, T_wc_b: np.ndarray) -> np.ndarray:
 class Correspondences:
     """True correspondences of pixels of frame a in frame b.
 
-    uv_a : (n, 2) float64 px in the output pixel space of frame a.
-    uv_b : (n, 2) float64 px in the output pixel space of frame b (nan where not visible in b).
-    z_a, z_b : (n,) float64 mm, z-depth of the surface point in a and in b.
     """
 
     uv_a: np.ndarray
+    """(n, 2) float64 px in the output pixel space of frame a."""
     uv_b: np.ndarray
+    """(n, 2) float64 px in the output pixel space of frame b (nan where not visible in b)."""
     z_a: np.ndarray
+    """(n,) float64 z-depth (mm) of the surface point in frame a."""
     z_b: np.ndarray
+    """(n,) float64 z-depth (mm) of the same point in frame b (nan where not visible)."""
 
     @property
     def valid(self) -> np.ndarray:
@@ -132,6 +148,7 @@ class Correspondences:
         return np.isfinite(self.uv_b).all(1) & np.isfinite(self.z_b)
 
     def subset(self, mask: np.ndarray) -> Correspondences:
+        """The correspondences selected by ``mask`` ((n,) bool or indices)."""
         return Correspondences(self.uv_a[mask], self.uv_b[mask], self.z_a[mask], self.z_b[mask])
 
 
@@ -144,14 +161,29 @@ def true_correspondences(uv_a: np.ndarray, depth_a: np.ndarray, K: np.ndarray, d
 
     Parameters
     ----------
-    uv_a : (n, 2) float px on the depth raster of frame a (distorted by ``dist``).
-    depth_a : (h, w) float z-depth of frame a, mm (0 = none); depth_b likewise for frame b (optional,
-        enables the occlusion test).
-    K, dist : intrinsics and distortion of the raw (depth) raster; dist None = pinhole.
-    T_wc_a, T_wc_b : (4, 4) camera-to-world poses, mm.
-    size : (width, height) of the images (points projected outside are invalid).
-    K_out, dist_out : pixel space of the result: default the raw space (``K``, ``dist``); pass
-        ``dist_out=None`` (and ``K_out``, default ``K``) for undistorted pinhole pixels.
+    uv_a : (n, 2) float
+        Pixels (px) on the depth raster of frame a (distorted by ``dist``).
+    depth_a : (h, w) float
+        z-depth of frame a (mm, 0 = none).
+    K : (3, 3) float
+        Intrinsics of the raw (depth) raster (px).
+    dist : (5,) float or None
+        Distortion of the raw raster; None: pinhole.
+    T_wc_a : (4, 4) float
+        Camera-to-world pose of frame a (mm).
+    T_wc_b : (4, 4) float
+        Camera-to-world pose of frame b (mm).
+    size : (int, int)
+        (width, height) of the images (points projected outside are invalid).
+    depth_b : (h, w) float or None
+        z-depth of frame b (mm); given, it enables the occlusion test.
+    K_out : (3, 3) float or None
+        Intrinsics of the result's pixel space (default ``K``).
+    dist_out : (5,) float, None or "same"
+        Distortion of the result's pixel space: ``"same"`` (default) is ``dist``; None gives undistorted
+        pinhole pixels.
+    occlusion_rel : float
+        Relative depth agreement in b for a point to count as seen.
 
     Returns
     -------
@@ -203,12 +235,21 @@ def homography_errors(H_a: np.ndarray, H_b: np.ndarray, corr: Correspondences, f
 
     Parameters
     ----------
-    H_a, H_b : (3, 3) float, frame pixels -> mosaic pixels (same pixel space as ``corr``).
-    corr : valid true correspondences; f_px : focal length of the pixel space (px).
+    H_a : (3, 3) float
+        Frame-a pixels -> mosaic pixels (same pixel space as ``corr``).
+    H_b : (3, 3) float
+        Frame-b pixels -> mosaic pixels.
+    corr : Correspondences
+        Valid true correspondences.
+    f_px : float
+        Focal length of the pixel space (px).
 
     Returns
     -------
-    err_px : (n,) float64 px; err_mm : (n,) float64 mm on the wall (``err_px * z_b / f_px``).
+    err_px : (n,) float64
+        px.
+    err_mm : (n,) float64
+        mm on the wall (``err_px * z_b / f_px``).
     """
     M = np.linalg.inv(np.asarray(H_b, np.float64)) @ np.asarray(H_a, np.float64)
     pred = transfer(M, corr.uv_a)
@@ -234,10 +275,28 @@ def score_homographies(homographies: dict[int, np.ndarray], depths: list, poses:
 
     Parameters
     ----------
-    homographies : {frame index: (3, 3)} undistorted pixels of that frame -> mosaic pixels.
-    depths : list of (h, w) float z-depth, mm, on the distorted raster, indexed like ``poses``.
-    poses : (n, 4, 4) ``T_wc``; K, dist : the raw camera; K_out : the undistorted camera (default K).
-    size : (width, height); step : grid spacing (px) of the sampled pixels.
+    homographies : dict of int to (3, 3) float
+        Undistorted pixels of each frame -> mosaic pixels.
+    depths : list of (h, w) float
+        z-depth (mm) on the distorted raster, indexed like ``poses``.
+    poses : (n, 4, 4) float
+        ``T_wc`` (mm).
+    K : (3, 3) float
+        Raw camera intrinsics (px).
+    dist : (5,) float or None
+        Raw camera distortion.
+    size : (int, int)
+        (width, height) of the frames (px).
+    K_out : (3, 3) float or None
+        The undistorted camera (default ``K``).
+    step : int
+        Grid spacing (px) of the sampled pixels.
+    min_points : int
+        Grid pixels of a seen in b for a pair to count as overlapping.
+    max_pairs : int or None
+        Score a random subset of this many pairs.
+    rng : numpy.random.Generator, int or None
+        The subset's randomness.
 
     Returns
     -------
@@ -276,6 +335,27 @@ def homography_floor(frames: list[int], depths: list, poses: np.ndarray, K: np.n
     """The smallest pairwise error any frame-to-mosaic homographies could reach: for every overlapping
     pair, the least-squares homography fitted to the TRUE correspondences (undistorted pixels); its RMS
     residual is parallax from the wall's relief, which no 2D mosaic removes.
+
+    Parameters
+    ----------
+    frames : list of int
+        Frames to pair.
+    depths : list of (h, w) float
+        z-depth (mm) on the distorted raster.
+    poses : (n, 4, 4) float
+        ``T_wc`` (mm).
+    K : (3, 3) float
+        Raw camera intrinsics (px).
+    dist : (5,) float or None
+        Raw camera distortion.
+    size : (int, int)
+        (width, height) of the frames (px).
+    K_out : (3, 3) float or None
+        The undistorted camera (default ``K``).
+    step : int
+        Grid spacing (px).
+    min_points : int
+        Grid pixels seen in both for a pair to count.
 
     Returns
     -------

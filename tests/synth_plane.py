@@ -70,9 +70,19 @@ def look_down_pose(x_mm: float, y_mm: float, height_mm: float, yaw: float = 0.0,
 
     Parameters
     ----------
-    x_mm, y_mm, height_mm : camera centre, mm.
-    yaw, tilt_x, tilt_y : rotations (rad) about the camera's z, x and y axes applied to the
-        straight-down orientation (camera x = world x, camera y = world -y, camera z = world -z).
+    x_mm : float
+        Camera centre, world x (mm).
+    y_mm : float
+        Camera centre, world y (mm).
+    height_mm : float
+        Camera centre, world z (mm).
+    yaw : float
+        Rotation (rad) about the camera's z axis, applied to the straight-down orientation (camera x =
+        world x, camera y = world -y, camera z = world -z).
+    tilt_x : float
+        Rotation (rad) about the camera's x axis.
+    tilt_y : float
+        Rotation (rad) about the camera's y axis.
 
     Returns
     -------
@@ -112,12 +122,23 @@ def render_plane_view(texture: np.ndarray, mm_per_texel: float, origin_mm: tuple
 
     Parameters
     ----------
-    texture : (H, W, 3) uint8; texel ``(row, col)`` covers world ``x = x0 + col * s``,
-        ``y = y0 + row * s`` with ``s = mm_per_texel`` and ``(x0, y0) = origin_mm``.
-    K : (3, 3) float intrinsics; dist : (5,) Brown-Conrady or None (pinhole).
-    T_wc : (4, 4) camera-to-world pose (camera above the plane, looking at it).
-    size : (width, height) of the image.
-    prefilter : blur the texture to the pixel footprint first (pass False when it was blurred already).
+    texture : (H, W, 3) uint8
+        Texel ``(row, col)`` covers world ``x = x0 + col * s``, ``y = y0 + row * s`` with
+        ``s = mm_per_texel`` and ``(x0, y0) = origin_mm``.
+    mm_per_texel : float
+        Texel size (mm).
+    origin_mm : (float, float)
+        World position of texel (0, 0) (mm).
+    K : (3, 3) float
+        Intrinsics (px).
+    dist : (5,) float or None
+        Brown-Conrady distortion; None: pinhole.
+    T_wc : (4, 4) float
+        Camera-to-world pose (camera above the plane, looking at it).
+    size : (int, int)
+        (width, height) of the image (px).
+    prefilter : bool
+        Blur the texture to the pixel footprint first (False when it was blurred already).
 
     Returns
     -------
@@ -153,21 +174,22 @@ def render_plane_view(texture: np.ndarray, mm_per_texel: float, origin_mm: tuple
 
 @dataclass
 class SyntheticSequence:
-    """Frames of a textured plane with exact ground truth (see the module docstring).
-
-    images : list of (height, width, 3) uint8, distorted by ``dist`` (if not zero).
-    depths : list of (height, width) float64 z-depth, mm.
-    poses : (n, 4, 4) float64 ``T_wc``.
-    K : (3, 3) float64; dist : (5,) float64.
-    """
+    """Frames of a textured plane with exact ground truth (see the module docstring)."""
 
     images: list
+    """(height, width, 3) uint8 frames, B, G, R, distorted by ``dist`` (if not zero)."""
     depths: list
+    """(height, width) float64 z-depth (mm) per frame."""
     poses: np.ndarray
+    """(n, 4, 4) float64 ``T_wc`` (mm)."""
     K: np.ndarray
+    """(3, 3) float64 intrinsics (px)."""
     dist: np.ndarray
+    """(5,) float64 Brown-Conrady distortion."""
     fps: float = 10.0
+    """Frame rate (Hz)."""
     meta: dict = field(default_factory=dict)
+    """How the sequence was made (height, step, row length)."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -192,19 +214,34 @@ def serpentine_sequence(n_frames: int = 30, size: tuple[int, int] = (250, 250), 
 
     Parameters
     ----------
-    n_frames : number of frames.
-    size : (width, height) px; f_px : focal length (px), principal point at the image centre.
-    dist : Brown-Conrady coefficients of the frames (0 = pinhole).
-    height_mm : mean camera height above the wall (mm); height_jitter_mm : smooth variation of it.
-    step_mm : camera displacement between frames (mm); row_len : frames per serpentine row.
-    wobble_rad : amplitude of the smooth tilt/yaw wobble (rad).
-    texture_size_px, mm_per_texel : the wall texture (the wall is ``texture_size_px * mm_per_texel`` mm);
-        default size: large enough for the whole path plus a margin.
-    rng : seed or generator (texture and wobble phases).
+    n_frames : int
+        Number of frames.
+    size : (int, int)
+        (width, height) of the frames (px).
+    f_px : float
+        Focal length (px); the principal point is the image centre.
+    dist : tuple of 5 float
+        Brown-Conrady coefficients of the frames (0 = pinhole).
+    height_mm : float
+        Mean camera height above the wall (mm).
+    step_mm : float
+        Camera displacement between frames (mm).
+    row_len : int
+        Frames per serpentine row.
+    wobble_rad : float
+        Amplitude of the smooth tilt and yaw wobble (rad).
+    height_jitter_mm : float
+        Amplitude of the smooth height variation (mm).
+    texture_size_px : int or None
+        Side of the wall texture (texels); default: large enough for the whole path plus a margin.
+    mm_per_texel : float
+        Texel size (mm): the wall is ``texture_size_px * mm_per_texel`` mm wide.
+    rng : numpy.random.Generator, int or None
+        Texture and wobble phases.
 
     Returns
     -------
-    :class:`SyntheticSequence`.
+    SyntheticSequence
     """
     rng = np.random.default_rng(rng)
     w, h = size

@@ -228,3 +228,15 @@ def test_stitch_command_user_errors(tmp_path, capsys):
     assert "selects no frame" in capsys.readouterr().err
     assert recon_main(["stitch", str(root), "-o", str(tmp_path / "o"), "--alpha", "2", "-q"]) == 2
     assert recon_main(["stitch", str(root), "-o", str(tmp_path / "o"), "--method", "SURF", "-q"]) == 2
+
+
+def test_matching_does_not_depend_on_what_ran_before(pinhole):
+    """FLANN draws from OpenCV's global RNG: a second call in the same process must give the same pairs."""
+    p = StitchParams()
+    a = match_frames(pinhole.images[:6], p)
+    cv2.setRNGSeed(12345)
+    cv2.randu(np.zeros(10), 0, 1)  # anything else that draws from it
+    b = match_frames(pinhole.images[:6], p)
+    assert [(q.a, q.b, q.inliers) for q in a.pairs] == [(q.a, q.b, q.inliers) for q in b.pairs]
+    for qa, qb in zip(a.pairs, b.pairs, strict=True):
+        assert np.array_equal(qa.pa, qb.pa) and np.array_equal(qa.pb, qb.pb)

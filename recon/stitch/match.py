@@ -298,6 +298,10 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
                  rng: np.random.Generator | int | None = 0, progress: bool = False) -> FrameMatches:
     """Stages 1-3 of the stitcher: features per frame, candidate pairs, RANSAC and the pair check.
 
+    OpenCV's global random number generator, which FLANN's randomised k-d trees draw from, is reset first
+    (to the state a new process starts with): otherwise the matches, and the mosaic, would depend on what
+    ran before in the same process.
+
     Parameters
     ----------
     images : list of (h, w, 3) uint8
@@ -329,6 +333,7 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     if p.method not in methods:
         raise ValueError(f"unknown feature method '{p.method}': expected one of {', '.join(methods)}")
     method = methods[p.method]
+    cv2.setRNGSeed(0)  # seed 0 is OpenCV's initial state
     masks = masks if masks is not None else [valid_mask(im) for im in images]
     unregistered: dict[int, str] = {}
     pts, descs = {}, {}
