@@ -19,8 +19,8 @@ camera, since a capsule moving over the wall translates):
    (``G_i = K [r1 r2 t]`` maps plane coordinates to pixels; the reference camera's optical axis hits the
    plane origin at unit distance, its tilt to the plane is a free parameter);
 6. bundle adjustment of all poses over all inlier matches (symmetric transfer error under a Huber loss,
-   :func:`scipy.optimize.least_squares` on the Jacobian's known sparsity), then removal of matches whose
-   residual exceeds ``outlier_px`` and a final plain least-squares refinement;
+   Levenberg-Marquardt on the normal equations with a sparse forward-difference Jacobian), then removal
+   of matches whose residual exceeds ``outlier_px`` and a final plain least-squares refinement;
 6b. loop pairs (``loop_rounds``): every pair of registered frames that the adjusted mosaic says overlaps
    by at least ``loop_min_overlap`` and was never matched is matched by guided matching (each feature only
    against the features near where the mosaic puts it, a loose RANSAC against wrong matches), the accepted

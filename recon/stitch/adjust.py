@@ -285,7 +285,27 @@ class Adjustment:
 
 def _match_weights(model: str, K: np.ndarray, P0: np.ndarray, pair_a: np.ndarray, pair_b: np.ndarray,
                    counts: np.ndarray, pidx: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(m,) weights giving every pair a total weight (squared) proportional to its predicted overlap."""
+    """(m,) match weights giving every pair a total squared weight proportional to its predicted overlap.
+
+    Parameters
+    ----------
+    model : str
+        Camera model.
+    K : (3, 3) float
+        Intrinsics (px).
+    P0 : (nc, d) float
+        Parameters the overlap is predicted with.
+    pair_a : (npairs,) int
+        First frame (row) of every pair.
+    pair_b : (npairs,) int
+        Second frame (row) of every pair.
+    counts : (npairs,) int
+        Matches per pair.
+    pidx : (m,) int
+        The pair of every match.
+    size : (int, int)
+        (width, height) of the frames (px).
+    """
     G = MODELS[model][0](P0, K)
     ov = np.maximum(overlap_fraction(G[pair_b] @ np.linalg.inv(G[pair_a]), *size), 0.05)
     wp = ov / counts

@@ -213,7 +213,30 @@ def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random
 
 def _nearest_by_descriptor(fm: FrameMatches, a: int, b: int, inside: np.ndarray, pred: np.ndarray, r: float
                            ) -> tuple[np.ndarray, np.ndarray]:
-    """Lowe's ratio test among the features of ``b`` within ``r`` px of ``pred``: (ia, ib) matched indices."""
+    """Lowe's ratio test among the features of ``b`` within ``r`` px of where frame a's features land.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features; a k-d tree of ``b``'s positions is cached in ``fm.trees``.
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    inside : (k,) int
+        Features of ``a`` predicted inside ``b``.
+    pred : (n, 2) float
+        Predicted positions in ``b`` of all of ``a``'s features (px).
+    r : float
+        Search radius (px).
+
+    Returns
+    -------
+    ia : (j,) int
+        Matched features of ``a``.
+    ib : (j,) int
+        Their matches in ``b``.
+    """
     from scipy.spatial import cKDTree
 
     qb_all = fm.pts[b]

@@ -56,7 +56,24 @@ def _largest_component(fm: FrameMatches, pairs: list[Pair], unregistered: dict[i
                        ) -> tuple[list[int], list[list[int]]]:
     """Step 4: the largest connected component of the accepted-pair graph, and the others.
 
-    Frames in no accepted pair or in a smaller component get their reason in ``unregistered``.
+    Only one mosaic is built: frames in no accepted pair or in a smaller component get their reason in
+    ``unregistered``.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Frames with features (``fm.pts``).
+    pairs : list of Pair
+        Accepted pairs.
+    unregistered : dict of int to str
+        Reasons of frames left out; updated.
+
+    Returns
+    -------
+    comp : list of int
+        Frames of the largest component, sorted (empty when no pair was accepted).
+    others : list of list of int
+        The other components.
     """
     for i in sorted(fm.pts):
         if not any(i in (q.a, q.b) for q in pairs):
@@ -84,6 +101,36 @@ def _loop_rounds(fm: FrameMatches, comp: list[int], ref: int, pairs: list[Pair],
 
     With ``loop_holdout`` the loop pairs are kept only when a mosaic adjusted with half of them predicts
     the other half better (by ``loop_holdout_gain``) than the mosaic without them.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features and tested pairs; loop pairs are appended to ``fm.pairs``.
+    comp : list of int
+        The mosaic's frames.
+    ref : int
+        Gauge frame (row).
+    pairs : list of Pair
+        Pairs of the first adjustment.
+    adj : Adjustment
+        The first adjustment.
+    K : (3, 3) float
+        Intrinsics (px).
+    p : StitchParams
+        ``loop_*`` parameters and those of the adjustment.
+    size : (int, int)
+        (width, height) of the frames (px).
+    rng : numpy.random.Generator
+        Matching randomness.
+    timings : dict
+        ``loop_matching_s`` and ``adjustment_s`` are added to.
+    progress : bool
+        A progress bar.
+
+    Returns
+    -------
+    _Loops
+        The last adjustment, its pairs, the loop pairs added and the hold-out errors (px).
     """
     loc = {f: k for k, f in enumerate(comp)}
     out = _Loops(adj, pairs)
@@ -123,7 +170,23 @@ def _place_in_mosaic(adj: Adjustment, comp: list[int], K: np.ndarray, p: StitchP
                      result: StitchResult) -> tuple[float, tuple[int, int]] | None:
     """Step 7: plane coordinates to mosaic pixels; fills ``result.homographies`` and ``plane_poses``.
 
-    A frame whose adjusted pose would see the horizon (a corner behind the camera) is left out.
+    A frame whose adjusted pose would see the horizon (a corner behind the camera) is left out. The
+    mosaic has ``mosaic_scale`` pixels per reference pixel, reduced to fit ``mosaic_max_px``.
+
+    Parameters
+    ----------
+    adj : Adjustment
+        The final adjustment.
+    comp : list of int
+        The mosaic's frames (rows of ``adj.P``).
+    K : (3, 3) float
+        Intrinsics (px).
+    p : StitchParams
+        ``model``, ``mosaic_scale``, ``mosaic_max_px``.
+    size : (int, int)
+        (width, height) of the frames (px).
+    result : StitchResult
+        Filled in: ``homographies``, ``plane_poses``, ``registered``, ``unregistered``.
 
     Returns
     -------
@@ -167,7 +230,35 @@ def _rms_rows(r: np.ndarray) -> float:
 
 def _metrics(n: int, n_tested: int, loops: _Loops, comp: list[int], ref: int, p: StitchParams, scale: float,
              mosaic_size: tuple[int, int], result: StitchResult, timings: dict) -> dict:
-    """Counts, residuals and timings of a run that registered frames."""
+    """Counts, residuals (px) and timings (s) of a run that registered frames.
+
+    Parameters
+    ----------
+    n : int
+        Frames given.
+    n_tested : int
+        Pairs matched before the loop rounds.
+    loops : _Loops
+        Outcome of the loop rounds (the final adjustment).
+    comp : list of int
+        The mosaic's frames.
+    ref : int
+        Gauge frame (row).
+    p : StitchParams
+        ``model``, ``method``.
+    scale : float
+        Mosaic pixels per plane unit.
+    mosaic_size : (int, int)
+        (width, height) of the mosaic (px).
+    result : StitchResult
+        The registration.
+    timings : dict
+        Seconds per stage.
+
+    Returns
+    -------
+    dict
+    """
     adj = loops.adj
     return {
         "frames": n, "registered": len(result.registered), "unregistered": len(result.unregistered),
