@@ -635,7 +635,6 @@ def _mosaic_map(ds, frames: list[int], out: Path, cfg: RunConfig) -> dict:
     raw = [np.clip(np.rint(ds.frame(i).rgb_codes[..., ::-1].astype(np.float64) * 255 / top), 0, 255
                    ).astype(np.uint8) for i in frames]
     imgs, masks, K_new = prepare_frames(raw, cam.K_array, cam.dist_array, 0.5, "undistort", cam.gamma)
-    cv2.setRNGSeed(0)  # OpenCV's global RNG is not seeded by the stitcher
     res = stitch(imgs, K_new, StitchParams(), masks, rng=0, progress=not cfg.quiet)
     if res.mosaic is None or not res.registered or not res.plane_poses:
         raise ReconstructionError(f"{ds.root}: the frames could not be stitched into a mosaic "

@@ -50,8 +50,6 @@ def stitch_share(ds_dir: str | Path, frames: list[int], rng: int = 0) -> tuple[i
     -------
     (registered, of) ints.
     """
-    import cv2
-
     import simgi.dataset
     from recon.stitch import StitchParams, prepare_frames, stitch
 
@@ -61,10 +59,6 @@ def stitch_share(ds_dir: str | Path, frames: list[int], rng: int = 0) -> tuple[i
     raw = [np.clip(np.rint(ds[i].rgb_codes[..., ::-1].astype(np.float64) * 255 / top), 0, 255).astype(np.uint8)
            for i in frames]
     imgs, masks, K_new = prepare_frames(raw, cam.K_array, cam.dist_array, 0.5, "undistort", cam.gamma)
-    # OpenCV's global RNG (FLANN's randomised trees) is not seeded by ``stitch(rng=...)``: without this, the
-    # registration of a marginal group depended on what ran before in the process (seen: 0/3 vs 3/3 frames
-    # registered on byte-identical frames)
-    cv2.setRNGSeed(int(rng))
     res = stitch(imgs, K_new, StitchParams(blend=False), masks, rng=rng, progress=False)
     return len(res.registered), len(frames)
 
