@@ -14,20 +14,18 @@ Errors of homographies (the stitcher's output): frame ``a``'s pixels are mapped 
 mosaic, ``H_b^-1 H_a``, and compared with the true correspondences: RMS in pixels and in mm on the wall
 (pixel error times the true depth in ``b`` divided by the focal length).
 
-The evaluation layer at the end (:func:`load_sequence`) is the only part that reads files.
+Nothing here reads files: datasets are read by :func:`recon.frames.read_frames` (through
+:func:`simgi.dataset.open`).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from simgi.camera import distort_normalized, undistort_normalized
-from simgi.errors import UserError
 
 #: Depth images: a bilinear sample is rejected where its 4 neighbours differ by more than this fraction.
 DEPTH_JUMP_REL = 0.02
@@ -40,7 +38,12 @@ def pixels_to_normalized(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
 
     Parameters
     ----------
-    uv : (n, 2) float px; K : (3, 3); dist : (5,) or None.
+    uv : (n, 2) float
+        Pixels (px).
+    K : (3, 3) float
+        Intrinsics (px).
+    dist : (5,) float or None
+        Brown-Conrady distortion of the pixels; None or zero: pinhole.
 
     Returns
     -------
@@ -61,7 +64,12 @@ def project_points(X: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.
 
     Parameters
     ----------
-    X : (n, 3) float, mm, camera frame.
+    X : (n, 3) float
+        Points in the camera frame (mm).
+    K : (3, 3) float
+        Intrinsics (px).
+    dist : (5,) float or None
+        Brown-Conrady distortion; None or zero: pinhole.
 
     Returns
     -------
@@ -83,7 +91,12 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, jump_rel: float = DEPTH_JUMP
 
     Parameters
     ----------
-    depth : (h, w) float, mm, 0 = no surface; uv : (n, 2) float px on the same raster.
+    depth : (h, w) float
+        z-depth (mm), 0 = no surface.
+    uv : (n, 2) float
+        Pixels (px) on the same raster.
+    jump_rel : float
+        Largest relative spread of the 4 neighbours (a larger one is a depth edge).
 
     Returns
     -------
@@ -118,15 +131,16 @@ def relative_pose(T_wc_a: np.ndarray, T_wc_b: np.ndarray) -> np.ndarray:
 class Correspondences:
     """True correspondences of pixels of frame a in frame b.
 
-    uv_a : (n, 2) float64 px in the output pixel space of frame a.
-    uv_b : (n, 2) float64 px in the output pixel space of frame b (nan where not visible in b).
-    z_a, z_b : (n,) float64 mm, z-depth of the surface point in a and in b.
     """
 
     uv_a: np.ndarray
+    """(n, 2) float64 px in the output pixel space of frame a."""
     uv_b: np.ndarray
+    """(n, 2) float64 px in the output pixel space of frame b (nan where not visible in b)."""
     z_a: np.ndarray
+    """(n,) float64 z-depth (mm) of the surface point in frame a."""
     z_b: np.ndarray
+    """(n,) float64 z-depth (mm) of the same point in frame b (nan where not visible)."""
 
     @property
     def valid(self) -> np.ndarray:
@@ -134,6 +148,7 @@ class Correspondences:
         return np.isfinite(self.uv_b).all(1) & np.isfinite(self.z_b)
 
     def subset(self, mask: np.ndarray) -> Correspondences:
+        """The correspondences selected by ``mask`` ((n,) bool or indices)."""
         return Correspondences(self.uv_a[mask], self.uv_b[mask], self.z_a[mask], self.z_b[mask])
 
 
@@ -146,14 +161,29 @@ def true_correspondences(uv_a: np.ndarray, depth_a: np.ndarray, K: np.ndarray, d
 
     Parameters
     ----------
-    uv_a : (n, 2) float px on the depth raster of frame a (distorted by ``dist``).
-    depth_a : (h, w) float z-depth of frame a, mm (0 = none); depth_b likewise for frame b (optional,
-        enables the occlusion test).
-    K, dist : intrinsics and distortion of the raw (depth) raster; dist None = pinhole.
-    T_wc_a, T_wc_b : (4, 4) camera-to-world poses, mm.
-    size : (width, height) of the images (points projected outside are invalid).
-    K_out, dist_out : pixel space of the result: default the raw space (``K``, ``dist``); pass
-        ``dist_out=None`` (and ``K_out``, default ``K``) for undistorted pinhole pixels.
+    uv_a : (n, 2) float
+        Pixels (px) on the depth raster of frame a (distorted by ``dist``).
+    depth_a : (h, w) float
+        z-depth of frame a (mm, 0 = none).
+    K : (3, 3) float
+        Intrinsics of the raw (depth) raster (px).
+    dist : (5,) float or None
+        Distortion of the raw raster; None: pinhole.
+    T_wc_a : (4, 4) float
+        Camera-to-world pose of frame a (mm).
+    T_wc_b : (4, 4) float
+        Camera-to-world pose of frame b (mm).
+    size : (int, int)
+        (width, height) of the images (points projected outside are invalid).
+    depth_b : (h, w) float or None
+        z-depth of frame b (mm); given, it enables the occlusion test.
+    K_out : (3, 3) float or None
+        Intrinsics of the result's pixel space (default ``K``).
+    dist_out : (5,) float, None or "same"
+        Distortion of the result's pixel space: ``"same"`` (default) is ``dist``; None gives undistorted
+        pinhole pixels.
+    occlusion_rel : float
+        Relative depth agreement in b for a point to count as seen.
 
     Returns
     -------
@@ -205,12 +235,21 @@ def homography_errors(H_a: np.ndarray, H_b: np.ndarray, corr: Correspondences, f
 
     Parameters
     ----------
-    H_a, H_b : (3, 3) float, frame pixels -> mosaic pixels (same pixel space as ``corr``).
-    corr : valid true correspondences; f_px : focal length of the pixel space (px).
+    H_a : (3, 3) float
+        Frame-a pixels -> mosaic pixels (same pixel space as ``corr``).
+    H_b : (3, 3) float
+        Frame-b pixels -> mosaic pixels.
+    corr : Correspondences
+        Valid true correspondences.
+    f_px : float
+        Focal length of the pixel space (px).
 
     Returns
     -------
-    err_px : (n,) float64 px; err_mm : (n,) float64 mm on the wall (``err_px * z_b / f_px``).
+    err_px : (n,) float64
+        px.
+    err_mm : (n,) float64
+        mm on the wall (``err_px * z_b / f_px``).
     """
     M = np.linalg.inv(np.asarray(H_b, np.float64)) @ np.asarray(H_a, np.float64)
     pred = transfer(M, corr.uv_a)
@@ -236,10 +275,28 @@ def score_homographies(homographies: dict[int, np.ndarray], depths: list, poses:
 
     Parameters
     ----------
-    homographies : {frame index: (3, 3)} undistorted pixels of that frame -> mosaic pixels.
-    depths : list of (h, w) float z-depth, mm, on the distorted raster, indexed like ``poses``.
-    poses : (n, 4, 4) ``T_wc``; K, dist : the raw camera; K_out : the undistorted camera (default K).
-    size : (width, height); step : grid spacing (px) of the sampled pixels.
+    homographies : dict of int to (3, 3) float
+        Undistorted pixels of each frame -> mosaic pixels.
+    depths : list of (h, w) float
+        z-depth (mm) on the distorted raster, indexed like ``poses``.
+    poses : (n, 4, 4) float
+        ``T_wc`` (mm).
+    K : (3, 3) float
+        Raw camera intrinsics (px).
+    dist : (5,) float or None
+        Raw camera distortion.
+    size : (int, int)
+        (width, height) of the frames (px).
+    K_out : (3, 3) float or None
+        The undistorted camera (default ``K``).
+    step : int
+        Grid spacing (px) of the sampled pixels.
+    min_points : int
+        Grid pixels of a seen in b for a pair to count as overlapping.
+    max_pairs : int or None
+        Score a random subset of this many pairs.
+    rng : numpy.random.Generator, int or None
+        The subset's randomness.
 
     Returns
     -------
@@ -279,6 +336,27 @@ def homography_floor(frames: list[int], depths: list, poses: np.ndarray, K: np.n
     pair, the least-squares homography fitted to the TRUE correspondences (undistorted pixels); its RMS
     residual is parallax from the wall's relief, which no 2D mosaic removes.
 
+    Parameters
+    ----------
+    frames : list of int
+        Frames to pair.
+    depths : list of (h, w) float
+        z-depth (mm) on the distorted raster.
+    poses : (n, 4, 4) float
+        ``T_wc`` (mm).
+    K : (3, 3) float
+        Raw camera intrinsics (px).
+    dist : (5,) float or None
+        Raw camera distortion.
+    size : (int, int)
+        (width, height) of the frames (px).
+    K_out : (3, 3) float or None
+        The undistorted camera (default ``K``).
+    step : int
+        Grid spacing (px).
+    min_points : int
+        Grid pixels seen in both for a pair to count.
+
     Returns
     -------
     dict with ``floor_rms_px``, ``floor_rms_mm``, ``pairs``, ``pair_table`` (``[a, b, n, rms_px]``).
@@ -303,147 +381,3 @@ def homography_floor(frames: list[int], depths: list, poses: np.ndarray, K: np.n
         return {"floor_rms_px": float("nan"), "floor_rms_mm": float("nan"), "pairs": 0, "pair_table": []}
     return {"floor_rms_px": rms(np.concatenate(px)), "floor_rms_mm": rms(np.concatenate(mm)), "pairs": len(table),
             "pair_table": table}
-
-
-# ---------------------------------------------------------------------------------------------------------
-# evaluation layer: reading a dataset (format v1)
-# ---------------------------------------------------------------------------------------------------------
-@dataclass
-class Sequence:
-    """Frames of a dataset, as arrays.
-
-    images : list of (h, w, 3) uint8 BGR (the 10-bit codes scaled to 8 bits); depths : list of (h, w)
-    float64 mm (empty without ground truth); poses : (n, 4, 4) ``T_wc`` or None (no ground truth);
-    K (3, 3); dist (5,); frames : dataset frame indices.
-    """
-
-    images: list
-    depths: list
-    poses: np.ndarray | None
-    K: np.ndarray
-    dist: np.ndarray
-    frames: list
-    name: str = ""
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.images[0].shape[1], self.images[0].shape[0]
-
-
-def _quat_to_rot(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(q).as_matrix()
-
-
-def read_tum(path: Path) -> np.ndarray:
-    """TUM ``t tx ty tz qx qy qz qw`` lines to (n, 4, 4) ``T_wc`` (translation mm)."""
-    try:
-        rows = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-        a = np.array(rows, np.float64)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: cannot read TUM poses ({e}); expected lines 't tx ty tz qx qy qz qw'") from None
-    if a.ndim != 2 or a.shape[1] != 8:
-        raise UserError(f"{path}: expected 8 columns 't tx ty tz qx qy qz qw', got shape {a.shape}")
-    T = np.tile(np.eye(4), (len(a), 1, 1))
-    T[:, :3, :3] = _quat_to_rot(a[:, 4:8])
-    T[:, :3, 3] = a[:, 1:4]
-    return T
-
-
-def parse_frames(spec: str | None, n: int) -> list[int]:
-    """``"A:B[:S]"`` to a list of frame indices (:func:`recon.frames.parse_frame_range`)."""
-    from recon.frames import parse_frame_range
-
-    return parse_frame_range(spec, n)
-
-
-def load_sequence(root: str | Path, frames: str | list[int] | None = None, with_depth: bool = True) -> Sequence:
-    """Read frames of a dataset (format v1): images (8-bit BGR), z-depth (mm), poses, K, dist.
-
-    A simgi dataset (manifest with per-file checksums) is read through ``simgi.dataset.open``, which
-    validates the manifest and checksums; a folder without such a manifest (e.g. written by
-    :func:`recon.stitch_synth.write_dataset`) is read directly from camera.json, poses.txt, rgb/, depth/.
-
-    Parameters
-    ----------
-    root : dataset folder; frames : ``"A:B"`` or list of positions (default all).
-
-    Returns
-    -------
-    :class:`Sequence`.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise UserError(f"{root}: dataset folder not found")
-    man = None
-    if (root / "manifest.json").exists():
-        try:
-            man = json.loads((root / "manifest.json").read_text())
-        except json.JSONDecodeError as e:
-            raise UserError(f"{root / 'manifest.json'}: not valid JSON ({e})") from None
-    if isinstance(man, dict) and isinstance(man.get("files"), dict):
-        return _load_simgi(root, frames, with_depth)
-    return _load_plain(root, frames, with_depth)
-
-
-def _codes_to_bgr8(codes: np.ndarray, bit_depth: int, order: str) -> np.ndarray:
-    im = np.round(codes.astype(np.float64) * 255 / (2 ** bit_depth - 1)).astype(np.uint8)
-    if im.ndim == 2:
-        return cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
-    return im[..., ::-1].copy() if order == "rgb" else im
-
-
-def _load_simgi(root: Path, frames, with_depth: bool) -> Sequence:
-    from simgi.dataset import open as open_dataset
-
-    ds = open_dataset(root)
-    idx = parse_frames(frames, len(ds)) if not isinstance(frames, list) else frames
-    images, depths, poses = [], [], []
-    gt = ds.ground_truth  # imported frames: no poses or depth (nothing to score against)
-    for k in idx:
-        f = ds[k]
-        images.append(_codes_to_bgr8(f.rgb_codes, ds.bit_depth, "rgb"))
-        if gt:
-            poses.append(f.pose)
-            if with_depth:
-                depths.append(np.asarray(f.depth, np.float64))
-    return Sequence(images, depths, np.array(poses) if gt else None, np.asarray(ds.K, np.float64),
-                    np.asarray(ds.dist, np.float64), [ds.indices[k] for k in idx], root.name)
-
-
-def _load_plain(root: Path, frames, with_depth: bool) -> Sequence:
-    try:
-        cam = json.loads((root / "camera.json").read_text())
-        K = np.array(cam["K"], np.float64).reshape(3, 3)
-        dist = np.array(cam.get("dist", [0, 0, 0, 0, 0]), np.float64)
-        bit_depth = int(cam.get("bit_depth", 10))
-    except FileNotFoundError:
-        raise UserError(f"{root / 'camera.json'}: not found (is {root} a dataset folder?)") from None
-    except (KeyError, ValueError, json.JSONDecodeError) as e:
-        raise UserError(f"{root / 'camera.json'}: malformed ({e}); expected K (3x3) and dist (5)") from None
-    poses = read_tum(root / "poses.txt")
-    rgb = sorted((root / "rgb").glob("*.png"))
-    if not rgb:
-        raise UserError(f"{root / 'rgb'}: no frames found")
-    idx = parse_frames(frames, len(rgb)) if not isinstance(frames, list) else frames
-    if len(poses) < len(rgb):
-        raise UserError(f"{root / 'poses.txt'}: {len(poses)} poses for {len(rgb)} frames")
-    images, depths = [], []
-    for i in idx:
-        p = rgb[i]
-        im = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if im is None:
-            raise UserError(f"{p}: cannot read image")
-        if im.dtype == np.uint16:
-            im = _codes_to_bgr8(im >> (16 - bit_depth), bit_depth, "bgr")
-        elif im.ndim == 2:
-            im = cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
-        images.append(im)
-        if with_depth:
-            dp = root / "depth" / p.name
-            d = cv2.imread(str(dp), cv2.IMREAD_UNCHANGED)
-            if d is None:
-                raise UserError(f"{dp}: depth image missing or unreadable")
-            depths.append(d.astype(np.float64) / 100.0)
-    return Sequence(images, depths, poses[idx], K, dist, list(idx), root.name)
