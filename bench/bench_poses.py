@@ -78,8 +78,8 @@ def _f(v, fmt=".2f") -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def table(rows: list[dict]) -> str:
-    """The markdown report of the rows."""
+def table(rows: list[dict], note: str = "") -> str:
+    """The markdown report of the rows, with ``note`` (how the machine was loaded, what was left out) at its end."""
     import datetime as dt
     import os
 
@@ -116,6 +116,8 @@ def table(rows: list[dict]) -> str:
             f"| {_f(r.get('sfm_ms_per_frame'), '.0f')} ({_f(r.get('frame_interval_ms'), '.1f')}) | {ok} |")
     out += ["", "Scale spread: median absolute deviation of log(SfS depth / SfM depth) over the triangulated points. "
             "SfM time is wall time on this machine's cores (all threads), rendering excluded."]
+    if note:
+        out += ["", note]
     return "\n".join(out) + "\n"
 
 
@@ -127,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--features", default="raw", help="raw, undistorted or both (comma-separated)")
     ap.add_argument("--fresh", action="store_true", help="rerun rows finished earlier")
     ap.add_argument("-o", "--out", default=str(REPO / "bench" / "results" / "poses.md"))
+    ap.add_argument("--note", default="", help="a line for the report's end (e.g. what else ran on the machine)")
     a = ap.parse_args(argv)
     work = WORK / "poses"
     work.mkdir(parents=True, exist_ok=True)
@@ -144,10 +147,12 @@ def main(argv=None) -> int:
                 rows.append(row)
                 atomic_write_text(saved, json_text(rows))
                 print(f"[poses] {row}", flush=True)
-    keep = [r for r in rows if r["frames"] == a.frames]
-    atomic_write_text(Path(a.out), table(keep))
+    order = {name: k for k, name in enumerate(("naneye", "voyager", "potensic", "open", "closed"))}
+    keep = sorted((r for r in rows if r["frames"] == a.frames),
+                  key=lambda r: (order.get(r["preset"], 9), order.get(r["scene"], 9), r["features"]))
+    atomic_write_text(Path(a.out), table(keep, a.note))
     atomic_write_text(Path(a.out).with_suffix(".json"), json_text(keep))
-    print(table(keep))
+    print(table(keep, a.note))
     for line in target_lines(keep):
         print(line)
     return 0
