@@ -240,3 +240,60 @@ def test_matching_does_not_depend_on_what_ran_before(pinhole):
     assert [(q.a, q.b, q.inliers) for q in a.pairs] == [(q.a, q.b, q.inliers) for q in b.pairs]
     for qa, qb in zip(a.pairs, b.pairs, strict=True):
         assert np.array_equal(qa.pa, qb.pa) and np.array_equal(qa.pb, qb.pb)
+
+
+def test_exact_descriptor_distances_match_the_difference_path(pinhole, matched):
+    """SIFT's integer-valued descriptors take the dot-product path (cached squared norms), which gives the
+    same pair matches and guided matches, and so the same mosaic, as the difference path without it."""
+    from recon.stitch.match import exact_matches, exact_sq_norms
+
+    fm0 = matched[2]
+    assert all(exact_sq_norms(fm0.descs[f]) is not None for f in fm0.descs)
+    assert exact_sq_norms(fm0.descs[0] + 0.5) is None  # not integer-valued: no shortcut
+    fast = copy.deepcopy(fm0)
+    for a, b in [(0, 1), (3, 12)]:
+        assert np.array_equal(exact_matches(fast, a, b), match_descriptors(fm0.descs[a], fm0.descs[b], cv2.NORM_L2))
+    p = StitchParams(blend=False)
+    plain = copy.deepcopy(fm0)
+    plain.sq_norms = dict.fromkeys(plain.descs)  # None for every frame: the difference path
+    r_fast = stitch(pinhole.images, pinhole.K, p, matches=copy.deepcopy(fm0))
+    r_plain = stitch(pinhole.images, pinhole.K, p, matches=plain)
+    assert r_fast.registered == r_plain.registered == list(range(20))
+    assert [(q.a, q.b, q.inliers) for q in r_fast.pairs] == [(q.a, q.b, q.inliers) for q in r_plain.pairs]
+    for f in r_fast.registered:
+        assert np.allclose(r_fast.homographies[f], r_plain.homographies[f], rtol=0, atol=1e-9)
+
+
+def test_pair_matchers_agree_and_unknown_is_rejected(pinhole):
+    """``exact`` and ``flann`` pair matching accept the same pairs of a textured sequence; a typo raises."""
+    imgs = pinhole.images[:8]
+    a = match_frames(imgs, StitchParams(pair_matcher="exact"))
+    b = match_frames(imgs, StitchParams(pair_matcher="flann"))
+    assert {(q.a, q.b) for q in a.pairs} == {(q.a, q.b) for q in b.pairs}
+    with pytest.raises(ValueError, match="pair matcher"):
+        match_frames(imgs, StitchParams(pair_matcher="kd"))
+
+
+def test_normal_equations_equal_the_sparse_jacobian_products(pinhole, matched):
+    """The per-pair assembly of J^T W J and J^T W r equals the products of the sparse Jacobian."""
+    from recon.stitch.adjust import Problem, initial_parameters
+
+    fm0 = matched[2]
+    pairs = fm0.pairs
+    comp = sorted({q.a for q in pairs} | {q.b for q in pairs})
+    loc = {f: k for k, f in enumerate(comp)}
+    P0, ref = initial_parameters(pairs, comp, pinhole.K, "plane", "inliers")
+    counts = [len(q.pa) for q in pairs]
+    prob = Problem("plane", pinhole.K, len(comp), ref, np.array([loc[q.a] for q in pairs]),
+                   np.array([loc[q.b] for q in pairs]), np.repeat(np.arange(len(pairs)), counts),
+                   np.concatenate([q.pa for q in pairs]), np.concatenate([q.pb for q in pairs]))
+    mask = np.ones(len(prob.pidx), bool)
+    mask[::7] = False
+    r = prob.residuals(P0, mask).ravel()
+    w = np.random.default_rng(0).uniform(0.1, 1.0, len(r))
+    J = prob.jacobian(P0, mask)
+    A0, g0 = (J.T @ J.multiply(w[:, None]).tocsr()).toarray(), J.T @ (w * r)
+    for chunk in (16384, 50):  # one block, and chunks smaller than a pair
+        A, g = prob.normal_equations(P0, mask, w, r, chunk=chunk)
+        assert np.allclose(A, A0, rtol=1e-12, atol=1e-12 * np.abs(A0).max())
+        assert np.allclose(g, g0, rtol=1e-12, atol=1e-12 * np.abs(g0).max())

@@ -124,6 +124,99 @@ class Problem:
                               shape=(4 * m, int(self.free.sum())))
         return J.tocsr()
 
+    def derivatives(self, P: np.ndarray, mask: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """Forward-difference derivatives of every selected match's weighted residuals, by match.
+
+        The values of :meth:`jacobian`, kept per match: the 4 residuals of a match depend on the ``d``
+        parameters of each of its pair's two frames only.
+
+        Parameters
+        ----------
+        P : (n_frames, d) float
+            Parameters.
+        mask : (m,) bool
+            Matches that count (k of them).
+        eps : float
+            Forward-difference step.
+
+        Returns
+        -------
+        D : (k, 4, 2 d) float64
+            Derivatives by the first frame's ``d`` parameters, then by the second's.
+        C : (k, 2 d) int
+            Their columns of the free parameters, -1 for fixed ones (whose derivatives are not used).
+        """
+        pidx, pi, pj = self.pidx[mask], self.pi[mask], self.pj[mask]
+        w = None if self.w is None else self.w[mask]
+        G = self.G(P, self.K)
+        Ga, Gb = G[self.pair_a], G[self.pair_b]
+        r0 = pair_residuals(Ga, Gb, pidx, pi, pj, w)
+        D = np.zeros((len(pidx), 4, 2 * self.d))
+        for side, frames in enumerate((self.pair_a, self.pair_b)):
+            for k in range(self.d):
+                if not (self.col[frames, k] >= 0).any():
+                    continue
+                Pk = P[frames].copy()
+                Pk[:, k] += eps
+                Gk = self.G(Pk, self.K)
+                r = pair_residuals(Gk, Gb, pidx, pi, pj, w) if side == 0 else pair_residuals(Ga, Gk, pidx, pi, pj, w)
+                D[:, :, side * self.d + k] = (r - r0) / eps
+        C = np.concatenate([self.col[self.pair_a[pidx]], self.col[self.pair_b[pidx]]], axis=1)
+        return D, C
+
+    def normal_equations(self, P: np.ndarray, mask: np.ndarray, w: np.ndarray, r: np.ndarray,
+                         chunk: int = 16384) -> tuple[np.ndarray, np.ndarray]:
+        """``J^T W J`` and ``J^T W r`` of the selected matches, assembled by frame pair.
+
+        The same sums as from :meth:`jacobian` (up to rounding): each match adds its ``2 d x 2 d`` block,
+        the blocks of a pair (whose matches share their columns) are summed first and then scattered
+        into the ``n_free x n_free`` matrix, with no sparse matrix built.
+
+        Parameters
+        ----------
+        P : (n_frames, d) float
+            Parameters.
+        mask : (m,) bool
+            Matches that count (k of them).
+        w : (4 k,) float
+            Weight of every residual (IRLS).
+        r : (4 k,) float
+            The residuals at ``P``.
+        chunk : int
+            Matches whose blocks are held at once (memory).
+
+        Returns
+        -------
+        A : (n_free, n_free) float64
+        g : (n_free,) float64
+        """
+        D, C = self.derivatives(P, mask)
+        nf = int(self.free.sum())
+        k = len(D)
+        A, g = np.zeros((nf + 1, nf + 1)), np.zeros(nf + 1)
+        if k == 0:
+            return A[:nf, :nf], g[:nf]
+        pidx = self.pidx[mask]
+        order = np.argsort(pidx, kind="stable")
+        pidx, D, C = pidx[order], D[order], np.where(C[order] >= 0, C[order], nf)  # fixed: a dropped column
+        w4, r4 = w.reshape(k, 4)[order], r.reshape(k, 4)[order]
+        starts = np.flatnonzero(np.r_[True, pidx[1:] != pidx[:-1]])
+        bounds = np.r_[starts, k]
+        lo = 0
+        while lo < len(starts):
+            hi = max(lo + 1, int(np.searchsorted(bounds, bounds[lo] + chunk, side="right")) - 1)
+            hi = min(hi, len(starts))
+            s0, s1 = bounds[lo], bounds[hi]
+            Dc = D[s0:s1]
+            blocks = np.matmul((Dc * w4[s0:s1, :, None]).transpose(0, 2, 1), Dc)
+            grads = np.einsum("mri,mr->mi", Dc, w4[s0:s1] * r4[s0:s1])
+            st = starts[lo:hi] - s0
+            Cp = C[starts[lo:hi]]
+            np.add.at(A, (Cp[:, :, None], Cp[:, None, :]), np.add.reduceat(blocks, st, axis=0))
+            np.add.at(g, Cp, np.add.reduceat(grads, st, axis=0))
+            lo = hi
+        return A[:nf, :nf], g[:nf]
+
     def sparsity(self, mask: np.ndarray) -> sparse.csr_matrix:
         """(4k, n_free) 0/1 structure of the Jacobian: each match's 4 residuals against its two frames."""
         pidx = self.pidx[mask]
@@ -234,9 +327,7 @@ def levenberg_marquardt(prob: Problem, P0: np.ndarray, mask: np.ndarray, huber_p
     cost, w = _cost_weights(r, huber_px)
     cost0, it, rel = cost, 0, 1.0
     for it in range(iterations):  # noqa: B007
-        J = prob.jacobian(P, mask)
-        A = (J.T @ J.multiply(w[:, None]).tocsr()).toarray()
-        g = J.T @ (w * r)
+        A, g = prob.normal_equations(P, mask, w, r)
         diag = np.maximum(np.diag(A), 1e-9)
         improved = False
         for _ in range(10):

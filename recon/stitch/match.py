@@ -68,6 +68,42 @@ class FrameMatches:
     """Seconds per stage."""
     trees: dict = field(default_factory=dict)
     """k-d trees of feature positions per frame (guided matching), built on demand."""
+    sq_norms: dict = field(default_factory=dict)
+    """{frame: (k,) float32 squared descriptor norms, or None} for exact distances by dot products
+    (:func:`exact_sq_norms`), computed on demand."""
+
+
+#: Integer-valued float descriptors are compared by dot products when every squared norm stays below
+#: this: sums of two such norms are then integers below 2 ** 24, exact in float32.
+EXACT_NORM_BOUND = 2.0 ** 23
+
+
+def exact_sq_norms(descs: np.ndarray) -> np.ndarray | None:
+    """Squared norms of descriptors whose distances are exact by dot products in float32, else None.
+
+    SIFT's float descriptors hold small non-negative integers (0-255): their squared distances
+    ``|a|^2 + |b|^2 - 2 a.b`` are integers below ``2 ** 24`` and so exact in float32, the same values as
+    the sums of squared differences (which are exact too); the dot products cost one batched product
+    instead of a difference array.
+
+    Parameters
+    ----------
+    descs : (k, d) array
+        Descriptors of one frame.
+
+    Returns
+    -------
+    (k,) float32 or None
+        None unless the descriptors are float32, non-negative, integer-valued and
+        ``d * max ** 2 < EXACT_NORM_BOUND``.
+    """
+    if descs.dtype != np.float32 or not len(descs):
+        return None
+    hi = float(descs.max())
+    if float(descs.min()) < 0 or descs.shape[1] * hi * hi >= EXACT_NORM_BOUND or \
+            not np.array_equal(descs, np.rint(descs)):
+        return None
+    return np.einsum("ij,ij->i", descs, descs)
 
 
 def valid_mask(image: np.ndarray, erode_px: int = 3) -> np.ndarray:
@@ -177,6 +213,48 @@ def spread_subset(pts: np.ndarray, idx: np.ndarray, k: int, cells: int, rng: np.
     return idx[np.sort(pick)]
 
 
+def _sq_norms(fm: FrameMatches, f: int) -> np.ndarray | None:
+    """Frame ``f``'s squared descriptor norms for exact dot-product distances (cached), or None."""
+    if f not in fm.sq_norms:
+        fm.sq_norms[f] = exact_sq_norms(fm.descs[f]) if fm.norm == cv2.NORM_L2 else None
+    return fm.sq_norms[f]
+
+
+def exact_matches(fm: FrameMatches, a: int, b: int) -> np.ndarray:
+    """Exact 2-NN matching of frame ``a``'s descriptors against ``b``'s, with Lowe's ratio test.
+
+    Integer-valued descriptors (SIFT's, :func:`exact_sq_norms`) are compared through one matrix product
+    of the two frames' descriptors, exact in float32; others by ``cv2.BFMatcher``
+    (:func:`recon.features.match_descriptors`), the same nearest neighbours.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames.
+    a : int
+        Query frame.
+    b : int
+        Train frame.
+
+    Returns
+    -------
+    (m, 2) int
+        Indices ``(i_a, i_b)`` of the matches, in the order of ``a``'s features.
+    """
+    da, db = fm.descs[a], fm.descs[b]
+    na, nb = _sq_norms(fm, a), _sq_norms(fm, b)
+    if na is None or nb is None or len(da) < 2 or len(db) < 2:
+        return match_descriptors(da, db, fm.norm)
+    d2 = na[:, None] + nb[None, :] - 2 * (da @ db.T)
+    rows = np.arange(len(da))
+    j = np.argmin(d2, axis=1)
+    best = d2[rows, j]
+    d2[rows, j] = np.inf
+    second = d2.min(axis=1)
+    good = np.sqrt(np.maximum(best, 0)) < RATIO * np.sqrt(np.maximum(second, 0))
+    return np.column_stack([rows[good], j[good]])
+
+
 def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random.Generator) -> Pair | None:
     """Descriptor matching, RANSAC and the Brown-Lowe check of frames ``a`` and ``b``.
 
@@ -189,7 +267,8 @@ def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random
     b : int
         Second frame.
     p : StitchParams
-        ``ransac_px``, ``min_inliers``, ``alpha``, ``beta``, ``max_matches_per_pair``, ``match_cells``.
+        ``pair_matcher``, ``ransac_px``, ``min_inliers``, ``alpha``, ``beta``, ``max_matches_per_pair``,
+        ``match_cells``.
     rng : numpy.random.Generator
         RANSAC and match subsampling.
 
@@ -199,7 +278,10 @@ def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random
         The accepted pair, None when it fails the check.
     """
     fm.tested.add((a, b))
-    m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True)
+    if p.pair_matcher == "flann":
+        m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True)
+    else:
+        m = exact_matches(fm, a, b)
     if len(m) < 4:
         return None
     qa, qb = fm.pts[a][m[:, 0]], fm.pts[b][m[:, 1]]
@@ -246,7 +328,12 @@ def _nearest_by_descriptor(fm: FrameMatches, a: int, b: int, inside: np.ndarray,
     dist, nb = fm.trees[b].query(pred[inside], k=k, distance_upper_bound=r)
     ok = np.isfinite(dist)
     nb = np.where(ok, nb, 0)
-    if fm.norm == cv2.NORM_L2:
+    na, nbn = _sq_norms(fm, a), _sq_norms(fm, b)
+    if na is not None and nbn is not None:
+        # exact integer squared distances (see exact_sq_norms): the same values as the difference norms
+        ab = np.matmul(fm.descs[b][nb], fm.descs[a][inside][:, :, None])[:, :, 0]
+        dd = np.sqrt(np.maximum(na[inside][:, None] + nbn[nb] - 2 * ab, 0))
+    elif fm.norm == cv2.NORM_L2:
         da = fm.descs[a][inside].astype(np.float32)
         dd = np.linalg.norm(fm.descs[b][nb].astype(np.float32) - da[:, None, :], axis=2)
     else:
@@ -345,7 +432,7 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     Raises
     ------
     ValueError
-        An unknown feature method.
+        An unknown feature method or pair matcher.
     """
     from tqdm import tqdm
 
@@ -355,6 +442,8 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     methods = available_methods()
     if p.method not in methods:
         raise ValueError(f"unknown feature method '{p.method}': expected one of {', '.join(methods)}")
+    if p.pair_matcher not in ("exact", "flann"):
+        raise ValueError(f"unknown pair matcher '{p.pair_matcher}': expected exact or flann")
     method = methods[p.method]
     cv2.setRNGSeed(0)  # seed 0 is OpenCV's initial state
     masks = masks if masks is not None else [valid_mask(im) for im in images]

@@ -22,6 +22,11 @@ class StitchParams:
     """Frames with fewer features are left out ("no texture")."""
     candidates: int = 6
     """Candidate frames per frame (most nearest-neighbour votes)."""
+    pair_matcher: str = "exact"
+    """Descriptor matching of a candidate pair: ``exact`` nearest neighbours (one matrix product of the
+    two frames' descriptors for SIFT's integer-valued ones, else ``cv2.BFMatcher``) or ``flann``
+    (approximate k-d trees built per pair, slower at these feature counts).
+    Measurements: bench/results/stitch_speed.md"""
     ransac_px: float = 3.0
     """RANSAC inlier threshold (px)."""
     min_inliers: int = 20
