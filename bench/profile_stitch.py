@@ -1,6 +1,6 @@
 """Where the stitcher spends its time: ``cProfile`` of :func:`recon.stitch.stitch` on a rendered dataset.
 
-    .venv/bin/python bench/profile_stitch.py --dataset DIR [--frames 0:30] [--top 25] [--no-blend]
+    .venv/bin/python bench/profile_stitch.py --dataset DIR [--frames 0:30] [--top 25] [--no-blend] [--threads 1]
 
 The frames are read and undistorted (alpha 0.5) as ``recon stitch`` does, then one stitch runs under the
 profiler. Prints the stitcher's own stage timings (``metrics["timings"]``) and the functions with the
@@ -42,11 +42,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", default="0:30", help="frame selection A:B[:S]")
     ap.add_argument("--top", type=int, default=25, help="functions listed per table")
     ap.add_argument("--no-blend", action="store_true", help="registration only")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="StitchParams.threads (default 1: the profiler sees the main thread only)")
     ap.add_argument("--dump", default=None, help="also write the raw profile (pstats) here")
     a = ap.parse_args(argv)
     seq = read_frames(a.dataset, a.frames)
     frames, masks, K_new = prepare_frames(seq.images, seq.K, seq.dist, 0.5)
-    params = StitchParams(blend=not a.no_blend)
+    params = StitchParams(blend=not a.no_blend, threads=a.threads)
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()

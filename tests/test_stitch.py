@@ -297,3 +297,18 @@ def test_normal_equations_equal_the_sparse_jacobian_products(pinhole, matched):
         A, g = prob.normal_equations(P0, mask, w, r, chunk=chunk)
         assert np.allclose(A, A0, rtol=1e-12, atol=1e-12 * np.abs(A0).max())
         assert np.allclose(g, g0, rtol=1e-12, atol=1e-12 * np.abs(g0).max())
+
+
+def test_threads_give_the_same_mosaic(pinhole):
+    """Features, votes, exact and guided matching on threads: the same pairs, matches and maps as without."""
+    imgs = pinhole.images[:10]
+    one = stitch(imgs, pinhole.K, StitchParams(blend=False, threads=1))
+    two = stitch(imgs, pinhole.K, StitchParams(blend=False, threads=3))
+    assert [(q.a, q.b, q.inliers) for q in one.pairs] == [(q.a, q.b, q.inliers) for q in two.pairs]
+    for qa, qb in zip(one.pairs, two.pairs, strict=True):
+        assert np.array_equal(qa.pa, qb.pa) and np.array_equal(qa.pb, qb.pb)
+    assert one.registered == two.registered
+    for f in one.registered:
+        assert np.array_equal(one.homographies[f], two.homographies[f])
+    with pytest.raises(ValueError, match="threads"):
+        match_frames(imgs[:3], StitchParams(threads=-1))

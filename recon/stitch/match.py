@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -106,6 +108,38 @@ def exact_sq_norms(descs: np.ndarray) -> np.ndarray | None:
     return np.einsum("ij,ij->i", descs, descs)
 
 
+def thread_count(p: StitchParams) -> int:
+    """Threads of the stitcher's parallel steps: ``p.threads``, or OpenCV's thread count when 0."""
+    if p.threads < 0:
+        raise ValueError(f"threads {p.threads}: expected 0 (as OpenCV) or a positive count")
+    return p.threads or max(1, cv2.getNumThreads())
+
+
+def thread_map(fn: Callable, items: list, threads: int) -> list:
+    """``[fn(x) for x in items]``, on ``threads`` threads (OpenCV, NumPy and SciPy release the GIL).
+
+    Only for work that draws no random numbers: the results, in the order of ``items``, are the same as
+    from the loop.
+
+    Parameters
+    ----------
+    fn : callable
+        Applied to every item.
+    items : list
+        The items.
+    threads : int
+        Threads; 1: the plain loop.
+
+    Returns
+    -------
+    list
+    """
+    if threads <= 1 or len(items) < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(min(threads, len(items))) as ex:
+        return list(ex.map(fn, items))
+
+
 def valid_mask(image: np.ndarray, erode_px: int = 3) -> np.ndarray:
     """Pixels carrying image content (not the black fill of undistortion or of a missing texture).
 
@@ -130,7 +164,8 @@ def valid_mask(image: np.ndarray, erode_px: int = 3) -> np.ndarray:
     return m
 
 
-def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int) -> set[tuple[int, int]]:
+def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, threads: int = 1
+                    ) -> set[tuple[int, int]]:
     """Frames with most nearest-neighbour votes for each frame (Brown & Lowe), plus sequence successors.
 
     Parameters
@@ -141,6 +176,8 @@ def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int) ->
         Descriptor norm (Hamming descriptors use an LSH index).
     candidates : int
         Frames kept per frame.
+    threads : int
+        Threads querying the trained index (its search draws no random numbers: the same votes).
 
     Returns
     -------
@@ -158,9 +195,10 @@ def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int) ->
     matcher.add([descs[i] for i in ids])
     matcher.train()
     k = min(5, len(ids))
+    knn = thread_map(lambda i: matcher.knnMatch(descs[i], k=k), ids, threads)
     for qi, i in enumerate(ids):
         votes = np.zeros(len(ids))
-        for ms in matcher.knnMatch(descs[i], k=k):
+        for ms in knn[qi]:
             for m in ms:
                 if m.imgIdx != qi:
                     votes[m.imgIdx] += 1
@@ -277,11 +315,36 @@ def match_pair(fm: FrameMatches, a: int, b: int, p: StitchParams, rng: np.random
     Pair or None
         The accepted pair, None when it fails the check.
     """
+    m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True) if p.pair_matcher == "flann" \
+        else exact_matches(fm, a, b)
+    return check_pair(fm, a, b, m, p, rng)
+
+
+def check_pair(fm: FrameMatches, a: int, b: int, m: np.ndarray, p: StitchParams, rng: np.random.Generator
+               ) -> Pair | None:
+    """RANSAC and the Brown-Lowe check of frames ``a`` and ``b`` given their descriptor matches ``m``.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames; the pair is added to ``fm.tested``.
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    m : (k, 2) int
+        Matched feature indices ``(i_a, i_b)``.
+    p : StitchParams
+        ``ransac_px``, ``min_inliers``, ``alpha``, ``beta``, ``max_matches_per_pair``, ``match_cells``.
+    rng : numpy.random.Generator
+        RANSAC and match subsampling.
+
+    Returns
+    -------
+    Pair or None
+        The accepted pair, None when it fails the check.
+    """
     fm.tested.add((a, b))
-    if p.pair_matcher == "flann":
-        m = match_descriptors(fm.descs[a], fm.descs[b], fm.norm, approximate=True)
-    else:
-        m = exact_matches(fm, a, b)
     if len(m) < 4:
         return None
     qa, qb = fm.pts[a][m[:, 0]], fm.pts[b][m[:, 1]]
@@ -380,7 +443,33 @@ def guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[in
     Pair or None
         With ``guided=True`` and ``H = Hm``; None with fewer than ``min_inliers`` matches.
     """
-    fm.tested.add((a, b))
+    return finish_guided(fm, a, b, Hm, guided_matches(fm, a, b, Hm, size, p), p, rng, cap)
+
+
+def guided_matches(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[int, int], p: StitchParams
+                   ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The matches of :func:`guided_pair` before its RANSAC: no random numbers, so threads may run it.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames (``b``'s k-d tree and squared norms are cached in it).
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    Hm : (3, 3) float
+        The mosaic's map from frame-a to frame-b pixels.
+    size : (int, int)
+        (width, height) of the frames (px).
+    p : StitchParams
+        ``loop_radius_px``, ``min_inliers``.
+
+    Returns
+    -------
+    (ia, ib) : two (j,) int arrays, or None
+        Matched features of ``a`` and of ``b``; None with fewer than ``min_inliers``.
+    """
     qa_all, qb_all = fm.pts[a], fm.pts[b]
     pred = hom_apply(np.repeat(Hm[None], len(qa_all), 0), qa_all)
     w, h = size
@@ -389,8 +478,42 @@ def guided_pair(fm: FrameMatches, a: int, b: int, Hm: np.ndarray, size: tuple[in
     if len(inside) < p.min_inliers or len(qb_all) < 2:
         return None
     ia, ib = _nearest_by_descriptor(fm, a, b, inside, pred, r)
-    if len(ia) < p.min_inliers:
+    return (ia, ib) if len(ia) >= p.min_inliers else None
+
+
+def finish_guided(fm: FrameMatches, a: int, b: int, Hm: np.ndarray,
+                  found: tuple[np.ndarray, np.ndarray] | None, p: StitchParams, rng: np.random.Generator,
+                  cap: int | None = None) -> Pair | None:
+    """The loose RANSAC and the subset of :func:`guided_pair` on the matches of :func:`guided_matches`.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames; the pair is added to ``fm.tested``.
+    a : int
+        First frame.
+    b : int
+        Second frame.
+    Hm : (3, 3) float
+        The mosaic's map from frame-a to frame-b pixels.
+    found : (ia, ib) or None
+        The guided matches.
+    p : StitchParams
+        ``loop_ransac_px``, ``min_inliers``, ``loop_matches_per_pair``.
+    rng : numpy.random.Generator
+        RANSAC seed and match subsampling.
+    cap : int or None
+        Matches kept (default ``loop_matches_per_pair``).
+
+    Returns
+    -------
+    Pair or None
+    """
+    fm.tested.add((a, b))
+    if found is None:
         return None
+    ia, ib = found
+    qa_all, qb_all = fm.pts[a], fm.pts[b]
     n_m = len(ia)
     if p.loop_ransac_px > 0:
         # plain RANSAC: guided matches are mostly right, so it stops after a few iterations
@@ -432,7 +555,7 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     Raises
     ------
     ValueError
-        An unknown feature method or pair matcher.
+        An unknown feature method or pair matcher, or a negative thread count.
     """
     from tqdm import tqdm
 
@@ -449,9 +572,11 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     masks = masks if masks is not None else [valid_mask(im) for im in images]
     unregistered: dict[int, str] = {}
     pts, descs = {}, {}
+    threads = thread_count(p)
+    feats = thread_map(lambda i: detect_and_describe(images[i], method, masks[i], max_features=p.max_features,
+                                                     spread_cells=p.feature_cells), range(len(images)), threads)
     for i in tqdm(range(len(images)), disable=not progress, desc="features"):
-        q, d = detect_and_describe(images[i], method, masks[i], max_features=p.max_features,
-                                   spread_cells=p.feature_cells)
+        q, d = feats[i]
         if d is None or len(q) < p.min_features:
             unregistered[i] = f"too few features ({len(q)} < {p.min_features}: no texture or blur)"
             continue
@@ -459,13 +584,36 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     fm = FrameMatches(pts, descs, method.norm, [], set(), unregistered, {})
     fm.timings["features_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    cand = candidate_pairs(descs, method.norm, p.candidates) if descs else set()
-    for a, b in tqdm(sorted(cand), disable=not progress, desc="pairs"):
-        q = match_pair(fm, a, b, p, rng)
+    cand = sorted(candidate_pairs(descs, method.norm, p.candidates, threads) if descs else set())
+    if p.pair_matcher == "flann":  # FLANN's trees draw from OpenCV's RNG: one pair after the other
+        found = [None] * len(cand)
+    else:
+        for f in descs:
+            _sq_norms(fm, f)
+        found = thread_map(lambda ab: exact_matches(fm, *ab), cand, threads)
+    for (a, b), m in zip(tqdm(cand, disable=not progress, desc="pairs"), found, strict=True):
+        q = match_pair(fm, a, b, p, rng) if m is None else check_pair(fm, a, b, m, p, rng)
         if q is not None:
             fm.pairs.append(q)
     fm.timings["matching_s"] = time.perf_counter() - t1
     return fm
+
+
+def _guided_all(fm: FrameMatches, ab: list[tuple[int, int]], Hms: list[np.ndarray], size: tuple[int, int],
+                p: StitchParams) -> list:
+    """:func:`guided_matches` of every pair ``ab[t]`` around ``Hms[t]``, on the stitcher's threads.
+
+    The k-d trees and squared norms the threads read are built first.
+    """
+    from scipy.spatial import cKDTree
+
+    for f in {b for _, b in ab}:
+        if f not in fm.trees:
+            fm.trees[f] = cKDTree(fm.pts[f])
+    for f in {x for pair in ab for x in pair}:
+        _sq_norms(fm, f)
+    return thread_map(lambda t: guided_matches(fm, ab[t][0], ab[t][1], Hms[t], size, p), list(range(len(ab))),
+                      thread_count(p))
 
 
 def loop_pairs(fm: FrameMatches, G: np.ndarray, comp: list[int], size: tuple[int, int], p: StitchParams,
@@ -506,11 +654,13 @@ def loop_pairs(fm: FrameMatches, G: np.ndarray, comp: list[int], size: tuple[int
     todo = [(a, b) for a, b, o in zip(ia, ib, ov, strict=True)
             if o >= p.loop_min_overlap and (comp[a], comp[b]) not in fm.tested]
     new = []
-    for ka, kb in tqdm(todo, disable=not progress, desc="loop pairs"):
+    Hms = [G[kb] @ np.linalg.inv(G[ka]) for ka, kb in todo]
+    found = _guided_all(fm, [(comp[ka], comp[kb]) for ka, kb in todo], Hms, size, p) if p.loop_guided else None
+    for t, (ka, kb) in enumerate(tqdm(todo, disable=not progress, desc="loop pairs")):
         a, b = comp[ka], comp[kb]
-        Hm = G[kb] @ np.linalg.inv(G[ka])
+        Hm = Hms[t]
         if p.loop_guided:
-            q = guided_pair(fm, a, b, Hm, size, p, rng)
+            q = finish_guided(fm, a, b, Hm, found[t], p, rng)
         else:
             q = match_pair(fm, a, b, p, rng)
             if q is not None:
@@ -555,11 +705,12 @@ def rematch_pairs(fm: FrameMatches, pairs: list[Pair], G: np.ndarray, loc: dict[
         How many were re-matched.
     """
     out, n = list(pairs), 0
-    for k, q in enumerate(pairs):
-        if q.guided:
-            continue
-        Hm = G[loc[q.b]] @ np.linalg.inv(G[loc[q.a]])
-        g = guided_pair(fm, q.a, q.b, Hm, size, p, rng, p.max_matches_per_pair)
+    todo = [k for k, q in enumerate(pairs) if not q.guided]
+    Hms = [G[loc[pairs[k].b]] @ np.linalg.inv(G[loc[pairs[k].a]]) for k in todo]
+    found = _guided_all(fm, [(pairs[k].a, pairs[k].b) for k in todo], Hms, size, p)
+    for k, Hm, f in zip(todo, Hms, found, strict=True):
+        q = pairs[k]
+        g = finish_guided(fm, q.a, q.b, Hm, f, p, rng, p.max_matches_per_pair)
         if g is not None:
             out[k] = dataclasses.replace(q, pa=g.pa, pb=g.pb, guided=True)
             n += 1

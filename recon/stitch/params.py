@@ -27,6 +27,10 @@ class StitchParams:
     two frames' descriptors for SIFT's integer-valued ones, else ``cv2.BFMatcher``) or ``flann``
     (approximate k-d trees built per pair, slower at these feature counts).
     Measurements: bench/results/stitch_speed.md"""
+    threads: int = 0
+    """Threads of the steps that draw no random numbers (features, the candidate votes, exact and guided
+    matching), which give the same results on any count; 0: as many as OpenCV uses
+    (``cv2.getNumThreads()``), 1: none."""
     ransac_px: float = 3.0
     """RANSAC inlier threshold (px)."""
     min_inliers: int = 20
