@@ -2,17 +2,18 @@
 process, on the same undistorted frames.
 
     .venv/bin/python bench/bench_stitch_speed.py --data DIR [--presets naneye,voyager] [--frames 100]
-        [--old-rev main] [--no-peer] [--no-blend] [--set NAME=VALUE] [--out FILE]
+        [--old-rev main] [--no-peer] [--no-blend] [--set NAME=VALUE] [--repeats 1] [--out FILE]
 
 ``DIR/open_<preset>`` are simgi datasets (``bench/bench_stitch.py`` renders them). The stitcher of
 ``--old-rev`` (its ``recon/stitch/`` and ``recon/features.py``, loaded from git as a separate package)
 and this tree's (with the ``--set`` parameters) run on the first ``--frames`` frames (alpha 0.5
 undistortion, as ``recon stitch``), then ``cv2.Stitcher`` (SCANS, :func:`recon.stitch.opencv_stitch`).
-Reported per preset: wall time of each (s), the ratios new/old and new/peer, the RMS error over all truly
-overlapping pairs of each (``recon.correspondence.score_homographies``, px) and the largest distance (px)
-between where the old and the new mosaic put a frame corner, relative to each pair's maps
-(``H_b^-1 H_a``, so the mosaic's origin and scale do not count). Prints markdown (and writes it to
-``--out``).
+With ``--repeats`` the three run in turn that many times and the smallest times are kept. Reported per
+preset: wall time and CPU time (all threads, ``time.process_time``) of each (s), the ratios new/old and
+new/peer, the RMS error over all truly overlapping pairs of each
+(``recon.correspondence.score_homographies``, px) and the largest distance (px) between where the old and
+the new mosaic put a frame corner, relative to each pair's maps (``H_b^-1 H_a``, so the mosaic's origin
+and scale do not count). Prints markdown (and writes it to ``--out``).
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ def _value(text: str, kind: str):
 
 
 def run(preset: str, data: Path, frames: int, old, params: StitchParams, new_params: StitchParams,
-        peer: bool) -> dict:
+        peer: bool, repeats: int = 1) -> dict:
     seq = read_frames(data / f"open_{preset}", f"0:{frames}")
     fr, ms, K_new = prepare_frames(seq.images, seq.K, seq.dist, 0.5)
     size = (fr[0].shape[1], fr[0].shape[0])
@@ -90,27 +91,38 @@ def run(preset: str, data: Path, frames: int, old, params: StitchParams, new_par
     def score(H):
         return score_homographies(H, seq.depths, seq.poses, seq.K, seq.dist, size, K_new)["rms_px"]
 
+    def keep_min(key, v):
+        out[key] = min(out.get(key, np.inf), v)
+
     out = {"preset": preset, "frames": len(fr)}
     results = {}
-    for name, fn, prm in (("old", old, params), ("new", stitch, new_params)):
-        if fn is None:
-            continue
-        cv2.setRNGSeed(0)  # an old revision may not reset OpenCV's RNG itself
-        t0 = time.perf_counter()
-        r = fn(fr, K_new, prm, ms, rng=0)
-        out[f"{name}_s"] = time.perf_counter() - t0
-        out[f"{name}_registered"] = len(r.registered)
-        out[f"{name}_px"] = score(r.homographies)
-        out[f"{name}_timings"] = r.metrics.get("timings", {})
-        results[name] = r
-        print(f"{preset}: {name} {out[f'{name}_s']:.1f} s, {out[f'{name}_px']:.4f} px", file=sys.stderr)
+    for _ in range(repeats):  # old, new and peer in turn, so that a change of the machine's load hits all
+        for name, fn, prm in (("old", old, params), ("new", stitch, new_params)):
+            if fn is None:
+                continue
+            cv2.setRNGSeed(0)  # an old revision may not reset OpenCV's RNG itself
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = fn(fr, K_new, prm, ms, rng=0)
+            keep_min(f"{name}_s", time.perf_counter() - t0)
+            keep_min(f"{name}_cpu_s", time.process_time() - c0)
+            if name not in results:
+                results[name] = r
+                out[f"{name}_registered"] = len(r.registered)
+                out[f"{name}_px"] = score(r.homographies)
+                out[f"{name}_timings"] = r.metrics.get("timings", {})
+            print(f"{preset}: {name} {out[f'{name}_s']:.1f} s ({out[f'{name}_cpu_s']:.1f} s CPU), "
+                  f"{out[f'{name}_px']:.4f} px", file=sys.stderr)
+        if peer:
+            c0 = time.process_time()
+            pr = opencv_stitch(fr)
+            keep_min("peer_s", pr.time_s)
+            keep_min("peer_cpu_s", time.process_time() - c0)
+            out.update(peer_status=pr.status, peer_registered=len(pr.homographies),
+                       peer_px=score(pr.homographies) if pr.ok else float("nan"))
+            print(f"{preset}: peer {out['peer_s']:.1f} s ({out['peer_cpu_s']:.1f} s CPU), {out['peer_px']:.4f} px",
+                  file=sys.stderr)
     if "old" in results:
         out["corner_diff_px"] = corner_diff_px(results["old"].homographies, results["new"].homographies, size)
-    if peer:
-        pr = opencv_stitch(fr)
-        out.update(peer_s=pr.time_s, peer_status=pr.status, peer_registered=len(pr.homographies),
-                   peer_px=score(pr.homographies) if pr.ok else float("nan"))
-        print(f"{preset}: peer {pr.time_s:.1f} s, {out['peer_px']:.4f} px", file=sys.stderr)
     return out
 
 
@@ -119,12 +131,19 @@ def _f(v, spec=".2f"):
 
 
 def markdown(rows: list[dict], old_rev: str | None) -> str:
-    out = ["| preset | frames | new s | old s | new/old | peer s | new/peer | new RMS px | old RMS px | "
-           "peer RMS px | registered new / old / peer | old-new corner diff px |", "|---" * 12 + "|"]
+    def ratio(r, a, b):
+        return r[a] / r[b] if a in r and b in r else None
+
+    out = ["| preset | frames | new s | old s | new/old | peer s | new/peer | new CPU s | old CPU s | new/old CPU | "
+           "peer CPU s | new/peer CPU | new RMS px | old RMS px | peer RMS px | registered new / old / peer | "
+           "old-new corner diff px |", "|---" * 17 + "|"]
     for r in rows:
         out.append(f"| {r['preset']} | {r['frames']} | {_f(r['new_s'], '.1f')} | {_f(r.get('old_s'), '.1f')} | "
-                   f"{_f(r['new_s'] / r['old_s'] if 'old_s' in r else None)} | {_f(r.get('peer_s'), '.1f')} | "
-                   f"{_f(r['new_s'] / r['peer_s'] if 'peer_s' in r else None)} | {_f(r['new_px'], '.4f')} | "
+                   f"{_f(ratio(r, 'new_s', 'old_s'))} | {_f(r.get('peer_s'), '.1f')} | "
+                   f"{_f(ratio(r, 'new_s', 'peer_s'))} | {_f(r['new_cpu_s'], '.1f')} | "
+                   f"{_f(r.get('old_cpu_s'), '.1f')} | {_f(ratio(r, 'new_cpu_s', 'old_cpu_s'))} | "
+                   f"{_f(r.get('peer_cpu_s'), '.1f')} | {_f(ratio(r, 'new_cpu_s', 'peer_cpu_s'))} | "
+                   f"{_f(r['new_px'], '.4f')} | "
                    f"{_f(r.get('old_px'), '.4f')} | {_f(r.get('peer_px'), '.4f')} | {r['new_registered']} / "
                    f"{r.get('old_registered', 'n/a')} / {r.get('peer_registered', 'n/a')} | "
                    f"{_f(r.get('corner_diff_px'), '.2e')} |")
@@ -148,13 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-blend", action="store_true", help="registration only")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a StitchParams field of the new stitcher (repeatable), e.g. pair_matcher=flann")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of old, new and peer in turn; the smallest time of each is reported")
     ap.add_argument("--out", default=None, help="also write the markdown here")
     a = ap.parse_args(argv)
     old = old_stitch(a.old_rev) if a.old_rev else None
     params = StitchParams(blend=not a.no_blend)
     fields = {f.name: f.type for f in dataclasses.fields(StitchParams)}
     new_params = dataclasses.replace(params, **{k: _value(v, fields[k]) for k, v in (s.split("=", 1) for s in a.set)})
-    rows = [run(p, Path(a.data), a.frames, old, params, new_params, not a.no_peer) for p in a.presets.split(",")]
+    rows = [run(p, Path(a.data), a.frames, old, params, new_params, not a.no_peer, a.repeats)
+            for p in a.presets.split(",")]
     md = markdown(rows, a.old_rev or None)
     print(md)
     if a.out:

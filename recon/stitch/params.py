@@ -22,11 +22,11 @@ class StitchParams:
     """Frames with fewer features are left out ("no texture")."""
     candidates: int = 6
     """Candidate frames per frame (most nearest-neighbour votes)."""
-    pair_matcher: str = "exact"
-    """Descriptor matching of a candidate pair: ``exact`` nearest neighbours (one matrix product of the
-    two frames' descriptors for SIFT's integer-valued ones, else ``cv2.BFMatcher``) or ``flann``
-    (approximate k-d trees built per pair, slower at these feature counts).
-    Measurements: bench/results/stitch_speed.md"""
+    pair_matcher: str = "flann"
+    """Descriptor matching of a candidate pair: ``flann`` (approximate k-d trees built per pair) or ``exact``
+    nearest neighbours (one matrix product of the two frames' descriptors for SIFT's integer-valued ones,
+    else ``cv2.BFMatcher``): about 2x faster per pair, a slightly different mosaic, whose error was not
+    lower on every sequence. Measurements: bench/results/stitch_speed.md"""
     threads: int = 0
     """Threads of the steps that draw no random numbers (features, the candidate votes, exact and guided
     matching), which give the same results on any count; 0: as many as OpenCV uses
