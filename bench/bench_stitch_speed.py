@@ -43,7 +43,18 @@ from recon.stitch.models import frame_corners  # noqa: E402
 
 def old_stitch(rev: str):
     """``stitch`` of git revision ``rev``: its ``recon/stitch/`` and ``recon/features.py`` as package
-    ``stitch_old`` (imports of the two rewritten to it; the rest of ``recon`` is this tree's)."""
+    ``stitch_old`` (imports of the two rewritten to it; the rest of ``recon`` is this tree's).
+
+    Parameters
+    ----------
+    rev : str
+        A git revision of this repository.
+
+    Returns
+    -------
+    callable
+        That revision's :func:`recon.stitch.stitch`.
+    """
     root = Path(tempfile.mkdtemp()) / "stitch_old"
     root.mkdir()
     names = subprocess.run(["git", "-C", str(REPO), "ls-tree", "--name-only", f"{rev}:recon/stitch"], check=True,
@@ -61,7 +72,22 @@ def old_stitch(rev: str):
 
 def corner_diff_px(H1: dict, H2: dict, size: tuple[int, int]) -> float:
     """Largest distance (px) between the corners of frame a mapped into frame b by ``H1`` and by ``H2``,
-    over the pairs of consecutive frames both registered and each frame with the first common one."""
+    over the pairs of consecutive frames both registered and each frame with the first common one.
+
+    Parameters
+    ----------
+    H1 : dict of int to (3, 3) float
+        One mosaic's frame-to-mosaic maps.
+    H2 : dict of int to (3, 3) float
+        The other's.
+    size : (int, int)
+        (width, height) of the frames (px).
+
+    Returns
+    -------
+    float
+        px; NaN with fewer than two common frames.
+    """
     common = sorted(set(H1) & set(H2))
     if len(common) < 2:
         return float("nan")
@@ -78,12 +104,51 @@ def corner_diff_px(H1: dict, H2: dict, size: tuple[int, int]) -> float:
 
 
 def _value(text: str, kind: str):
-    """A ``--set`` value as the field's type (``kind``: the annotation's text)."""
+    """A ``--set`` value as the field's type.
+
+    Parameters
+    ----------
+    text : str
+        The value as given.
+    kind : str
+        The field's annotation (text: ``int``, ``float``, ``bool``, else a string).
+
+    Returns
+    -------
+    int, float, bool or str
+    """
     return {"int": int, "float": float, "bool": lambda t: t.lower() in ("1", "true", "yes")}.get(kind, str)(text)
 
 
 def run(preset: str, data: Path, frames: int, old, params: StitchParams, new_params: StitchParams,
         peer: bool, repeats: int = 1) -> dict:
+    """Old, new and peer on the first ``frames`` frames of ``DIR/open_<preset>``: times, errors, differences.
+
+    Parameters
+    ----------
+    preset : str
+        Camera preset (dataset ``open_<preset>``).
+    data : Path
+        Folder of the datasets.
+    frames : int
+        Frames stitched (the first ones).
+    old : callable or None
+        The old revision's ``stitch`` (None: not run).
+    params : StitchParams
+        Parameters of the old stitcher.
+    new_params : StitchParams
+        Parameters of the new one.
+    peer : bool
+        Also run OpenCV's Stitcher.
+    repeats : int
+        Rounds of the three in turn; the smallest times are kept.
+
+    Returns
+    -------
+    dict
+        ``<name>_s``, ``<name>_cpu_s``, ``<name>_px``, ``<name>_registered``, ``<name>_timings`` for ``old``
+        and ``new``, the peer's, and ``corner_diff_px``.
+    """
     seq = read_frames(data / f"open_{preset}", f"0:{frames}")
     fr, ms, K_new = prepare_frames(seq.images, seq.K, seq.dist, 0.5)
     size = (fr[0].shape[1], fr[0].shape[0])
@@ -131,6 +196,20 @@ def _f(v, spec=".2f"):
 
 
 def markdown(rows: list[dict], old_rev: str | None) -> str:
+    """The table of :func:`run`'s rows and the stage seconds.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`run`'s results.
+    old_rev : str or None
+        The old revision (named under the table).
+
+    Returns
+    -------
+    str
+        Markdown.
+    """
     def ratio(r, a, b):
         return r[a] / r[b] if a in r and b in r else None
 

@@ -25,7 +25,24 @@ from recon.stitch import StitchParams, prepare_frames, stitch  # noqa: E402
 
 
 def _table(stats: pstats.Stats, key: str, top: int, total: float) -> list[str]:
-    """Markdown rows of the ``top`` functions by ``key`` (``tottime`` or ``cumtime``)."""
+    """Markdown rows of the ``top`` functions by ``key``.
+
+    Parameters
+    ----------
+    stats : pstats.Stats
+        The profile.
+    key : str
+        ``tottime`` (own time) or ``cumtime`` (cumulative).
+    top : int
+        Rows listed.
+    total : float
+        Total own time (s), the 100 % of the shares.
+
+    Returns
+    -------
+    list of str
+        Markdown lines.
+    """
     rows = []
     for (fname, line, func), (_cc, nc, tt, ct, _callers) in stats.stats.items():
         rows.append((tt if key == "tottime" else ct, tt, ct, nc, f"{Path(fname).name}:{line}({func})"))

@@ -109,7 +109,23 @@ def exact_sq_norms(descs: np.ndarray) -> np.ndarray | None:
 
 
 def thread_count(p: StitchParams) -> int:
-    """Threads of the stitcher's parallel steps: ``p.threads``, or OpenCV's thread count when 0."""
+    """Threads of the stitcher's parallel steps: ``p.threads``, or OpenCV's thread count when 0.
+
+    Parameters
+    ----------
+    p : StitchParams
+        ``threads``.
+
+    Returns
+    -------
+    int
+        At least 1.
+
+    Raises
+    ------
+    ValueError
+        A negative ``threads``.
+    """
     if p.threads < 0:
         raise ValueError(f"threads {p.threads}: expected 0 (as OpenCV) or a positive count")
     return p.threads or max(1, cv2.getNumThreads())
@@ -252,7 +268,20 @@ def spread_subset(pts: np.ndarray, idx: np.ndarray, k: int, cells: int, rng: np.
 
 
 def _sq_norms(fm: FrameMatches, f: int) -> np.ndarray | None:
-    """Frame ``f``'s squared descriptor norms for exact dot-product distances (cached), or None."""
+    """Frame ``f``'s squared descriptor norms for exact dot-product distances (cached), or None.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features; the norms are cached in ``fm.sq_norms``.
+    f : int
+        Frame.
+
+    Returns
+    -------
+    (k,) float32 or None
+        See :func:`exact_sq_norms`; None for binary descriptors.
+    """
     if f not in fm.sq_norms:
         fm.sq_norms[f] = exact_sq_norms(fm.descs[f]) if fm.norm == cv2.NORM_L2 else None
     return fm.sq_norms[f]
@@ -604,6 +633,24 @@ def _guided_all(fm: FrameMatches, ab: list[tuple[int, int]], Hms: list[np.ndarra
     """:func:`guided_matches` of every pair ``ab[t]`` around ``Hms[t]``, on the stitcher's threads.
 
     The k-d trees and squared norms the threads read are built first.
+
+    Parameters
+    ----------
+    fm : FrameMatches
+        Features of the frames.
+    ab : list of (int, int)
+        The pairs (first frame, second frame).
+    Hms : list of (3, 3) float
+        The mosaic's map of each pair, frame-a to frame-b pixels.
+    size : (int, int)
+        (width, height) of the frames (px).
+    p : StitchParams
+        Guided-matching parameters and ``threads``.
+
+    Returns
+    -------
+    list
+        Per pair the ``(ia, ib)`` of :func:`guided_matches`, or None.
     """
     from scipy.spatial import cKDTree
 
