@@ -1,7 +1,7 @@
 """Speed of the stitcher: this tree's against another git revision's and against OpenCV's Stitcher, in one
 process, on the same undistorted frames.
 
-    .venv/bin/python bench/bench_stitch_speed.py --data DIR [--presets naneye,voyager] [--frames 100]
+    .venv/bin/python bench/compare_stitch_speed.py --data DIR [--presets naneye,voyager] [--frames 100]
         [--old-rev main] [--no-peer] [--no-blend] [--set NAME=VALUE] [--repeats 1] [--out FILE]
 
 ``DIR/open_<preset>`` are simgi datasets (``bench/bench_stitch.py`` renders them). The stitcher of
