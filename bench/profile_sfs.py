@@ -27,6 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
+from compare_sfs_solver import CG_RTOLS, cg_solver  # noqa: E402  (bench/ is this script's folder)
 
 from simgi.io import atomic_write_text  # noqa: E402
 
@@ -90,9 +91,6 @@ def stage_times(st: pstats.Stats) -> list[tuple[str, float]]:
 
 def solve_comparison(solves) -> list[tuple[str, float, float]]:
     """(method, CPU ms per solve, max relative step error) on the recorded systems of the largest size."""
-    from scipy import sparse
-    from scipy.sparse import linalg as spl
-
     import recon.sfs.near_light as nl
 
     n = max(A.shape[0] for A, _ in solves)
@@ -106,15 +104,9 @@ def solve_comparison(solves) -> list[tuple[str, float, float]]:
         err = max(float(np.abs(x - r).max() / max(np.abs(r).max(), 1e-300)) for x, r in zip(xs, ref, strict=True))
         return dt * 1e3, err
 
-    def pcg(rtol):
-        def f(A, b):
-            x, _ = spl.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=rtol, maxiter=1000)
-            return x
-        return f
-
     rows = [(f"SuperLU, symmetric mode (the solver's), n = {n}", *timed(nl._solve_spd))]
-    for tol in (1e-4, 1e-6):
-        rows.append((f"conjugate gradients, Jacobi preconditioner, rtol {tol:g}", *timed(pcg(tol))))
+    for tol in sorted(CG_RTOLS, reverse=True):
+        rows.append((f"conjugate gradients, Jacobi preconditioner, rtol {tol:g}", *timed(cg_solver(tol))))
     return rows
 
 

@@ -292,6 +292,13 @@ def test_normal_equations_equal_the_sparse_jacobian_products(pinhole, matched):
     r = prob.residuals(P0, mask).ravel()
     w = np.random.default_rng(0).uniform(0.1, 1.0, len(r))
     J = prob.jacobian(P0, mask)
+    # the Jacobian itself against central differences of the residuals, one free parameter at a time
+    x0 = P0[prob.free]
+    for j in np.linspace(0, len(x0) - 1, 5).astype(int):
+        dx = np.zeros_like(x0)
+        dx[j] = 1e-6
+        fd = (prob.residuals(prob.full(x0 + dx, P0), mask) - prob.residuals(prob.full(x0 - dx, P0), mask)) / 2e-6
+        assert np.allclose(J[:, j].toarray().ravel(), fd.ravel(), rtol=1e-3, atol=1e-3 * np.abs(fd).max())
     A0, g0 = (J.T @ J.multiply(w[:, None]).tocsr()).toarray(), J.T @ (w * r)
     for chunk in (16384, 50):  # one block, and chunks smaller than a pair
         A, g = prob.normal_equations(P0, mask, w, r, chunk=chunk)

@@ -95,33 +95,16 @@ class Problem:
     def jacobian(self, P: np.ndarray, mask: np.ndarray, eps: float = 1e-6) -> sparse.csr_matrix:
         """(4k, n_free) sparse Jacobian of the flattened weighted residuals by forward differences.
 
-        Every residual depends on its pair's two frames only, so one evaluation per parameter slot and
-        pair side gives every column at once: ``2 d`` vectorised evaluations whatever the frame count.
+        The per-match derivatives of :meth:`derivatives` scattered into their rows and free-parameter
+        columns: every residual depends on its pair's two frames only, so ``2 d`` vectorised evaluations
+        give every column whatever the frame count.
         """
-        sel = mask
-        pidx, pi, pj = self.pidx[sel], self.pi[sel], self.pj[sel]
-        w = None if self.w is None else self.w[sel]
-        m = len(pidx)
-        G = self.G(P, self.K)
-        Ga, Gb = G[self.pair_a], G[self.pair_b]
-        r0 = pair_residuals(Ga, Gb, pidx, pi, pj, w)
-        rows, cols, vals = [], [], []
-        ridx = np.arange(4 * m).reshape(m, 4)
-        for side, frames in enumerate((self.pair_a, self.pair_b)):
-            for k in range(self.d):
-                c = self.col[frames, k][pidx]
-                use = c >= 0
-                if not use.any():
-                    continue
-                Pk = P[frames].copy()
-                Pk[:, k] += eps
-                Gk = self.G(Pk, self.K)
-                r = pair_residuals(Gk, Gb, pidx, pi, pj, w) if side == 0 else pair_residuals(Ga, Gk, pidx, pi, pj, w)
-                rows.append(ridx[use].ravel())
-                cols.append(np.repeat(c[use], 4))
-                vals.append(((r - r0) / eps)[use].ravel())
-        J = sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                              shape=(4 * m, int(self.free.sum())))
+        D, C = self.derivatives(P, mask, eps)
+        k = len(D)
+        rows = np.broadcast_to(np.arange(4 * k).reshape(k, 4, 1), D.shape)
+        cols = np.broadcast_to(C[:, None, :], D.shape)
+        use = cols >= 0
+        J = sparse.coo_matrix((D[use], (rows[use], cols[use])), shape=(4 * k, int(self.free.sum())))
         return J.tocsr()
 
     def derivatives(self, P: np.ndarray, mask: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:

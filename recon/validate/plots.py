@@ -23,12 +23,15 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path) -> None:
+    """Write ``fig`` as a PNG at 100 dpi and free it."""
+    fig.savefig(path, dpi=100)
+    _plt().close(fig)
+
+
 def fig9_png(summary: dict, path: Path) -> None:
     """Map RMS (% of mean true depth) against frames per group, one panel per camera, paper beside it."""
-    plt = _plt()
-    fig = fig9_figure(summary)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig9_figure(summary), path)
 
 
 def fig9_figure(summary: dict):
@@ -59,10 +62,7 @@ def fig9_figure(summary: dict):
 
 def fig10_png(summary: dict, path: Path) -> None:
     """Per-frame depth RMS (%) of each ablation, grouped bars per camera and method."""
-    plt = _plt()
-    fig = fig10_figure(summary)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig10_figure(summary), path)
 
 
 def fig10_figure(summary: dict):
@@ -126,8 +126,7 @@ def stress_png(sweep: dict, path: Path) -> None:
     ax2.legend(fontsize=8)
     ax2.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: str | Path, title: str = "",
@@ -189,6 +188,5 @@ def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: st
         s = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=d, s=1, cmap="viridis")
         fig.colorbar(s, label="distance to true mesh, mm")
         ax.set_title(title, fontsize=9)
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
+        _save(fig, path)
         return "matplotlib"
