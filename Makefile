@@ -31,8 +31,9 @@ demo: setup
 	$(VENV)/bin/recon validate --quick -o demo/report --cache demo/cache
 	@echo "demo written to demo/: naneye/ (dataset), sheet.png, preview.png, report/report.md"
 
+# A test that hangs fails after 15 minutes with its stack (pytest-timeout) instead of taking CI's whole limit.
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --timeout 900
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow

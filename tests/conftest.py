@@ -4,6 +4,9 @@ The variants are probed once per test run (in subprocesses, through :func:`simgi
 no variant is loaded into the pytest process by the probe). A test that takes ``variant`` runs once per
 variant, ``cuda_ad_rgb`` included, and is skipped with the probe's reason where that variant is not usable.
 Fixtures used by a single test module live in that module.
+
+Hypothesis draws the same cases on every run of the suite (``derandomize``), so a CI failure reproduces here;
+tests marked ``slow`` that set ``derandomize=False`` explore new cases.
 """
 
 from __future__ import annotations
@@ -11,6 +14,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("suite", derandomize=True, database=None)
+settings.load_profile("suite")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"

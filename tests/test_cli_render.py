@@ -209,7 +209,7 @@ def test_bad_frame_count_is_a_usage_error(capsys, scene, tmp_path):
     with pytest.raises(SystemExit) as e:
         main(["render", str(scene), "-o", str(tmp_path / "o"), "--frames", "0"])
     assert e.value.code == 2
-    assert "--frames: expected a positive integer, got 0" in capsys.readouterr().err
+    assert "--frames: expected a frame count from 1 to 2000000, got 0" in capsys.readouterr().err
 
 
 def test_verify_command_names_each_problem(reference, tmp_path):
@@ -336,3 +336,30 @@ def test_real_peristalsis_writes_per_frame_meshes_that_the_depth_lies_on(real, t
         _, d, _ = trimesh.proximity.closest_point(mesh, sample)
         _, d_rest, _ = trimesh.proximity.closest_point(rest, sample)
         assert np.percentile(d, 99) < DEPTH_ON_MESH_MM < np.percentile(d_rest, 99)
+
+
+def test_frame_counts_over_the_limit_are_refused_before_any_work(scene, tmp_path, capsys, monkeypatch):
+    """``--frames`` above MAX_FRAMES is a usage error, and render_dataset refuses it for any sequence factory.
+
+    Regression: the analytic factories skip the real scene's preflight, so ``--frames 2000001`` built and
+    started rendering two million frames (a fuzz case that ran for hours in CI).
+    """
+    from simgi.config import MAX_FRAMES
+    from simgi.dataset.writer import render_dataset
+    from simgi.errors import DatasetError
+
+    sf, rf = analytic.factories()
+    monkeypatch.setattr(render_cmd, "SEQUENCE_FACTORY", sf)
+    monkeypatch.setattr(render_cmd, "RENDERER_FACTORY", rf)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        main(["render", str(scene), "-o", str(out), "--frames", str(MAX_FRAMES + 1), "-q"])
+    assert e.value.code == 2
+    assert f"from 1 to {MAX_FRAMES}" in capsys.readouterr().err
+    assert not out.exists()
+    from simgi.config import load_scene
+
+    with pytest.raises(DatasetError, match="frame count"):
+        render_dataset(load_scene(scene), out, frames=MAX_FRAMES + 1, quiet=True, sequence_factory=sf,
+                       renderer_factory=rf)
+    assert not out.exists()

@@ -52,11 +52,12 @@ SLOW_EXAMPLES = 400
 #: Counts of the cases run, per test (written to $FUZZ_STATS when set).
 STATS: dict[str, dict[str, int]] = {}
 
-_COMMON = dict(deadline=None, derandomize=False, database=None,
+_COMMON = dict(deadline=None, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                       HealthCheck.data_too_large, HealthCheck.filter_too_much])
-FAST = settings(max_examples=FAST_EXAMPLES, **_COMMON)
-SLOW = settings(max_examples=SLOW_EXAMPLES, **_COMMON)
+#: The default suite draws the same cases on every run (a CI failure reproduces); ``-m slow`` draws new ones.
+FAST = settings(max_examples=FAST_EXAMPLES, derandomize=True, **_COMMON)
+SLOW = settings(max_examples=SLOW_EXAMPLES, derandomize=False, **_COMMON)
 
 
 # ---- the property ---------------------------------------------------------------------------------------------

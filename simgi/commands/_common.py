@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from simgi.config import SceneConfig, load_scene
+from simgi.config import MAX_FRAMES, SceneConfig, load_scene
 from simgi.presets import scene_names, scene_path
 
 
@@ -67,6 +67,17 @@ def positive_int(text: str) -> int:
         The argument as given.
     """
     return _number(text, int, lambda v: v >= 1, "a positive integer")
+
+
+def frame_count(text: str) -> int:
+    """argparse ``type`` of a dataset's ``--frames``: an integer from 1 to :data:`simgi.config.MAX_FRAMES`.
+
+    Parameters
+    ----------
+    text : str
+        The argument as given.
+    """
+    return _number(text, int, lambda v: 1 <= v <= MAX_FRAMES, f"a frame count from 1 to {MAX_FRAMES}")
 
 
 def unit_interval(text: str) -> float:

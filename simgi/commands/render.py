@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from simgi import parallel
-from simgi.commands._common import add_scene_arguments, path_arg, positive_int, positive_seconds
+from simgi.commands._common import add_scene_arguments, frame_count, path_arg, positive_seconds
 from simgi.config import load_scene
 from simgi.dataset.writer import render_dataset
 
@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", type=path_arg, required=True, metavar="DIR", help="output dataset folder")
     p.add_argument("--camera", metavar="NAME", help="camera preset (shorthand for --set camera.preset=NAME)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--frames", type=positive_int, metavar="N", help="number of frames (default: duration * fps)")
+    g.add_argument("--frames", type=frame_count, metavar="N", help="number of frames (default: duration * fps)")
     g.add_argument("--duration", type=positive_seconds, metavar="S",
                    help="sequence length in seconds (shorthand for --set trajectory.duration_s=S)")
     p.add_argument("--quality", metavar="Q", help="preview | production (shorthand for --set render.quality=Q)")

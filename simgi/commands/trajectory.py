@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from simgi.commands._common import add_scene_arguments, path_arg, scene_from_args
-from simgi.errors import UserError
+from simgi.commands._common import add_scene_arguments, frame_count, path_arg, scene_from_args
 
 NAME = "trajectory"
 HELP = "write the scene's capsule poses (T_wc, mm) as a TUM file 't tx ty tz qx qy qz qw'"
@@ -14,7 +13,7 @@ HELP = "write the scene's capsule poses (T_wc, mm) as a TUM file 't tx ty tz qx 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scene_arguments(p)
     p.add_argument("-o", "--output", type=path_arg, required=True, help="output TUM file, e.g. poses.txt")
-    p.add_argument("--frames", type=int, default=None,
+    p.add_argument("--frames", type=frame_count, default=None,
                    help="number of frames (default round(trajectory.duration_s * fps))")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
 
@@ -23,8 +22,6 @@ def run(args: argparse.Namespace) -> int:
     from simgi.poses import write_tum
     from simgi.sequence import Sequence
 
-    if args.frames is not None and args.frames < 1:
-        raise UserError(f"--frames {args.frames}: expected a positive integer")
     cfg = scene_from_args(args)
     seq = Sequence.from_config(cfg, frames=args.frames)
     write_tum(args.output, seq.times, seq.poses)

@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 import simgi
+from simgi.config import MAX_FRAMES
 from simgi.dataset import format as fmt
 from simgi.dataset.output import describe_renderer, diff_keys, manifest_header, prepare_output, stale_tmp_files
 from simgi.dataset.resources import check_scheduler_reachable, preflight
@@ -388,6 +389,8 @@ def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: b
     if resume and force:
         raise DatasetError("--resume and --force exclude each other: --resume keeps finished frames, --force "
                         "deletes them")
+    if frames is not None and not 1 <= int(frames) <= MAX_FRAMES:  # any sequence, the analytic one too
+        raise DatasetError(f"frames={frames}: expected a frame count from 1 to {MAX_FRAMES}")
     if sequence_factory is None:  # the real scene: refuse impossible jobs before building anything
         preflight(cfg, out, frames)
     with output_lock(out, "output"):  # a second writer into the same folder fails here, before any work
