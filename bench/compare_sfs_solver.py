@@ -1,13 +1,14 @@
-"""Near-light SfS with its sparse solves done by SuperLU (the solver's) or by conjugate gradients, same frames.
+"""Near-light SfS per frame as the library offers it: the two linear solvers, with and without the video warm start.
 
     .venv/bin/python bench/compare_sfs_solver.py [--frames 20] [--preset naneye] [-o bench/results/sfs_solver.md]
 
 Runs ``recon.pipeline.reconstruct`` (near-light SfS at the default 64 px cap, no map, no camera path) on the
 first frames of the validation's closed stomach (seed 0, preview, 16 spp; cached in ``bench/_work/cache``) once
-per linear solver, in one process, with ``recon.sfs.near_light._solve_spd`` replaced for the candidates:
-Jacobi-preconditioned conjugate gradients at two tolerances. SuperLU runs first and last (the spread of the
-baseline's time). Reported: CPU time of the whole reconstruction per solver, its ratio to SuperLU's, and the
-per-frame depth RMS against the true depth (``recon.evaluate``, alignment none). A comparison, not part of
+per case, in one process: ``RunConfig.sfs_solver`` (``superlu`` or ``cg``) and ``RunConfig.warm_start`` (each
+frame from the previous frame's depth, a fresh start every N frames). The current default runs first and
+last (the spread of the baseline's time). Reported: CPU time per frame of the whole reconstruction
+(preprocessing included) beside the camera's frame interval, its ratio to the default's, and the per-frame
+depth RMS against the true depth (``recon.evaluate``, alignment none). A comparison, not part of
 ``make bench`` (its name does not start with ``bench_``).
 """
 
@@ -23,22 +24,12 @@ sys.path.insert(0, str(REPO))
 
 from simgi.io import atomic_write_text  # noqa: E402
 
-#: Conjugate-gradient tolerances compared (relative residual).
-CG_RTOLS = (1e-6, 1e-4)
-#: Conjugate-gradient iterations at most per solve.
-CG_MAXITER = 1000
-
-
-def cg_solver(rtol: float):
-    """A drop-in for ``_solve_spd``: Jacobi-preconditioned conjugate gradients to relative residual ``rtol``."""
-    from scipy import sparse
-    from scipy.sparse import linalg as spl
-
-    def solve(A, b):
-        A = sparse.csr_matrix(A)
-        x, _ = spl.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=rtol, maxiter=CG_MAXITER)
-        return x
-    return solve
+#: (label, RunConfig overrides) of the cases, the default first.
+CASES = (("SuperLU, every frame afresh (default)", {}),
+         ("conjugate gradients, every frame afresh", {"sfs_solver": "cg"}),
+         ("SuperLU, warm start (afresh every 10)", {"warm_start": 10}),
+         ("conjugate gradients, warm start (afresh every 10)", {"sfs_solver": "cg", "warm_start": 10}),
+         ("conjugate gradients, warm start (afresh every 50)", {"sfs_solver": "cg", "warm_start": 50}))
 
 
 def main(argv=None) -> int:
@@ -51,7 +42,6 @@ def main(argv=None) -> int:
     import datetime as dt
     import os
 
-    import recon.sfs.near_light as nl
     from recon.evaluate import evaluate_run
     from recon.pipeline import RunConfig, reconstruct
     from recon.validate.cache import ensure_rendered
@@ -60,33 +50,35 @@ def main(argv=None) -> int:
     work = REPO / "bench" / "_work"
     plan = Plan(cameras=(a.preset,), groups=(100,), repeats=1)
     ds, _ = ensure_rendered(scene_config("closed", a.preset, 0, plan), 100, work / "cache", quiet=False)
-    superlu = nl._solve_spd
-    cases = [("SuperLU (the solver's)", superlu)] + [(f"conjugate gradients, rtol {t:g}", cg_solver(t))
-                                                     for t in CG_RTOLS] + [("SuperLU again", superlu)]
+    import simgi.dataset
+
+    interval_ms = 1000.0 / float(simgi.dataset.open(ds, verify_checksums=False).camera.fps)
+    cases = list(CASES) + [("the default again", CASES[0][1])]
     rows = []
-    try:
-        for k, (name, fn) in enumerate(cases):
-            nl._solve_spd = fn
-            out = work / "sfs_solver" / f"case{k}"
-            t0 = time.process_time()
-            reconstruct(ds, RunConfig(sfs="near-light", map="none", poses="none", frames=tuple(range(a.frames))),
-                        out)
-            cpu = time.process_time() - t0
-            d = evaluate_run(ds, out)["depth"]
-            rows.append((name, cpu, d["mean_rms_pct"], d["mean_rms_mm"]))
-            print(f"[sfs_solver] {name}: {cpu:.1f} s CPU, depth RMS {d['mean_rms_pct']:.3f} %", flush=True)
-    finally:
-        nl._solve_spd = superlu
+    for k, (name, over) in enumerate(cases):
+        out = work / "sfs_solver" / f"case{k}"
+        t0 = time.process_time()
+        reconstruct(ds, RunConfig(sfs="near-light", map="none", poses="none", frames=tuple(range(a.frames)),
+                                  quiet=True, **over), out)
+        cpu_ms = 1000.0 * (time.process_time() - t0) / a.frames
+        d = evaluate_run(ds, out)["depth"]
+        rows.append((name, cpu_ms, d["mean_rms_pct"], d["mean_rms_mm"]))
+        print(f"[sfs_solver] {name}: {cpu_ms:.0f} ms CPU per frame, depth RMS {d['mean_rms_pct']:.3f} %",
+              flush=True)
     base = 0.5 * (rows[0][1] + rows[-1][1])
-    lines = [f"# Near-light SfS: sparse solver compared ({dt.date.today().isoformat()}, {os.cpu_count()} cores)", "",
+    lines = [f"# Near-light SfS: solver and warm start compared ({dt.date.today().isoformat()}, "
+             f"{os.cpu_count()} cores)", "",
              f"`.venv/bin/python bench/compare_sfs_solver.py --preset {a.preset} --frames {a.frames}`: "
              f"`recon.pipeline.reconstruct` (near-light SfS, 64 px cap, map none) on frames 0-{a.frames - 1} of the "
-             "validation's closed stomach, once per solver in one process; CPU time of the whole reconstruction "
-             "(preprocessing included), ratio to the mean of the two SuperLU runs; depth RMS against the true "
-             "depth, mean over frames, alignment none.", "",
-             "| solver | CPU s | ratio to SuperLU | depth RMS % | depth RMS mm |", "|---|---|---|---|---|"]
-    for name, cpu, pct, mm in rows:
-        lines.append(f"| {name} | {cpu:.1f} | {cpu / base:.2f} | {pct:.3f} | {mm:.3f} |")
+             "validation's closed stomach, once per case in one process; CPU time per frame of the whole "
+             "reconstruction (preprocessing included; the frame interval is "
+             f"{interval_ms:.1f} ms), ratio to the mean of the two default runs; depth RMS against the true depth, "
+             "mean over frames, alignment none.", "",
+             "| case | CPU ms per frame | x frame interval | ratio to the default | depth RMS % | depth RMS mm |",
+             "|---|---|---|---|---|---|"]
+    for name, cpu_ms, pct, mm in rows:
+        lines.append(f"| {name} | {cpu_ms:.0f} | {cpu_ms / interval_ms:.1f} | {cpu_ms / base:.2f} | {pct:.3f} | "
+                     f"{mm:.3f} |")
     if a.note:
         lines += ["", a.note]
     text = "\n".join(lines) + "\n"

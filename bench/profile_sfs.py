@@ -27,7 +27,6 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-from compare_sfs_solver import CG_RTOLS, cg_solver  # noqa: E402  (bench/ is this script's folder)
 
 from simgi.io import atomic_write_text  # noqa: E402
 
@@ -59,11 +58,11 @@ def run(preset: str, frames: int, work: Path):
     solves, counts = [], {"solves": 0}
     orig = nl._solve_spd
 
-    def spy(A, b):
+    def spy(A, b, solver="superlu"):
         counts["solves"] += 1
         if len(solves) < 120:
             solves.append((sparse.csc_matrix(A), np.asarray(b, np.float64)))
-        return orig(A, b)
+        return orig(A, b, solver)
 
     nl._solve_spd = spy
     prof = cProfile.Profile()
@@ -105,8 +104,8 @@ def solve_comparison(solves) -> list[tuple[str, float, float]]:
         return dt * 1e3, err
 
     rows = [(f"SuperLU, symmetric mode (the solver's), n = {n}", *timed(nl._solve_spd))]
-    for tol in sorted(CG_RTOLS, reverse=True):
-        rows.append((f"conjugate gradients, Jacobi preconditioner, rtol {tol:g}", *timed(cg_solver(tol))))
+    rows.append((f"conjugate gradients, Jacobi preconditioner, rtol {nl.CG_RTOL:g} (solver='cg')",
+                 *timed(lambda A, b: nl._solve_spd(A, b, "cg"))))
     return rows
 
 

@@ -255,6 +255,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
     rays = cam.pixel_rays()
     lights = np.asarray(cam.lights.positions_mm, np.float64)
     need_features = cfg.poses == "estimate" and cfg.map != "mosaic" and len(frames) > 1
+    prev_z, since_restart = None, 0  # near-light SfS warm start (cfg.warm_start): the last solved depth
     for i in _progress(frames, cfg.quiet, cfg.label()):
         fr = ds.frame(i)
         codes = fr.rgb_codes
@@ -262,6 +263,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         if why is not None:
             left_out[i] = why
             per_frame[f"{i:06d}"] = {"left_out": why}
+            prev_z = None  # the next frame starts afresh
             continue
         t1 = time.perf_counter()
         L, mask, image = preprocess(codes, cam, field_v, cfg)
@@ -273,6 +275,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         if int(mask.sum()) < 4:
             left_out[i] = f"no usable pixel for SfS ({int(mask.sum())} after masking)"
             per_frame[f"{i:06d}"] = {"left_out": left_out[i]}
+            prev_z = None
             continue
         info: dict = {"masked_px": int((~mask).sum())}
         t1 = time.perf_counter()
@@ -292,9 +295,14 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         elif cfg.sfs == "near-light":
             from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
 
+            warm = cfg.warm_start > 0 and prev_z is not None and since_restart < cfg.warm_start
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
                                smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,
-                               max_side=cfg.max_side, robust=True, interreflections=inter)
+                               max_side=cfg.max_side, robust=True, interreflections=inter,
+                               z_init=prev_z if warm else None, solver=cfg.sfs_solver)
+            since_restart = since_restart + 1 if warm else 1
+            info["warm_start"] = bool(warm)
+            prev_z = z if np.isfinite(z).any() else None
         else:
             z, info["illuminant"] = tsai_shah_depth(L, mask, cfg.iterations, cfg.ts_max_side)
         timings["sfs_s"] += time.perf_counter() - t1

@@ -139,6 +139,7 @@ def test_every_recon_command_reads_an_imported_dataset(rendered, tmp_path):
     (["--frames", "0:2:0"], "step must be a positive integer"),
     (["--voxel", "0"], "voxel_mm 0.0: expected a positive number"),
     (["--max-side", "0"], "max_side 0: expected at least 8"),
+    (["--warm-start", "-1"], "warm_start -1: expected an integer >= 0"),
     (["--albedo", "nan"], "albedo nan"),
     (["--sfs", "tsai-shah", "--map", "fusion"], "fusion needs metric depth"),
     (["--poses", "no/such/file.txt"], "expected estimate, gt, none or an existing TUM file"),
@@ -149,6 +150,27 @@ def test_recon_run_argument_checks_are_one_error_line(rendered, tmp_path, capsys
     assert main(["run", str(rendered), "-o", str(tmp_path / "r"), "-q", *args]) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err and err.count("error:") == 1
+
+
+def test_warm_started_sfs_restarts_on_schedule_and_keeps_the_depth(rendered, tmp_path):
+    """``warm_start=3``: frames 0, 3, 6 start afresh, the others from the previous depth; the depth error stays
+    within :data:`tests.tolerances.SFS_WARM_START_EXTRA_PCT` of every-frame-afresh on the same frames."""
+    import simgi.dataset
+    from recon.evaluate import evaluate_run
+    from recon.pipeline import RunConfig, reconstruct
+
+    ds = simgi.dataset.open(rendered, verify_checksums=False)
+    err = {}
+    for warm in (0, 3):
+        out = tmp_path / f"warm{warm}"
+        reconstruct(ds, RunConfig(map="none", poses="none", warm_start=warm, sfs_solver="cg"), out)
+        meta = json.loads((out / "run.json").read_text())
+        flags = [meta["per_frame"][f"{i:06d}"]["warm_start"] for i in range(8)]
+        assert flags == ([False] * 8 if warm == 0 else [False, True, True, False, True, True, False, True])
+        err[warm] = evaluate_run(rendered, out)["depth"]["mean_rms_pct"]
+    from tests import tolerances as tol
+
+    assert err[3] <= err[0] + tol.SFS_WARM_START_EXTRA_PCT, err
 
 
 def test_saturated_and_flat_frames_are_named(tmp_path, rendered):

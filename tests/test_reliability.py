@@ -58,8 +58,13 @@ def analytic_cli(monkeypatch):
 
 
 def user_error(capsys, *argv) -> str:
-    """Run the CLI in process; expect exit 2 and exactly one ``error:`` line, no traceback; return it."""
-    assert main([str(a) for a in argv]) == 2
+    """Run the CLI in process; expect exit 2 (returned, or argparse's usage exit) and exactly one ``error:``
+    line, no traceback; return it."""
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as e:
+        rc = e.code
+    assert rc == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
     lines = [ln for ln in err.splitlines() if "error:" in ln]
@@ -214,9 +219,9 @@ def test_out_of_range_scene_keys_are_refused_before_any_work(capsys, tmp_path, o
 
 def test_a_huge_frame_count_is_refused_with_the_limit(capsys, tmp_path):
     line = user_error(capsys, "render", STOMACH, "-o", tmp_path / "o", "--frames", "10000000000", "-q")
-    assert "10000000000 frames: at most 2000000 frames per dataset" in line
+    assert "--frames: expected a frame count from 1 to 2000000, got 10000000000" in line
     line = user_error(capsys, "trajectory", STOMACH, "-o", tmp_path / "p.txt", "--frames", "10000000000", "-q")
-    assert "between 1 and 2000000 frames" in line
+    assert "--frames: expected a frame count from 1 to 2000000, got 10000000000" in line
     assert not (tmp_path / "o").exists() and not (tmp_path / "p.txt").exists()
 
 

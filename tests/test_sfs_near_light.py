@@ -76,6 +76,38 @@ def test_tilted_plane_metric_depth_no_fit(lights):
     assert rel < tol.SFS_NEAR_LIGHT_REL, rel
 
 
+def test_conjugate_gradients_solve_the_sphere_like_the_factorisation():
+    """``solver="cg"`` meets the same known answer, and its depth is the factorisation's to a fraction of it."""
+    rays = pinhole_rays(64, 40.0)
+    z, n, hit = sphere(rays, np.array([1.0, -0.5, 30.0]), 12.0)
+    L = np.where(hit, exact_radiance(np.where(hit, z, 30.0), n, rays, CENTRE), 0.0)
+    mask = hit & (np.sum(-n * rays, 2) / np.linalg.norm(rays, axis=2) > 0.2)
+    z_lu = near_light_sfs(L, rays, CENTRE, I0, MU, RHO, mask=mask)
+    z_cg = near_light_sfs(L, rays, CENTRE, I0, MU, RHO, mask=mask, solver="cg")
+    rel = np.sqrt(np.mean((z_cg - z)[mask] ** 2)) / z[mask].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+    assert np.sqrt(np.mean((z_cg - z_lu)[mask] ** 2)) / z[mask].mean() < tol.SFS_SOLVER_AGREEMENT_REL
+    with pytest.raises(ValueError, match="solver 'qr'"):
+        near_light_sfs(L, rays, CENTRE, I0, MU, RHO, mask=mask, solver="qr")
+
+
+def test_warm_start_from_the_previous_frame_meets_the_known_answer():
+    """Video SfS: the sphere 1 mm nearer and shifted in the next frame, solved from the previous frame's
+    depth (holes included) with the finest level's iterations only, is as exact as the cold solve."""
+    rays = pinhole_rays(64, 40.0)
+    z0, n0, hit0 = sphere(rays, np.array([1.0, -0.5, 30.0]), 12.0)
+    z1, n1, hit1 = sphere(rays, np.array([1.3, -0.3, 29.0]), 12.0)
+    L1 = np.where(hit1, exact_radiance(np.where(hit1, z1, 30.0), n1, rays, CENTRE), 0.0)
+    mask1 = hit1 & (np.sum(-n1 * rays, 2) / np.linalg.norm(rays, axis=2) > 0.2)
+    prev = np.where(hit0, z0, np.nan)
+    prev[30:34, 30:34] = np.nan  # a highlight's hole in the previous depth
+    zw = near_light_sfs(L1, rays, CENTRE, I0, MU, RHO, mask=mask1, z_init=prev)
+    rel = np.sqrt(np.mean((zw - z1)[mask1] ** 2)) / z1[mask1].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+    with pytest.raises(ValueError, match="z_init"):
+        near_light_sfs(L1, rays, CENTRE, I0, MU, RHO, mask=mask1, z_init=np.full_like(prev, np.nan))
+
+
 def test_forward_model_matches_exact_normals_on_plane():
     rays = pinhole_rays(32, 30.0)
     nrm = np.array([0.3, 0.0, -1.0]) / np.hypot(0.3, 1.0)

@@ -62,6 +62,10 @@ FEATURES_BEST_TRUE_PX = 0.5
 #: Near-light SfS on an exactly rendered sphere / tilted plane (co-located or ring LEDs, known photometry):
 #: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit.
 SFS_NEAR_LIGHT_REL = 0.02
+#: Near-light SfS with conjugate gradients vs the sparse factorisation: RMS depth difference / mean depth.
+SFS_SOLVER_AGREEMENT_REL = 0.005
+#: Depth RMS (percentage points of the mean depth) that the video warm start may add over solving afresh.
+SFS_WARM_START_EXTRA_PCT = 0.5
 #: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset
 #: fit, as a fraction of the radius, over r < 0.9 R and lit pixels (which scheme meets it:
 #: docs/notes.md#tsai-shah-schemes).

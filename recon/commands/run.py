@@ -52,6 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-vignetting", action="store_true", help="switch vignetting correction off")
     p.add_argument("--no-unsharp", action="store_true", help="switch unsharp masking off")
     p.add_argument("--smoothness", type=float, default=None, help="near-light SfS smoothness weight")
+    p.add_argument("--sfs-solver", default=d.sfs_solver, choices=("superlu", "cg"),
+                   help=f"near-light SfS linear solver: sparse factorisation or conjugate gradients "
+                        f"(default {d.sfs_solver})")
+    p.add_argument("--warm-start", type=int, default=d.warm_start, metavar="N",
+                   help="near-light SfS as video: each frame starts from the previous frame's depth, every N-th "
+                        f"afresh (0: every frame afresh; default {d.warm_start})")
     p.add_argument("--voxel", type=float, default=d.voxel_mm, help=f"fusion voxel edge, mm (default {d.voxel_mm})")
     p.add_argument("--stride", type=int, default=d.stride, help="fusion: use every k-th pixel of each depth map")
     p.add_argument("--max-depth", type=float, default=d.max_depth_mm, help="fusion: ignore depth beyond this, mm")
@@ -86,7 +92,8 @@ def config_from_args(args: argparse.Namespace, n_frames: int):
                      albedo=args.albedo, specular=args.specular != "none",
                      detector="turan" if args.specular == "none" else args.specular,
                      vignetting=not args.no_vignetting, unsharp=not args.no_unsharp, max_side=args.max_side,
-                     smoothness=args.smoothness, interreflections=args.interreflections, iterations=args.iterations,
+                     smoothness=args.smoothness, sfs_solver=args.sfs_solver, warm_start=args.warm_start,
+                     interreflections=args.interreflections, iterations=args.iterations,
                      ts_max_side=args.ts_max_side, voxel_mm=args.voxel, stride=args.stride,
                      max_depth_mm=args.max_depth, features=args.features, sfm=sfm, quiet=args.quiet)
 

@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import sparse
+from scipy import ndimage, sparse
 from scipy.sparse import linalg as splinalg
 
 from recon.sfs.near_light_model import (
@@ -77,6 +77,12 @@ DEFAULT_SIGMA_R = 0.3
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
 #: noisy, or shadowed pixels).
 DARK_FRACTION = 0.02
+#: Linear solvers of the Levenberg-Marquardt steps (:func:`_solve_spd`).
+SOLVERS = ("superlu", "cg")
+#: Relative residual at which conjugate gradients stop.
+CG_RTOL = 1e-4
+#: Conjugate-gradient iterations at most per step.
+CG_MAXITER = 1000
 
 
 def _colours(h: int, w: int) -> np.ndarray:
@@ -112,16 +118,24 @@ def _stencil(h: int, w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(rows), np.concatenate(cols)
 
 
-def _solve_spd(A, b: np.ndarray) -> np.ndarray:
+def _solve_spd(A, b: np.ndarray, solver: str = "superlu") -> np.ndarray:
     """Solve ``A x = b`` for a sparse symmetric positive definite ``A`` (n, n) (the damped normal equations).
 
-    SuperLU in symmetric mode (minimum degree on ``A + A^T``, diagonal pivots: no pivoting is needed for an
-    SPD matrix), several times faster than plain ``spsolve`` (whose row pivoting destroys the symmetric
-    ordering) for the same solution: docs/notes.md#near-light-sparse-solve
+    ``superlu``: SuperLU in symmetric mode (minimum degree on ``A + A^T``, diagonal pivots: no pivoting is
+    needed for an SPD matrix), several times faster than plain ``spsolve`` (whose row pivoting destroys the
+    symmetric ordering) for the same solution: docs/notes.md#near-light-sparse-solve. ``cg``: conjugate
+    gradients with a Jacobi preconditioner to relative residual :data:`CG_RTOL`; the Levenberg-Marquardt
+    step needs no more, and it avoids the factorisation, which dominates the solver's time
+    (bench/results/sfs_profile.md).
     """
+    b = np.asarray(b, np.float64)
+    if solver == "cg":
+        A = sparse.csr_matrix(A)
+        x, _ = splinalg.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=CG_RTOL, maxiter=CG_MAXITER)
+        return x
     lu = splinalg.splu(sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
-    return lu.solve(np.asarray(b, np.float64))
+    return lu.solve(b)
 
 
 def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape: tuple[int, int]):
@@ -141,9 +155,11 @@ def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape
 
 
 def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
-                 f_scale, edge_eps=None, smooth_scale=None, anchors=None):
-    """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse direct solves.
-    ``anchors`` (from :func:`_anchor_terms`) add ``(u_i - log z_a)^2 / sigma^2``, linear in ``u``."""
+                 f_scale, edge_eps=None, smooth_scale=None, anchors=None, solver="superlu", rel_tol=1e-7):
+    """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse solves
+    (:func:`_solve_spd` with ``solver``); stops after ``max_iter`` iterations or when an iteration lowers the
+    cost by less than ``rel_tol`` of it. ``anchors`` (from :func:`_anchor_terms`) add
+    ``(u_i - log z_a)^2 / sigma^2``, linear in ``u``."""
     h, w = L_obs.shape
     n = h * w
     if anchors is not None:
@@ -212,7 +228,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         improved = False
         for _ in range(10):
             A = JtJ + sparse.diags(lam * diag)
-            step = -_solve_spd(A, g)
+            step = -_solve_spd(A, g, solver)
             u_new = u + step
             with np.errstate(all="ignore"):
                 r_new = residuals(u_new)
@@ -226,7 +242,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
             break
         rel = (c0 - c_new) / max(c0, 1e-300)
         u, r = u_new, r_new
-        if rel < 1e-7 or np.abs(step).max() < 1e-7:
+        if rel < rel_tol or np.abs(step).max() < 1e-7:
             break
     return np.exp(u.reshape(h, w))
 
@@ -296,7 +312,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
                    guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3,
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
-                   z_init: np.ndarray | None = None) -> np.ndarray:
+                   z_init: np.ndarray | None = None, solver: str = "superlu") -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -342,12 +358,17 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         sigma^2`` (``sigma``: relative depth uncertainty) to the cost at the pixel it falls in, on every
         solve level, so the solution keeps the shading's detail and the points' shape.
     z_init : (h, w) float or None, mm: start from this depth at the finest solve level (a warm start, e.g.
-        an earlier unanchored solve) with ``refine_iter`` iterations instead of the coarse-to-fine pyramid.
+        an earlier unanchored solve, or the previous frame's depth of a video) with ``refine_iter``
+        iterations instead of the coarse-to-fine pyramid.
+    solver : ``"superlu"`` (sparse factorisation) or ``"cg"`` (conjugate gradients), the linear solver of
+        each Levenberg-Marquardt step (:func:`_solve_spd`).
 
     Returns
     -------
     (h, w) float64 z-depth, mm; nan where there is no estimate.
     """
+    if solver not in SOLVERS:
+        raise ValueError(f"near_light_sfs: solver {solver!r}: expected one of {', '.join(SOLVERS)}")
     L = np.asarray(radiance, np.float64)
     rays = np.asarray(rays, np.float64)
     lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
@@ -383,10 +404,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     levels_solved = list(reversed(pyr))
     if z_init is not None:
         zi = np.asarray(z_init, np.float64)
-        zi = np.where(np.isfinite(zi) & (zi > 0), zi, np.nan)
-        zi = np.where(np.isfinite(zi), zi, np.nanmedian(zi))
+        ok = np.isfinite(zi) & (zi > 0)
+        if not ok.any():
+            raise ValueError("near_light_sfs: z_init has no finite positive depth")
         hh, ww = pyr[0][0].shape
-        z = cv2.resize(zi, (ww, hh), interpolation=cv2.INTER_AREA)
+        # holes (highlights, newly seen borders) take the nearest known depth, then the area average
+        near = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
+        z = cv2.resize(zi[tuple(near)], (ww, hh), interpolation=cv2.INTER_AREA)
         levels_solved = []
     for level, (Lc, rc, vc, ac) in enumerate(levels_solved):
         hh, ww = Lc.shape
@@ -399,12 +423,12 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         iters = max_iter if level == 0 else refine_iter
         z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
                          edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, (hh, ww), (h, w)))
+                         _anchor_terms(anchors, (hh, ww), (h, w)), solver=solver)
     if z_init is not None:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
                          edge_eps if max(Lc.shape) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, Lc.shape, (h, w)))
+                         _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
     if max(pyr[0][0].shape) < edge_min_side:
         edge_eps = None
     if interreflections > 0:
@@ -413,12 +437,12 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
             L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
             z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
-                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)))
+                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
         pyr[0] = (L_dir, rc, vc, ac)
     if robust:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
-                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)))
+                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
     if z.shape != (h, w):
         if upsample == "joint-bilateral":
             Lc, vc = pyr[0][0], pyr[0][2]
