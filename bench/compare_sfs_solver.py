@@ -1,15 +1,16 @@
-"""Near-light SfS per frame as the library offers it: the two linear solvers, with and without the video warm start.
+"""Near-light SfS per frame: the two linear solvers, with and without the video warm start, on the same frames.
 
-    .venv/bin/python bench/compare_sfs_solver.py [--frames 20] [--preset naneye] [-o bench/results/sfs_solver.md]
+    .venv/bin/python bench/compare_sfs_solver.py [--frames 20] [--preset naneye] [--scene closed] [-o FILE]
 
 Runs ``recon.pipeline.reconstruct`` (near-light SfS at the default 64 px cap, no map, no camera path) on the
-first frames of the validation's closed stomach (seed 0, preview, 16 spp; cached in ``bench/_work/cache``) once
-per case, in one process: ``RunConfig.sfs_solver`` (``superlu`` or ``cg``) and ``RunConfig.warm_start`` (each
-frame from the previous frame's depth, a fresh start every N frames). The current default runs first and
-last (the spread of the baseline's time). Reported: CPU time per frame of the whole reconstruction
-(preprocessing included) beside the camera's frame interval, its ratio to the default's, and the per-frame
-depth RMS against the true depth (``recon.evaluate``, alignment none). A comparison, not part of
-``make bench`` (its name does not start with ``bench_``).
+first frames of the validation's closed stomach or open patch (seed 0, preview, 16 spp; cached in
+``bench/_work/cache``) once per case, in one process: ``RunConfig.sfs_solver`` (``superlu`` or ``cg``),
+``RunConfig.warm_start`` (each frame from the previous frame's depth, afresh every N frames) and
+``RunConfig.warm_iterations``. The former default (SuperLU, every frame afresh) runs first and last (the
+spread of the baseline's time). Reported: CPU time per frame of the whole reconstruction (preprocessing
+included) beside the camera's frame interval, its ratio to the baseline's, and the per-frame depth RMS
+against the true depth (``recon.evaluate``, alignment none). A comparison, not part of ``make bench`` (its
+name does not start with ``bench_``).
 """
 
 from __future__ import annotations
@@ -24,17 +25,20 @@ sys.path.insert(0, str(REPO))
 
 from simgi.io import atomic_write_text  # noqa: E402
 
-#: (label, RunConfig overrides) of the cases, the default first.
-CASES = (("SuperLU, every frame afresh (default)", {}),
-         ("conjugate gradients, every frame afresh", {"sfs_solver": "cg"}),
-         ("SuperLU, warm start (afresh every 10)", {"warm_start": 10}),
-         ("conjugate gradients, warm start (afresh every 10)", {"sfs_solver": "cg", "warm_start": 10}),
-         ("conjugate gradients, warm start (afresh every 50)", {"sfs_solver": "cg", "warm_start": 50}))
+#: (label, RunConfig overrides) of the cases; the first, the former default, is the baseline.
+BASELINE = {"sfs_solver": "superlu", "warm_start": 0}
+CASES = (("SuperLU, every frame afresh (the former default)", BASELINE),
+         ("conjugate gradients, every frame afresh", {"sfs_solver": "cg", "warm_start": 0}),
+         ("conjugate gradients, warm start, 1 iteration", {"warm_iterations": 1}),
+         ("conjugate gradients, warm start, 2 iterations (the default)", {}),
+         ("conjugate gradients, warm start, 6 iterations", {"warm_iterations": 6}),
+         ("conjugate gradients, warm start every 50, 2 iterations", {"warm_start": 50}))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="naneye")
+    ap.add_argument("--scene", default="closed", choices=("closed", "open"))
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--note", default="", help="a line for the report's end (e.g. what else ran on the machine)")
     ap.add_argument("-o", "--out", default=str(REPO / "bench" / "results" / "sfs_solver.md"))
@@ -49,11 +53,11 @@ def main(argv=None) -> int:
 
     work = REPO / "bench" / "_work"
     plan = Plan(cameras=(a.preset,), groups=(100,), repeats=1)
-    ds, _ = ensure_rendered(scene_config("closed", a.preset, 0, plan), 100, work / "cache", quiet=False)
+    ds, _ = ensure_rendered(scene_config(a.scene, a.preset, 0, plan), 100, work / "cache", quiet=False)
     import simgi.dataset
 
     interval_ms = 1000.0 / float(simgi.dataset.open(ds, verify_checksums=False).camera.fps)
-    cases = list(CASES) + [("the default again", CASES[0][1])]
+    cases = list(CASES) + [("the former default again", BASELINE)]
     rows = []
     for k, (name, over) in enumerate(cases):
         out = work / "sfs_solver" / f"case{k}"
@@ -68,13 +72,16 @@ def main(argv=None) -> int:
     base = 0.5 * (rows[0][1] + rows[-1][1])
     lines = [f"# Near-light SfS: solver and warm start compared ({dt.date.today().isoformat()}, "
              f"{os.cpu_count()} cores)", "",
-             f"`.venv/bin/python bench/compare_sfs_solver.py --preset {a.preset} --frames {a.frames}`: "
+             f"`.venv/bin/python bench/compare_sfs_solver.py --preset {a.preset} --scene {a.scene} "
+             f"--frames {a.frames}`: "
              f"`recon.pipeline.reconstruct` (near-light SfS, 64 px cap, map none) on frames 0-{a.frames - 1} of the "
-             "validation's closed stomach, once per case in one process; CPU time per frame of the whole "
+             f"validation's {'closed stomach' if a.scene == 'closed' else 'open patch'}, once per case in one "
+             "process; CPU time per frame of the whole "
              "reconstruction (preprocessing included; the frame interval is "
-             f"{interval_ms:.1f} ms), ratio to the mean of the two default runs; depth RMS against the true depth, "
+             f"{interval_ms:.1f} ms), ratio to the mean of the two baseline runs; warm start = each frame from "
+             "the previous frame's depth, afresh every 10 unless said; depth RMS against the true depth, "
              "mean over frames, alignment none.", "",
-             "| case | CPU ms per frame | x frame interval | ratio to the default | depth RMS % | depth RMS mm |",
+             "| case | CPU ms per frame | x frame interval | ratio to the baseline | depth RMS % | depth RMS mm |",
              "|---|---|---|---|---|---|"]
     for name, cpu_ms, pct, mm in rows:
         lines.append(f"| {name} | {cpu_ms:.0f} | {cpu_ms / interval_ms:.1f} | {cpu_ms / base:.2f} | {pct:.3f} | "

@@ -57,12 +57,14 @@ class RunConfig:
     """Near-light SfS solves at most at this resolution (px, longest side), then upsamples."""
     smoothness: float | None = None
     """Near-light SfS smoothness weight (None: the solver's default)."""
-    sfs_solver: str = "superlu"
+    sfs_solver: str = "cg"
     """Near-light SfS linear solver: ``superlu`` (sparse factorisation) or ``cg`` (conjugate gradients)."""
-    warm_start: int = 0
+    warm_start: int = 10
     """Near-light SfS as video: each frame starts from the previous frame's depth at the finest solve level
     instead of the coarse-to-fine pyramid, and every ``warm_start``-th frame starts afresh (0: every frame
     afresh). Consecutive capsule frames overlap by 90 % or more, so the previous depth is a close start."""
+    warm_iterations: int = 2
+    """Levenberg-Marquardt iterations of a warm-started frame (and as many of its robust refinement)."""
     interreflections: int | None = None
     """Near-light SfS rounds of interreflection correction (None: 1 for production-quality datasets, 0 for
     preview, whose frames hold direct light only)."""
@@ -132,5 +134,7 @@ def check_config(cfg: RunConfig) -> None:
         raise ValueError(f"sfs_solver {cfg.sfs_solver!r}: expected superlu or cg")
     if not (isinstance(cfg.warm_start, int) and cfg.warm_start >= 0):
         raise ValueError(f"warm_start {cfg.warm_start!r}: expected an integer >= 0 (0: no warm start)")
+    if not (isinstance(cfg.warm_iterations, int) and cfg.warm_iterations >= 1):
+        raise ValueError(f"warm_iterations {cfg.warm_iterations!r}: expected an integer >= 1")
     if cfg.smoothness is not None and not (np.isfinite(cfg.smoothness) and cfg.smoothness >= 0):
         raise ValueError(f"smoothness {cfg.smoothness}: expected a number >= 0")

@@ -305,24 +305,36 @@ def test_path_table_pairs_each_estimated_map_with_its_oracle():
 
 def test_near_light_depth_of_a_frame_does_not_depend_on_its_group(tmp_path):
     """The validation reads a smaller group's (and the true-pose run's) SfS depth from the largest group's run:
-    valid because near-light SfS solves each frame on its own. Shown on the analytic 3-frame sequence, and the
-    reused run scores as the recomputed one (to the depth encoding's 0.01 mm)."""
+    valid because near-light SfS solves each frame from the run's earlier frames only, so a group of the first
+    frames computes the same depth. Shown on the analytic 3-frame sequence, and the reused run scores as the
+    recomputed one (to the depth encoding's 0.01 mm); a group that is not a prefix is solved afresh, and
+    without the warm start any group's frames are the same."""
     from tests.conftest import analytic_moving_dataset
 
     ds = analytic_moving_dataset(tmp_path / "ds", seed=3)
     oracle = RunConfig(sfs="near-light", map="fusion", poses="gt", max_side=32)
     big = ex.reconstruct_and_score(ds, [0, 1, 2], oracle, tmp_path / "g3")
-    small = ex.reconstruct_and_score(ds, [1, 2], oracle, tmp_path / "g2")
-    for i in (1, 2):
+    small = ex.reconstruct_and_score(ds, [0, 1], oracle, tmp_path / "g2")
+    for i in (0, 1):
         assert (tmp_path / "g3" / "depth" / f"{i:06d}.png").read_bytes() == \
             (tmp_path / "g2" / "depth" / f"{i:06d}.png").read_bytes()
-    reused = ex._run_near_light_reusing_depth(ds, [1, 2], oracle, tmp_path / "g2r", (tmp_path / "g3" / "depth", 3),
+    reused = ex._run_near_light_reusing_depth(ds, [0, 1], oracle, tmp_path / "g2r", (tmp_path / "g3" / "depth", 3),
                                               quiet=True)
     assert reused["label"] == small["label"] == "near-light/fusion (true poses)"
     assert reused["depth_from"] == "g3" and big["error"] is None and small["error"] is None
     assert math.isclose(reused["map_rms_mm"], small["map_rms_mm"], rel_tol=1e-3, abs_tol=0.01)
     assert math.isclose(reused["depth_rms_mm"], small["depth_rms_mm"], abs_tol=0.01)
+    # not a prefix of the earlier run: frame 2 would start from frame 1's depth there, afresh here
+    later = ex._run_near_light_reusing_depth(ds, [1, 2], oracle, tmp_path / "g12", (tmp_path / "g3" / "depth", 3),
+                                             quiet=True)
+    assert "depth_from" not in later
+    cold = dataclasses.replace(oracle, warm_start=0)
+    ex.reconstruct_and_score(ds, [0, 1, 2], cold, tmp_path / "c3")
+    ex.reconstruct_and_score(ds, [1, 2], cold, tmp_path / "c2")
+    for i in (1, 2):
+        assert (tmp_path / "c3" / "depth" / f"{i:06d}.png").read_bytes() == \
+            (tmp_path / "c2" / "depth" / f"{i:06d}.png").read_bytes()
     # a folder without the group's frames is not used
-    fresh = ex._run_near_light_reusing_depth(ds, [0, 1], oracle, tmp_path / "g2f", (tmp_path / "g2" / "depth", 2),
+    fresh = ex._run_near_light_reusing_depth(ds, [0, 1], oracle, tmp_path / "g2f", (tmp_path / "g12" / "depth", 3),
                                              quiet=True)
     assert "depth_from" not in fresh

@@ -78,10 +78,11 @@ def _run_near_light_reusing_depth(ds_dir: Path, frames: list[int], cfg: RunConfi
                                   depth: tuple[Path, int] | None, quiet: bool) -> dict:
     """One near-light run; its per-frame SfS depth read from an earlier run of the same sequence where one has it.
 
-    Near-light SfS solves each frame on its own (the camera path and the group do not enter it), so the depth
-    maps of the largest group's run are the ones a smaller group or the true-pose run would compute again;
-    reading them (``RunConfig.depth_dir``) halves the validation's cost. The record keeps the route's own
-    label and says where the depth came from (``depth_from``).
+    Near-light SfS solves each frame from the frames before it in the run (``RunConfig.warm_start``; the
+    camera path does not enter it), so the depth maps of the largest group's run (frames ``0 .. n - 1``) are
+    the ones a group of its first frames or the true-pose run would compute again; reading them
+    (``RunConfig.depth_dir``) halves the validation's cost. Any other group (or frames not in that run) is
+    solved afresh. The record keeps the route's own label and says where the depth came from (``depth_from``).
 
     Parameters
     ----------
@@ -103,7 +104,9 @@ def _run_near_light_reusing_depth(ds_dir: Path, frames: list[int], cfg: RunConfi
     dict
         :func:`recon.validate.pipeline.reconstruct_and_score`'s record.
     """
-    if depth is None or len(frames) > depth[1] or not all((depth[0] / f"{i:06d}.png").exists() for i in frames):
+    prefix = list(frames) == list(range(len(frames)))
+    if depth is None or len(frames) > depth[1] or (cfg.warm_start > 0 and not prefix) or \
+            not all((depth[0] / f"{i:06d}.png").exists() for i in frames):
         return reconstruct_and_score(ds_dir, frames, cfg, out, quiet=quiet)
     r = reconstruct_and_score(ds_dir, frames, dataclasses.replace(cfg, depth_dir=str(depth[0])), out, quiet=quiet)
     r["label"] = cfg.label()
