@@ -55,8 +55,9 @@ STATS: dict[str, dict[str, int]] = {}
 _COMMON = dict(deadline=None, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                       HealthCheck.data_too_large, HealthCheck.filter_too_much])
-#: The default suite draws the same cases on every run (a CI failure reproduces); ``-m slow`` draws new ones.
-FAST = settings(max_examples=FAST_EXAMPLES, derandomize=True, **_COMMON)
+#: The default suite draws the same cases on every run (the ``suite`` profile of tests/conftest.py: a CI
+#: failure reproduces); ``-m slow`` draws new ones.
+FAST = settings(max_examples=FAST_EXAMPLES, **_COMMON)
 SLOW = settings(max_examples=SLOW_EXAMPLES, derandomize=False, **_COMMON)
 
 
