@@ -164,6 +164,11 @@ def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_p
     return np.concatenate([P, mesh.vertices])
 
 
+#: ICP searches each map point's nearest target point no farther than this times the previous iteration's
+#: trimming distance first (:func:`_trimmed_query`; the result is that of an unbounded search).
+ICP_SEARCH_BOUND = 1.05
+
+
 def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, with_scale: bool = False,
         iterations: int = 50, trim: float = 0.9, tol_mm: float = 1e-5,
         reference: np.ndarray | None = None) -> tuple[np.ndarray, float]:
@@ -203,10 +208,10 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     def trimmed(d):
         return d <= np.quantile(d, trim) if trim < 1 else np.ones(len(d), bool)
 
+    bound = np.inf
     for _ in range(int(iterations)):
         Q = transform(P, T)
-        d, j = tree.query(Q)
-        keep = trimmed(d)
+        d, j, keep, bound = _trimmed_query(tree, Q, trim, bound)
         rms = float(np.sqrt(np.mean(d[keep] ** 2)))
         src, dst = P[keep], tree.data[j[keep]]
         if ref is not None:
@@ -219,8 +224,31 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         if abs(prev - rms) < tol_mm:
             break
         prev = rms
-    d, _ = tree.query(transform(P, T))
-    return T, float(np.sqrt(np.mean(d[trimmed(d)] ** 2)))
+    d, _, keep, _ = _trimmed_query(tree, transform(P, T), trim, bound)
+    return T, float(np.sqrt(np.mean(d[keep] ** 2)))
+
+
+def _trimmed_query(tree: cKDTree, Q: np.ndarray, trim: float, bound: float):
+    """Nearest target points of ``Q`` (n, 3) and the ``trim`` fraction of closest pairs, searched no farther
+    than ``bound`` (mm) where that gives the same answer.
+
+    A map point far from every wall (in the lumen) makes the KD-tree search a large ball, and such points
+    are trimmed anyway. Distances up to ``bound`` are exact, the rest come back infinite; when the trimming
+    quantile of those is finite it is the exact quantile (every pair it keeps was found), else the query is
+    repeated with twice the bound, then without one. So the result is that of the unbounded query.
+    Returns ``(d, j, keep, next bound)``, the next bound :data:`ICP_SEARCH_BOUND` x this trimming distance.
+    """
+    for b in ((bound, 2.0 * bound, np.inf) if np.isfinite(bound) else (np.inf,)):
+        d, j = tree.query(Q, distance_upper_bound=b)
+        if trim >= 1:
+            if np.isfinite(d).all():
+                return d, j, np.ones(len(d), bool), np.inf
+            continue
+        with np.errstate(invalid="ignore"):
+            q = float(np.quantile(d, trim))
+        if np.isfinite(q):
+            return d, j, d <= q, ICP_SEARCH_BOUND * q
+    raise AssertionError("unreachable: an unbounded query finds every point")
 
 
 # ---------------------------------------------------------------------------------------------------------

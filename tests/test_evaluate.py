@@ -67,6 +67,29 @@ def test_icp_recovers_a_rigid_offset():
     assert np.abs(back - P).max() < 0.1  # and the offset itself is undone
 
 
+def test_bounded_nearest_neighbour_search_gives_the_unbounded_answer():
+    """ICP's bounded search (_trimmed_query): the same distances and kept pairs as an unbounded search, for a
+    bound below, near and above the trimming distance, with 8 % of the points far inside a tube (a lumen)."""
+    from scipy.spatial import cKDTree
+
+    from recon.evaluate import _trimmed_query
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0, 2 * np.pi, 200_000)
+    wall = np.c_[20 * np.cos(a), 20 * np.sin(a), rng.uniform(0, 100, len(a))]  # a tube of radius 20 mm
+    tree = cKDTree(wall)
+    b = rng.uniform(0, 2 * np.pi, 5000)
+    r = np.where(rng.random(5000) < 0.08, rng.uniform(2, 15, 5000), 20 + rng.normal(0, 0.5, 5000))
+    Q = np.c_[r * np.cos(b), r * np.sin(b), rng.uniform(0, 100, 5000)]
+    d0, j0 = tree.query(Q)
+    keep0 = d0 <= np.quantile(d0, 0.9)
+    for bound in (0.1, float(np.quantile(d0, 0.9)), 3.0, 50.0, np.inf):
+        d, j, keep, nxt = _trimmed_query(tree, Q, 0.9, bound)
+        assert np.array_equal(keep, keep0)
+        assert np.array_equal(d[keep], d0[keep0]) and np.array_equal(j[keep], j0[keep0])
+        assert np.isfinite(nxt)
+
+
 def test_map_error_of_a_known_offset():
     """Points 0.3 mm above a plane: RMS 0.3, accuracy 1 at 1 mm, 0 below 0.3 mm thresholds."""
     mesh = trimesh.creation.box(extents=(40, 40, 2))
