@@ -337,3 +337,32 @@ def test_depth_anchors_correct_a_wrong_albedo():
     # measured 20.4 % -> 6.0 % (warm) / 5.9 % (cold): the anchors hold the scale, the shading still pulls
     assert rel(warm) < ANCHOR_GAIN * rel(free) and rel(cold) < ANCHOR_GAIN * rel(free), (rel(free), rel(warm),
                                                                                         rel(cold))
+
+
+def test_forward_model_of_a_stack_of_depth_maps_equals_one_by_one():
+    """The batched forward model (the Jacobian's 5 colours in one call) gives each map's radiance exactly as
+    a call per map does, with a mask and edge-aware normals."""
+    rays = pinhole_rays(24, 20.0)
+    rng = np.random.default_rng(0)
+    zs = 20.0 + rng.normal(0, 0.5, (3, 24, 24)) + np.linspace(0, 6, 24)[None, None, :]
+    zs[1, :, 12:] += 15.0  # a depth step in one of them
+    mask = np.ones((24, 24), bool)
+    mask[5:8, 5:8] = False
+    stack = render_radiance(zs, rays, RING, I0, MU, RHO, mask=mask, edge_eps=0.01)
+    for k in range(3):
+        assert np.array_equal(stack[k], render_radiance(zs[k], rays, RING, I0, MU, RHO, mask=mask, edge_eps=0.01))
+
+
+def test_own_conjugate_gradients_match_scipy():
+    """recon.sfs.near_light._pcg: the iteration of scipy.sparse.linalg.cg with a Jacobi preconditioner."""
+    from scipy import sparse
+    from scipy.sparse import linalg as splinalg
+
+    from recon.sfs.near_light import _pcg
+
+    n = 900
+    lap = sparse.diags([-1.0, 2.05, -1.0], [-1, 0, 1], shape=(n, n))
+    A = sparse.csr_matrix(lap @ lap.T + sparse.diags(np.linspace(0.1, 3.0, n)))
+    b = np.random.default_rng(1).normal(size=n)
+    x_ref, _ = splinalg.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=1e-6, maxiter=500)
+    np.testing.assert_allclose(_pcg(A, b, 1e-6, 500), x_ref, rtol=1e-10, atol=1e-12)

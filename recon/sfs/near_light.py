@@ -130,12 +130,39 @@ def _solve_spd(A, b: np.ndarray, solver: str = "superlu") -> np.ndarray:
     """
     b = np.asarray(b, np.float64)
     if solver == "cg":
-        A = sparse.csr_matrix(A)
-        x, _ = splinalg.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=CG_RTOL, maxiter=CG_MAXITER)
-        return x
+        return _pcg(sparse.csr_matrix(A), b, CG_RTOL, CG_MAXITER)
     lu = splinalg.splu(sparse.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
     return lu.solve(b)
+
+
+def _pcg(A, b: np.ndarray, rtol: float, maxiter: int) -> np.ndarray:
+    """Conjugate gradients with a Jacobi preconditioner for ``A x = b``, ``A`` (n, n) sparse SPD (CSR), from 0.
+
+    The iteration and stopping rule of ``scipy.sparse.linalg.cg`` (stop once ``|r| < rtol |b|``, checked
+    before each step), written out because scipy's LinearOperator wrapping costs more than the
+    matrix-vector product itself on our ~4000-unknown systems.
+    """
+    inv_d = 1.0 / A.diagonal()
+    x = np.zeros_like(b)
+    r = b.copy()
+    tol = rtol * float(np.sqrt(b @ b))
+    if tol == 0.0:
+        return x
+    p = None
+    rho_prev = 0.0
+    for _ in range(int(maxiter)):
+        if float(np.sqrt(r @ r)) < tol:
+            break
+        z = inv_d * r
+        rho = float(r @ z)
+        p = z if p is None else z + (rho / rho_prev) * p
+        q = A @ p
+        alpha = rho / float(p @ q)
+        x += alpha * p
+        r -= alpha * q
+        rho_prev = rho
+    return x
 
 
 def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape: tuple[int, int]):
@@ -178,14 +205,16 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     wnoise = np.where(valid, np.sqrt(np.minimum(np.where(valid, L_obs, 0.0) / med, 1.0)), 0.0).ravel()
 
     def residuals(u):
-        z = np.exp(u.reshape(h, w))
+        """Residuals of ``u`` (n,), or of each row of ``u`` (b, n) at once (the Jacobian's colours)."""
+        lead = u.shape[:-1]
+        z = np.exp(u.reshape(lead + (h, w)))
         pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid, edge_eps=edge_eps)
         rd = np.where(valid, np.log(np.maximum(pred, 1e-300)) - logL, 0.0)
-        rd = rd.ravel() * wnoise
+        rd = rd.reshape(lead + (n,)) * wnoise
         inv = z_ref / z
-        sx = smoothness * (inv[:, 2:] - 2 * inv[:, 1:-1] + inv[:, :-2])
-        sy = smoothness * (inv[2:, :] - 2 * inv[1:-1, :] + inv[:-2, :])
-        return np.concatenate([rd.ravel(), sx.ravel(), sy.ravel()])
+        sx = smoothness * (inv[..., 2:] - 2 * inv[..., 1:-1] + inv[..., :-2])
+        sy = smoothness * (inv[..., 2:, :] - 2 * inv[..., 1:-1, :] + inv[..., :-2, :])
+        return np.concatenate([rd, sx.reshape(lead + (-1,)), sy.reshape(lead + (-1,))], axis=-1)
 
     colours = _colours(h, w)
     u = np.log(z_init).ravel().astype(np.float64)
@@ -210,12 +239,9 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     eps = 1e-6
     for _ in range(int(max_iter)):
         wt = weights(r)
-        vals = np.empty(rows.size)
-        for c in range(5):
-            du = np.where(colours == c, eps, 0.0)
-            dr = (residuals(u + du) - r) / eps
-            sel = col_colour == c
-            vals[sel] = dr[rows[sel]]
+        # the 5 colours' perturbed residuals in one batched evaluation (same values as one by one)
+        dR = (residuals(u + eps * (colours[None, :] == np.arange(5)[:, None])) - r) / eps
+        vals = dR[col_colour, rows]
         J = sparse.csr_matrix((vals * wt[rows], (rows, cols)), shape=(r.size, n))
         rw = wt * r
         JtJ = (J.T @ J).tocsc()

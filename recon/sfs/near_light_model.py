@@ -58,8 +58,10 @@ def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None
     Pixels next to a border pixel along ``axis`` (one with no neighbour beyond it in the mask) keep the
     central difference, so a border pixel stays coupled to its neighbours' normals.
     """
-    Xa = np.moveaxis(X, axis, 0)
+    nb = X.ndim - 3  # leading batch axes of X (several depth maps of one image at once)
+    Xa = np.moveaxis(X, nb + axis, 0)
     ma = np.moveaxis(m, axis, 0)
+    ma = ma.reshape(ma.shape[:1] + (1,) * nb + ma.shape[1:])
     fwd = np.zeros_like(Xa)
     bwd = np.zeros_like(Xa)
     vf = np.zeros(ma.shape, bool)
@@ -87,7 +89,7 @@ def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None
         a = np.where(at_border, 0.5, a)[..., None]
         central = a * fwd + (1.0 - a) * bwd
     d = np.where(both[..., None], central, np.where(vf[..., None], fwd, np.where(vb[..., None], bwd, 0)))
-    return np.moveaxis(d, 0, axis)
+    return np.moveaxis(d, 0, nb + axis)
 
 
 def surface_normals(points: np.ndarray, mask: np.ndarray | None = None,
@@ -96,24 +98,24 @@ def surface_normals(points: np.ndarray, mask: np.ndarray | None = None,
 
     Parameters
     ----------
-    points : (h, w, 3) float, mm, camera frame.
+    points : (..., h, w, 3) float, mm, camera frame (leading axes: several depth maps of one image).
     mask : (h, w) bool or None; differences use only neighbours inside it (central where both are,
         one-sided at its border and at the image border), so a silhouette does not bend the normals.
     edge_eps : float or None, edge-aware differences (:func:`_masked_diff`); None = central.
 
     Returns
     -------
-    (h, w, 3) float64 unit normals; where no tangent exists (isolated pixel) the normal faces the camera.
+    (..., h, w, 3) float64 unit normals; where no tangent exists (isolated pixel) the normal faces the camera.
     """
-    m = np.ones(points.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    m = np.ones(points.shape[-3:-1], bool) if mask is None else np.asarray(mask, bool)
     du = _masked_diff(points, m, 1, edge_eps)
     dv = _masked_diff(points, m, 0, edge_eps)
     n = np.cross(du, dv)
-    norm = np.linalg.norm(n, axis=2, keepdims=True)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
     bad = norm[..., 0] <= 1e-300
     n = n / np.where(norm > 1e-300, norm, 1.0)
     n[bad] = -points[bad] / (np.linalg.norm(points[bad], axis=1, keepdims=True) + 1e-300)
-    flip = np.sum(n * points, axis=2) > 0
+    flip = np.sum(n * points, axis=-1) > 0
     n[flip] *= -1
     return n
 
@@ -125,7 +127,7 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
 
     Parameters
     ----------
-    depth : (h, w) float, mm, z-depth.
+    depth : (..., h, w) float, mm, z-depth (leading axes: several depth maps of one image, evaluated at once).
     rays : (h, w, 3) float, per-pixel rays with z = 1 (``CameraModel.pixel_rays()``).
     light_positions : (k, 3) float, mm, camera frame.
     intensity : float, on-axis radiant intensity of each LED.
@@ -137,16 +139,16 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
 
     Returns
     -------
-    (h, w) float64 radiance.
+    (..., h, w) float64 radiance.
     """
     X = rays * np.asarray(depth, np.float64)[..., None]
     n = surface_normals(X, mask, edge_eps) if normals is None else normals
-    L = np.zeros(X.shape[:2])
+    L = np.zeros(X.shape[:-1])
     for P in np.asarray(light_positions, np.float64).reshape(-1, 3):
         d = P - X
-        r2 = np.sum(d * d, axis=2)
+        r2 = np.sum(d * d, axis=-1)
         r = np.sqrt(r2)
-        cos_inc = np.maximum(np.sum(n * d, axis=2) / r, 0.0)
+        cos_inc = np.maximum(np.sum(n * d, axis=-1) / r, 0.0)
         cos_led = np.maximum(-d[..., 2] / r, 0.0)
         L += intensity * cos_led ** mu * cos_inc / r2
     return np.asarray(albedo) / np.pi * L
