@@ -309,19 +309,24 @@ def joint_bilateral_upsample(values: np.ndarray, guide_coarse: np.ndarray, guide
     g_ok = np.isfinite(g)
     num = np.zeros((h, w))
     den = np.zeros((h, w))
+    ok_c = vc & np.isfinite(values)
+    val_c = np.where(ok_c, values, 0.0)
+    g0 = np.where(g_ok, g, 0.0)
     for dy in range(-radius, radius + 1):
         iy = np.clip(iy0 + dy, 0, hc - 1)
         wy = np.exp(-((iy - cy) ** 2) / (2 * sigma_s ** 2))
+        rows_val, rows_g, rows_ok = val_c[iy], guide_coarse[iy], ok_c[iy]  # gathered once per row offset
         for dx in range(-radius, radius + 1):
             ix = np.clip(ix0 + dx, 0, wc - 1)
             wx = np.exp(-((ix - cx) ** 2) / (2 * sigma_s ** 2))
-            q_val = values[np.ix_(iy, ix)]
-            q_g = guide_coarse[np.ix_(iy, ix)]
-            q_ok = vc[np.ix_(iy, ix)] & np.isfinite(q_val)
-            with np.errstate(invalid="ignore"):
-                wr = np.where(g_ok, np.exp(-((g - q_g) ** 2) / (2 * sigma_r ** 2)), 1.0)
-            wt = np.where(q_ok, np.outer(wy, wx) * np.nan_to_num(wr), 0.0)
-            num += wt * np.where(q_ok, q_val, 0.0)
+            q_g = rows_g[:, ix]
+            q_ok = rows_ok[:, ix]
+            # range weight 1 where the guide has no value, 0 where the coarse sample has no guide
+            wr = np.exp(-((g0 - q_g) ** 2) / (2 * sigma_r ** 2))
+            wr = np.where(g_ok, wr, 1.0)
+            wr[~np.isfinite(wr)] = 0.0
+            wt = np.where(q_ok, np.outer(wy, wx) * wr, 0.0)
+            num += wt * rows_val[:, ix]
             den += wt
     fallback = cv2.resize(values, (w, h), interpolation=cv2.INTER_LINEAR)
     with np.errstate(invalid="ignore", divide="ignore"):
