@@ -34,6 +34,9 @@ MIN_FEATURES = 30
 NO_PARALLAX_CONFIGS = {4, 5, 6}
 #: COLMAP's glog level shown on stderr (2 = errors only).
 LOG_LEVEL = 2
+#: Frames whose longer side (after ``SfmOptions.max_image_size``) is below this get SIFT's upsampled first
+#: octave (NanEye's 250 px); larger ones start at their own size, 4-8x cheaper at the same registration.
+UPSAMPLE_BELOW_PX = 500
 
 
 @dataclass(frozen=True)
@@ -52,12 +55,23 @@ class SfmOptions:
     quadratic: bool = True
     """Sequential matching: also pair frames ``2^k`` apart (the parallax to start a model: neighbouring capsule
     frames differ by a fraction of a millimetre)."""
-    init_min_tri_angle_deg: float = 4.0
-    """Smallest triangulation angle of the pair that starts a model (COLMAP's default is 16 deg, more parallax
-    than a capsule's slow forward motion gives: 100 NanEye closed-stomach frames registered 2 at 16 deg and
-    all 100 at 4 deg)."""
+    init_min_tri_angle_deg: float = 2.0
+    """Smallest triangulation angle of the pair that starts a model. COLMAP's default is 16 deg, more parallax
+    than a capsule's slow forward motion gives (100 NanEye closed-stomach frames registered 2 at 16 deg);
+    when no pair passes, COLMAP halves the inlier count and then this angle and searches again. 2 deg and
+    :attr:`init_min_inliers` 50 are where that relaxation from 4 deg and 100 ended on our sequences, so the
+    two failing searches (two thirds of the mapping time on 50 Voyager frames) are skipped."""
+    init_min_inliers: int = 50
+    """Inlier matches the pair that starts a model needs at least (COLMAP's default 100, see above)."""
     max_features: int = 8192
     """SIFT features per frame at most."""
+    max_image_size: int = 720
+    """Frames whose longer side exceeds this many pixels are downscaled for the features (COLMAP scales the
+    keypoints back to the full frame, so the intrinsics stay those of the full frame); 0 = never."""
+    first_octave: int | None = None
+    """SIFT's first octave: -1 doubles the image first (COLMAP's default, for small frames), 0 starts at the
+    frame's own size; None = -1 when the frame's longer side (after :attr:`max_image_size`) is below
+    :data:`UPSAMPLE_BELOW_PX`, else 0. Figures: bench/results/sfm_speed.md."""
     peak_threshold: float = 0.004
     """SIFT peak (contrast) threshold; COLMAP's default 0.0067 finds few features on smooth mucosa."""
     deterministic: bool = False
@@ -231,6 +245,12 @@ def estimate_path(images: list[np.ndarray], masks: list[np.ndarray] | None, K: n
     extract.num_threads = threads
     extract.use_gpu = False
     extract.sift.max_num_features = int(options.max_features)
+    side = max(images[0].shape[:2]) if images else 0
+    if options.max_image_size > 0:
+        extract.max_image_size = int(options.max_image_size)
+        side = min(side, int(options.max_image_size))
+    octave = options.first_octave
+    extract.sift.first_octave = int(octave if octave is not None else (-1 if side < UPSAMPLE_BELOW_PX else 0))
     extract.sift.peak_threshold = float(options.peak_threshold)
     pycolmap.extract_features(db_path, work / "images", image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extract, device=pycolmap.Device.cpu)
@@ -255,6 +275,7 @@ def estimate_path(images: list[np.ndarray], masks: list[np.ndarray] | None, K: n
     mapper.num_threads = threads
     mapper.random_seed = int(options.seed)
     mapper.mapper.init_min_tri_angle = float(options.init_min_tri_angle_deg)
+    mapper.mapper.init_min_num_inliers = int(options.init_min_inliers)
     mapper.ba_refine_focal_length = False
     mapper.ba_refine_principal_point = False
     mapper.ba_refine_extra_params = False
