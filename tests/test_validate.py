@@ -34,6 +34,19 @@ def _rec(**kw):
     return base
 
 
+def test_stage_seconds_adds_up_each_route():
+    """The report's time split: SfS and SfM from each run's timings, the mosaic route as a whole, scoring as
+    the rest of each record's time; renders (no ``seconds`` dict) are not reconstructions."""
+    recs = [_rec(seconds={"reconstruct": 10.0, "total": 14.0}, timings={"sfs_s": 6.0, "sfm_s": 3.0}),
+            _rec(label="tsai-shah/mosaic", seconds={"reconstruct": 20.0, "total": 21.0}, timings={"sfs_s": 15.0}),
+            _rec(experiment="fig10", method="tsai-shah/depth", seconds={"reconstruct": 2.0, "total": 2.5},
+                 timings={"sfs_s": 1.5}),
+            {"experiment": "render", "seconds": 99.0}]
+    assert ex.stage_seconds(recs) == {"near-light SfS": 6.0, "structure from motion": 3.0,
+                                      "mosaic route (stitch + Tsai-Shah)": 20.0, "Tsai-Shah per frame": 1.5,
+                                      "scoring": 5.5}
+
+
 def test_summarise_groups_repeats_and_pairs_paper_figures():
     recs = [_rec(map_rms_pct=1.0), _rec(map_rms_pct=3.0), _rec(group=50, map_rms_pct=4.0),
             _rec(group=50, map_rms_pct=float("nan"), error="could not be stitched"),

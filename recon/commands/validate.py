@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from recon.validate.cache import default_cache_dir
-    from recon.validate.experiments import PARTIAL_NAME, run_plan, summarise
+    from recon.validate.experiments import PARTIAL_NAME, run_plan, stage_seconds, summarise
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
@@ -130,6 +130,8 @@ def _run(args: argparse.Namespace) -> int:
         overlays = [r["png"] for r in records if r.get("experiment") == "overlay" and r.get("png")]
         timings["experiments (render + reconstruct + score)"] = time.perf_counter() - t0
         timings["of which rendering"] = sum(r["seconds"] for r in records if r.get("experiment") == "render")
+        for k, v in stage_seconds(records).items():
+            timings[f"{k}, summed over the jobs"] = v
     sweep = None
     if args.stress == "peristalsis":
         from recon.validate.stress import run_sweep

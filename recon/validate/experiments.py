@@ -277,6 +277,37 @@ def merge_results(results: list[dict], names: list[str]) -> tuple[dict, list[dic
     return plan, records
 
 
+def stage_seconds(records: list[dict]) -> dict[str, float]:
+    """Where a validation's time went, summed over its reconstructions (over all workers: with several
+    workers the sum exceeds the wall time).
+
+    Parameters
+    ----------
+    records : list of dict, :func:`run_plan`'s records (those with a ``seconds`` dict are reconstructions).
+
+    Returns
+    -------
+    dict: seconds of near-light SfS, structure from motion, the mosaic route (stitching + Tsai-Shah on the
+    mosaic), per-frame Tsai-Shah and scoring against the ground truth.
+    """
+    out = {"near-light SfS": 0.0, "structure from motion": 0.0, "mosaic route (stitch + Tsai-Shah)": 0.0,
+           "Tsai-Shah per frame": 0.0, "scoring": 0.0}
+    for r in records:
+        sec, tim = r.get("seconds"), r.get("timings") or {}
+        if not isinstance(sec, dict):
+            continue
+        label = str(r.get("method") or r.get("label") or "")
+        out["scoring"] += float(sec.get("total", 0.0)) - float(sec.get("reconstruct", 0.0))
+        out["structure from motion"] += float(tim.get("sfm_s", 0.0))
+        if label.startswith("tsai-shah/mosaic"):
+            out["mosaic route (stitch + Tsai-Shah)"] += float(sec.get("reconstruct", 0.0))
+        elif label.startswith("tsai-shah"):
+            out["Tsai-Shah per frame"] += float(tim.get("sfs_s", 0.0))
+        else:
+            out["near-light SfS"] += float(tim.get("sfs_s", 0.0))
+    return out
+
+
 def mean_std(values) -> tuple[float, float, int]:
     """Mean, sample standard deviation (0 for one value) and count of the finite values."""
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], np.float64)
