@@ -1,0 +1,93 @@
+"""Map scoring: ICP's bounded nearest-neighbour search against the unbounded one, on the same run folder.
+
+    .venv/bin/python bench/compare_scoring_speed.py [--run DIR] [--repeats 2] [-o bench/results/scoring_speed.md]
+
+Scores one ``recon run`` folder with ``recon.evaluate.evaluate_run`` (map RMS after ICP to the true mesh, depth
+RMS) alternately with ``ICP_SEARCH_BOUND`` at its value (each ICP query searches no farther than that times the
+previous trimming distance, falling back when that would change the answer) and at infinity (the former
+unbounded search), ``--repeats`` times each, in one process; checks that both give the same alignment and RMS to
+the last bit. Without ``--run`` it first reconstructs the 100-frame NanEye closed stomach of the validation
+(seed 0, preview, 16 spp, cached in ``bench/_work/cache``) with near-light SfS fused along the true camera path
+(an oracle input, but only the scoring is timed here). A comparison, not part of ``make bench``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from simgi.io import atomic_write_text  # noqa: E402
+
+
+def default_run() -> Path:
+    """The 100-frame NanEye closed-stomach map along the true path (reconstructed once, then reused)."""
+    from recon.pipeline import RunConfig, reconstruct
+    from recon.validate.cache import ensure_rendered
+    from recon.validate.plan import Plan, scene_config
+
+    out = REPO / "bench" / "_work" / "scoring_speed" / "naneye-closed-100-true-poses"
+    if not (out / "map.ply").exists():
+        plan = Plan(cameras=("naneye",), groups=(100,), repeats=1)
+        ds, _ = ensure_rendered(scene_config("closed", "naneye", 0, plan), 100, REPO / "bench" / "_work" / "cache",
+                                quiet=False)
+        reconstruct(ds, RunConfig(sfs="near-light", map="fusion", poses="gt", quiet=False), out)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", default=None, help="a recon run folder (default: see the module docstring)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--note", default="", help="a line for the report's end (e.g. what else ran on the machine)")
+    ap.add_argument("-o", "--out", default=str(REPO / "bench" / "results" / "scoring_speed.md"))
+    a = ap.parse_args(argv)
+    import datetime as dt
+    import os
+
+    import recon.evaluate as ev
+
+    run = Path(a.run) if a.run else default_run()
+    dataset = json.loads((run / "run.json").read_text())["dataset"]
+    bounded = ev.ICP_SEARCH_BOUND
+    times: dict[str, list[float]] = {"bounded": [], "unbounded": []}
+    results: dict[str, tuple] = {}
+    for _ in range(a.repeats):
+        for name, factor in (("unbounded", np.inf), ("bounded", bounded)):
+            ev.ICP_SEARCH_BOUND = factor
+            t0 = time.perf_counter()
+            m = ev.evaluate_run(dataset, run, max_points=20000)
+            times[name].append(time.perf_counter() - t0)
+            results[name] = (m["map"]["rms_mm"], m["map"]["alignment"]["T"])
+            print(f"[scoring_speed] {name}: {times[name][-1]:.1f} s, map RMS {m['map']['rms_mm']:.4f} mm", flush=True)
+    ev.ICP_SEARCH_BOUND = bounded
+    same = results["bounded"] == results["unbounded"]
+    tb, tu = float(np.median(times["bounded"])), float(np.median(times["unbounded"]))
+    where = run.relative_to(REPO) if run.is_relative_to(REPO) else run
+    runs = {k: ", ".join(f"{t:.1f}" for t in v) for k, v in times.items()}
+    lines = [f"# Map scoring: bounded vs unbounded ICP search ({dt.date.today().isoformat()}, {os.cpu_count()} cores)",
+             "", f"`.venv/bin/python bench/compare_scoring_speed.py{' --run ' + a.run if a.run else ''} "
+             f"--repeats {a.repeats}`: `recon.evaluate.evaluate_run` on `{where}` "
+             "(map RMS after ICP to the true mesh, 20000 map points, and the depth RMS), alternately with the "
+             f"bounded search (`ICP_SEARCH_BOUND` = {bounded:g}) and the former unbounded one, in one process; "
+             "median seconds of each.", "",
+             "| search | seconds (median) | all runs | map RMS mm | ratio to unbounded |", "|---|---|---|---|---|",
+             f"| unbounded (former) | {tu:.1f} | {runs['unbounded']} | {results['unbounded'][0]:.4f} | 1.00 |",
+             f"| bounded | {tb:.1f} | {runs['bounded']} | {results['bounded'][0]:.4f} | {tb / tu:.2f} |", "",
+             f"Same alignment and RMS to the last bit: {'yes' if same else 'NO'}."]
+    if a.note:
+        lines += ["", a.note]
+    atomic_write_text(Path(a.out), "\n".join(lines) + "\n")
+    print(f"wrote {a.out}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
