@@ -35,7 +35,7 @@ NO_PARALLAX_CONFIGS = {4, 5, 6}
 #: COLMAP's glog level shown on stderr (2 = errors only).
 LOG_LEVEL = 2
 #: Frames whose longer side (after ``SfmOptions.max_image_size``) is below this get SIFT's upsampled first
-#: octave (NanEye's 250 px); larger ones start at their own size, 4-8x cheaper at the same registration.
+#: octave (NanEye's 250 px); larger ones start at their own size (bench/results/sfm_speed.md).
 UPSAMPLE_BELOW_PX = 500
 
 
@@ -60,7 +60,7 @@ class SfmOptions:
     than a capsule's slow forward motion gives (100 NanEye closed-stomach frames registered 2 at 16 deg);
     when no pair passes, COLMAP halves the inlier count and then this angle and searches again. 2 deg and
     :attr:`init_min_inliers` 50 are where that relaxation from 4 deg and 100 ended on our sequences, so the
-    two failing searches (two thirds of the mapping time on 50 Voyager frames) are skipped."""
+    two failing searches are skipped (figures: docs/results.md, "Structure-from-motion speed")."""
     init_min_inliers: int = 50
     """Inlier matches the pair that starts a model needs at least (COLMAP's default 100, see above)."""
     max_features: int = 8192
