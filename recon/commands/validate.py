@@ -153,7 +153,7 @@ def _merge(args: argparse.Namespace) -> int:
     import json
     import shutil
 
-    from recon.validate.experiments import merge_results, summarise
+    from recon.validate.experiments import merge_results, stage_seconds, summarise
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
@@ -179,6 +179,7 @@ def _merge(args: argparse.Namespace) -> int:
     summary = summarise(records)
     timings = {f"experiments in {n}": float((r.get("timings") or {}).get("total", float("nan")))
                for r, n in zip(results, names, strict=True)}
+    timings.update({f"{k}, summed over the jobs": v for k, v in stage_seconds(records).items()})
     write_report(out, plan, records, summary, None, timings, overlays)
     print(summary_table(summary, None, plan))
     print(f"wrote {out / 'report.md'} (merged {len(names)} reports: {', '.join(names)})")
