@@ -238,12 +238,11 @@ def _trimmed_query(tree: cKDTree, Q: np.ndarray, trim: float, bound: float):
     repeated with twice the bound, then without one. So the result is that of the unbounded query.
     Returns ``(d, j, keep, next bound)``, the next bound :data:`ICP_SEARCH_BOUND` x this trimming distance.
     """
+    if trim >= 1:  # every pair is kept: nothing to bound
+        d, j = tree.query(Q)
+        return d, j, np.ones(len(d), bool), np.inf
     for b in ((bound, 2.0 * bound, np.inf) if np.isfinite(bound) else (np.inf,)):
         d, j = tree.query(Q, distance_upper_bound=b)
-        if trim >= 1:
-            if np.isfinite(d).all():
-                return d, j, np.ones(len(d), bool), np.inf
-            continue
         with np.errstate(invalid="ignore"):
             q = float(np.quantile(d, trim))
         if np.isfinite(q):

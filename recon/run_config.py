@@ -17,6 +17,9 @@ SFS_METHODS = ("near-light", "tsai-shah", "gt")
 MAPS = ("fusion", "mosaic", "none")
 POSE_SOURCES = ("estimate", "gt", "none")
 FEATURE_IMAGES = ("raw", "undistorted")
+#: Linear solvers of near-light SfS (those of :data:`recon.sfs.near_light.SOLVERS`, named here so that a
+#: configuration is checked without importing the solver).
+SFS_SOLVERS = ("superlu", "cg")
 DETECTORS = ("turan", "ratio", "arnold")
 CHANNELS = {"R": 0, "G": 1, "B": 2}
 #: Mean linear diffuse albedo (R, G, B) of gastric mucosa assumed by near-light SfS when none is given: the
@@ -130,8 +133,8 @@ def check_config(cfg: RunConfig) -> None:
         raise ValueError(f"albedo {cfg.albedo}: expected a value in (0, 1]")
     if cfg.interreflections is not None and not 0 <= int(cfg.interreflections) <= 10:
         raise ValueError(f"interreflections {cfg.interreflections}: expected 0 to 10 rounds")
-    if cfg.sfs_solver not in ("superlu", "cg"):
-        raise ValueError(f"sfs_solver {cfg.sfs_solver!r}: expected superlu or cg")
+    if cfg.sfs_solver not in SFS_SOLVERS:
+        raise ValueError(f"sfs_solver {cfg.sfs_solver!r}: expected one of {', '.join(SFS_SOLVERS)}")
     if not (isinstance(cfg.warm_start, int) and cfg.warm_start >= 0):
         raise ValueError(f"warm_start {cfg.warm_start!r}: expected an integer >= 0 (0: no warm start)")
     if not (isinstance(cfg.warm_iterations, int) and cfg.warm_iterations >= 1):

@@ -23,7 +23,7 @@ HELP = "reconstruct a dataset: per-frame SfS depth, the camera path and a 3D map
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from recon.pipeline import TS_MAX_SIDE
-    from recon.run_config import CHANNELS, FEATURE_IMAGES, MUCOSA_ALBEDO, RunConfig
+    from recon.run_config import CHANNELS, FEATURE_IMAGES, MUCOSA_ALBEDO, SFS_SOLVERS, RunConfig
     from recon.sfm import MATCHING, SfmOptions
 
     d, s = RunConfig(), SfmOptions()
@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-vignetting", action="store_true", help="switch vignetting correction off")
     p.add_argument("--no-unsharp", action="store_true", help="switch unsharp masking off")
     p.add_argument("--smoothness", type=float, default=None, help="near-light SfS smoothness weight")
-    p.add_argument("--sfs-solver", default=d.sfs_solver, choices=("superlu", "cg"),
+    p.add_argument("--sfs-solver", default=d.sfs_solver, choices=SFS_SOLVERS,
                    help=f"near-light SfS linear solver: sparse factorisation or conjugate gradients "
                         f"(default {d.sfs_solver})")
     p.add_argument("--warm-start", type=int, default=d.warm_start, metavar="N",
