@@ -6,8 +6,9 @@ process, on the same undistorted frames.
 
 ``DIR/open_<preset>`` are simgi datasets (``bench/bench_stitch.py`` renders them). The stitcher of
 ``--old-rev`` (its ``recon/stitch/`` and ``recon/features.py``, loaded from git as a separate package)
-and this tree's (with the ``--set`` parameters) run on the first ``--frames`` frames (alpha 0.5
-undistortion, as ``recon stitch``), then ``cv2.Stitcher`` (SCANS, :func:`recon.stitch.opencv_stitch`).
+with that revision's default parameters and this tree's (with the ``--set`` parameters) run on the first
+``--frames`` frames (alpha 0.5 undistortion, as ``recon stitch``), then ``cv2.Stitcher`` (SCANS,
+:func:`recon.stitch.opencv_stitch`).
 With ``--repeats`` the three run in turn that many times and the smallest times are kept. Reported per
 preset: wall time and CPU time (all threads, ``time.process_time``) of each (s), the ratios new/old and
 new/peer, the RMS error over all truly overlapping pairs of each
@@ -52,8 +53,10 @@ def old_stitch(rev: str):
 
     Returns
     -------
-    callable
+    stitch : callable
         That revision's :func:`recon.stitch.stitch`.
+    params : type
+        That revision's ``StitchParams`` (its defaults are the old stitcher's parameters).
     """
     root = Path(tempfile.mkdtemp()) / "stitch_old"
     root.mkdir()
@@ -67,7 +70,8 @@ def old_stitch(rev: str):
         text = re.sub(r"\brecon\.features\b", "stitch_old._features", text)
         (root / dst).write_text(text)
     sys.path.insert(0, str(root.parent))
-    return importlib.import_module("stitch_old").stitch
+    mod = importlib.import_module("stitch_old")
+    return mod.stitch, mod.StitchParams
 
 
 def corner_diff_px(H1: dict, H2: dict, size: tuple[int, int]) -> float:
@@ -135,7 +139,7 @@ def run(preset: str, data: Path, frames: int, old, params: StitchParams, new_par
     old : callable or None
         The old revision's ``stitch`` (None: not run).
     params : StitchParams
-        Parameters of the old stitcher.
+        Parameters of the old stitcher (the old revision's class).
     new_params : StitchParams
         Parameters of the new one.
     peer : bool
@@ -250,10 +254,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="runs of old, new and peer in turn; the smallest time of each is reported")
     ap.add_argument("--out", default=None, help="also write the markdown here")
     a = ap.parse_args(argv)
-    old = old_stitch(a.old_rev) if a.old_rev else None
-    params = StitchParams(blend=not a.no_blend)
+    old, old_params = old_stitch(a.old_rev) if a.old_rev else (None, StitchParams)
+    params = old_params(blend=not a.no_blend)  # the old revision's defaults
     fields = {f.name: f.type for f in dataclasses.fields(StitchParams)}
-    new_params = dataclasses.replace(params, **{k: _value(v, fields[k]) for k, v in (s.split("=", 1) for s in a.set)})
+    new_params = dataclasses.replace(StitchParams(blend=not a.no_blend),
+                                     **{k: _value(v, fields[k]) for k, v in (s.split("=", 1) for s in a.set)})
     rows = [run(p, Path(a.data), a.frames, old, params, new_params, not a.no_peer, a.repeats)
             for p in a.presets.split(",")]
     md = markdown(rows, a.old_rev or None)

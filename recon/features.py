@@ -148,9 +148,34 @@ def strongest_spread(points: np.ndarray, response: np.ndarray, k: int, size: tup
     return np.lexsort((-np.asarray(response), rank))[:k]
 
 
+def shrink_to(image: np.ndarray, mask: np.ndarray | None, max_side: int
+              ) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """``image`` (and ``mask``) scaled down so that the longer side is at most ``max_side`` px.
+
+    Parameters
+    ----------
+    image : (h, w[, c]) array.
+    mask : (h, w) uint8 or None.
+    max_side : int, px; 0 or at least the longer side: unchanged.
+
+    Returns
+    -------
+    image, mask : the scaled arrays (area interpolation; the mask by nearest neighbour).
+    factor : float, full-image px per scaled px (>= 1): ``x_full = (x + 0.5) * factor - 0.5``.
+    """
+    h, w = image.shape[:2]
+    if max_side <= 0 or max(h, w) <= max_side:
+        return image, mask, 1.0
+    f = max(h, w) / float(max_side)
+    size = (max(1, round(w / f)), max(1, round(h / f)))
+    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    m = None if mask is None else cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+    return small, m, w / size[0]
+
+
 def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarray | None = None,
-                        dense_step: int = 6, max_features: int | None = None, spread_cells: int = 0
-                        ) -> tuple[np.ndarray, np.ndarray | None]:
+                        dense_step: int = 6, max_features: int | None = None, spread_cells: int = 0,
+                        max_side: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """Keypoints and descriptors of one image.
 
     Parameters
@@ -158,18 +183,30 @@ def detect_and_describe(image: np.ndarray, method: Method | str, mask: np.ndarra
     image : (h, w[, 3]) uint8.
     method : :class:`Method` or its name.
     mask : (h, w) uint8 or None, where keypoints may be found (nonzero).
-    dense_step : int, px, grid spacing for ``DenseSIFT``.
+    dense_step : int, px, grid spacing for ``DenseSIFT`` (of the detection image).
     max_features : int or None, keep at most this many, the strongest (detector response) first.
     spread_cells : int, when capping, spread the kept features over a ``spread_cells`` square grid
         (:func:`strongest_spread`); 0: the globally strongest.
+    max_side : int, px, detect on the image shrunk to this longer side (:func:`shrink_to`), positions
+        scaled back to the full image; 0: at full size. OpenCV's SIFT doubles its input first, so on large
+        frames this mostly drops the finest, most expensive octave.
 
     Returns
     -------
     points : (n, 2) float32
-        Keypoint positions, px.
+        Keypoint positions, px of the full image.
     descriptors : (n, d) array or None
         None when no keypoint was found.
     """
+    image, mask, factor = shrink_to(np.asarray(image), mask, max_side)
+    pts, des = _detect_and_describe(image, method, mask, dense_step, max_features, spread_cells)
+    if factor != 1.0:
+        pts = ((pts + 0.5) * factor - 0.5).astype(np.float32)
+    return pts, des
+
+
+def _detect_and_describe(image, method, mask, dense_step, max_features, spread_cells):
+    """:func:`detect_and_describe` at the given image's own size."""
     if isinstance(method, str):
         method = available_methods()[method]
     gray = to_gray(image)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import cv2
 import numpy as np
 import pytest
 
@@ -16,6 +17,7 @@ from recon.features import (
     best_method,
     detect_and_describe,
     evaluate_pair,
+    match_descriptors,
     strongest_spread,
     summarize,
 )
@@ -54,6 +56,25 @@ def test_strongest_spread_keeps_every_region():
     r_all = np.flatnonzero(pts[:, 0] >= 100)
     assert resp[spread[right]].min() >= np.sort(resp[r_all])[::-1][right.sum() + 10]
     assert strongest_spread(pts[:5], resp[:5], 100, (200, 100), 4).tolist() == np.argsort(-resp[:5]).tolist()
+
+
+def test_features_detected_on_a_shrunk_frame_are_placed_in_full_frame_pixels():
+    """A frame and its copy shifted by a known whole-pixel offset, detected at 0.4x their size: the matched
+    keypoints, scaled back, differ by that offset (and lie inside the full frame)."""
+    rng = np.random.default_rng(3)
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (700, 1000)).astype(np.float32), (0, 0), 6.0)
+    base = cv2.normalize(base, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    dx, dy = 37, -21
+    a = base[100:500, 100:900]
+    b = base[100 - dy:500 - dy, 100 - dx:900 - dx]  # b(x, y) = a(x - dx, y - dy): a point x of a is at x + d in b
+    pa, da = detect_and_describe(a, "SIFT", max_side=320)
+    pb, db = detect_and_describe(b, "SIFT", max_side=320)
+    assert len(pa) > 50 and pa.max(axis=0)[0] < 800 and pa.max(axis=0)[1] < 400 and pa.min() > -1
+    m = match_descriptors(da, db, cv2.NORM_L2)
+    shift = pb[m[:, 1]] - pa[m[:, 0]]
+    assert np.median(shift, axis=0) == pytest.approx([dx, dy], abs=tol.SHRUNK_FEATURE_SHIFT_PX)
+    full, _ = detect_and_describe(a, "SIFT")
+    assert len(pa) < len(full)  # the shrunk frame's finest octave is gone
 
 
 def test_blank_image_has_no_features():

@@ -57,6 +57,8 @@ STITCH_SYNTH_DISTORTED_RMS_PX = 0.5
 PEER_RECOVERY_PX = 1.0
 #: Best feature method on a synthetic pair: RMS true error of its RANSAC inliers (px).
 FEATURES_BEST_TRUE_PX = 0.5
+#: Keypoints detected on a frame shrunk for speed, scaled back: median offset error of a known shift (px).
+SHRUNK_FEATURE_SHIFT_PX = 0.2
 
 # ---- shape-from-shading, map, evaluation ----------------------------------------------------------
 #: Near-light SfS on an exactly rendered sphere / tilted plane (co-located or ring LEDs, known photometry):

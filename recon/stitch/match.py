@@ -602,8 +602,11 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     unregistered: dict[int, str] = {}
     pts, descs = {}, {}
     threads = thread_count(p)
+    if p.feature_max_side < 0:
+        raise ValueError(f"feature_max_side must be 0 (full size) or a positive side in px, got {p.feature_max_side}")
     feats = thread_map(lambda i: detect_and_describe(images[i], method, masks[i], max_features=p.max_features,
-                                                     spread_cells=p.feature_cells), range(len(images)), threads)
+                                                     spread_cells=p.feature_cells, max_side=p.feature_max_side),
+                       range(len(images)), threads)
     for i in tqdm(range(len(images)), disable=not progress, desc="features"):
         q, d = feats[i]
         if d is None or len(q) < p.min_features:

@@ -18,15 +18,20 @@ class StitchParams:
     feature_cells: int = 0
     """The feature cap keeps the strongest of every cell of a ``feature_cells`` square grid first
     (:func:`recon.features.strongest_spread`); 0: the globally strongest."""
+    feature_max_side: int = 540
+    """Features are detected on frames shrunk to this longer side (px; positions scaled back, every later
+    step works at full size); 0: at full size. OpenCV's SIFT doubles its input, so on the 720 and 1280 px
+    presets this mostly drops the costliest, finest octave (NanEye's 250 px frames are not shrunk).
+    Measurements: bench/results/stitch_speed.md"""
     min_features: int = 30
     """Frames with fewer features are left out ("no texture")."""
     candidates: int = 6
     """Candidate frames per frame (most nearest-neighbour votes)."""
-    pair_matcher: str = "flann"
-    """Descriptor matching of a candidate pair: ``flann`` (approximate k-d trees built per pair) or ``exact``
-    nearest neighbours (one matrix product of the two frames' descriptors for SIFT's integer-valued ones,
-    else ``cv2.BFMatcher``): about 2x faster per pair, a slightly different mosaic, whose error was not
-    lower on every sequence. Measurements: bench/results/stitch_speed.md"""
+    pair_matcher: str = "exact"
+    """Descriptor matching of a candidate pair: ``exact`` nearest neighbours (one matrix product of the two
+    frames' descriptors for SIFT's integer-valued ones, else ``cv2.BFMatcher``) or ``flann`` (approximate
+    k-d trees built per pair, about 2x slower per pair, and serial: they draw from OpenCV's RNG).
+    Measurements: bench/results/stitch_speed.md"""
     threads: int = 0
     """Threads of the steps that draw no random numbers (features, the candidate votes, exact and guided
     matching), which give the same results on any count; 0: as many as OpenCV uses
