@@ -105,7 +105,8 @@ def _time_presets(a) -> tuple[list, str, int]:
 
 
 def _breakdown(a) -> None:
-    """Where simgi's time over a bare render goes: the same NanEye preview frames with one thing changed."""
+    """Where simgi's time over a bare render goes: the same NanEye preview frames with one thing changed (the
+    bare render has no bump map: it shades with the mesh's normals)."""
     import dataclasses
 
     from simgi.camera import Lights
@@ -117,8 +118,10 @@ def _breakdown(a) -> None:
     one_led = Lights.ring(1, 0.0, cam.lights.intensity, cam.lights.mu)
     cases = [(f"as rendered (triplanar texture, film, {len(cam.lights.positions_mm)} LEDs)", mat, cam),
              ("1 LED at the lens (GT: 1 shadow ray per pixel)", mat, dataclasses.replace(cam, lights=one_led)),
-             ("constant albedo (no texture lookups)", dataclasses.replace(
-                 mat, albedo=np.array([0.6, 0.4, 0.35], np.float32), triplanar_tile_mm=0.0), cam),
+             ("bump map off", dataclasses.replace(mat, bump=None, bump_mm=0.0), cam),
+             ("constant albedo, bump map off (no texture lookups)", dataclasses.replace(
+                 mat, albedo=np.array([0.6, 0.4, 0.35], np.float32), triplanar_tile_mm=0.0, bump=None,
+                 bump_mm=0.0), cam),
              ("film off (diffuse BSDF, one lobe)", dataclasses.replace(mat, film=False), cam)]
     print(f"\n## Where the overhead is (NanEye preview, {a.spp} spp, backend only: both passes, no sensor model)\n")
     print("| case | simgi backend ms cpu (wall) | bare mi.render ms cpu (wall) | ratio cpu |\n|---|---|---|---|")
