@@ -163,18 +163,18 @@ def target_lines(rows: list[dict]) -> list[str]:
     out = []
     for r in rows:
         where = f"{r['preset']} {r['scene']} ({r['features']} features, {r['frames']} frames)"
-        for name, key, ok in (
-                (f"registered >= {TARGET_REGISTERED_PCT:g} %", "registered_pct",
-                 lambda v: v >= TARGET_REGISTERED_PCT),
-                (f"ATE Sim(3) <= {TARGET_ATE_PCT:g} % of the path", "ate_sim3_pct",
-                 lambda v: v <= TARGET_ATE_PCT),
-                (f"|metric scale error| <= {TARGET_SCALE_ERR_PCT:g} %", "scale_error_pct",
-                 lambda v: abs(v) <= TARGET_SCALE_ERR_PCT),
-                (f"map RMS, estimated path <= {TARGET_MAP_RATIO:g} x true path", "map_ratio",
-                 lambda v: v <= TARGET_MAP_RATIO)):
+        for name, key, limit, higher, of in (
+                (f"registered >= {TARGET_REGISTERED_PCT:g} %", "registered_pct", TARGET_REGISTERED_PCT, True, float),
+                (f"ATE Sim(3) <= {TARGET_ATE_PCT:g} % of the path", "ate_sim3_pct", TARGET_ATE_PCT, False, float),
+                (f"|metric scale error| <= {TARGET_SCALE_ERR_PCT:g} %", "scale_error_pct", TARGET_SCALE_ERR_PCT, False,
+                 abs),
+                (f"map RMS, estimated path <= {TARGET_MAP_RATIO:g} x true path", "map_ratio", TARGET_MAP_RATIO, False,
+                 float)):
             v = r.get(key)
             d = {"target": f"camera path {where}: {name}", "measured": "-" if v is None else f"{v:.3g}",
-                 "met": None if v is None else bool(ok(v))}
+                 "met": None if v is None else bool(of(v) >= limit if higher else of(v) <= limit)}
+            if v is not None:
+                d.update(value=float(of(v)), limit=float(limit), higher_is_better=higher)
             out.append(f"<!-- target {json.dumps(d)} -->")
         d = {"target": f"SfM time per frame, {where}", "met": None,
              "measured": f"{r.get('sfm_ms_per_frame', float('nan')):.0f} ms (frame interval "

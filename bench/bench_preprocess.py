@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
             "measured": f"{1000 * cpu:.1f} ms cpu ({1000 * wall:.1f} ms wall)", "met": bool(1000 * cpu <= iv),
             "note": "one thread, field and undistortion tables given (once per camera)",
             "data": {"key": "preprocess_chain", "preset": n, "cpu_ms": 1000 * cpu, "wall_ms": 1000 * wall,
-                     "interval_ms": iv, "width": preset(n).width, "height": preset(n).height}}) + " -->")
+                     "interval_ms": iv, "width": preset(n).width, "height": preset(n).height},
+            "value": 1000 * cpu, "limit": iv}) + " -->")
     return 0
 
 

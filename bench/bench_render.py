@@ -72,10 +72,15 @@ def _cfg(preset: str, quality: str, a, extra=()):
                        "material.texture_px_per_mm=4.0", *extra])
 
 
-def target(name: str, measured: str, met: bool | None, note: str = "") -> None:
-    """One target line for bench/run.py's summary (an HTML comment: invisible in the rendered markdown)."""
+def target(name: str, measured: str, met: bool | None, note: str = "", value: float | None = None,
+           limit: float | None = None, higher_is_better: bool = False) -> None:
+    """One target line for bench/run.py's summary (an HTML comment: invisible in the rendered markdown);
+    ``value`` against ``limit`` says by how much a missed target is missed."""
     met = None if met is None else bool(met)
-    print("<!-- target " + json.dumps({"target": name, "measured": measured, "met": met, "note": note}) + " -->")
+    d = {"target": name, "measured": measured, "met": met, "note": note}
+    if value is not None and limit is not None:
+        d.update(value=float(value), limit=float(limit), higher_is_better=bool(higher_is_better))
+    print("<!-- target " + json.dumps(d) + " -->")
 
 
 def _time_presets(a) -> tuple[list, str, int]:
@@ -225,11 +230,12 @@ def main(argv=None) -> int:
         target(f"overhead over bare mi.render <= {100 * (TARGET_OVERHEAD - 1):.0f} % ({p} {q})",
                f"{100 * (sc_ / bc - 1):+.0f} % cpu ({100 * (sw / bw - 1):+.0f} % wall)", sc_ / bc <= TARGET_OVERHEAD,
                f"backend {t['backend'][1] * 1e3:.1f} ms + sensor/mask {t['sensor'][1] * 1e3:.1f} ms vs bare "
-               f"{bc * 1e3:.1f} ms cpu")
+               f"{bc * 1e3:.1f} ms cpu", value=sc_ / bc, limit=TARGET_OVERHEAD)
         if p == TARGET_FPS_PRESET and q == "preview":
             target(f"{p} preview rendering faster than the camera ({fps:g} fps) on {cores} cores",
                    f"{1 / sw:.1f} fps wall ({1 / sc_:.1f} fps per core from cpu time)", 1 / sw >= fps,
-                   "wall time on the shared machine; see the load average in the header")
+                   "wall time on the shared machine; see the load average in the header", value=1 / sw, limit=fps,
+                   higher_is_better=True)
 
     if not a.no_breakdown:
         _breakdown(a)

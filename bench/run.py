@@ -10,7 +10,9 @@ times out is reported in the file, with the end of its stderr, and the other scr
 status is then 1.
 
 Targets: a script states one by printing a line ``<!-- target {"target": ..., "measured": ..., "met":
-true/false/null, "note": ..., "data": {...}} -->`` (an HTML comment, removed from its section here).
+true/false/null, "note": ..., "data": {...}, "value": x, "limit": y} -->`` (an HTML comment, removed from its
+section here; ``value`` and ``limit``, optional, give the "missed by" column: ``value / limit``, or ``limit /
+value`` with ``"higher_is_better": true``).
 Targets that need two scripts or scripts that print no such line are derived here from their markdown:
 preprocessing + SfS per frame against the frame interval (bench_preprocess.py's chain + bench_sfs.py's
 near-light row at the ``recon run`` default ``max_side``), stitching time and error against OpenCV's Stitcher
@@ -295,6 +297,20 @@ class Target:
     note: str = ""
     source: str = ""
     data: dict | None = None
+    value: float | None = None
+    """The measured figure the verdict compares (None: the verdict is not a single comparison)."""
+    limit: float | None = None
+    """The figure the target allows."""
+    higher_is_better: bool = False
+    """The target is a minimum (a frame rate), not a maximum (a time, an error)."""
+
+    def shortfall(self) -> str:
+        """By how much a missed target is missed: ``value / limit`` (or ``limit / value`` for a minimum)."""
+        if self.met is not False or self.value is None or not self.limit:
+            return ""
+        if self.higher_is_better:
+            return f"{self.limit / self.value:.2f}x short" if self.value > 0 else "nothing measured"
+        return f"{self.value / self.limit:.2f}x the limit"
 
 
 def parse_targets(o: Outcome) -> tuple[list[Target], str]:
@@ -308,7 +324,8 @@ def parse_targets(o: Outcome) -> tuple[list[Target], str]:
         try:
             d = json.loads(m.group(1))
             found.append(Target(str(d["target"]), str(d.get("measured", "")), d.get("met"), str(d.get("note", "")),
-                                o.name, d.get("data")))
+                                o.name, d.get("data"), _number(d.get("value")), _number(d.get("limit")),
+                                bool(d.get("higher_is_better", False))))
         except (ValueError, KeyError, TypeError):
             kept.append(line)  # not ours after all: leave it in the section
     return found, "\n".join(kept)
@@ -328,6 +345,11 @@ def _md_rows(text: str, first_header_cell: str) -> list[dict[str, str]]:
                 rows.append(dict(zip(cells, vals, strict=False)))
             return rows
     return []
+
+
+def _number(x) -> float | None:
+    """A JSON number as float (None when absent or not a number)."""
+    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else None
 
 
 def _float(s: str) -> float | None:
@@ -370,7 +392,7 @@ def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_d
             how = f"; SfS measured at {sfs_what.split()[0]} only, a lower bound at {d['width']}x{d['height']}"
         out.append(Target(name, f"{total:.0f} ms = preprocessing {d['cpu_ms']:.1f} ms cpu + SfS {1000 * sfs_s:.0f} ms "
                           f"({sfs_what})", met, f"SfS: near-light, recon run's default max_side {SFS_MAX_SIDE}{how}",
-                          "bench_preprocess.py + bench_sfs.py"))
+                          "bench_preprocess.py + bench_sfs.py", value=total, limit=d["interval_ms"]))
     if pre is None:
         out.append(Target("preprocessing + SfS within the frame interval", "not measured", None,
                           "bench_preprocess.py did not run", ""))
@@ -393,7 +415,8 @@ def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_d
         met = None if peer is None else ours < peer
         out.append(Target(f"stitching faster than OpenCV's Stitcher ({r.get('preset')}, {r.get('frames')} frames)",
                           f"{ours:.1f} s vs {peer if peer is not None else '?'} s{err}", met,
-                          f"peer {status}; error at most the peer's: {r.get('ours <= peer', '?')}", src))
+                          f"peer {status}; error at most the peer's: {r.get('ours <= peer', '?')}", src,
+                          value=ours, limit=peer))
     if not rows:
         why = "bench_stitch.py did not run" if st is None else f"bench_stitch.py {st.status}"
         out.append(Target("stitching faster than OpenCV's Stitcher on the same frames", "not measured", None,
@@ -432,11 +455,11 @@ def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results
     n_missed = sum(t.met is False for t in targets)
     out += ["", "## Targets", "", f"{n_met} met, {n_missed} missed, {len(targets) - n_met - n_missed} without a "
             "verdict (informative or not measured).", "",
-            "| target | measured | met? | note | source |", "|---|---|---|---|---|"]
-    out += [f"| {t.target} | {t.measured} | {_met(t.met)} | {t.note} | {t.source} |".replace("\n", " ")
-            for t in targets]
+            "| target | measured | met? | missed by | note | source |", "|---|---|---|---|---|---|"]
+    out += [f"| {t.target} | {t.measured} | {_met(t.met)} | {t.shortfall()} | {t.note} | {t.source} |"
+            .replace("\n", " ") for t in targets]
     if not targets:
-        out.append("| (no targets reported) | | | | |")
+        out.append("| (no targets reported) | | | | | |")
     out += ["", "## Scripts", "", "| script | status | wall time (s) | peak memory (MiB) | load (1 min) start / end |",
             "|---|---|---:|---:|---|"]
     out += [f"| {o.name} | {o.label} | {o.wall_s:.1f} | {_mib(o.peak_rss_mib)} | "

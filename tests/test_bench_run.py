@@ -52,30 +52,35 @@ def test_targets_table_from_stated_and_derived_figures(tmp_path):
         "| tsai-shah | 128x128 | 300 iterations | 1.0 | 61 | 3 % |"]))
     (bench / "bench_render.py").write_text(_script([
         "## Rendering", _target(target="overhead over bare mi.render <= 10 % (naneye preview)", measured="+50 % cpu",
-                                met=False, note="backend 60 ms")]))
+                                met=False, note="backend 60 ms", value=1.5, limit=1.1),
+        _target(target="naneye preview faster than the camera", measured="11 fps", met=False, value=11.0, limit=44.0,
+                higher_is_better=True)]))
     p, text = _run(bench, tmp_path / "results.md")
     assert p.returncode == 0, p.stderr
     # stated targets, with the comment lines removed from the script's section
-    assert _row(text, "overhead over bare mi.render <= 10 % (naneye preview)")[1:3] == ["+50 % cpu", "**NO**"]
+    # a missed target says by how much: value / limit, or limit / value for a minimum
+    assert _row(text, "overhead over bare mi.render <= 10 % (naneye preview)")[1:4] == ["+50 % cpu", "**NO**",
+                                                                                       "1.36x the limit"]
+    assert _row(text, "naneye preview faster than the camera")[2:4] == ["**NO**", "4.00x short"]
     assert "<!-- target" not in text
     assert "| chain | 10.0 |" in text
     # preprocessing + SfS: SfS measured at the preset's size -> verdict; elsewhere a lower bound: only 'missed'
     nan = _row(text, "preprocessing + SfS within the frame interval (naneye")
     assert nan[1].startswith("18 ms = preprocessing 10.0 ms cpu + SfS 8 ms (250x250 solve <= 64)") and nan[2] == "yes"
     pot = _row(text, "preprocessing + SfS within the frame interval (potensic")
-    assert pot[2] == "n/a" and "lower bound at 1280x720" in pot[3]
+    assert pot[2] == "n/a" and pot[3] == "" and "lower bound at 1280x720" in pot[4]
     voy = _row(text, "preprocessing + SfS within the frame interval (voyager")
-    assert voy[2] == "**NO**"  # 60 + 8 > 66.7 even at the lower bound
+    assert voy[2:4] == ["**NO**", "1.02x the limit"]  # 60 + 8 > 66.7 even at the lower bound
     # what did not run says so
-    assert _row(text, "stitching faster than OpenCV's Stitcher")[1:4] == ["not measured", "n/a",
+    assert _row(text, "stitching faster than OpenCV's Stitcher")[1:5] == ["not measured", "n/a", "",
                                                                         "bench_stitch.py did not run"]
     # load average at start / end of each script, in the machine table and the scripts table
     row = _row(text, "load average (1 min) at start / end of bench_sfs.py")
     start, end = (float(x) for x in row[1].split(" / "))
     assert start >= 0 and end >= 0
     assert _row(text, "bench_sfs.py")[1] == "ok"
-    # met: 3 stated preprocessing rows + naneye derived; missed: render, voyager derived; n/a: potensic, stitch
-    assert "4 met, 2 missed, 2 without a verdict" in text
+    # met: 3 stated preprocessing rows + naneye derived; missed: 2 render, voyager derived; n/a: potensic, stitch
+    assert "4 met, 3 missed, 2 without a verdict" in text
 
 
 def test_stitch_table_and_missing_sfs(tmp_path):
@@ -95,9 +100,10 @@ def test_stitch_table_and_missing_sfs(tmp_path):
     assert p.returncode == 0, p.stderr
     n = _row(text, "stitching faster than OpenCV's Stitcher (naneye, 100 frames)")
     assert n[1].startswith("28.4 s vs 41.3 s; RMS 1.123 px vs 2.729 px") and n[2] == "yes"
-    assert _row(text, "stitching faster than OpenCV's Stitcher (potensic, 100 frames)")[2] == "**NO**"
+    assert _row(text, "stitching faster than OpenCV's Stitcher (potensic, 100 frames)")[2:4] == ["**NO**",
+                                                                                                "1.33x the limit"]
     s = _row(text, "preprocessing + SfS within the frame interval (naneye")
-    assert s[2] == "n/a" and "bench_sfs.py did not run" in s[3]
+    assert s[2] == "n/a" and "bench_sfs.py did not run" in s[4]
     assert "bench_render.py did not run" in text
 
 
@@ -133,7 +139,7 @@ def test_stitch_target_from_committed_results_when_not_run(tmp_path):
     p, text = _run(bench, tmp_path / "results.md")
     row = _row(text, "stitching faster than OpenCV's Stitcher (x, 100 frames)")
     assert p.returncode == 0 and row[1] == "20.0 s vs 30.0 s; RMS 1.5 px vs 2.5 px" and row[2] == "yes"
-    assert row[4] == "bench/results/stitch_x.md (committed run)"
+    assert row[5] == "bench/results/stitch_x.md (committed run)"
 
 
 def test_peak_memory_of_each_script(tmp_path):
