@@ -1,14 +1,16 @@
-"""Map scoring: ICP's bounded nearest-neighbour search against the unbounded one, on the same run folder.
+"""Map scoring: ICP's nearest-neighbour search (bounded or not, which KD-tree), on the same run folder.
 
     .venv/bin/python bench/compare_scoring_speed.py [--run DIR] [--repeats 2] [-o bench/results/scoring_speed.md]
 
 Scores one ``recon run`` folder with ``recon.evaluate.evaluate_run`` (map RMS after ICP to the true mesh, depth
-RMS) alternately with ``ICP_SEARCH_BOUND`` at its value (each ICP query searches no farther than that times the
-previous trimming distance, falling back when that would change the answer) and at infinity (the former
-unbounded search), ``--repeats`` times each, in one process; checks that both give the same alignment and RMS to
-the last bit. Without ``--run`` it first reconstructs the 100-frame NanEye closed stomach of the validation
-(seed 0, preview, 16 spp, cached in ``bench/_work/cache``) with near-light SfS fused along the true camera path
-(an oracle input, but only the scoring is timed here). A comparison, not part of ``make bench``.
+RMS) in three ways in turn, ``--repeats`` times each, in one process: the former scoring (unbounded search,
+scipy's default KD-tree), the bounded search (``ICP_SEARCH_BOUND``: each ICP query searches no farther than that
+times the previous trimming distance, falling back when that would change the answer) on the default tree, and
+the bounded search on the sliding-midpoint tree of ``recon.evaluate.surface_tree`` (the current scoring); checks
+that all give the same alignment and RMS to the last bit. Without ``--run`` it first reconstructs the 100-frame
+NanEye closed stomach of the validation (seed 0, preview, 16 spp, cached in ``bench/_work/cache``) with
+near-light SfS fused along the true camera path (an oracle input, but only the scoring is timed here). A
+comparison, not part of ``make bench``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
 
 from simgi.io import atomic_write_text  # noqa: E402
 
@@ -56,32 +59,39 @@ def main(argv=None) -> int:
 
     run = Path(a.run) if a.run else default_run()
     dataset = json.loads((run / "run.json").read_text())["dataset"]
-    bounded = ev.ICP_SEARCH_BOUND
-    times: dict[str, list[float]] = {"bounded": [], "unbounded": []}
+    bounded, tree = ev.ICP_SEARCH_BOUND, ev.surface_tree
+
+    def default_tree(points):
+        return cKDTree(np.asarray(points, np.float64))
+
+    cases = [("unbounded search, scipy's default tree (the former scoring)", np.inf, default_tree),
+             ("bounded search, scipy's default tree", bounded, default_tree),
+             ("bounded search, sliding-midpoint tree (now)", bounded, tree)]
+    times: dict[str, list[float]] = {c[0]: [] for c in cases}
     results: dict[str, tuple] = {}
     for _ in range(a.repeats):
-        for name, factor in (("unbounded", np.inf), ("bounded", bounded)):
-            ev.ICP_SEARCH_BOUND = factor
+        for name, factor, build in cases:
+            ev.ICP_SEARCH_BOUND, ev.surface_tree = factor, build
             t0 = time.perf_counter()
             m = ev.evaluate_run(dataset, run, max_points=20000)
             times[name].append(time.perf_counter() - t0)
             results[name] = (m["map"]["rms_mm"], m["map"]["alignment"]["T"])
             print(f"[scoring_speed] {name}: {times[name][-1]:.1f} s, map RMS {m['map']['rms_mm']:.4f} mm", flush=True)
-    ev.ICP_SEARCH_BOUND = bounded
-    same = results["bounded"] == results["unbounded"]
-    tb, tu = float(np.median(times["bounded"])), float(np.median(times["unbounded"]))
+    ev.ICP_SEARCH_BOUND, ev.surface_tree = bounded, tree
+    same = all(results[c[0]] == results[cases[0][0]] for c in cases)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    t0_ = med[cases[0][0]]
     where = run.relative_to(REPO) if run.is_relative_to(REPO) else run
-    runs = {k: ", ".join(f"{t:.1f}" for t in v) for k, v in times.items()}
-    lines = [f"# Map scoring: bounded vs unbounded ICP search ({dt.date.today().isoformat()}, {os.cpu_count()} cores)",
+    lines = [f"# Map scoring: ICP's nearest-neighbour search ({dt.date.today().isoformat()}, {os.cpu_count()} cores)",
              "", f"`.venv/bin/python bench/compare_scoring_speed.py{' --run ' + a.run if a.run else ''} "
              f"--repeats {a.repeats}`: `recon.evaluate.evaluate_run` on `{where}` "
-             "(map RMS after ICP to the true mesh, 20000 map points, and the depth RMS), alternately with the "
-             f"bounded search (`ICP_SEARCH_BOUND` = {bounded:g}) and the former unbounded one, in one process; "
-             "median seconds of each.", "",
-             "| search | seconds (median) | all runs | map RMS mm | ratio to unbounded |", "|---|---|---|---|---|",
-             f"| unbounded (former) | {tu:.1f} | {runs['unbounded']} | {results['unbounded'][0]:.4f} | 1.00 |",
-             f"| bounded | {tb:.1f} | {runs['bounded']} | {results['bounded'][0]:.4f} | {tb / tu:.2f} |", "",
-             f"Same alignment and RMS to the last bit: {'yes' if same else 'NO'}."]
+             "(map RMS after ICP to the true mesh, 20000 map points, and the depth RMS), the cases in turn, in one "
+             f"process; median seconds of each. Bounded: `ICP_SEARCH_BOUND` = {bounded:g}; the tree: the KD-tree of "
+             "the target sample, the map and its subset (`recon.evaluate.surface_tree`).", "",
+             "| case | seconds (median) | all runs | map RMS mm | ratio to the former |", "|---|---|---|---|---|"]
+    lines += [f"| {name} | {med[name]:.1f} | {', '.join(f'{t:.1f}' for t in times[name])} | "
+              f"{results[name][0]:.4f} | {med[name] / t0_:.2f} |" for name, _, _ in cases]
+    lines += ["", f"Same alignment and RMS to the last bit in every case: {'yes' if same else 'NO'}."]
     if a.note:
         lines += ["", a.note]
     atomic_write_text(Path(a.out), "\n".join(lines) + "\n")

@@ -164,6 +164,16 @@ def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_p
     return np.concatenate([P, mesh.vertices])
 
 
+def surface_tree(points: np.ndarray) -> cKDTree:
+    """A KD-tree of ``points`` (n, 3) for nearest-neighbour queries, built with sliding-midpoint splits.
+
+    On points that lie on a surface (a mesh sample, a fused map) scipy's default median splits with compact
+    nodes made the queries of a map several times slower (bench/results/scoring_speed.md); the answers are
+    the same, only the tree's shape differs.
+    """
+    return cKDTree(np.asarray(points, np.float64), balanced_tree=False, compact_nodes=False)
+
+
 #: ICP searches each map point's nearest target point no farther than this times the previous iteration's
 #: trimming distance first (:func:`_trimmed_query`; the result is that of an unbounded search).
 ICP_SEARCH_BOUND = 1.05
@@ -199,7 +209,7 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     rms : float
         RMS distance of the used map -> target pairs, mm.
     """
-    tree = cKDTree(np.asarray(target, np.float64))
+    tree = surface_tree(target)
     P = np.asarray(points, np.float64)
     ref = None if reference is None else np.asarray(reference, np.float64)
     T = np.eye(4) if init is None else np.asarray(init, np.float64).copy()
@@ -217,7 +227,7 @@ def icp(points: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         if ref is not None:
             # the reference may hold surface the map does not (beyond its depth range): only pairs closer
             # than a few times the current map -> target RMS count
-            d2, j2 = cKDTree(Q).query(ref)
+            d2, j2 = surface_tree(Q).query(ref)
             k2 = trimmed(d2) & (d2 <= 3.0 * max(rms, 1e-3))
             src, dst = np.concatenate([src, P[j2[k2]]]), np.concatenate([dst, ref[k2]])
         T = umeyama(src, dst, with_scale)
@@ -291,7 +301,7 @@ def map_error(points: np.ndarray, mesh: trimesh.Trimesh, reference: np.ndarray, 
         method = "icp-similarity" if with_scale else "icp-rigid"
     Q = transform(sub, T)
     _, dist, _ = trimesh.proximity.closest_point(mesh, Q)
-    d_ref, _ = cKDTree(transform(P, T)).query(refsub)
+    d_ref, _ = surface_tree(transform(P, T)).query(refsub)
     rms = float(np.sqrt(np.mean(dist ** 2)))
     scale = float(np.cbrt(np.linalg.det(T[:3, :3])))
     return {

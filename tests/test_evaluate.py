@@ -90,6 +90,22 @@ def test_bounded_nearest_neighbour_search_gives_the_unbounded_answer():
         assert np.isfinite(nxt)
 
 
+def test_surface_tree_gives_the_default_trees_answers():
+    """The sliding-midpoint tree the scoring uses finds the same nearest points as scipy's default tree, on a
+    surface sample (a capsule) queried by points on, near and far from it."""
+    from scipy.spatial import cKDTree
+
+    from recon.evaluate import surface_tree
+
+    target = surface_sample(trimesh.creation.capsule(height=60.0, radius=15.0), 0.5, rng=1)
+    rng = np.random.default_rng(2)
+    Q = np.concatenate([target[rng.choice(len(target), 2000)] + rng.normal(0, 0.3, (2000, 3)),
+                        rng.uniform(-40, 40, (2000, 3))])
+    d0, j0 = cKDTree(target).query(Q)
+    d, j = surface_tree(target).query(Q)
+    assert np.array_equal(d, d0) and np.array_equal(j, j0)
+
+
 def test_map_error_of_a_known_offset():
     """Points 0.3 mm above a plane: RMS 0.3, accuracy 1 at 1 mm, 0 below 0.3 mm thresholds."""
     mesh = trimesh.creation.box(extents=(40, 40, 2))
