@@ -16,12 +16,15 @@ import numpy as np
 
 from recon.run_config import RunConfig
 
+#: The points that anchor a frame's depth (recon.sfs.anchors) are those seen by this many frames before and after
+#: it too: neighbouring frames then fit their corrections to nearly the same points.
+ANCHOR_NEIGHBOURS = 3
 #: A given camera path farther than this from its origin (mm) is refused (a capsule path spans centimetres).
 MAX_POSE_MM = 1e6
 
 
 def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: list, masks: list, ids: list,
-                out: Path, metric: bool, left_out: dict) -> tuple[dict | None, dict]:
+                out: Path, metric: bool, left_out: dict) -> tuple[dict | None, dict, dict]:
     """The poses of the map and what run.json says of them (``cfg.poses``: estimate / gt / TUM file).
 
     Parameters
@@ -39,8 +42,9 @@ def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: lis
 
     Returns
     -------
-    (poses, meta): frame -> (4, 4) float64 ``T_wc`` (mm, or model units when not metric), or None when fewer
-    than 2 frames registered; and the ``run.json`` ``path`` entry.
+    (poses, meta, points): frame -> (4, 4) float64 ``T_wc`` (mm, or model units when not metric), or None when
+    fewer than 2 frames registered; the ``run.json`` ``path`` entry; and, for a metric estimated path, frame ->
+    (uv, z mm) of the triangulated points it observes (:func:`recon.sfm.point_depths`; else empty).
     """
     from simgi.poses import read_tum, write_tum
 
@@ -60,7 +64,7 @@ def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: lis
                                  f"origin; expected less than {MAX_POSE_MM:g} mm")
             meta = {"source": str(cfg.poses), "metric": True, "units": "mm (as given)", "origin_frame": None}
         write_tum(out / "poses.txt", np.array([times[f] for f in frames]), np.array([poses[f] for f in frames]))
-        return poses, meta
+        return poses, meta, {}
     if len(ids) <= 1 and len([f for f in frames if f not in left_out]) <= 1:
         # one usable frame: its camera is the world frame, there is no path to estimate
         only = [f for f in frames if f not in left_out]
@@ -70,8 +74,8 @@ def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: lis
                 "origin_frame": only[0] if only else None}
         if poses:
             write_tum(out / "poses.txt", np.array([times[f] for f in poses]), np.array(list(poses.values())))
-        return poses, meta
-    from recon.sfm import estimate_path, metric_scale, scaled_poses
+        return poses, meta, {}
+    from recon.sfm import estimate_path, metric_scale, point_depths, scaled_poses
 
     work = out / ".sfm-work"
     if work.exists():
@@ -97,7 +101,7 @@ def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: lis
                   "sfm": res.options, "metric": False, "scale": None,
                   "left_out": {f"{k:06d}": v for k, v in sorted(res.left_out.items())}}
     if len(res.poses) < 2:
-        return None, meta
+        return None, meta, {}
     scale = 1.0
     if metric:
         sc = metric_scale(depths, res)
@@ -117,7 +121,8 @@ def camera_path(ds, cfg: RunConfig, frames: list[int], depths: dict, images: lis
     order = sorted(poses)
     write_tum(out / "poses.txt", np.array([times[f] for f in order]), np.array([poses[f] for f in order]))
     _write_sparse(res.reconstruction, out / "sparse")
-    return poses, meta
+    return poses, meta, (point_depths(res, scale, ANCHOR_NEIGHBOURS, ds.camera.K_array, ds.camera.dist_array)
+                         if meta["metric"] else {})
 
 
 def _undistort_for_features(images: list, masks: list, camera):

@@ -323,9 +323,13 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
     poses, path_meta = None, {"source": cfg.poses}
     if cfg.map != "mosaic" and cfg.poses != "none":
         t1 = time.perf_counter()
-        poses, path_meta = camera_path(ds, cfg, frames, depths, feat_images, feat_masks, feat_ids, out, metric,
-                                       left_out)
+        poses, path_meta, points = camera_path(ds, cfg, frames, depths, feat_images, feat_masks, feat_ids, out,
+                                               metric, left_out)
         timings["sfm_s"] = time.perf_counter() - t1
+        if cfg.anchors and metric and cfg.sfs != "gt" and points:
+            t1 = time.perf_counter()
+            meta["anchors"] = _anchor_depths(depths, points, out, per_frame)
+            timings["anchors_s"] = time.perf_counter() - t1
     meta["path"] = path_meta
     if cfg.map == "fusion":
         from recon.fusion import VoxelMap, backproject
@@ -365,6 +369,38 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         raise ReconstructionError(f"{ds.root}: {metrics['error']}; see {out / 'metrics.json'}")
     return RunResult(out=out, frames=frames, depth_frames=sorted(depths), poses=poses, left_out=left_out,
                      meta=meta, metrics=metrics)
+
+
+def _anchor_depths(depths: dict, points: dict, out: Path, per_frame: dict) -> dict:
+    """Each frame's metric depth corrected by its triangulated points (:func:`recon.sfs.anchors.anchored_depth`).
+
+    ``depths`` is updated in place and ``OUT/depth/`` rewritten; every uncorrected map goes to
+    ``OUT/depth_sfs/`` (what another run of the same frames may reuse as ``depth_dir``). Returns run.json's
+    ``anchors`` entry.
+    """
+    from recon.sfs.anchors import AnchorOptions, anchor_field_info, anchored_depth, run_smoothness
+    from simgi.dataset import format as fmt
+    from simgi.io import atomic_write_bytes
+
+    opts = AnchorOptions()
+    (out / "depth_sfs").mkdir(exist_ok=True)
+    for i in sorted(depths):
+        atomic_write_bytes(out / "depth_sfs" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(depths[i])))
+    todo = [i for i in sorted(depths) if i in points]
+    if opts.smoothness is None:  # one smoothness for the whole run, cross-validated on every 5th of its frames
+        lam = run_smoothness([anchor_field_info(depths[i], *points[i], opts) for i in todo[::5]], opts)
+        opts = dataclasses.replace(opts, smoothness=lam)
+    applied = 0
+    for i in todo:
+        z, info = anchored_depth(depths[i], *points[i], opts)
+        per_frame.setdefault(f"{i:06d}", {})["anchors"] = info
+        if not info["applied"]:
+            continue
+        z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
+        atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
+        depths[i] = z.astype(np.float32)
+        applied += 1
+    return {"frames": applied, "options": dataclasses.asdict(opts), "uncorrected": "depth_sfs/"}
 
 
 def _why(left_out: dict[int, str]) -> str:

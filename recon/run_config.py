@@ -68,6 +68,12 @@ class RunConfig:
     afresh). Consecutive capsule frames overlap by 90 % or more, so the previous depth is a close start."""
     warm_iterations: int = 2
     """Levenberg-Marquardt iterations of a warm-started frame (and as many of its robust refinement)."""
+    anchors: bool = False
+    """Metric per-frame depth (near-light SfS or ``depth_dir``) multiplied by a smooth field fitted to the
+    estimated camera path's triangulated points in and near each frame (:mod:`recon.sfs.anchors`); only where
+    the path is estimated and metric. The uncorrected depth goes to ``OUT/depth_sfs/``. Off by default: it
+    lowers the per-frame depth error on the closed stomach, but the fused NanEye map got worse
+    (docs/results.md)."""
     interreflections: int | None = None
     """Near-light SfS rounds of interreflection correction (None: 1 for production-quality datasets, 0 for
     preview, whose frames hold direct light only)."""
@@ -96,10 +102,12 @@ class RunConfig:
         """Short name for tables, e.g. ``near-light/fusion``, ``near-light/fusion -vignetting`` or
         ``near-light/fusion (true poses)``; ``depth`` stands for map ``none``."""
         off = [n for n in ("specular", "vignetting", "unsharp") if not getattr(self, n)]
+        on = " +anchors" if self.anchors and self.poses == "estimate" and (self.sfs == "near-light" or
+                                                                          self.depth_dir) else ""
         route = "depth" if self.map == "none" else self.map
         tag = " (true poses)" if self.poses == "gt" and self.map == "fusion" else ""
         sfs = "given-depth" if self.depth_dir is not None else self.sfs
-        return f"{sfs}/{route}" + "".join(f" -{n}" for n in off) + tag
+        return f"{sfs}/{route}" + on + "".join(f" -{n}" for n in off) + tag
 
 
 def check_config(cfg: RunConfig) -> None:

@@ -416,6 +416,41 @@ def metric_scale(sfs_depth: dict[int, np.ndarray], result: SfmResult, min_sample
             "frame_scales": per_frame}
 
 
+def point_depths(result: SfmResult, scale: float, neighbours: int = 0, K: np.ndarray | None = None,
+                 dist: np.ndarray | None = None) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Where each frame sees the model's triangulated points and their z-depth in its camera.
+
+    Parameters
+    ----------
+    result : SfmResult.
+    scale : float, mm per model unit (:func:`metric_scale`).
+    neighbours : int, also the points observed by the ``neighbours`` registered frames before and after
+        (projected into this frame with ``K`` and ``dist``; in front of the camera and inside the image);
+        0: only this frame's own observations.
+    K : (3, 3) float or None, px, intrinsics (needed with ``neighbours``).
+    dist : (5,) float or None, OpenCV distortion.
+
+    Returns
+    -------
+    dict frame id -> ((n, 2) float uv, px, pixel centres at integer coordinates; (n,) float z, mm).
+    """
+    from recon.correspondence import project_points
+
+    order = sorted(f for f in result.observations if f in result.poses and len(result.observations[f][1]))
+    out = {}
+    for k, f in enumerate(order):
+        T_cw = np.linalg.inv(result.poses[f])
+        uv, idx = result.observations[f]
+        if neighbours > 0:
+            near = order[max(0, k - neighbours):k + neighbours + 1]
+            idx = np.unique(np.concatenate([result.observations[g][1] for g in near]))
+        Xc = result.points[idx] @ T_cw[:3, :3].T + T_cw[:3, 3]
+        if neighbours > 0:
+            uv = project_points(Xc, K, dist)
+        out[int(f)] = (np.asarray(uv, np.float64), float(scale) * Xc[:, 2])
+    return out
+
+
 def scaled_poses(poses: dict[int, np.ndarray], scale: float, origin: int | None = None) -> dict[int, np.ndarray]:
     """Poses in mm, expressed in the camera frame of frame ``origin`` (its pose becomes the identity).
 

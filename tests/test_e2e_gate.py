@@ -116,3 +116,20 @@ def test_exceeded_names_each_figure():
     assert exceeded({"a": 1.0, "b": 3.0}, {"a": 2.0, "b": 2.0}) == ["b = 3 > 2.0"]
     assert exceeded({"a": float("nan")}, {"a": 2.0}) == ["a = nan > 2.0"]
     assert exceeded({"a": 2.0}, {"a": 2.0}) == []
+
+
+def test_anchored_depth_on_the_gate_run(gate_dataset, gate_full, tmp_path):
+    """RunConfig.anchors on the gate's frames (their SfS depth reused): every frame is corrected by the points of
+    the estimated path, the uncorrected maps are kept in depth_sfs/, and the per-frame depth error goes down."""
+    import json
+
+    r0, out0 = gate_full
+    r = _run(gate_dataset, tmp_path / "anchored", anchors=True, depth_dir=str(out0 / "depth"))
+    meta = json.loads((tmp_path / "anchored" / "run.json").read_text())
+    n = int(GATE["scene"]["frames"])
+    assert r["error"] is None and "+anchors" in r["label"]
+    assert meta["anchors"]["frames"] == n and len(list((tmp_path / "anchored" / "depth_sfs").glob("*.png"))) == n
+    assert all(f["anchors"]["applied"] for f in meta["per_frame"].values())
+    print(f"anchored gate: depth {r['depth_rms_pct']:.3f} % (without: {r0['depth_rms_pct']:.3f} %), map "
+          f"{r['map_rms_mm']:.4f} mm (without: {r0['map_rms_mm']:.4f} mm)")
+    assert r["depth_rms_pct"] < r0["depth_rms_pct"]

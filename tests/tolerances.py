@@ -61,6 +61,10 @@ FEATURES_BEST_TRUE_PX = 0.5
 SHRUNK_FEATURE_SHIFT_PX = 0.2
 
 # ---- shape-from-shading, map, evaluation ----------------------------------------------------------
+#: Anchored SfS on a synthetic map with a 15 % smooth shape error: the depth error left, as a fraction of before.
+ANCHOR_REMAINING_FRACTION = 0.25
+#: ... and the RMS difference of the fitted log-correction from the true smooth error, as a fraction of that error.
+ANCHOR_FIELD_FRACTION = 0.25
 #: Near-light SfS on an exactly rendered sphere / tilted plane (co-located or ring LEDs, known photometry):
 #: RMS depth error over the surface pixels as a fraction of the mean true depth, no fit.
 SFS_NEAR_LIGHT_REL = 0.02

@@ -60,6 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"afresh (0: every frame afresh; default {d.warm_start})")
     p.add_argument("--warm-iterations", type=int, default=d.warm_iterations, metavar="K",
                    help=f"near-light SfS iterations of a warm-started frame (default {d.warm_iterations})")
+    p.add_argument("--anchors", action="store_true",
+                   help="correct each frame's metric depth by the estimated path's triangulated points "
+                        "(recon.sfs.anchors; with --poses estimate)")
     p.add_argument("--voxel", type=float, default=d.voxel_mm, help=f"fusion voxel edge, mm (default {d.voxel_mm})")
     p.add_argument("--stride", type=int, default=d.stride, help="fusion: use every k-th pixel of each depth map")
     p.add_argument("--max-depth", type=float, default=d.max_depth_mm, help="fusion: ignore depth beyond this, mm")
@@ -95,7 +98,7 @@ def config_from_args(args: argparse.Namespace, n_frames: int):
                      detector="turan" if args.specular == "none" else args.specular,
                      vignetting=not args.no_vignetting, unsharp=not args.no_unsharp, max_side=args.max_side,
                      smoothness=args.smoothness, sfs_solver=args.sfs_solver, warm_start=args.warm_start,
-                     warm_iterations=args.warm_iterations,
+                     warm_iterations=args.warm_iterations, anchors=args.anchors,
                      interreflections=args.interreflections, iterations=args.iterations,
                      ts_max_side=args.ts_max_side, voxel_mm=args.voxel, stride=args.stride,
                      max_depth_mm=args.max_depth, features=args.features, sfm=sfm, quiet=args.quiet)

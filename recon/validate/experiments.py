@@ -148,7 +148,8 @@ def run_job(job: Job) -> list[dict]:
             r = _run_near_light_reusing_depth(ds[scene], frames, pc, work / tag, depth_of.get(scene), job.quiet) \
                 if pc.sfs == "near-light" else reconstruct_and_score(ds[scene], frames, pc, work / tag, quiet=job.quiet)
             if pc is base_nl and scene not in depth_of and r.get("error") is None:
-                depth_of[scene] = (work / tag / "depth", g)
+                raw = work / tag / "depth_sfs"  # SfS before the anchors of this run's own path
+                depth_of[scene] = (raw if raw.is_dir() else work / tag / "depth", g)
             keep[(scene, pc.label(), g)] = (r, work / tag, ds[scene])
             fig9.append(_record(r, experiment="fig9", camera=job.camera, repeat=job.repeat, scene=scene, group=g))
     out += sorted(fig9, key=lambda rec: rec["group"])
