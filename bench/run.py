@@ -362,7 +362,8 @@ def _float(s: str) -> float | None:
 def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_dir: Path | None = None
                     ) -> list[Target]:
     """Targets that combine scripts (preprocess + SfS) or come from a script's table (stitching; when
-    bench_stitch.py did not run, from its committed per-preset results in ``results_dir``, named as such)."""
+    bench_stitch.py did not run, from the committed results in ``results_dir``, named as such: the speed
+    comparison ``stitch_speed.md`` for the presets it has, the per-preset ``stitch_<preset>.md`` for the rest)."""
     out: list[Target] = []
     pre = by_name.get("bench_preprocess.py")
     sfs = by_name.get("bench_sfs.py")
@@ -397,14 +398,32 @@ def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_d
         out.append(Target("preprocessing + SfS within the frame interval", "not measured", None,
                           "bench_preprocess.py did not run", ""))
     st = by_name.get("bench_stitch.py")
+    speed_presets: set = set()
     sources: list[tuple[str, str]] = []  # (text holding bench_stitch's main table, where it comes from)
     if st is not None and st.ok:
         sources.append((st.stdout, "bench_stitch.py"))
     else:
-        # bench_stitch.py (about an hour on 2 cores) not run this time: its committed per-preset results, named
-        for f in sorted(Path(results_dir or BENCH_DIR / "results").glob("stitch_*.md")):
-            sources.append((f.read_text(), f"bench/results/{f.name} (committed run)"))
-    rows = [(r, src) for text, src in sources for r in _md_rows(text, "preset")]
+        # bench_stitch.py (about an hour on 2 cores) not run this time: its committed per-preset results, named;
+        # where the speed comparison (compare_stitch_speed.py, a later run) has a preset, its row instead
+        res = Path(results_dir or BENCH_DIR / "results")
+        speed = res / "stitch_speed.md"
+        for r in _md_rows(speed.read_text(), "preset") if speed.exists() else []:
+            ours, peer = _float(r.get("new s", "")), _float(r.get("peer s", ""))
+            if ours is None or r.get("preset") in speed_presets:
+                continue
+            speed_presets.add(r.get("preset"))
+            reg = r.get("registered new / old / peer", "?").split(" / ")
+            out.append(Target(
+                f"stitching faster than OpenCV's Stitcher ({r.get('preset')}, {r.get('frames')} frames)",
+                f"{ours:.1f} s vs {peer if peer is not None else '?'} s; RMS {r.get('new RMS px', '?')} px vs "
+                f"{r.get('peer RMS px', '?')} px", None if peer is None else ours <= peer,
+                f"registered: ours {reg[0]}, peer {reg[-1]}", f"bench/results/{speed.name} (committed run)",
+                value=ours, limit=peer))
+        for f in sorted(res.glob("stitch_*.md")):
+            if f.name != speed.name:
+                sources.append((f.read_text(), f"bench/results/{f.name} (committed run)"))
+    rows = [(r, src) for text, src in sources for r in _md_rows(text, "preset")
+            if r.get("preset") not in speed_presets]
     for r, src in rows:
         ours, peer = _float(r.get("ours: time s", "")), _float(r.get("peer: time s", ""))
         if ours is None:
@@ -417,7 +436,7 @@ def derived_targets(by_name: dict[str, Outcome], stated: list[Target], results_d
                           f"{ours:.1f} s vs {peer if peer is not None else '?'} s{err}", met,
                           f"peer {status}; error at most the peer's: {r.get('ours <= peer', '?')}", src,
                           value=ours, limit=peer))
-    if not rows:
+    if not rows and not speed_presets:
         why = "bench_stitch.py did not run" if st is None else f"bench_stitch.py {st.status}"
         out.append(Target("stitching faster than OpenCV's Stitcher on the same frames", "not measured", None,
                           why, "bench_stitch.py"))

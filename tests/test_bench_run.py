@@ -142,6 +142,27 @@ def test_stitch_target_from_committed_results_when_not_run(tmp_path):
     assert row[5] == "bench/results/stitch_x.md (committed run)"
 
 
+def test_stitch_target_prefers_the_committed_speed_comparison(tmp_path):
+    """bench/results/stitch_speed.md (compare_stitch_speed.py) gives the presets it has; the others still come
+    from their per-preset results."""
+    bench = tmp_path / "bench"
+    (bench / "results").mkdir(parents=True)
+    (bench / "bench_a.py").write_text(_script(["| a | 1 |"]))
+    (bench / "results" / "stitch_x.md").write_text(
+        "| preset | frames | ours (all frames): RMS px | ours: time s | peer: status | peer: RMS px | peer: time s "
+        "| ours <= peer |\n|---|---|---|---|---|---|---|---|\n| x | 100 | 1.5 | 20.0 | OK | 2.5 | 30.0 | yes |\n"
+        "| y | 100 | 1.5 | 50.0 | OK | 2.5 | 30.0 | yes |\n")
+    (bench / "results" / "stitch_speed.md").write_text(
+        "| preset | frames | new s | old s | peer s | new RMS px | peer RMS px | registered new / old / peer |\n"
+        "|---|---|---|---|---|---|---|---|\n| y | 100 | 40.0 | 50.0 | 20.0 | 1.4 | n/a | 100 / 100 / 3 |\n")
+    p, text = _run(bench, tmp_path / "results.md")
+    x = _row(text, "stitching faster than OpenCV's Stitcher (x, 100 frames)")
+    y = _row(text, "stitching faster than OpenCV's Stitcher (y, 100 frames)")
+    assert p.returncode == 0 and x[2] == "yes" and x[5] == "bench/results/stitch_x.md (committed run)"
+    assert y[1] == "40.0 s vs 20.0 s; RMS 1.4 px vs n/a px" and y[2:4] == ["**NO**", "2.00x the limit"]
+    assert "peer 3" in y[4] and y[5] == "bench/results/stitch_speed.md (committed run)"
+
+
 def test_peak_memory_of_each_script(tmp_path):
     """The scripts table gives each script's peak resident memory: a script holding ~200 MiB shows at least that."""
     bench = tmp_path / "bench"
