@@ -56,7 +56,7 @@ def ensure_rendered(preset: str, out: Path, quiet: bool = False) -> Path:
     try:
         sds.open(out)
         return out
-    except UserError:
+    except (UserError, ValueError):  # not there yet (DatasetError) or unreadable: render it
         pass
     frames, spp = SCORING[preset]
     again = ["--resume"] if (out / "manifest.json").exists() else ["--force"]
