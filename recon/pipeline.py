@@ -307,9 +307,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         else:
             z, info["illuminant"] = tsai_shah_depth(L, mask, cfg.iterations, cfg.ts_max_side)
         timings["sfs_s"] += time.perf_counter() - t1
-        z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
-        atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
-        depths[i] = z.astype(np.float32)
+        depths[i] = _write_depth(out / "depth", i, z)
         per_frame[f"{i:06d}"] = info
     metric = cfg.sfs in ("near-light", "gt") or cfg.depth_dir is not None
     meta: dict = {"format": "recon-run", "format_version": RUN_FORMAT, "dataset": str(ds.root),
@@ -371,6 +369,17 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
                      meta=meta, metrics=metrics)
 
 
+def _write_depth(folder: Path, i: int, z: np.ndarray) -> np.ndarray:
+    """Frame ``i``'s depth as ``folder/NNNNNN.png`` (dataset encoding; non-finite, non-positive and
+    unencodable values become 0, no surface); returns the written map as float32."""
+    from simgi.dataset import format as fmt
+    from simgi.io import atomic_write_bytes
+
+    z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
+    atomic_write_bytes(folder / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
+    return z.astype(np.float32)
+
+
 def _anchor_depths(depths: dict, points: dict, out: Path, per_frame: dict) -> dict:
     """Each frame's metric depth corrected by its triangulated points (:func:`recon.sfs.anchors.anchored_depth`).
 
@@ -378,17 +387,15 @@ def _anchor_depths(depths: dict, points: dict, out: Path, per_frame: dict) -> di
     ``OUT/depth_sfs/`` (what another run of the same frames may reuse as ``depth_dir``). Returns run.json's
     ``anchors`` entry.
     """
-    from recon.sfs.anchors import AnchorOptions, anchor_field_info, anchored_depth, run_smoothness
-    from simgi.dataset import format as fmt
-    from simgi.io import atomic_write_bytes
+    from recon.sfs.anchors import AnchorOptions, anchored_depth, run_smoothness, smoothness_scores
 
     opts = AnchorOptions()
     (out / "depth_sfs").mkdir(exist_ok=True)
     for i in sorted(depths):
-        atomic_write_bytes(out / "depth_sfs" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(depths[i])))
+        _write_depth(out / "depth_sfs", i, depths[i])
     todo = [i for i in sorted(depths) if i in points]
     if opts.smoothness is None:  # one smoothness for the whole run, cross-validated on every 5th of its frames
-        lam = run_smoothness([anchor_field_info(depths[i], *points[i], opts) for i in todo[::5]], opts)
+        lam = run_smoothness([smoothness_scores(depths[i], *points[i], opts) for i in todo[::5]], opts)
         opts = dataclasses.replace(opts, smoothness=lam)
     applied = 0
     for i in todo:
@@ -396,9 +403,7 @@ def _anchor_depths(depths: dict, points: dict, out: Path, per_frame: dict) -> di
         per_frame.setdefault(f"{i:06d}", {})["anchors"] = info
         if not info["applied"]:
             continue
-        z = np.where(np.isfinite(z) & (z > 0) & (z < fmt.DEPTH_MAX_MM), z, 0.0)
-        atomic_write_bytes(out / "depth" / f"{i:06d}.png", fmt.png_bytes(fmt.encode_depth(z)))
-        depths[i] = z.astype(np.float32)
+        depths[i] = _write_depth(out / "depth", i, z)
         applied += 1
     return {"frames": applied, "options": dataclasses.asdict(opts), "uncorrected": "depth_sfs/"}
 

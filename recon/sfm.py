@@ -392,12 +392,9 @@ def metric_scale(sfs_depth: dict[int, np.ndarray], result: SfmResult, min_sample
     from recon.correspondence import sample_depth
 
     ratios, per_frame = [], {}
-    for f, (uv, idx) in result.observations.items():
-        if f not in sfs_depth or not len(idx):
+    for f, (uv, z_model) in point_depths(result, 1.0).items():
+        if f not in sfs_depth:
             continue
-        T_cw = np.linalg.inv(result.poses[f])
-        Xc = result.points[idx] @ T_cw[:3, :3].T + T_cw[:3, 3]
-        z_model = Xc[:, 2]
         z = sample_depth(sfs_depth[f], uv)
         ok = np.isfinite(z) & (z > 0) & (z_model > 0)
         if ok.sum() >= 3:
@@ -425,8 +422,8 @@ def point_depths(result: SfmResult, scale: float, neighbours: int = 0, K: np.nda
     result : SfmResult.
     scale : float, mm per model unit (:func:`metric_scale`).
     neighbours : int, also the points observed by the ``neighbours`` registered frames before and after
-        (projected into this frame with ``K`` and ``dist``; in front of the camera and inside the image);
-        0: only this frame's own observations.
+        (projected into this frame with ``K`` and ``dist``: points behind the camera get nan uv, points
+        outside the image keep their uv); 0: only this frame's own observations.
     K : (3, 3) float or None, px, intrinsics (needed with ``neighbours``).
     dist : (5,) float or None, OpenCV distortion.
 

@@ -85,6 +85,78 @@ def _robust_fit(A: sparse.csr_matrix, r: np.ndarray, DtD: sparse.csr_matrix, lam
     return g
 
 
+def _log_ratios(z: np.ndarray, uv: np.ndarray, z_points: np.ndarray, z_at_points: np.ndarray | None
+                ) -> np.ndarray:
+    """``log(z_point / z_sfs)`` at ``uv`` (nan where either depth is missing or across a depth edge)."""
+    from recon.correspondence import sample_depth
+
+    zs = sample_depth(z, uv) if z_at_points is None else np.asarray(z_at_points, np.float64)
+    zp = np.asarray(z_points, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((zs > 0) & (zp > 0), np.log(zp / zs), np.nan)
+
+
+@dataclass
+class _Grid:
+    """The points of one frame on the node grid: bilinear weights ``A`` (n, nodes), ``DtD`` of the node
+    differences, the usable log ratios ``r`` and the grid's geometry."""
+
+    A: sparse.csr_matrix
+    DtD: sparse.csr_matrix
+    r: np.ndarray
+    med: float
+    cells: int
+    cell: float
+    nx: int
+    ny: int
+
+
+def _grid(shape: tuple[int, int], uv: np.ndarray, log_ratio: np.ndarray, o: AnchorOptions
+          ) -> tuple[_Grid | None, int]:
+    """:class:`_Grid` of the usable points (inside the image, finite ratio), None below ``o.min_points``;
+    and how many points are usable."""
+    h, w = shape
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    r = np.asarray(log_ratio, np.float64).ravel()
+    ok = np.isfinite(r) & np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & \
+        (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
+    if ok.sum() < o.min_points:
+        return None, int(ok.sum())
+    uv, r = uv[ok], r[ok]
+    cells = o.cells or int(np.clip(round(np.sqrt(len(r) / o.points_per_node * max(h, w) / min(h, w))) - 1, 2,
+                                   o.max_cells))
+    cell = max(h, w) / float(cells)
+    nx, ny = int(np.ceil((w - 1) / cell)) + 1, int(np.ceil((h - 1) / cell)) + 1
+    # bilinear weights of each point on its 4 nodes
+    x, y = np.minimum(uv[:, 0] / cell, nx - 1 - 1e-9), np.minimum(uv[:, 1] / cell, ny - 1 - 1e-9)
+    i0, j0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    tx, ty = x - i0, y - j0
+    cols = np.stack([j0 * nx + i0, j0 * nx + i0 + 1, (j0 + 1) * nx + i0, (j0 + 1) * nx + i0 + 1], 1)
+    vals = np.stack([(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty], 1)
+    A = sparse.csr_matrix((vals.ravel(), (np.repeat(np.arange(len(r)), 4), cols.ravel())), shape=(len(r), nx * ny))
+    D = _difference_operator(ny, nx)
+    return _Grid(A, (D.T @ D).tocsr(), r, float(np.median(r)), cells, cell, nx, ny), len(r)
+
+
+def _cv_scores(g: _Grid, o: AnchorOptions) -> list[float]:
+    """Two-fold cross-validation of each of ``o.smoothness_choices``: the held-out absolute residuals (L1:
+    robust to the wrong points), summed over both halves."""
+    half = np.random.default_rng(0).random(len(g.r)) < 0.5
+    scores = []
+    for cand in o.smoothness_choices:
+        sc = 0.0
+        for fit_on in (half, ~half):
+            nodes = _robust_fit(g.A[fit_on], g.r[fit_on], g.DtD, cand, g.med, o)
+            sc += float(np.sum(np.abs(g.r[~fit_on] - g.A[~fit_on] @ nodes)))
+        scores.append(sc)
+    return scores
+
+
+def _clipped_rms(e: np.ndarray) -> float:
+    """RMS of ``e`` with each value clipped at 3 robust standard deviations (about the median's spread)."""
+    return float(np.sqrt(np.mean(np.minimum(e ** 2, (3 * 1.4826 * np.median(np.abs(e))) ** 2))))
+
+
 def anchor_field(shape: tuple[int, int], uv: np.ndarray, log_ratio: np.ndarray,
                  options: AnchorOptions | None = None) -> tuple[np.ndarray | None, dict]:
     """The smooth log-correction field of one frame (module docstring).
@@ -107,59 +179,39 @@ def anchor_field(shape: tuple[int, int], uv: np.ndarray, log_ratio: np.ndarray,
     """
     o = options or AnchorOptions()
     h, w = shape
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
-    r = np.asarray(log_ratio, np.float64).ravel()
-    ok = np.isfinite(r) & np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & \
-        (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
-    info: dict = {"points": int(ok.sum())}
-    if ok.sum() < o.min_points:
+    g, n = _grid(shape, uv, log_ratio, o)
+    info: dict = {"points": n}
+    if g is None:
         return None, info
-    uv, r = uv[ok], r[ok]
-    cells = o.cells or int(np.clip(round(np.sqrt(len(r) / o.points_per_node * max(h, w) / min(h, w))) - 1, 2,
-                                   o.max_cells))
-    info["cells"] = cells
-    cell = max(h, w) / float(cells)
-    nx, ny = int(np.ceil((w - 1) / cell)) + 1, int(np.ceil((h - 1) / cell)) + 1
-    # bilinear weights of each point on its 4 nodes
-    x, y = np.minimum(uv[:, 0] / cell, nx - 1 - 1e-9), np.minimum(uv[:, 1] / cell, ny - 1 - 1e-9)
-    i0, j0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    tx, ty = x - i0, y - j0
-    cols = np.stack([j0 * nx + i0, j0 * nx + i0 + 1, (j0 + 1) * nx + i0, (j0 + 1) * nx + i0 + 1], 1)
-    vals = np.stack([(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty], 1)
-    A = sparse.csr_matrix((vals.ravel(), (np.repeat(np.arange(len(r)), 4), cols.ravel())), shape=(len(r), nx * ny))
-    D = _difference_operator(ny, nx)
-    med = float(np.median(r))
-    info["median"] = med
-    DtD = (D.T @ D).tocsr()
+    info.update(cells=g.cells, median=g.med)
     lam = o.smoothness
     if lam is None:
-        half = np.random.default_rng(0).random(len(r)) < 0.5
-        scores = []
-        for cand in o.smoothness_choices:
-            sc = 0.0
-            for fit_on in (half, ~half):
-                g = _robust_fit(A[fit_on], r[fit_on], DtD, cand, med, o)
-                sc += float(np.sum(np.abs(r[~fit_on] - A[~fit_on] @ g)))  # L1: robust to the wrong points
-            scores.append(sc)
-        info["cv_scores"] = scores
-        lam = o.smoothness_choices[int(np.argmin(scores))]
+        info["cv_scores"] = _cv_scores(g, o)
+        lam = o.smoothness_choices[int(np.argmin(info["cv_scores"]))]
     info["smoothness"] = float(lam)
-    g = _robust_fit(A, r, DtD, lam, med, o)
-    e0 = r - med
-    info["rms_before"] = float(np.sqrt(np.mean(np.minimum(e0 ** 2, (3 * 1.4826 * np.median(np.abs(e0))) ** 2))))
-    e1 = r - A @ g
-    info["rms_after"] = float(np.sqrt(np.mean(np.minimum(e1 ** 2, (3 * 1.4826 * np.median(np.abs(e1))) ** 2))))
-    G = g.reshape(ny, nx)
-    field = _interp_matrix(h, ny, cell) @ (_interp_matrix(w, nx, cell) @ G.T).T
+    nodes = _robust_fit(g.A, g.r, g.DtD, lam, g.med, o)
+    info["rms_before"] = _clipped_rms(g.r - g.med)
+    info["rms_after"] = _clipped_rms(g.r - g.A @ nodes)
+    G = nodes.reshape(g.ny, g.nx)
+    field = _interp_matrix(h, g.ny, g.cell) @ (_interp_matrix(w, g.nx, g.cell) @ G.T).T
     return np.asarray(field), info
 
 
-def run_smoothness(infos: list[dict], options: AnchorOptions | None = None) -> float | None:
-    """One ``smoothness`` for every frame of a run: the choice with the least held-out residual summed over
-    the frames' cross-validations (``info["cv_scores"]`` of :func:`anchor_field`), so that neighbouring frames
-    get equally smooth corrections (a fused map needs them consistent); None when no frame has scores."""
+def smoothness_scores(z: np.ndarray, uv: np.ndarray, z_points: np.ndarray, options: AnchorOptions | None = None
+                      ) -> list[float] | None:
+    """One frame's cross-validation scores of ``smoothness_choices`` (for :func:`run_smoothness`), without
+    the final fit; None with too few usable points. Arguments as :func:`anchored_depth`'s."""
     o = options or AnchorOptions()
-    scores = [i["cv_scores"] for i in infos if i.get("cv_scores")]
+    g, _ = _grid(np.shape(z), uv, _log_ratios(np.asarray(z, np.float64), uv, z_points, None), o)
+    return None if g is None else _cv_scores(g, o)
+
+
+def run_smoothness(scores: list[list[float] | None], options: AnchorOptions | None = None) -> float | None:
+    """One ``smoothness`` for every frame of a run: the choice with the least held-out residual summed over
+    the frames' cross-validations (:func:`smoothness_scores`), so that neighbouring frames get equally smooth
+    corrections (a fused map needs them consistent); None when no frame has scores."""
+    o = options or AnchorOptions()
+    scores = [s for s in scores if s]
     if not scores:
         return None
     return float(o.smoothness_choices[int(np.argmin(np.sum(np.array(scores), axis=0)))])
@@ -183,21 +235,9 @@ def anchored_depth(z: np.ndarray, uv: np.ndarray, z_points: np.ndarray, options:
     z' : (h, w) float64, mm (0 where ``z`` is 0); ``z`` itself (as float64) when too few points.
     info : dict, :func:`anchor_field`'s, plus ``applied`` (bool).
     """
-    from recon.correspondence import sample_depth
-
     z = np.asarray(z, np.float64)
-    zs = sample_depth(z, uv) if z_at_points is None else np.asarray(z_at_points, np.float64)
-    zp = np.asarray(z_points, np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lr = np.where((zs > 0) & (zp > 0), np.log(zp / zs), np.nan)
-    field, info = anchor_field(z.shape, uv, lr, options)
+    field, info = anchor_field(z.shape, uv, _log_ratios(z, uv, z_points, z_at_points), options)
     info["applied"] = field is not None
     if field is None:
         return z, info
     return np.where(z > 0, z * np.exp(field), 0.0), info
-
-
-def anchor_field_info(z: np.ndarray, uv: np.ndarray, z_points: np.ndarray, options: AnchorOptions | None = None
-                      ) -> dict:
-    """:func:`anchored_depth`'s ``info`` alone (e.g. its ``cv_scores`` for :func:`run_smoothness`)."""
-    return anchored_depth(z, uv, z_points, options)[1]
