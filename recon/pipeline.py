@@ -101,7 +101,7 @@ def signal_problem(codes: np.ndarray, bit_depth: int, channel: int) -> str | Non
     return None
 
 
-def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig
+def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig, exposure: float | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Preprocess one delivered frame: the SfS radiance, its mask and the 8-bit image for the features.
 
@@ -111,10 +111,13 @@ def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig
     camera : simgi.camera.CameraModel, its bit depth, response (gain, gamma, exposure), K and dist.
     field : (h, w) float in (0, 1], the calibrated vignetting field.
     cfg : RunConfig, the switches and the channel.
+    exposure : float or None, the frame's exposure (``Frame.exposure``: auto-exposure renders record it per
+        frame); None = ``camera.exposure``.
 
     Returns
     -------
     radiance : (h, w) float64, render units (``y^gamma / gain / exposure``, vignetting divided out when on);
+        the same for every exposure the frame could have been taken with (up to noise and clipping);
     mask : (h, w) bool, pixels SfS and the features may use (signal, and not specular when suppression is on);
     image : (h, w, 3) uint8, the preprocessed frame, gamma-encoded, RGB.
     """
@@ -128,7 +131,8 @@ def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig
                               vignetting=cfg.vignetting, unsharp=cfg.unsharp, channel_order="rgb")
     res = preprocess_frame(y.astype(np.float32), np.asarray(camera.K_array, np.float64),
                            np.asarray(camera.dist_array, np.float64), camera.gamma, params, field=field)
-    L = res.frame[..., ch].astype(np.float64) ** camera.gamma / camera.gain / camera.exposure
+    e = float(camera.exposure if exposure is None else exposure)
+    L = res.frame[..., ch].astype(np.float64) ** camera.gamma / camera.gain / e
     mask = y[..., ch] > 0
     if cfg.specular:
         mask &= ~dilate_mask(res.specular_mask, params.inpaint_dilate_px)
@@ -266,7 +270,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
             prev_z = None  # the next frame starts afresh
             continue
         t1 = time.perf_counter()
-        L, mask, image = preprocess(codes, cam, field_v, cfg)
+        L, mask, image = preprocess(codes, cam, field_v, cfg, fr.exposure)
         timings["preprocess_s"] += time.perf_counter() - t1
         if need_features:
             feat_images.append(image)

@@ -131,7 +131,17 @@ class CameraConfig:
     noise: bool = True
     """Apply Poisson-Gaussian sensor noise."""
     exposure: float = _f(1.0, lo=0.0, hi=1000.0, lo_open=True)
-    """Exposure multiplier applied to the scene radiance before the sensor model."""
+    """Exposure multiplier applied to the scene radiance before the sensor model (the base of auto-exposure)."""
+    auto_exposure: bool = False
+    """Meter every frame and set its exposure so that its mean display luma is ``ae_target``, as a capsule's
+    exposure control does (:mod:`simgi.exposure`); each frame's exposure is written to the manifest."""
+    ae_target: float = _f(0.4, lo=0.05, hi=0.9)
+    """Auto-exposure: the mean display luma (0-1, after the response curve) every frame is exposed to."""
+    ae_max_gain: float = _f(16.0, lo=1.0, hi=1000.0)
+    """Auto-exposure: the exposure stays within ``[exposure / ae_max_gain, exposure * ae_max_gain]``."""
+    ae_clip_pct: float = _f(1.0, lo=0.01, hi=100.0)
+    """Auto-exposure: at most this percentage of the pixels saturates in some channel (the exposure is lowered
+    below the mean target where more would; 100 = no limit)."""
 
 
 @dataclass(frozen=True)

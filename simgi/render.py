@@ -23,12 +23,14 @@ on which frames were rendered before in the process.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from simgi import sensor
 from simgi.camera import CameraModel
+from simgi.exposure import METER_PX, auto_exposure
 from simgi.material import Material
 from simgi.mitsuba import MitsubaScene, RenderOutput, RenderSettings, VariantReport
 from simgi.rng import stream
@@ -64,6 +66,8 @@ class FrameTruth:
     """(H, W, 3) float32 direct glossy (film) radiance at the pixel centre (the mask's source)."""
     direct_radiance: np.ndarray | None = None
     """(H, W, 3) float32 direct radiance (every LED) at the pixel centre (the mask's reference)."""
+    exposure: float = 1.0
+    """The exposure the frame was taken with (the camera's, or auto-exposure's: :mod:`simgi.exposure`)."""
 
 
 def specular_mask(direct: np.ndarray, specular_radiance: np.ndarray,
@@ -100,7 +104,7 @@ def finish_frame(out: RenderOutput, camera: CameraModel, noise_rng, vignetting: 
                       depth_mm=out.depth_mm.astype(f32, copy=False), normals=out.normals.astype(f32, copy=False),
                       specular=spec, albedo=out.albedo.astype(f32, copy=False),
                       specular_radiance=out.specular.astype(f32, copy=False),
-                      direct_radiance=out.direct.astype(f32, copy=False))
+                      direct_radiance=out.direct.astype(f32, copy=False), exposure=float(camera.exposure))
 
 
 class ViewRenderer:
@@ -257,6 +261,11 @@ class Renderer:
                                  quality=rc.quality, max_depth=rc.max_depth,
                                  variant=variant if variant is not None else rc.variant, gt_normal=rc.gt_normal)
         self.quality = rc.quality
+        cc = cfg.camera
+        self.auto_exposure = (float(cc.ae_target), float(cc.ae_max_gain), float(cc.ae_clip_pct)) \
+            if cc.auto_exposure else None
+        """(target, max_gain, clip_pct) of auto-exposure (:func:`simgi.exposure.auto_exposure`), or None: the
+        camera's exposure for every frame."""
 
     @property
     def variant(self) -> str:
@@ -277,12 +286,16 @@ class Renderer:
             self._current_frame_vertices = i
         seed = self.seq.config.seed
         raw = self.view.render_raw(np.asarray(self.seq.poses[i], float), frame_seed(seed, i))
-        return finish_frame(raw, self.camera, stream(seed, "noise", i), self.view.vignetting)
+        camera = self.camera
+        if self.auto_exposure is not None:
+            e = auto_exposure(raw.radiance, self.view.vignetting, camera, *self.auto_exposure)
+            camera = dataclasses.replace(camera, exposure=e)
+        return finish_frame(raw, camera, stream(seed, "noise", i), self.view.vignetting)
 
     def describe(self) -> dict:
         """What is rendered, for the manifest."""
         s = self.view.settings
-        return {"variant": self.variant, "variant_reason": self.variant_report.reason, "quality": self.quality,
+        d = {"variant": self.variant, "variant_reason": self.variant_report.reason, "quality": self.quality,
                 "light_transport": "direct light only" if s.max_depth == 1 else
                 f"path traced, max_depth {s.max_depth}", "spp": s.spp,
                 "specular_mask": {"criterion": "lum(S) > fraction * lum(D) and lum(S) > min_radiance",
@@ -290,6 +303,12 @@ class Renderer:
                                   "S": "direct glossy (film) radiance through the pixel centre, every LED",
                                   "D": "direct radiance through the pixel centre, every LED"},
                 "lens": "Brown-Conrady applied to the rays (exact)", "gt": "exact pixel-centre rays"}
+        if self.auto_exposure is not None:  # only then: the manifests of fixed-exposure renders stay as they were
+            target, max_gain, clip_pct = self.auto_exposure
+            d["exposure"] = {"control": "auto", "target_mean_luma": target, "max_gain": max_gain,
+                             "clip_pct": clip_pct, "metering": f"noise-free V * L, ~{METER_PX} px grid",
+                             "per_frame": "manifest frames[i].exposure"}
+        return d
 
 
 __all__ = ["FrameTruth", "Renderer", "ViewRenderer", "render_view", "specular_mask", "settings_for",

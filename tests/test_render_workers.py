@@ -145,7 +145,8 @@ def test_frame_task_returns_the_serial_render_files(reference):
                              variant="analytic", version=m["generator"]["version"], cache_key="test-analytic",
                              sequence_factory=sf, renderer_factory=rf)
     for i in (0, 7):
-        files = task(i)
+        files, exposure = task(i)
+        assert exposure == 1.0  # the analytic scene's fixed exposure
         assert sorted(files) == sorted(fr for fr in m["frames"][i]["files"])
         assert {rel: (reference / rel).read_bytes() for rel in files} == files
 

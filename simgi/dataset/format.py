@@ -417,6 +417,10 @@ def validate_manifest(m: object, name: str = "manifest.json") -> list[str]:
             problems.append(f"{name}: frames[{k}] malformed (expected index {k}, a finite time_s, status "
                             f"done|pending, files): {fr!r}"[:300])
             continue
+        if "exposure" in fr:
+            e = fr["exposure"]
+            if not (isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e) and 0 < e < 1e300):
+                problems.append(f"{name}: frames[{k}].exposure = {e!r}: expected a finite exposure > 0"[:300])
         for rel in fr["files"]:
             bad = relative_path_problem(rel)
             if bad:

@@ -51,6 +51,13 @@ class Frame:
         return float(self.ds.times[self.index])
 
     @property
+    def exposure(self) -> float:
+        """The exposure the frame was taken with: the manifest's ``frames[i].exposure`` (auto-exposure
+        renders), else camera.json's ``response.exposure``."""
+        e = self.ds.manifest["frames"][self.index].get("exposure")
+        return float(self.ds.camera.exposure if e is None else e)
+
+    @property
     def pose(self) -> np.ndarray:
         """(4, 4) float64 camera-to-world ``T_wc`` (mm)."""
         if self.ds.poses is None:

@@ -41,6 +41,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -123,6 +124,8 @@ class DatasetWriter:
                                     "files": self.frame_files(i)} for i in range(n)]
         self.manifest["files"] = {}
         self.manifest["complete"] = False
+        self.per_frame_exposure = "exposure" in (header.get("renderer") or {})
+        """Whether each frame's exposure goes into ``frames[i].exposure`` (auto-exposure renders only)."""
         if existing is not None:
             self._adopt(existing)
 
@@ -145,6 +148,8 @@ class DatasetWriter:
             sums = {p: files.get(p) for p in fr["files"]}
             if all(s is not None and self._matches(p, s) for p, s in sums.items()):
                 fr["status"] = "done"
+                if self.per_frame_exposure and "exposure" in ofr:
+                    fr["exposure"] = ofr["exposure"]
                 self.manifest["files"].update(sums)
 
     def _matches(self, rel: str, digest: str) -> bool:
@@ -200,10 +205,15 @@ class DatasetWriter:
         """All files of frame ``i`` as bytes (pure: nothing is written); see :func:`encode_frame_files`."""
         return encode_frame_files(self.kinds, i, truth, mesh, bit_depth)
 
-    def write_frame(self, i: int, files: dict[str, bytes]) -> None:
-        """Write frame ``i``'s files, then mark it done in the manifest (in that order)."""
+    def write_frame(self, i: int, files: dict[str, bytes], exposure: float | None = None) -> None:
+        """Write frame ``i``'s files, then mark it done in the manifest (in that order); ``exposure`` (the
+        frame's, auto-exposure renders only) goes into its manifest entry."""
         for rel, data in files.items():
             self._write(rel, data)
+        if self.per_frame_exposure:
+            if exposure is None or not (math.isfinite(exposure) and exposure > 0):
+                raise DatasetError(f"frame {i}: auto-exposure render without a finite exposure ({exposure!r})")
+            self.manifest["frames"][i]["exposure"] = float(exposure)
         self.manifest["frames"][i]["status"] = "done"
         self.manifest["complete"] = all(fr["status"] == "done" for fr in self.manifest["frames"])
         self.write_manifest()
@@ -279,7 +289,8 @@ def _build_frame_renderer(cfg_dict: dict, frames: int | None, sequence_factory, 
 
 def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_depth: int, variant: str,
                version: str, cache_key: str, sequence_factory: Callable | None = None,
-               renderer_factory: Callable | None = None, threads: int | None = None) -> dict[str, bytes]:
+               renderer_factory: Callable | None = None, threads: int | None = None
+               ) -> tuple[dict[str, bytes], float]:
     """Render and encode frame ``i`` in a worker process (the task of a parallel ``simgi render``).
 
     The sequence and renderer are built once per worker process and ``cache_key``
@@ -303,8 +314,10 @@ def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_d
 
     Returns
     -------
-    dict
+    files : dict
         ``relative path -> bytes`` of frame ``i`` (:func:`encode_frame_files`).
+    exposure : float
+        The exposure the frame was taken with (``FrameTruth.exposure``).
 
     Raises
     ------
@@ -322,7 +335,7 @@ def frame_task(i: int, *, cfg: dict, frames: int | None, kinds: list[str], bit_d
     _cap_render_threads(threads)
     truth = renderer.render(i)
     mesh = seq.mesh_at(i) if _is_deforming(seq) else None
-    return encode_frame_files(kinds, i, truth, mesh, bit_depth)
+    return encode_frame_files(kinds, i, truth, mesh, bit_depth), float(getattr(truth, "exposure", 1.0))
 
 
 def _factories_token(sequence_factory, renderer_factory) -> str:
@@ -457,11 +470,12 @@ def _render_parallel(writer: DatasetWriter, todo: list[int], bar, cfg, frames, b
                            sequence_factory=sequence_factory, renderer_factory=renderer_factory,
                            threads=None if scheduler is not None else _local_threads(workers))
 
-    def on_result(i: int, files: dict[str, bytes]) -> None:
+    def on_result(i: int, result: tuple[dict[str, bytes], float]) -> None:
+        files, exposure = result
         expected = writer.frame_files(i)
         if sorted(files) != sorted(expected):  # a worker of another simgi would be caught before; be sure
             raise RuntimeError(f"frame {i}: task returned files {sorted(files)}, expected {expected}")
-        writer.write_frame(i, {rel: files[rel] for rel in expected})
+        writer.write_frame(i, {rel: files[rel] for rel in expected}, exposure)
         bar.update(1)
 
     run_tasks(fn, todo, workers=int(workers), scheduler=scheduler, retries=int(retries), on_result=on_result,
@@ -472,7 +486,7 @@ def _render_serial(writer: DatasetWriter, todo: list[int], bar, renderer, seq, p
                    bit_depth: int, overlap: bool) -> None:
     """Frames ``todo`` rendered in this process (encoding and writing overlapped with the next render)."""
     def store(i: int, truth, mesh) -> None:
-        writer.write_frame(i, writer.encode_frame(i, truth, mesh, bit_depth))
+        writer.write_frame(i, writer.encode_frame(i, truth, mesh, bit_depth), getattr(truth, "exposure", None))
 
     # Frame i is encoded and written by one worker thread while frame i + 1 renders (OpenCV's PNG encoder
     # releases the GIL). At most one frame waits; leaving the ``with`` (also on an error or Ctrl-C) waits for

@@ -1,0 +1,125 @@
+"""Auto-exposure: each frame's exposure chosen from its own radiance, as a capsule's exposure control does.
+
+A capsule sees a bright wall a few millimetres away one moment and a dark lumen the next; its exposure control
+meters every frame and sets the exposure so that the frame's mean brightness sits at a target. simgi meters the
+noise-free signal the sensor would receive (``exposure * V * L``, vignetting included) on a grid of about
+:data:`METER_PX` pixels along the longer side and picks the exposure, within ``[base / max_gain, base *
+max_gain]``, at which the mean display luma ``0.2126 R + 0.7152 G + 0.0722 B`` of ``y = clip(gain * s, 0,
+1) ** (1 / gamma)`` equals the target, or lower where more than a set share of the pixels would saturate.
+Both figures grow with the exposure, so a bisection in log exposure finds it;
+:data:`EXPOSURE_BISECTIONS` halvings leave it within ``2 * log(max_gain) / 2**n`` in log.
+
+The control settles within the frame (a real loop lags one to a few frames): the exposure is a function of the
+frame alone, so frames still render independently, in any order, on any worker. The exposure of every frame
+is written to the manifest (``frames[i].exposure``, docs/format.md) and recon divides it out, as it would read
+a real capsule's exposure register.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Metering grid: about this many pixels along the frame's longer side (a stride over the pixels).
+METER_PX = 256
+#: Halvings of the log-exposure interval: the exposure is then within 2 log(max_gain) / 2^24 in log.
+EXPOSURE_BISECTIONS = 24
+#: Display luma weights (Rec. 709) of R, G, B.
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def meter_stride(height: int, width: int, meter_px: int = METER_PX) -> int:
+    """Pixel stride of the metering grid: about ``meter_px`` samples along the longer side (at least 1)."""
+    return max(1, int(round(max(int(height), int(width)) / float(meter_px))))
+
+
+def mean_display_luma(signal: np.ndarray, exposure: float, gain: float, gamma: float) -> float:
+    """Mean display luma of ``exposure * signal``.
+
+    Parameters
+    ----------
+    signal : (n, 3) or (h, w, 3) float, the sensor signal at exposure 1 (``V * L``, render units).
+    exposure : float, > 0, the exposure multiplier.
+    gain, gamma : float, the response ``y = clip(gain * s, 0, 1) ** (1 / gamma)``.
+
+    Returns
+    -------
+    float in [0, 1].
+    """
+    y = np.clip(np.asarray(signal, np.float64) * (gain * exposure), 0.0, 1.0) ** (1.0 / gamma)
+    return float((y @ LUMA).mean())
+
+
+def clipped_percent(signal: np.ndarray, exposure: float, gain: float) -> float:
+    """Percentage of pixels whose brightest channel saturates (``gain * exposure * s >= 1``).
+
+    Parameters
+    ----------
+    signal : (n, 3) float, the sensor signal at exposure 1 (``V * L``, render units).
+    exposure : float, > 0.
+    gain : float, the response gain.
+
+    Returns
+    -------
+    float in [0, 100].
+    """
+    return 100.0 * float(np.mean(np.asarray(signal, np.float64).max(-1) * (gain * exposure) >= 1.0))
+
+
+def auto_exposure(radiance: np.ndarray, vignetting: np.ndarray, camera, target: float, max_gain: float,
+                  clip_pct: float = 100.0, meter_px: int = METER_PX) -> float:
+    """The exposure at which the frame's mean display luma equals ``target``, unless more than ``clip_pct``
+    percent of its pixels would saturate: then the exposure at which that many do.
+
+    A mean alone over-exposes a near wall seen beside a dark lumen until it clips to white, which no capsule
+    does (its control protects the bright part); the clipping limit keeps such a wall in range.
+
+    Parameters
+    ----------
+    radiance : (H, W, 3) float, linear radiance of the frame (render units, before the sensor).
+    vignetting : (H, W) float, the vignetting field ``V`` in (0, 1].
+    camera : simgi.camera.CameraModel, its ``exposure`` (the base), ``gain`` and ``gamma``.
+    target : float in (0, 1), the mean display luma to reach.
+    max_gain : float, >= 1, the exposure stays within ``[base / max_gain, base * max_gain]``.
+    clip_pct : float in (0, 100], the percentage of metered pixels allowed to saturate in some channel
+        (100 = no limit).
+    meter_px : int, samples of the metering grid along the longer side.
+
+    Returns
+    -------
+    float, the exposure (the base times a factor in ``[1 / max_gain, max_gain]``); the nearer limit when the
+    target cannot be reached (a black frame gets ``base * max_gain``).
+    """
+    if not 0.0 < target < 1.0:
+        raise ValueError(f"auto-exposure target {target}: expected a mean display value in (0, 1)")
+    if not max_gain >= 1.0:
+        raise ValueError(f"auto-exposure max_gain {max_gain}: expected >= 1")
+    if not 0.0 < clip_pct <= 100.0:
+        raise ValueError(f"auto-exposure clip_pct {clip_pct}: expected a percentage in (0, 100]")
+    L = np.asarray(radiance)
+    V = np.asarray(vignetting, np.float64)
+    if L.ndim != 3 or L.shape[2] != 3 or V.shape != L.shape[:2]:
+        raise ValueError(f"auto_exposure: radiance {L.shape} and vignetting {V.shape}: expected (H, W, 3), (H, W)")
+    k = meter_stride(*L.shape[:2], meter_px)
+    signal = (L[::k, ::k].astype(np.float64) * V[::k, ::k, None]).reshape(-1, 3)
+    base = float(camera.exposure)
+    lo, hi = -np.log(max_gain), np.log(max_gain)
+
+    def too_bright(log_f: float) -> bool:  # monotone in the exposure: both figures only grow with it
+        e = base * np.exp(log_f)
+        return (mean_display_luma(signal, e, camera.gain, camera.gamma) >= target
+                or (clip_pct < 100.0 and clipped_percent(signal, e, camera.gain) > clip_pct))
+
+    if not too_bright(hi):
+        return base * float(max_gain)
+    if too_bright(lo):
+        return base / float(max_gain)
+    for _ in range(EXPOSURE_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        if too_bright(mid):
+            hi = mid
+        else:
+            lo = mid
+    return base * float(np.exp(0.5 * (lo + hi)))
+
+
+__all__ = ["auto_exposure", "clipped_percent", "mean_display_luma", "meter_stride", "METER_PX", "EXPOSURE_BISECTIONS"]
