@@ -16,7 +16,16 @@ from simgi.material import Material
 from simgi.mitsuba import available_variants
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
 from tests.test_render_geometry import check_geometry, look_at
-from tests.tolerances import BUMP_NORMAL_DEG, DEPTH_ON_MESH_MM, NORMAL_DEG, RADIOMETRY_RTOL, SMOOTH_SPHERE_NORMAL_DEG
+from tests.tolerances import (
+    BUMP_NORMAL_DEG,
+    DEPTH_ON_MESH_MM,
+    FACET_PAIR_SHARE_FLAT_MIN,
+    FACET_PAIR_SHARE_MAX,
+    FACET_SAME_NORMAL_DEG,
+    NORMAL_DEG,
+    RADIOMETRY_RTOL,
+    SMOOTH_SPHERE_NORMAL_DEG,
+)
 
 VARIANTS = [v for v in ("scalar_rgb", "llvm_ad_rgb") if v in available_variants()]
 JIT = VARIANTS[-1:]
@@ -147,3 +156,37 @@ def test_bump_map_normal_known_answer(variant):
     dg, ng = rg.scene.render_gt(np.eye(4))[:2]
     np.testing.assert_array_equal(dg, depth)
     assert _angles_deg(ng[hit], np.array([0.0, 0.0, -1.0])).max() < NORMAL_DEG
+
+
+def _same_normal_share(normals: np.ndarray, mask: np.ndarray) -> tuple[float, int]:
+    """Share of 4-neighbour pixel pairs, both inside ``mask``, whose normals agree within FACET_SAME_NORMAL_DEG."""
+    pairs = []
+    for a, b, ma, mb in ((normals[:, 1:], normals[:, :-1], mask[:, 1:], mask[:, :-1]),
+                         (normals[1:], normals[:-1], mask[1:], mask[:-1])):
+        both = ma & mb
+        pairs.append(_angles_deg(a[both], b[both]))
+    ang = np.concatenate(pairs)
+    return float(np.mean(ang < FACET_SAME_NORMAL_DEG)), int(ang.size)
+
+
+@pytest.mark.parametrize("variant", JIT)
+def test_specular_masks_are_not_made_of_facets(variant):
+    """The default stomach view (NanEye, the specular test frame's seeds): inside the ground-truth specular
+    mask, neighbouring pixels of a flat-shaded render share one normal (the mask is a set of whole facets,
+    the parallel bars of the earlier look); with the default smooth normals and bump map they (almost) never
+    do, so a highlight follows the smooth surface, not the triangles."""
+    from simgi.config import load_scene
+    from simgi.render import Renderer
+    from simgi.sequence import Sequence
+
+    share = {}
+    for look in (["material.shading=flat", "material.bump_mm=0"], []):
+        cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "seed=7", "anatomy.seed=5",
+                                                 "peristalsis.enabled=false", f"render.variant={variant}", *look])
+        fr = Renderer(Sequence.from_config(cfg, frames=1)).render(0)
+        assert fr.specular.mean() > 0.01  # highlights to judge
+        share["flat" if look else "default"], n = _same_normal_share(fr.normals, fr.specular)
+        assert n > 1000
+    assert share["flat"] >= FACET_PAIR_SHARE_FLAT_MIN, share  # the measure sees facets where there are some
+    print("same-normal share inside the mask", share)
+    assert share["default"] <= FACET_PAIR_SHARE_MAX, share

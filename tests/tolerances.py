@@ -106,3 +106,10 @@ SMOOTH_SPHERE_NORMAL_DEG = 1.5
 #: Bump-mapped GT normal vs the documented formula with a numpy bilinear lookup of the slope tile (degrees;
 #: float32 texture coordinates at a few hundred mm/tile leave about 1e-3 texel of difference).
 BUMP_NORMAL_DEG = 0.5
+
+#: Facet-shaped highlights: the share of neighbouring pixel pairs inside the GT specular mask whose shading
+#: normals are identical (within FACET_SAME_NORMAL_DEG). Flat shading builds a mask of whole facets (0.61 of
+#: the pairs on the specular test frame; the default smooth normals + bump map 0.0004).
+FACET_SAME_NORMAL_DEG = 0.01
+FACET_PAIR_SHARE_MAX = 0.05
+FACET_PAIR_SHARE_FLAT_MIN = 0.25
