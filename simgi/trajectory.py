@@ -219,10 +219,20 @@ def _enforce_clearance(centres: np.ndarray, positions: np.ndarray, clearance: fl
     return p
 
 
+#: Sphere tracing of the wall: a ray is on the wall once its signed distance is below this (mm) ...
+REACH_TOL_MM = 1e-4
+#: ... within this many steps; rays that are not (grazing a fold) are marched and bisected instead.
+REACH_TRACE_STEPS = 40
+
+
 def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
                 iters: int = 24, step_mm: float = 2.0) -> np.ndarray:
-    """Distance (mm) from each origin along its unit direction to the wall (first sign change of the signed
-    wall distance, found by marching in ``step_mm`` steps up to 200 mm, then bisection).
+    """Distance (mm) from each origin along its unit direction to the wall: the first hit.
+
+    Sphere tracing (each step advances by the signed distance, which no surface lies within, so the first hit
+    is never stepped over) ends within :data:`REACH_TOL_MM` of the wall in a few steps on the near-normal rays
+    from the centreline; a ray still open after :data:`REACH_TRACE_STEPS` steps is marched on in ``step_mm``
+    steps up to 200 mm to a sign change of the signed distance, then bisected ``iters`` times.
 
     Parameters
     ----------
@@ -238,17 +248,37 @@ def _wall_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs
     (n,) float, mm (0 where the origin is not inside).
     """
     n = len(origins)
-    lo = np.zeros(n)
+    t = np.zeros(n)
+    open_ = np.ones(n, bool)
+    for _ in range(REACH_TRACE_STEPS):
+        idx = np.flatnonzero(open_)
+        if not len(idx):
+            return t
+        d = wall.signed_distance(vertices, origins[idx] + t[idx, None] * dirs[idx])
+        done = d < REACH_TOL_MM
+        t[idx[~done]] += d[~done]
+        open_[idx[done]] = False
+        t[idx[done & (d < 0)]] = 0.0  # an origin outside the cavity: no reach (as the march below gives)
+    idx = np.flatnonzero(open_)
+    t[idx] = _march_reach(wall, vertices, origins[idx], dirs[idx], t[idx], iters, step_mm)
+    return t
+
+
+def _march_reach(wall: WallQuery, vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
+                 start: np.ndarray, iters: int, step_mm: float) -> np.ndarray:
+    """:func:`_wall_reach` of the rays sphere tracing left open, from ``start`` (mm, inside the cavity)."""
+    n = len(origins)
+    lo = np.asarray(start, np.float64).copy()
     hi = np.full(n, np.nan)
     for t in np.arange(step_mm, 200.0 + step_mm, step_mm):
         open_ = np.isnan(hi)
         if not open_.any():
             break
-        d = wall.signed_distance(vertices, origins[open_] + t * dirs[open_])
         idx = np.flatnonzero(open_)
+        d = wall.signed_distance(vertices, origins[idx] + (start[idx] + t)[:, None] * dirs[idx])
         out = d <= 0
-        hi[idx[out]] = t
-        lo[idx[~out]] = t
+        hi[idx[out]] = start[idx[out]] + t
+        lo[idx[~out]] = start[idx[~out]] + t
     hi = np.where(np.isnan(hi), lo, hi)
     for _ in range(iters):
         mid = 0.5 * (lo + hi)

@@ -170,3 +170,24 @@ def test_mixed_look_swings_between_lumen_and_wall():
     assert d.min() >= seq.config.trajectory.clearance_mm
     assert np.median(d) < 12.0  # near the wall (10 mm along the offset direction; the closest point is nearer)
     assert np.linalg.norm(pos - C[k], axis=1).min() > 10.0  # far off the centreline of a ~50 mm lumen
+
+
+def test_wall_reach_is_the_first_hit_of_the_ray():
+    """Rays from inside an icosphere cavity (inward normals): the reach is the exact ray-triangle distance to
+    the first face hit (trimesh's intersector), within the sphere tracing's tolerance; an origin outside gets 0."""
+    from simgi.trajectory import REACH_TOL_MM, _wall_reach
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=30.0)
+    faces = sphere.faces[:, ::-1]  # normals towards the inside: the lumen side is positive
+    wall = WallQuery(faces, sphere.vertices)
+    rng = np.random.default_rng(4)
+    origins = rng.uniform(-12, 12, (40, 3))
+    dirs = rng.normal(size=(40, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    reach = _wall_reach(wall, sphere.vertices, origins, dirs)
+    hit, ray, _ = sphere.ray.intersects_location(origins, dirs, multiple_hits=False)
+    exact = np.full(40, np.nan)
+    exact[ray] = np.linalg.norm(hit - origins[ray], axis=1)
+    assert np.isfinite(exact).all()
+    np.testing.assert_allclose(reach, exact, atol=2 * REACH_TOL_MM)
+    assert _wall_reach(wall, sphere.vertices, np.array([[0.0, 0.0, 45.0]]), np.array([[0.0, 0.0, 1.0]]))[0] == 0.0
