@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 #: Metering grid: about this many pixels along the frame's longer side (a stride over the pixels).
-METER_PX = 256
+METER_PX = 128
 #: Halvings of the log-exposure interval: the exposure is then within 2 log(max_gain) / 2^24 in log.
 EXPOSURE_BISECTIONS = 24
 #: Display luma weights (Rec. 709) of R, G, B.
@@ -68,10 +68,12 @@ def clipped_percent(signal: np.ndarray, exposure: float, gain: float) -> float:
 def auto_exposure(radiance: np.ndarray, vignetting: np.ndarray, camera, target: float, max_gain: float,
                   clip_pct: float = 100.0, meter_px: int = METER_PX) -> float:
     """The exposure at which the frame's mean display luma equals ``target``, unless more than ``clip_pct``
-    percent of its pixels would saturate: then the exposure at which that many do.
+    percent of its pixels would saturate: then the largest exposure at which no more do.
 
     A mean alone over-exposes a near wall seen beside a dark lumen until it clips to white, which no capsule
-    does (its control protects the bright part); the clipping limit keeps such a wall in range.
+    does (its control protects the bright part); the clipping limit keeps such a wall in range. The limit is
+    exact (an order statistic of the brightest channel); the mean is found by bisection on ``(gain *
+    exposure) ** (1 / gamma)``, which scales the precomputed ``s ** (1 / gamma)`` (no power per step).
 
     Parameters
     ----------
@@ -100,26 +102,34 @@ def auto_exposure(radiance: np.ndarray, vignetting: np.ndarray, camera, target: 
     if L.ndim != 3 or L.shape[2] != 3 or V.shape != L.shape[:2]:
         raise ValueError(f"auto_exposure: radiance {L.shape} and vignetting {V.shape}: expected (H, W, 3), (H, W)")
     k = meter_stride(*L.shape[:2], meter_px)
-    signal = (L[::k, ::k].astype(np.float64) * V[::k, ::k, None]).reshape(-1, 3)
-    base = float(camera.exposure)
-    lo, hi = -np.log(max_gain), np.log(max_gain)
+    signal = np.maximum(L[::k, ::k].astype(np.float64) * V[::k, ::k, None], 0.0).reshape(-1, 3)
+    base, g, inv_gamma = float(camera.exposure), float(camera.gain), 1.0 / float(camera.gamma)
+    e_lo, e_hi = base / float(max_gain), base * float(max_gain)
+    if clip_pct < 100.0:  # the (allowed + 1)-th brightest pixel must stay below full scale
+        allowed = int(np.floor(clip_pct / 100.0 * len(signal)))
+        if allowed < len(signal):
+            m = np.partition(signal.max(-1), len(signal) - allowed - 1)[len(signal) - allowed - 1]
+            if m > 0:
+                e_hi = min(e_hi, np.nextafter(1.0 / (g * m), 0.0))
+    if e_hi <= e_lo:
+        return e_lo
+    r = signal ** inv_gamma  # display value at g * e = 1 (before the clip), per channel
 
-    def too_bright(log_f: float) -> bool:  # monotone in the exposure: both figures only grow with it
-        e = base * np.exp(log_f)
-        return (mean_display_luma(signal, e, camera.gain, camera.gamma) >= target
-                or (clip_pct < 100.0 and clipped_percent(signal, e, camera.gain) > clip_pct))
+    def luma(e: float) -> float:  # mean display luma at exposure e
+        return float((np.minimum(r * (g * e) ** inv_gamma, 1.0) @ LUMA).mean())
 
-    if not too_bright(hi):
-        return base * float(max_gain)
-    if too_bright(lo):
-        return base / float(max_gain)
+    if luma(e_hi) <= target:
+        return e_hi
+    if luma(e_lo) >= target:
+        return e_lo
+    lo, hi = np.log(e_lo), np.log(e_hi)
     for _ in range(EXPOSURE_BISECTIONS):
         mid = 0.5 * (lo + hi)
-        if too_bright(mid):
-            hi = mid
-        else:
+        if luma(np.exp(mid)) < target:
             lo = mid
-    return base * float(np.exp(0.5 * (lo + hi)))
+        else:
+            hi = mid
+    return float(np.exp(0.5 * (lo + hi)))
 
 
 __all__ = ["auto_exposure", "clipped_percent", "mean_display_luma", "meter_stride", "METER_PX", "EXPOSURE_BISECTIONS"]

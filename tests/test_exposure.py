@@ -68,9 +68,10 @@ def test_bad_settings_are_refused(bad):
 
 
 def test_metering_grid_stride():
-    assert meter_stride(250, 250) == 1
-    assert meter_stride(720, 1280) == 5
-    assert meter_stride(480, 720) == 3
+    assert meter_stride(250, 250) == 2
+    assert meter_stride(720, 1280) == 10
+    assert meter_stride(480, 720) == 6
+    assert meter_stride(40, 30) == 1
 
 
 @pytest.fixture(scope="module")
