@@ -1,14 +1,15 @@
 """Rendered frames of the default scene against real capsule / endoscope frames, on image statistics.
 
-    .venv/bin/python bench/bench_realism.py [--presets naneye voyager potensic] [--seeds 0 1] [--frames 3]
-                                            [--spp 4] [--looks before after] [--no-timing]
+    .venv/bin/python bench/bench_realism.py [--presets naneye voyager potensic] [--seeds 0 1] [--frames 4]
+                                            [--spp 4] [--looks before default tuned+ae] [--no-timing]
 
 Real frames: the 8 crops of ``../shared/data/endoscopy_frames/`` (4 cameras, ex-vivo porcine GI tract).
 Rendered frames: ``scenes/stomach.toml`` at preview quality, for each camera preset, seeds ``--seeds``,
-``--frames`` frames spread evenly over each sequence, the delivered ``rgb/`` image (10-bit codes shown as
-8 bit). ``before`` renders the earlier look through the ``--set`` keys in
-:data:`BEFORE` (the old values of every key the realism change moved); ``after`` the realism-tuned look:
-the current defaults plus :data:`TUNED` (view, light and material values not yet the default, docs/realism.md).
+``--frames`` frames spread evenly over ``--duration`` seconds of each sequence, the delivered ``rgb/`` image
+(10-bit codes shown as 8 bit), in the looks of :data:`LOOKS`: ``before`` the earlier look through the ``--set`` keys in
+:data:`BEFORE` (the old values of every key the realism change moved); ``default`` the scene as it ships;
+``tuned`` the realism-tuned look, the defaults plus :data:`TUNED` (view, light and material values not yet the
+default, docs/realism.md); ``tuned+ae`` the same with the capsule's auto-exposure on (:data:`AUTO_EXPOSURE`).
 
 Every frame is compared inside its circular field of view only: the largest centred circle (radius 0.47 of
 the shorter side), without the real crops' overlay text rows (top 8 %, the bottom 10 % left third where
@@ -36,8 +37,8 @@ Target (the issue's): every rendered statistic within the range the real frames 
 table marks each rendered range ``in`` (inside the real range), ``overlaps`` or ``out``.
 
 Outputs: markdown on stdout and in ``bench/results/realism.md``; the grid figure ``assets/realism_grid.png``
-(real frames in the top row, then per preset the before and after renders). Unless ``--no-timing``, the
-render time per frame of the new look against the old one (same process, NanEye, after warm-up frames)
+(real frames in the top row, then per preset one row per look). Unless ``--no-timing``, the
+render time per frame of each look against the first one (same process, NanEye, after warm-up frames)
 goes into the same file.
 """
 
@@ -55,6 +56,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from simgi.config import load_scene  # noqa: E402
+from simgi.io import atomic_write_text  # noqa: E402
 from simgi.render import Renderer  # noqa: E402
 from simgi.sequence import Sequence  # noqa: E402
 
@@ -71,6 +73,10 @@ BEFORE = ("material.shading=flat", "material.bump_mm=0", "anatomy.relief_mm=0.3"
 #: re-tuned on them (docs/realism.md).
 TUNED = ("trajectory.look=mixed", "lights.intensity=50", "material.film_roughness=0.05",
          "material.albedo_mean=[0.70, 0.40, 0.45]", "material.vessel_density=0.4")
+#: Auto-exposure on (simgi.exposure), at the scene's default target and clipping limit.
+AUTO_EXPOSURE = ("camera.auto_exposure=true",)
+#: The looks a run can render: their --set keys on top of scenes/stomach.toml.
+LOOKS = {"before": BEFORE, "default": (), "tuned": TUNED, "tuned+ae": TUNED + AUTO_EXPOSURE}
 #: Dark lumen: L* below this.
 DARK_L = 20.0
 #: Clipped: every channel at or above this (8 bit).
@@ -192,13 +198,14 @@ def real_frames() -> list[tuple[str, np.ndarray, np.ndarray]]:
     return out
 
 
-def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: int, spp: int
-                    ) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(label, standardised rgb, mask) of ``n_frames`` frames spread over each seed's default sequence."""
+def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: int, spp: int,
+                    duration_s: float = 6.0) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, standardised rgb, mask) of ``n_frames`` frames spread over each seed's sequence of
+    ``duration_s`` seconds."""
     out = []
     for seed in seeds:
         cfg = load_scene(SCENE, [*overrides, f"camera.preset={preset}", f"seed={seed}", f"render.spp={spp}",
-                                 "render.quality=preview"])
+                                 "render.quality=preview", f"trajectory.duration_s={duration_s}"])
         seq = Sequence.from_config(cfg)
         r = Renderer(seq)
         top = (1 << seq.camera.bit_depth) - 1
@@ -210,10 +217,10 @@ def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: in
     return out
 
 
-def timing(n: int = 6) -> tuple[float, float]:
-    """Seconds per NanEye preview frame (spp 16, peristalsis on, after 2 warm-up frames): before, after."""
+def timing(looks: list[str], n: int = 6) -> list[float]:
+    """Seconds per NanEye preview frame (spp 16, peristalsis on, after 2 warm-up frames) of each look."""
     res = []
-    for ov in (BEFORE, TUNED):
+    for ov in (LOOKS[lk] for lk in looks):
         cfg = load_scene(SCENE, list(ov))
         r = Renderer(Sequence.from_config(cfg, frames=n + 2))
         r.render(0)
@@ -222,7 +229,7 @@ def timing(n: int = 6) -> tuple[float, float]:
         for i in range(2, n + 2):
             r.render(i)
         res.append((time.perf_counter() - t0) / n)
-    return res[0], res[1]
+    return res
 
 
 def _range(vals) -> tuple[float, float]:
@@ -263,11 +270,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presets", nargs="+", default=["naneye", "voyager", "potensic"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    ap.add_argument("--frames", type=int, default=3, help="frames per sequence, spread over it")
+    ap.add_argument("--frames", type=int, default=4, help="frames per sequence, spread over it")
     ap.add_argument("--spp", type=int, default=4)
-    ap.add_argument("--looks", nargs="+", default=["before", "after"], choices=["before", "after"])
+    ap.add_argument("--duration", type=float, default=6.0,
+                    help="seconds of sequence the frames are spread over (6 = one swing of the mixed view)")
+    ap.add_argument("--looks", nargs="+", default=["before", "default", "tuned+ae"], choices=list(LOOKS))
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                    help="extra scene override for the 'after' look (tuning; the default run uses none)")
+                    help="extra scene override for every look but 'before' (tuning; the default run uses none)")
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "realism.md")
     ap.add_argument("--grid", type=Path, default=ROOT / "assets" / "realism_grid.png")
@@ -288,8 +297,8 @@ def main(argv=None) -> int:
     for preset in args.presets:
         for look in args.looks:
             t0 = time.perf_counter()
-            frs = rendered_frames(preset, BEFORE if look == "before" else TUNED + tuple(args.overrides), args.seeds,
-                                  args.frames, args.spp)
+            keys = LOOKS[look] + (() if look == "before" else tuple(args.overrides))
+            frs = rendered_frames(preset, keys, args.seeds, args.frames, args.spp, args.duration)
             print(f"bench_realism: {preset} {look}: {len(frs)} frames in {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr)
             stats = []
@@ -303,8 +312,11 @@ def main(argv=None) -> int:
 
     md = ["## Realism: rendered frames vs real capsule frames (bench/bench_realism.py)", "",
           f"Real: {len(real)} EndoSLAM crops (4 cameras). Rendered: `scenes/stomach.toml`, preview, "
-          f"{args.spp} spp, seeds {' '.join(map(str, args.seeds))}, {args.frames} frames per sequence, the "
-          "delivered rgb. `before` = the earlier look (`--set " + " ".join(BEFORE) + "`). "
+          f"{args.spp} spp, seeds {' '.join(map(str, args.seeds))}, {args.frames} frames spread over "
+          f"{args.duration:g} s of each sequence (`trajectory.duration_s`; 6 s = one swing of the mixed view), the "
+          "delivered rgb. `before` = the earlier look (`--set " + " ".join(BEFORE) + "`); `default` = the scene "
+          "as it ships; `tuned` = `--set " + " ".join(TUNED) + "`; `tuned+ae` = the same and `"
+          + " ".join(AUTO_EXPOSURE) + "`. "
           "Ranges over frames (min - max). Target: each rendered range inside the real range "
           "(in / overlaps / out). Definitions in the script's docstring.", ""]
     head = "| statistic | real | " + " | ".join(f"{p} {lk}" for p in args.presets for lk in args.looks) + " |"
@@ -322,14 +334,14 @@ def main(argv=None) -> int:
     md += ["", "Statistics inside the real range: " + ", ".join(f"{p} {lk} {n_in[(p, lk)]}/{len(STATS)}"
                                                               for (p, lk) in rendered), ""]
     if not args.no_timing:
-        tb, ta = timing()
-        md += [f"Render time per NanEye preview frame (16 spp, peristalsis on, this machine, same process): "
-               f"before {1e3 * tb:.0f} ms, after {1e3 * ta:.0f} ms, ratio {ta / tb:.2f}.", ""]
+        ts = timing(args.looks)
+        md += ["Render time per NanEye preview frame (16 spp, peristalsis on, this machine, same process): "
+               + ", ".join(f"{lk} {1e3 * t:.0f} ms ({t / ts[0]:.2f}x)" for lk, t in zip(args.looks, ts, strict=True))
+               + ".", ""]
     md += [f"Grid: `{args.grid.relative_to(ROOT) if args.grid.is_relative_to(ROOT) else args.grid}` (top row "
-           "real, then per preset before / after)."]
+           "real, then per preset one row per look: " + " / ".join(args.looks) + ")."]
     text = "\n".join(md) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    atomic_write_text(args.out, text)
     print(text)
     return 0
 

@@ -24,6 +24,6 @@ def test_every_link_points_inside_the_repository(doc):
 def test_the_readme_figure_is_made_by_a_script():
     figs = re.findall(r"!\[[^\]]*\]\((assets/[^)]+)\)", (REPO / "README.md").read_text())
     assert figs
-    scripts = " ".join(p.read_text() for p in (REPO / "assets").glob("*.py"))
+    scripts = " ".join(p.read_text() for d in ("assets", "bench") for p in (REPO / d).glob("*.py"))
     for f in figs:
-        assert Path(f).name in scripts, f"{f}: no script in assets/ writes it"
+        assert Path(f).name in scripts, f"{f}: no script in assets/ or bench/ writes it"
