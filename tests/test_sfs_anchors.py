@@ -59,3 +59,23 @@ def test_pixels_without_depth_stay_empty_and_points_outside_are_ignored():
     zp_out = np.r_[zp, [40.0, 40.0]]
     z, info = anchored_depth(est, uv_out, zp_out)
     assert info["points"] <= 400 and np.all(z[:, :20] == 0) and np.all(z[:, 20:] > 0)
+
+
+def test_the_pull_takes_the_field_to_the_median_where_no_point_is():
+    """Points only in the left half, log ratios rising from 0 to 0.2 towards the middle: without a pull the
+    field carries about the middle's 0.2 across the empty right half; with it, the far right tends to the
+    frame's median correction (0.1), and the fit at the points stays."""
+    h, w = 90, 160
+    rng = np.random.default_rng(2)
+    uv = np.c_[rng.uniform(0, w / 2, 400), rng.uniform(0, h - 1, 400)]
+    r = 0.4 * uv[:, 0] / w
+    med = float(np.median(r))
+    fields = {}
+    for pull in (1e-6, 1e-3):
+        f, info = anchor_field((h, w), uv, r, AnchorOptions(smoothness=1e-3, pull=pull))
+        fields[pull] = f
+        ix = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        assert np.median(np.abs(f[ix[1], ix[0]] - r)) < 0.02  # the points are still followed
+    right = (slice(None), slice(w - 10, w))
+    assert fields[1e-6][right].mean() > 0.15  # about the middle's value, carried outwards
+    assert abs(fields[1e-3][right].mean() - med) < abs(fields[1e-6][right].mean() - med) / 2

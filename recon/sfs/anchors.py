@@ -43,6 +43,10 @@ class AnchorOptions:
     """Reweighting rounds of the robust fit."""
     min_points: int = 30
     """Frames with fewer valid points are left uncorrected."""
+    pull: float = 1e-6
+    """Weight of the pull of every node towards the frame's median log ratio (relative to the data term):
+    where no point is near, the field tends to the frame's median correction instead of carrying the value
+    of the nearest supported nodes outwards."""
 
 
 def _interp_matrix(n_px: int, n_nodes: int, cell_px: float) -> sparse.csr_matrix:
@@ -69,15 +73,15 @@ def _difference_operator(ny: int, nx: int) -> sparse.csr_matrix:
 
 def _robust_fit(A: sparse.csr_matrix, r: np.ndarray, DtD: sparse.csr_matrix, lam: float, med: float,
                 o: AnchorOptions) -> np.ndarray:
-    """Node values ``g`` minimising ``sum_i w_i (A g - r)_i^2 / n + lam |D g|^2`` (+ a tiny pull to ``med``),
+    """Node values ``g`` minimising ``sum_i w_i (A g - r)_i^2 / n + lam |D g|^2 + pull |g - med|^2``,
     the Huber weights ``w`` iterated ``o.iterations`` times."""
     n_nodes = A.shape[1]
-    reg = lam * DtD + 1e-6 * sparse.identity(n_nodes)
+    reg = lam * DtD + o.pull * sparse.identity(n_nodes)
     wts = np.ones(len(r))
     g = np.full(n_nodes, med)
     for _ in range(max(1, o.iterations)):
         W = sparse.diags(wts / len(r))
-        g = spsolve((A.T @ W @ A + reg).tocsc(), A.T @ (W @ r) + 1e-6 * med)
+        g = spsolve((A.T @ W @ A + reg).tocsc(), A.T @ (W @ r) + o.pull * med)
         e = r - A @ g
         s = 1.4826 * float(np.median(np.abs(e - np.median(e)))) + 1e-9
         a = np.abs(e) / (o.huber * s)
