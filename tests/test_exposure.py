@@ -138,6 +138,8 @@ def test_a_corrupt_per_frame_exposure_is_named(tmp_path, exposed_datasets):
     m["frames"][1]["exposure"] = -3.0
     problems = validate_manifest(m)
     assert any("frames[1].exposure = -3.0" in p for p in problems), problems
+    del m["frames"][0]["exposure"]
+    assert any("frames[0] has no exposure" in p for p in validate_manifest(m)), validate_manifest(m)
 
 
 def test_resume_keeps_the_exposure_of_the_frames_it_keeps(tmp_path, exposed_datasets, fast_variant):

@@ -409,6 +409,8 @@ def validate_manifest(m: object, name: str = "manifest.json") -> list[str]:
             problems.append(f"{name}: files: {rel!r}: {bad}"[:300])
         elif not (isinstance(digest, str) and re.fullmatch(r"[0-9a-f]{64}", digest)):
             problems.append(f"{name}: files: {rel}: checksum is not a sha256 hex digest")
+    renderer = m.get("renderer")
+    auto_exposure = isinstance(renderer, dict) and "exposure" in renderer
     for k, fr in enumerate(m["frames"]):
         t = fr.get("time_s") if isinstance(fr, dict) else None
         if not (isinstance(fr, dict) and fr.get("index") == k and isinstance(t, (int, float))
@@ -417,6 +419,9 @@ def validate_manifest(m: object, name: str = "manifest.json") -> list[str]:
             problems.append(f"{name}: frames[{k}] malformed (expected index {k}, a finite time_s, status "
                             f"done|pending, files): {fr!r}"[:300])
             continue
+        if auto_exposure and fr["status"] == "done" and "exposure" not in fr:
+            problems.append(f"{name}: frames[{k}] has no exposure, but the render used auto-exposure "
+                            "(renderer.exposure)")
         if "exposure" in fr:
             e = fr["exposure"]
             if not (isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e) and 0 < e < 1e300):

@@ -145,10 +145,12 @@ class DatasetWriter:
         for fr, ofr in zip(self.manifest["frames"], old["frames"], strict=True):
             if ofr.get("status") != "done" or ofr.get("time_s") != fr["time_s"]:
                 continue
+            if self.per_frame_exposure and "exposure" not in ofr:
+                continue  # its exposure is unknown: render it again
             sums = {p: files.get(p) for p in fr["files"]}
             if all(s is not None and self._matches(p, s) for p, s in sums.items()):
                 fr["status"] = "done"
-                if self.per_frame_exposure and "exposure" in ofr:
+                if self.per_frame_exposure:
                     fr["exposure"] = ofr["exposure"]
                 self.manifest["files"].update(sums)
 
