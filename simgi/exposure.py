@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 #: Metering grid: about this many pixels along the frame's longer side (a stride over the pixels).
-METER_PX = 128
+METER_PX = 64
 #: Halvings of the log-exposure interval: the exposure is then within 2 log(max_gain) / 2^24 in log.
 EXPOSURE_BISECTIONS = 24
 #: Display luma weights (Rec. 709) of R, G, B.

@@ -34,7 +34,7 @@ def test_the_metered_frame_reaches_the_target_mean_luma():
     L = rng.gamma(2.0, 0.05, (90, 120, 3))  # some pixels clip at the answer
     V = np.linspace(0.5, 1.0, 120)[None, :].repeat(90, 0)
     cam = _camera()
-    e = auto_exposure(L, V, cam, 0.35, max_gain=16.0)
+    e = auto_exposure(L, V, cam, 0.35, max_gain=16.0, meter_px=1000)  # every pixel metered
     assert mean_display_luma(L * V[..., None], e, cam.gain, cam.gamma) == pytest.approx(0.35, abs=1e-5)
 
 
@@ -45,8 +45,8 @@ def test_the_clipping_limit_lowers_the_exposure_of_a_bright_patch_beside_a_dark_
     L[:10] = np.linspace(0.02, 0.04, 100)[None, :, None]  # the wall's brightest channel ranges over 2x
     cam = _camera()
     V = np.ones((100, 100))
-    e_mean = auto_exposure(L, V, cam, 0.4, max_gain=1000.0)
-    e_clip = auto_exposure(L, V, cam, 0.4, max_gain=1000.0, clip_pct=1.0)
+    e_mean = auto_exposure(L, V, cam, 0.4, max_gain=1000.0, meter_px=1000)  # every pixel metered
+    e_clip = auto_exposure(L, V, cam, 0.4, max_gain=1000.0, clip_pct=1.0, meter_px=1000)
     assert clipped_percent(L.reshape(-1, 3), e_mean, cam.gain) > 5.0
     assert e_clip < e_mean
     assert clipped_percent(L.reshape(-1, 3), e_clip, cam.gain) <= 1.0
@@ -68,9 +68,9 @@ def test_bad_settings_are_refused(bad):
 
 
 def test_metering_grid_stride():
-    assert meter_stride(250, 250) == 2
-    assert meter_stride(720, 1280) == 10
-    assert meter_stride(480, 720) == 6
+    assert meter_stride(250, 250) == 4
+    assert meter_stride(720, 1280) == 20
+    assert meter_stride(480, 720) == 11
     assert meter_stride(40, 30) == 1
 
 
@@ -157,3 +157,16 @@ def test_resume_keeps_the_exposure_of_the_frames_it_keeps(tmp_path, exposed_data
     summary = render_dataset(cfg, d, frames=2, resume=True, quiet=True)
     assert summary.rendered == 0 and summary.reused == 2
     assert json.loads((d / "manifest.json").read_text())["frames"] == before["frames"]
+
+
+def test_the_coarse_metering_grid_gives_the_full_frames_exposure():
+    """A smooth frame (a bright near wall falling off to a dark side) metered on the default grid (every 4th
+    NanEye pixel) gets the exposure of metering every pixel, within 1 %."""
+    cam = _camera()
+    h = w = 250
+    yy, xx = np.mgrid[0:h, 0:w]
+    L = (0.05 * np.exp(-((xx - 60) ** 2 + (yy - 80) ** 2) / (2 * 70.0 ** 2)))[..., None] * [1.0, 0.5, 0.45]
+    V = cam.vignetting_field()
+    for clip in (100.0, 1.0):
+        full = auto_exposure(L, V, cam, 0.4, 16.0, clip_pct=clip, meter_px=1000)
+        assert auto_exposure(L, V, cam, 0.4, 16.0, clip_pct=clip) == pytest.approx(full, rel=0.01)
