@@ -37,6 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from simgi.config import load_scene  # noqa: E402
+from simgi.exposure import auto_exposure  # noqa: E402
 from simgi.render import Renderer, ViewRenderer, finish_frame, material_from_config  # noqa: E402
 from simgi.rng import stream  # noqa: E402
 from simgi.sequence import Sequence  # noqa: E402
@@ -98,8 +99,11 @@ def _time_presets(a) -> tuple[list, str, int]:
             def sensor_only(i, r=r, raw=raw):
                 finish_frame(raw, r.camera, stream(0, "noise", i), r.view.vignetting)
 
+            def metering(i, r=r, raw=raw, c=seq.config.camera):  # camera.auto_exposure's cost, the scene's settings
+                auto_exposure(raw.radiance, r.view.vignetting, r.camera, c.ae_target, c.ae_max_gain, c.ae_clip_pct)
+
             t = _interleaved({"simgi": r.render, "bare": lambda i, sc=sc, seq=seq: sc.bare_render(seq.poses[i], i),
-                              "sensor": sensor_only}, n, warmup)
+                              "sensor": sensor_only, "auto-exposure": metering}, n, warmup)
             t["backend"] = tuple(np.subtract(t["simgi"], t["sensor"]))
             faces = len(seq.anatomy.render_faces)
             cam = seq.camera
@@ -209,13 +213,14 @@ def main(argv=None) -> int:
           f"median of {a.frames} preview" + (f" / {a.production_frames} production" if "production" in a.qualities
                                               else "") + f" frames, {cores} cores)\n")
     print("| preset | size | quality | simgi ms/frame wall (cpu) | bare mi.render ms/frame wall (cpu) | "
-          "ratio wall (cpu) | backend / sensor+mask ms cpu | fps simgi (wall) | fps at 1 core (1/cpu) | camera fps |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "ratio wall (cpu) | backend / sensor+mask ms cpu | auto-exposure ms cpu | fps simgi (wall) | "
+          "fps at 1 core (1/cpu) | camera fps |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for p, size, q, t, fps, _n in rows:
         (sw, sc_), (bw, bc) = t["simgi"], t["bare"]
         print(f"| {p} | {size} | {q} | {sw * 1e3:.1f} ({sc_ * 1e3:.1f}) | {bw * 1e3:.1f} ({bc * 1e3:.1f}) | "
               f"{sw / bw:.2f} ({sc_ / bc:.2f}) | {t['backend'][1] * 1e3:.1f} / {t['sensor'][1] * 1e3:.1f} | "
-              f"{1 / sw:.1f} | {1 / sc_:.1f} | {fps:g} |")
+              f"{t['auto-exposure'][1] * 1e3:.1f} | {1 / sw:.1f} | {1 / sc_:.1f} | {fps:g} |")
     print("\nsimgi = radiance pass (lens rays, LED integrator, one LED per sample) + exact pixel-centre GT pass "
           "(depth, normals, albedo, direct and specular light from every LED), evaluated together (frozen "
           "function after the first frames) + sensor model (Poisson-Gaussian noise in numpy) + specular mask. "
@@ -224,7 +229,8 @@ def main(argv=None) -> int:
           "the load). fps at 1 core = 1 / cpu time: the rate one idle core would give (two idle cores: up to "
           "twice that, the kernels and Embree run on all cores). sensor+mask = `finish_frame` on a stored "
           "backend output (its floor is numpy's Poisson and normal draws: about 50 ns per value, 9 ms for "
-          "250x250x3); backend = simgi - sensor+mask.")
+          "250x250x3); backend = simgi - sensor+mask. auto-exposure = `simgi.exposure.auto_exposure` on the same "
+          "output (`camera.auto_exposure`, off in these scenes, adds it to simgi's time when on).")
     for p, _size, q, t, fps, _n in rows:
         (sw, sc_), (bw, bc) = t["simgi"], t["bare"]
         target(f"overhead over bare mi.render <= {100 * (TARGET_OVERHEAD - 1):.0f} % ({p} {q})",
