@@ -133,6 +133,11 @@ class RatioParams:
     """A pixel is specular where the share ``m_s / lum(I)`` exceeds this (linear luminance of the pixel)."""
     min_specular: float = 0.003
     """... and ``m_s`` exceeds this absolute linear signal (full scale 1)."""
+    min_specular_rel: float = 0.05
+    """... and this fraction of the frame's 99th-percentile linear luminance (0 = no such bound): a highlight
+    is among the brightest light of its frame, however the frame is exposed. Chosen on preview renders of
+    seeds 2 and 3 (not the scoring seeds), where it mainly removes the dark lumen's noise and pale tissue
+    read as neutral (docs/notes.md#specular-detector-tuning)."""
     min_signal: float = 0.01
     """Pixels whose brightest linear channel is below this carry no chromaticity and are never specular."""
     seed_threshold: float = 0.25
@@ -369,6 +374,10 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
     lum = lin @ np.float32([0.0722, 0.7152, 0.2126])  # BGR Rec. 709 luminance
     lum_floor = np.maximum(lum, 1e-6)
     win = max(3, int(round(p.window_frac * min(mn.shape))))
+    floor = p.min_specular
+    if p.min_specular_rel > 0 and ok.any():  # the percentile on every 2nd row and column: 4x cheaper, same level
+        sub = lum[::2, ::2][ok[::2, ::2]]
+        floor = max(floor, p.min_specular_rel * float(np.percentile(sub if sub.size else lum[ok], 99)))
     mask = np.zeros(mn.shape, bool)
     m_s = np.zeros(mn.shape, np.float32)
     share = m_s
@@ -386,7 +395,7 @@ def specular_component(image: np.ndarray, params: RatioParams = RatioParams(),
         share = m_s / lum_floor
         if p.median_px > 1:
             share = cv2.medianBlur(share, int(p.median_px))
-        new = (share > p.rel_threshold) & (m_s > p.min_specular) & ok
+        new = (share > p.rel_threshold) & (m_s > floor) & ok
         if np.array_equal(new, mask):  # converged: a further round would compute exactly this again
             break
         mask = new

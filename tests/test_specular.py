@@ -325,3 +325,24 @@ def test_ratio_on_rendered_frame(naneye_film_frames):
     assert s["f1"] >= tol.SPECULAR_RATIO_RENDER_F1_MIN, s
     assert s["f1"] > s_t["f1"]
     assert detect_specular(off, "ratio").mean() < tol.SPECULAR_RATIO_FILM_OFF_FRAC_MAX
+
+
+def test_ratio_ignores_neutral_light_far_below_the_frames_brightest():
+    """A dark, pale (little chroma) corner reads as neutral light to the ratio alone; the relative floor
+    (``min_specular_rel``: the specular component must reach 5 % of the frame's 99th-percentile luminance)
+    leaves it out and keeps the frame's bright highlights."""
+    from recon.specular import RatioParams, specular_component
+
+    img, gt, _ = synthetic_frame(rng=7)
+    lin = np.clip(img, 0, 1) ** 2.2
+    corner = (slice(0, 60), slice(0, 60))
+    grey = lin[corner].mean(-1, keepdims=True)
+    lin[corner] = 0.02 * (0.5 * lin[corner] / lin[corner].mean() + 0.5 * grey / grey.mean())  # dark, half grey
+    disp = np.ascontiguousarray(lin ** (1 / 2.2), np.float32)
+    gt = gt.copy()
+    gt[corner] = False
+    _, off = specular_component(disp, RatioParams(min_specular_rel=0.0))
+    _, on = specular_component(disp, RatioParams())
+    assert off[corner].mean() > 0.05  # the ratio alone marks the dark pale corner
+    assert on[corner].mean() < 0.25 * off[corner].mean()
+    assert mask_scores(on, gt)["recall"] >= mask_scores(off, gt)["recall"] - 0.05
