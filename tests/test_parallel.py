@@ -388,6 +388,14 @@ def test_dask_cli_cluster_survives_a_worker_killed_from_outside(tmp_path, serial
             assert workers[0].wait(timeout=10) == -signal.SIGKILL
             assert len(client.scheduler_info()["workers"]) == 1
         assert res == serial_run[1] and sorted(calls) == list(range(N_ITEMS))
+        # a worker killed inside an atomic write leaves its temp file (never a partial frame); the next render
+        # into the folder deletes such files (simgi.dataset.output.stale_tmp_files)
+        from simgi.dataset.output import stale_tmp_files
+
+        leftovers = stale_tmp_files(tmp_path / "out")
+        assert len(leftovers) <= 1, leftovers
+        for t in leftovers:
+            t.unlink()
         assert tree(tmp_path / "out") == serial_run[0]
     finally:
         for p in procs:
