@@ -198,22 +198,26 @@ def real_frames() -> list[tuple[str, np.ndarray, np.ndarray]]:
     return out
 
 
-def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: int, spp: int,
-                    duration_s: float = 6.0) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """(label, standardised rgb, mask) of ``n_frames`` frames spread over each seed's sequence of
-    ``duration_s`` seconds."""
-    out = []
+def look_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: int, spp: int, duration_s: float = 6.0):
+    """Yield ``(seed, frame index, bit depth, FrameTruth)`` of ``n_frames`` preview frames spread over each
+    seed's sequence of ``duration_s`` seconds of ``scenes/stomach.toml`` with ``overrides``."""
     for seed in seeds:
         cfg = load_scene(SCENE, [*overrides, f"camera.preset={preset}", f"seed={seed}", f"render.spp={spp}",
                                  "render.quality=preview", f"trajectory.duration_s={duration_s}"])
         seq = Sequence.from_config(cfg)
         r = Renderer(seq)
-        top = (1 << seq.camera.bit_depth) - 1
         for i in np.unique(np.linspace(0, seq.n_frames - 1, n_frames).round().astype(int)):
-            fr = r.render(int(i))
-            rgb8 = np.clip(fr.rgb.astype(np.float64) / top * 255 + 0.5, 0, 255).astype(np.uint8)
-            img, m = standardise(rgb8, fov_mask(*rgb8.shape[:2], overlays=False))
-            out.append((f"{preset} s{seed} f{int(i)}", img * m[..., None].astype(np.uint8), m))
+            yield seed, int(i), seq.camera.bit_depth, r.render(int(i))
+
+
+def rendered_frames(preset: str, overrides: tuple[str, ...], seeds, n_frames: int, spp: int,
+                    duration_s: float = 6.0) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, standardised rgb, mask) of the frames of :func:`look_frames`."""
+    out = []
+    for seed, i, bits, fr in look_frames(preset, overrides, seeds, n_frames, spp, duration_s):
+        rgb8 = np.clip(fr.rgb.astype(np.float64) / ((1 << bits) - 1) * 255 + 0.5, 0, 255).astype(np.uint8)
+        img, m = standardise(rgb8, fov_mask(*rgb8.shape[:2], overlays=False))
+        out.append((f"{preset} s{seed} f{i}", img * m[..., None].astype(np.uint8), m))
     return out
 
 

@@ -25,13 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_realism import LOOKS, SCENE  # noqa: E402
+from bench_realism import LOOKS, look_frames  # noqa: E402
 
 from recon.specular import detect_specular, scores_from_counts  # noqa: E402
-from simgi.config import load_scene  # noqa: E402
 from simgi.io import atomic_write_text  # noqa: E402
-from simgi.render import Renderer  # noqa: E402
-from simgi.sequence import Sequence  # noqa: E402
 
 #: Detectors scored (recon run's default ``turan`` and the better-F1 ``ratio``).
 DETECTORS = ("ratio", "turan")
@@ -45,26 +42,20 @@ def score_look(preset: str, keys: tuple[str, ...], seeds: list[int], n_frames: i
     marked = {d: 0 for d in DETECTORS}
     gt_px = total = 0
     exposures = []
-    for seed in seeds:
-        cfg = load_scene(SCENE, [*keys, f"camera.preset={preset}", f"seed={seed}", f"render.spp={spp}",
-                                 "render.quality=preview", "peristalsis.enabled=false",
-                                 f"trajectory.duration_s={DURATION_S}"])
-        seq = Sequence.from_config(cfg)
-        r = Renderer(seq)
-        top = float((1 << seq.camera.bit_depth) - 1)
-        for i in np.unique(np.linspace(0, seq.n_frames - 1, n_frames).round().astype(int)):
-            fr = r.render(int(i))
-            img = np.ascontiguousarray((fr.rgb.astype(np.float32) / top)[..., ::-1])  # BGR display values
-            gt = fr.specular
-            gt_px += int(gt.sum())
-            total += gt.size
-            exposures.append(fr.exposure)
-            for d in DETECTORS:
-                m = detect_specular(img, d)
-                marked[d] += int(m.sum())
-                counts[d][0] += int((m & gt).sum())
-                counts[d][1] += int((m & ~gt).sum())
-                counts[d][2] += int((~m & gt).sum())
+    for _, _, bits, fr in look_frames(preset, (*keys, "peristalsis.enabled=false"), seeds, n_frames, spp,
+                                      DURATION_S):
+        top = float((1 << bits) - 1)
+        img = np.ascontiguousarray((fr.rgb.astype(np.float32) / top)[..., ::-1])  # BGR display values
+        gt = fr.specular
+        gt_px += int(gt.sum())
+        total += gt.size
+        exposures.append(fr.exposure)
+        for d in DETECTORS:
+            m = detect_specular(img, d)
+            marked[d] += int(m.sum())
+            counts[d][0] += int((m & gt).sum())
+            counts[d][1] += int((m & ~gt).sum())
+            counts[d][2] += int((~m & gt).sum())
     return {"scores": {d: scores_from_counts(*counts[d]) for d in DETECTORS},
             "marked_pct": {d: 100.0 * marked[d] / total for d in DETECTORS},
             "gt_pct": 100.0 * gt_px / total, "exposure": float(np.mean(exposures)), "frames": len(exposures)}

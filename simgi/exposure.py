@@ -23,46 +23,13 @@ import numpy as np
 METER_PX = 64
 #: Halvings of the log-exposure interval: the exposure is then within 2 log(max_gain) / 2^24 in log.
 EXPOSURE_BISECTIONS = 24
-#: Display luma weights (Rec. 709) of R, G, B.
+#: Display luma weights (Rec. 709) of R, G, B (also the specular mask's luminance, simgi.render).
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def meter_stride(height: int, width: int, meter_px: int = METER_PX) -> int:
     """Pixel stride of the metering grid: about ``meter_px`` samples along the longer side (at least 1)."""
     return max(1, int(round(max(int(height), int(width)) / float(meter_px))))
-
-
-def mean_display_luma(signal: np.ndarray, exposure: float, gain: float, gamma: float) -> float:
-    """Mean display luma of ``exposure * signal``.
-
-    Parameters
-    ----------
-    signal : (n, 3) or (h, w, 3) float, the sensor signal at exposure 1 (``V * L``, render units).
-    exposure : float, > 0, the exposure multiplier.
-    gain, gamma : float, the response ``y = clip(gain * s, 0, 1) ** (1 / gamma)``.
-
-    Returns
-    -------
-    float in [0, 1].
-    """
-    y = np.clip(np.asarray(signal, np.float64) * (gain * exposure), 0.0, 1.0) ** (1.0 / gamma)
-    return float((y @ LUMA).mean())
-
-
-def clipped_percent(signal: np.ndarray, exposure: float, gain: float) -> float:
-    """Percentage of pixels whose brightest channel saturates (``gain * exposure * s >= 1``).
-
-    Parameters
-    ----------
-    signal : (n, 3) float, the sensor signal at exposure 1 (``V * L``, render units).
-    exposure : float, > 0.
-    gain : float, the response gain.
-
-    Returns
-    -------
-    float in [0, 100].
-    """
-    return 100.0 * float(np.mean(np.asarray(signal, np.float64).max(-1) * (gain * exposure) >= 1.0))
 
 
 def auto_exposure(radiance: np.ndarray, vignetting: np.ndarray, camera, target: float, max_gain: float,
@@ -132,4 +99,4 @@ def auto_exposure(radiance: np.ndarray, vignetting: np.ndarray, camera, target: 
     return float(np.exp(0.5 * (lo + hi)))
 
 
-__all__ = ["auto_exposure", "clipped_percent", "mean_display_luma", "meter_stride", "METER_PX", "EXPOSURE_BISECTIONS"]
+__all__ = ["auto_exposure", "meter_stride", "LUMA", "METER_PX", "EXPOSURE_BISECTIONS"]

@@ -30,7 +30,7 @@ import numpy as np
 
 from simgi import sensor
 from simgi.camera import CameraModel
-from simgi.exposure import METER_PX, auto_exposure
+from simgi.exposure import LUMA, METER_PX, auto_exposure
 from simgi.material import Material
 from simgi.mitsuba import MitsubaScene, RenderOutput, RenderSettings, VariantReport
 from simgi.rng import stream
@@ -41,7 +41,6 @@ SPECULAR_MASK_FRACTION = 0.25
 #: ... and exceeds this absolute radiance (render units), so that black pixels are never "specular".
 SPECULAR_MIN_RADIANCE = 1e-4
 
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 @dataclass
@@ -74,8 +73,8 @@ def specular_mask(direct: np.ndarray, specular_radiance: np.ndarray,
                   fraction: float = SPECULAR_MASK_FRACTION, min_radiance: float = SPECULAR_MIN_RADIANCE
                   ) -> np.ndarray:
     """The specular-highlight mask: (H, W) bool from the direct radiance and its glossy part, both (H, W, 3)."""
-    ls = np.asarray(specular_radiance, np.float64) @ _LUMA
-    lt = np.asarray(direct, np.float64) @ _LUMA
+    ls = np.asarray(specular_radiance, np.float64) @ LUMA
+    lt = np.asarray(direct, np.float64) @ LUMA
     return (ls > fraction * lt) & (ls > min_radiance)
 
 

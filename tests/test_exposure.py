@@ -9,7 +9,19 @@ import numpy as np
 import pytest
 
 from simgi.camera import preset
-from simgi.exposure import auto_exposure, clipped_percent, mean_display_luma, meter_stride
+from simgi.exposure import LUMA, auto_exposure, meter_stride
+
+
+def mean_display_luma(signal: np.ndarray, exposure: float, gain: float, gamma: float) -> float:
+    """Reference: mean Rec. 709 luma of ``clip(gain * exposure * signal, 0, 1) ** (1 / gamma)``, (..., 3) signal."""
+    y = np.clip(np.asarray(signal, np.float64) * (gain * exposure), 0.0, 1.0) ** (1.0 / gamma)
+    return float((y @ LUMA).mean())
+
+
+def clipped_percent(signal: np.ndarray, exposure: float, gain: float) -> float:
+    """Reference: percentage of the (n, 3) signal's pixels whose brightest channel saturates."""
+    return 100.0 * float(np.mean(np.asarray(signal, np.float64).max(-1) * (gain * exposure) >= 1.0))
+
 
 #: Relative accuracy of the bisection's exposure (24 halvings of a 2 log(16) interval: ~3e-7 in log).
 EXPOSURE_RTOL = 1e-5
