@@ -1,15 +1,16 @@
 """Rendered frames of the default scene against real capsule / endoscope frames, on image statistics.
 
     .venv/bin/python bench/bench_realism.py [--presets naneye voyager potensic] [--seeds 0 1] [--frames 4]
-                                            [--spp 4] [--looks before default tuned+ae] [--no-timing]
+                                            [--spp 4] [--looks before former default] [--no-timing]
 
 Real frames: the 8 crops of ``../shared/data/endoscopy_frames/`` (4 cameras, ex-vivo porcine GI tract).
 Rendered frames: ``scenes/stomach.toml`` at preview quality, for each camera preset, seeds ``--seeds``,
 ``--frames`` frames spread evenly over ``--duration`` seconds of each sequence, the delivered ``rgb/`` image
-(10-bit codes shown as 8 bit), in the looks of :data:`LOOKS`: ``before`` the earlier look through the ``--set`` keys in
-:data:`BEFORE` (the old values of every key the realism change moved); ``default`` the scene as it ships;
-``tuned`` the realism-tuned look, the defaults plus :data:`TUNED` (view, light and material values not yet the
-default, docs/realism.md); ``tuned+ae`` the same with the capsule's auto-exposure on (:data:`AUTO_EXPOSURE`).
+(10-bit codes shown as 8 bit), in the looks of :data:`LOOKS`, each set by explicit ``--set`` keys so that it
+stays reproducible when the scene's defaults move: ``before`` the first look (:data:`BEFORE`: flat facets,
+aliased relief, lumen view); ``former`` the scene as it shipped until the realism-tuned look became the default
+(:data:`FORMER`); ``default`` the scene as it ships; ``tuned`` / ``tuned+ae`` the realism-tuned values as first
+measured (:data:`TUNED`, albedo [0.70, 0.40, 0.45]), without / with auto-exposure (:data:`AUTO_EXPOSURE`).
 
 Every frame is compared inside its circular field of view only: the largest centred circle (radius 0.47 of
 the shorter side), without the real crops' overlay text rows (top 8 %, the bottom 10 % left third where
@@ -64,19 +65,21 @@ REAL_DIR = ROOT.parent / "shared" / "data" / "endoscopy_frames"
 SCENE = ROOT / "scenes" / "stomach.toml"
 #: Common field-of-view diameter (px) every frame is resampled to before the statistics.
 DIAMETER = 288
-#: The earlier look: the old values of every key this change moved.
+#: The scene's look until 2026-12-22: camera down the lumen, bright grey highlights, fixed exposure.
+FORMER = ("trajectory.look=lumen", "material.film_roughness=0.08", "lights.intensity=600",
+          "material.vessel_density=1.0", "material.albedo_mean=[0.75, 0.35, 0.30]", "camera.auto_exposure=false")
+#: The first look: flat facets and relief in the mesh (before issue #15), on top of :data:`FORMER`.
 BEFORE = ("material.shading=flat", "material.bump_mm=0", "anatomy.relief_mm=0.3", "anatomy.rugae_height_mm=3.0",
-          "anatomy.rugae_width_mm=2.5", "trajectory.look=lumen", "material.film_roughness=0.08",
-          "lights.intensity=600", "material.vessel_density=1.0",
-          "material.albedo_mean=[0.75, 0.35, 0.30]")
-#: The realism-tuned view, light and material, held back from the defaults until the downstream methods are
-#: re-tuned on them (docs/realism.md).
+          "anatomy.rugae_width_mm=2.5", *FORMER)
+#: The realism-tuned view, light and material as first measured (docs/realism.md); the default scene has them
+#: with the albedo scaled to the former red, [0.75, 0.43, 0.48].
 TUNED = ("trajectory.look=mixed", "lights.intensity=50", "material.film_roughness=0.05",
          "material.albedo_mean=[0.70, 0.40, 0.45]", "material.vessel_density=0.4")
 #: Auto-exposure on (simgi.exposure), at the scene's default target and clipping limit.
 AUTO_EXPOSURE = ("camera.auto_exposure=true",)
 #: The looks a run can render: their --set keys on top of scenes/stomach.toml.
-LOOKS = {"before": BEFORE, "default": (), "tuned": TUNED, "tuned+ae": TUNED + AUTO_EXPOSURE}
+LOOKS = {"before": BEFORE, "former": FORMER, "default": (), "tuned": (*TUNED, "camera.auto_exposure=false"),
+         "tuned+ae": TUNED + AUTO_EXPOSURE}
 #: Dark lumen: L* below this.
 DARK_L = 20.0
 #: Clipped: every channel at or above this (8 bit).
@@ -278,7 +281,7 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--duration", type=float, default=6.0,
                     help="seconds of sequence the frames are spread over (6 = one swing of the mixed view)")
-    ap.add_argument("--looks", nargs="+", default=["before", "default", "tuned+ae"], choices=list(LOOKS))
+    ap.add_argument("--looks", nargs="+", default=["before", "former", "default"], choices=list(LOOKS))
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="extra scene override for every look but 'before' (tuning; the default run uses none)")
     ap.add_argument("--no-timing", action="store_true")
@@ -318,9 +321,10 @@ def main(argv=None) -> int:
           f"Real: {len(real)} EndoSLAM crops (4 cameras). Rendered: `scenes/stomach.toml`, preview, "
           f"{args.spp} spp, seeds {' '.join(map(str, args.seeds))}, {args.frames} frames spread over "
           f"{args.duration:g} s of each sequence (`trajectory.duration_s`; 6 s = one swing of the mixed view), the "
-          "delivered rgb. `before` = the earlier look (`--set " + " ".join(BEFORE) + "`); `default` = the scene "
-          "as it ships; `tuned` = `--set " + " ".join(TUNED) + "`; `tuned+ae` = the same and `"
-          + " ".join(AUTO_EXPOSURE) + "`. "
+          "delivered rgb. `before` = the first look (`--set " + " ".join(BEFORE) + "`); `former` = the scene as "
+          "it shipped until 2026-12-22 (`--set " + " ".join(FORMER) + "`); `default` = the scene as it ships "
+          "(the realism-tuned look); `tuned+ae` = the tuned look as first measured (`--set " + " ".join(TUNED)
+          + " " + " ".join(AUTO_EXPOSURE) + "`). "
           "Ranges over frames (min - max). Target: each rendered range inside the real range "
           "(in / overlaps / out). Definitions in the script's docstring.", ""]
     head = "| statistic | real | " + " | ".join(f"{p} {lk}" for p in args.presets for lk in args.looks) + " |"

@@ -23,8 +23,10 @@ SFS_SOLVERS = ("superlu", "cg")
 DETECTORS = ("turan", "ratio", "arnold")
 CHANNELS = {"R": 0, "G": 1, "B": 2}
 #: Mean linear diffuse albedo (R, G, B) of gastric mucosa assumed by near-light SfS when none is given: the
-#: value simgi's tissue model renders by default. It is a prior of the method, not read from the dataset.
-MUCOSA_ALBEDO = (0.75, 0.35, 0.30)
+#: default scene's (``scenes/stomach.toml``, the colour of real frames). The open patch and simgi's built-in
+#: defaults render the former (0.75, 0.35, 0.30): the same red, the channel SfS uses by default. It is a prior
+#: of the method, not read from the dataset.
+MUCOSA_ALBEDO = (0.75, 0.43, 0.48)
 
 
 @dataclass(frozen=True)

@@ -96,7 +96,7 @@ def exposed_datasets(tmp_path_factory, fast_variant):
     keys = ["render.spp=4", "trajectory.look=mixed", "lights.intensity=50", "peristalsis.enabled=false",
             f"render.variant={fast_variant}"]
     out = {}
-    for name, extra in (("auto", ["camera.auto_exposure=true"]), ("fixed", [])):
+    for name, extra in (("auto", ["camera.auto_exposure=true"]), ("fixed", ["camera.auto_exposure=false"])):
         cfg = load_scene("scenes/stomach.toml", keys + extra)
         render_dataset(cfg, root / name, frames=2, quiet=True)
         out[name] = root / name

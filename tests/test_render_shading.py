@@ -15,6 +15,7 @@ from simgi.camera import preset
 from simgi.material import Material
 from simgi.mitsuba import available_variants
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
+from tests.looks import FORMER_LOOK
 from tests.test_render_geometry import check_geometry, look_at
 from tests.tolerances import (
     BUMP_NORMAL_DEG,
@@ -171,10 +172,11 @@ def _same_normal_share(normals: np.ndarray, mask: np.ndarray) -> tuple[float, in
 
 @pytest.mark.parametrize("variant", JIT)
 def test_specular_masks_are_not_made_of_facets(variant):
-    """The default stomach view (NanEye, the specular test frame's seeds): inside the ground-truth specular
-    mask, neighbouring pixels of a flat-shaded render share one normal (the mask is a set of whole facets,
-    the parallel bars of the earlier look); with the default smooth normals and bump map they (almost) never
-    do, so a highlight follows the smooth surface, not the triangles."""
+    """The stomach's lumen view (NanEye, the specular test frame's seeds and former look, tests.looks.FORMER_LOOK:
+    2 % of the frame specular, where the default near-wall look's compact highlights hold 0.5 %): inside the
+    ground-truth specular mask, neighbouring pixels of a flat-shaded render share one normal (the mask is a
+    set of whole facets, the parallel bars of the earlier look); with the default smooth normals and bump map
+    they (almost) never do, so a highlight follows the smooth surface, not the triangles."""
     from simgi.config import load_scene
     from simgi.render import Renderer
     from simgi.sequence import Sequence
@@ -182,7 +184,8 @@ def test_specular_masks_are_not_made_of_facets(variant):
     share = {}
     for look in (["material.shading=flat", "material.bump_mm=0"], []):
         cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "seed=7", "anatomy.seed=5",
-                                                 "peristalsis.enabled=false", f"render.variant={variant}", *look])
+                                                 "peristalsis.enabled=false", f"render.variant={variant}",
+                                                 *FORMER_LOOK, *look])
         fr = Renderer(Sequence.from_config(cfg, frames=1)).render(0)
         assert fr.specular.mean() > 0.01  # highlights to judge
         share["flat" if look else "default"], n = _same_normal_share(fr.normals, fr.specular)

@@ -19,6 +19,7 @@ from recon.specular import (
     scores_from_counts,
 )
 from tests import tolerances as tol
+from tests.looks import FORMER_LOOK
 
 #: A pixel is specular in the synthetic ground truth where the specular term exceeds this (linear).
 SPEC_GT_LEVEL = 0.1
@@ -296,8 +297,10 @@ def test_ratio_finds_nothing_without_highlights():
 
 @pytest.fixture(scope="module")
 def naneye_film_frames(fast_variant):
-    """A NanEye preview frame of the stomach (anatomy seed 5, seed 7: neither tuning nor scoring data),
-    film on and film off. Returns [(display BGR (h, w, 3) float32, gt mask (h, w) bool)] for on, off."""
+    """A NanEye preview frame of the stomach (anatomy seed 5, seed 7: neither tuning nor scoring data) in the
+    former look (a lumen view with ample highlights: tests.looks.FORMER_LOOK; the detectors on the default look
+    are measured in bench/results/specular_looks.md), film on and film off. Returns [(display BGR (h, w, 3)
+    float32, gt mask (h, w) bool)] for on, off."""
     from simgi.config import load_scene
     from simgi.render import Renderer
     from simgi.sequence import Sequence
@@ -307,7 +310,7 @@ def naneye_film_frames(fast_variant):
     for film in ("true", "false"):
         cfg = load_scene("scenes/stomach.toml", ["render.spp=4", "seed=7", "anatomy.seed=5",
                                                  "peristalsis.enabled=false", f"material.film={film}",
-                                                 f"render.variant={variant}"])
+                                                 f"render.variant={variant}", *FORMER_LOOK])
         fr = Renderer(Sequence.from_config(cfg, frames=1)).render(0)
         img = (fr.rgb.astype(np.float32) / 1023.0)[..., ::-1]
         out.append((np.ascontiguousarray(img), fr.specular))
