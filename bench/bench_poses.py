@@ -8,7 +8,9 @@ estimated path (near-light SfS, structure from motion with pycolmap, metric scal
 same depth maps fused along the TRUE path (an oracle row: ``depth_dir`` = the first run's depth, ``poses="gt"``),
 both scored by ``recon.evaluate``. Reported: registered frames, ATE after Sim(3) and SE(3) (mm, % of the true
 path length), RPE, metric scale error and spread, map RMS with the estimated path over the oracle's, and the
-SfM time per frame beside the camera's frame interval. Rows finished earlier are reused (``--fresh`` reruns).
+SfM time per frame beside the camera's frame interval. A row finished earlier (``bench/_work/poses/rows.json``,
+else the committed ``poses.json``) is reused when its scene's hash is the current one (``--fresh`` reruns the
+selected rows); rows of presets and scenes not selected are kept, each with the date it was measured.
 Writes ``bench/results/poses.md`` and ``bench/results/poses.json``.
 """
 
@@ -58,7 +60,10 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
                                    out / "oracle")
     p = est.get("path") or {}
     t = est.get("timings") or {}
+    import datetime as dt
+
     return {"preset": preset, "scene": scene, "features": features, "frames": frames, "fps": fps,
+            "config_hash": cfg.hash(), "measured": dt.date.today().isoformat(),
             "frame_interval_ms": 1000.0 / fps, "render_s": t_render, "error": est.get("error"),
             "registered": p.get("registered"), "of": p.get("of"), "registered_pct": p.get("registered_pct"),
             "ate_sim3_mm": p.get("ate_sim3_mm"), "ate_sim3_pct": p.get("ate_sim3_pct"),
@@ -72,6 +77,13 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
             "sfm_ms_per_frame": 1000.0 * t.get("sfm_s", float("nan")) / frames,
             "sfs_ms_per_frame": 1000.0 * t.get("sfs_s", float("nan")) / frames,
             "left_out": est.get("left_out")}
+
+
+def current_hash(preset: str, scene: str) -> str:
+    """The hash of the scene a row of (preset, scene) renders now (seed 0, the validation's settings)."""
+    from recon.validate.plan import Plan, scene_config
+
+    return scene_config(scene, preset, 0, Plan(cameras=(preset,), repeats=1)).hash()
 
 
 def _f(v, fmt=".2f") -> str:
@@ -92,8 +104,8 @@ def table(rows: list[dict], note: str = "") -> str:
            "oracle's.", "",
            "| camera | scene | features | registered | path mm | ATE Sim(3) mm (%) | ATE SE(3) mm (%) | RPE mm / deg "
            "| scale error % (spread) | map RMS mm: estimated / true path (ratio) | SfM ms per frame (interval) "
-           "| targets met |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| targets met | measured |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         met = []
         if r.get("registered_pct") is not None:
@@ -113,7 +125,8 @@ def table(rows: list[dict], note: str = "") -> str:
             f"| {_f(r.get('scale_error_pct'), '+.2f')} ({_f(r.get('scale_spread'), '.3f')}) "
             f"| {_f(r.get('map_rms_mm_est'), '.3f')} / {_f(r.get('map_rms_mm_oracle'), '.3f')} "
             f"({_f(r.get('map_ratio'), '.3f')}) "
-            f"| {_f(r.get('sfm_ms_per_frame'), '.0f')} ({_f(r.get('frame_interval_ms'), '.1f')}) | {ok} |")
+            f"| {_f(r.get('sfm_ms_per_frame'), '.0f')} ({_f(r.get('frame_interval_ms'), '.1f')}) | {ok} "
+            f"| {r.get('measured', 'before 2026-12-22')} |")
     out += ["", "Scale spread: median absolute deviation of log(SfS depth / SfM depth) over the triangulated points. "
             "SfM time is wall time on this machine's cores (all threads), rendering excluded."]
     if note:
@@ -134,17 +147,21 @@ def main(argv=None) -> int:
     work = WORK / "poses"
     work.mkdir(parents=True, exist_ok=True)
     saved = work / "rows.json"
-    rows = [] if a.fresh or not saved.exists() else json.loads(saved.read_text())
+    committed = Path(a.out).with_suffix(".json")
+    rows = json.loads((saved if saved.exists() else committed).read_text()) if \
+        saved.exists() or committed.exists() else []
     feats = ("raw", "undistorted") if a.features == "both" else tuple(a.features.split(","))
     for preset in a.presets.split(","):
         for scene in a.scenes.split(","):
+            h = current_hash(preset, scene)
             for feat in feats:
                 key = (preset, scene, feat, a.frames)
-                if any((r["preset"], r["scene"], r["features"], r["frames"]) == key for r in rows):
+                same = [r for r in rows if (r["preset"], r["scene"], r["features"], r["frames"]) == key]
+                if same and not a.fresh and all(r.get("config_hash") == h for r in same):
                     continue
                 print(f"[poses] {preset} {scene} {feat} {a.frames} frames ...", flush=True)
                 row = one_row(preset, scene, a.frames, feat, work)
-                rows.append(row)
+                rows = [r for r in rows if r not in same] + [row]
                 atomic_write_text(saved, json_text(rows))
                 print(f"[poses] {row}", flush=True)
     order = {name: k for k, name in enumerate(("naneye", "voyager", "potensic", "open", "closed"))}

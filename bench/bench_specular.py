@@ -48,23 +48,21 @@ _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def ensure_rendered(preset: str, out: Path, quiet: bool = False) -> Path:
-    """Render the scoring sequence of ``preset`` into ``out`` unless a complete dataset is already there
-    (an interrupted one is resumed)."""
-    import simgi.dataset as sds
-    from simgi.errors import UserError
-
-    try:
-        sds.open(out)
-        return out
-    except (UserError, ValueError):  # not there yet (DatasetError) or unreadable: render it
-        pass
+    """Render the scoring sequence of ``preset`` into ``out``: a dataset already there is resumed (nothing
+    re-rendered when complete), and rendered afresh when ``simgi render --resume`` refuses it (the scene's
+    defaults changed since, or it is unreadable)."""
     frames, spp = SCORING[preset]
-    again = ["--resume"] if (out / "manifest.json").exists() else ["--force"]
     cmd = [str(ROOT / ".venv/bin/simgi"), "render", str(ROOT / "scenes/stomach.toml"), "-o", str(out),
            "--camera", preset, "--quality", "production", "--frames", str(frames), "--spp", str(spp),
-           "--seed", str(SCORING_SEED)] + again + (["-q"] if quiet else [])
+           "--seed", str(SCORING_SEED)] + (["-q"] if quiet else [])
+    if (out / "manifest.json").exists():
+        r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
+        if r.returncode == 0:
+            return out
+        print(f"{out}: not resumable ({r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}); "
+              "rendering afresh", file=sys.stderr)
     print(f"rendering {out} ({' '.join(cmd[1:])})", file=sys.stderr)
-    subprocess.run(cmd, check=True)
+    subprocess.run(cmd + ["--force"], check=True)
     return out
 
 

@@ -1,10 +1,11 @@
-"""The specular detectors on each look of bench_realism.py: what the realism-tuned view and auto-exposure do to them.
+"""The specular detectors on each look of bench_realism.py: what the realism-tuned look does to them.
 
-    .venv/bin/python bench/compare_specular_looks.py [--presets naneye] [--looks default tuned tuned+ae]
+    .venv/bin/python bench/compare_specular_looks.py [--presets naneye] [--looks former default tuned+ae]
                                                      [--seeds 0 1] [--frames 4] [--spp 4]
 
-For each preset and look (:data:`bench_realism.LOOKS`: the scene as it ships, the realism-tuned view, light and
-material, and the same with auto-exposure), ``--frames`` frames spread over a 6 s sequence of
+For each preset and look (:data:`bench_realism.LOOKS`: ``former`` the lumen view the scene had until
+2026-12-22, ``default`` the scene as it ships, the realism-tuned look; ``tuned`` / ``tuned+ae`` that look as
+first measured, without / with auto-exposure), ``--frames`` frames spread over a 6 s sequence of
 ``scenes/stomach.toml`` per seed (peristalsis off, preview quality) are rendered in memory; each detector of
 :mod:`recon.specular` (defaults, tuned on other renders) runs on the delivered image and is scored against the
 renderer's mask. Pixel counts are summed over the frames before precision, recall and F1. Also reported: the
@@ -64,7 +65,7 @@ def score_look(preset: str, keys: tuple[str, ...], seeds: list[int], n_frames: i
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["naneye"])
-    ap.add_argument("--looks", nargs="+", default=["default", "tuned", "tuned+ae"], choices=list(LOOKS))
+    ap.add_argument("--looks", nargs="+", default=["former", "default"], choices=list(LOOKS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     ap.add_argument("--frames", type=int, default=4, help="frames per sequence, spread over it")
     ap.add_argument("--spp", type=int, default=4)

@@ -10,8 +10,8 @@ times out is reported in the file, with the end of its stderr, and the other scr
 status is then 1.
 
 Targets: a script states one by printing a line ``<!-- target {"target": ..., "measured": ..., "met":
-true/false/null, "note": ..., "data": {...}, "value": x, "limit": y} -->`` (an HTML comment, removed from its
-section here; ``value`` and ``limit``, optional, give the "missed by" column: ``value / limit``, or ``limit /
+true/false/null, "note": ..., "data": {...}, "value": x, "limit": y} -->`` (an HTML comment, kept in its
+section, where it is invisible, so that ``--merge`` can read it back; ``value`` and ``limit``, optional, give the "missed by" column: ``value / limit``, or ``limit /
 value`` with ``"higher_is_better": true``).
 Targets that need two scripts or scripts that print no such line are derived here from their markdown:
 preprocessing + SfS per frame against the frame interval (bench_preprocess.py's chain + bench_sfs.py's
@@ -23,6 +23,7 @@ Usage::
     python bench/run.py                    # all scripts -> bench/results.md
     python bench/run.py parallel render    # only bench_parallel.py and bench_render.py
     python bench/run.py --merge stitch     # rerun bench_stitch.py; the others from their last saved runs
+                                           # (or, without one, from the results file as it is)
     python bench/run.py --saved-only       # rewrite results.md from the saved runs of every script
     python bench/run.py --list
 """
@@ -126,6 +127,49 @@ def load_outcome(name: str, saved_dir: Path) -> Outcome | None:
     except (OSError, ValueError, TypeError):
         return None
     o.saved = when
+    return o
+
+
+_SHORT_RE = re.compile(r"^([0-9.]+)x (the limit|short)$")
+
+
+def outcome_from_results(name: str, text: str) -> Outcome | None:
+    """Script ``name``'s outcome as an earlier results.md ``text`` shows it, or None when it is not there.
+
+    For ``--merge`` where the script's saved run is missing (a fresh checkout has no ``bench/_work``): its
+    section (which keeps the script's target lines, HTML comments, so the targets are exact) and its row of the
+    Scripts table are taken as they were, so a partial rerun never drops finished results. A file written
+    before sections kept their target lines gives them from its Targets table instead (verdict and "missed
+    by" kept; the data of derived targets, such as the preprocessing chain's, is lost).
+    """
+    row = next((r for r in _md_rows(text, "script") if r.get("script") == name), None)
+    head = f"## {name}"
+    lines = text.splitlines()
+    if row is None or head not in lines:
+        return None
+    start = lines.index(head) + 1
+    end = next((k for k in range(start, len(lines)) if re.match(r"^## bench_\S+\.py$", lines[k])), len(lines))
+    body = [ln for ln in lines[start:end] if ln.strip() != "_(no output on stdout)_"]
+    stated = any(TARGET_RE.match(ln) for ln in body)  # the section keeps its target lines (invisible comments)
+    for t in [] if stated else _md_rows(text, "target"):  # an older file: from the Targets table
+        if t.get("source") != name:
+            continue
+        met = {"yes": True, "**NO**": False}.get(t.get("met?", ""))
+        d = {"target": t.get("target", ""), "measured": t.get("measured", ""), "met": met, "note": t.get("note", "")}
+        m = _SHORT_RE.match(t.get("missed by", ""))
+        if m and m.group(2) == "the limit":
+            d.update(value=float(m.group(1)), limit=1.0)
+        elif m:
+            d.update(value=1.0, limit=float(m.group(1)), higher_is_better=True)
+        body.append(f"<!-- target {json.dumps(d)} -->")
+    status = row.get("status", "?")
+    m = re.match(r"^(.*) \(saved run of (.*)\)$", status)
+    o = Outcome(name=name, status=m.group(1) if m else status, wall_s=_float(row.get("wall time (s)", "")) or 0.0,
+                stdout="\n".join(body).strip() + "\n", stderr="", peak_rss_mib=_float(row.get("peak memory (MiB)", "")))
+    loads = row.get("load (1 min) start / end", "").split(" / ")
+    if len(loads) == 2:
+        o.load_start, o.load_end = _float(loads[0]), _float(loads[1])
+    o.saved = m.group(2) if m else "the earlier results.md"
     return o
 
 
@@ -487,7 +531,9 @@ def render_results(info: list[tuple[str, str]], outcomes: list[Outcome], results
         out.append("| (none found) | | | |")
     for o in outcomes:
         out += ["", f"## {o.name}", ""]
-        body = parsed[o.name][1].strip()
+        # the target lines stay in the section (invisible HTML comments): a later --merge without the saved
+        # run reads them back exactly (outcome_from_results)
+        body = o.stdout.strip() if parsed[o.name][1].strip() else ""
         out.append(body if body else "_(no output on stdout)_")
         if not o.ok:
             tail = "\n".join(o.stderr.rstrip().splitlines()[-STDERR_TAIL_LINES:])
@@ -508,7 +554,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-variant-probe", action="store_true",
                     help="do not start Mitsuba to find the variant simgi would use")
     ap.add_argument("--merge", action="store_true",
-                    help="scripts not run this time enter results.md from their last saved run (bench/_work/outcomes)")
+                    help="scripts not run this time enter results.md from their last saved run (bench/_work/outcomes; "
+                         "without one, as the results file shows them)")
     ap.add_argument("--saved-only", action="store_true",
                     help="run nothing: write results.md from every script's last saved run (implies --merge)")
     ap.add_argument("--list", action="store_true", help="list the scripts that would run, and exit")
@@ -543,8 +590,12 @@ def main(argv: list[str] | None = None) -> int:
         save_outcome(o, args.saved_dir, _dt.datetime.now().strftime("%Y-%m-%d %H:%M"))
     if args.merge:
         ran = {o.name for o in outcomes}
+        earlier = output.read_text() if output.exists() else ""
         for path in discover(args.bench_dir, []):
-            if path.name not in ran and (old := load_outcome(path.name, args.saved_dir)) is not None:
+            if path.name in ran:
+                continue
+            old = load_outcome(path.name, args.saved_dir) or outcome_from_results(path.name, earlier)
+            if old is not None:
                 say(f"bench: {path.name}: from its saved run ({old.label})")
                 outcomes.append(old)
         outcomes.sort(key=lambda o: o.name)

@@ -7,15 +7,19 @@ true poses, the command's defaults) and scores it with ``recon evaluate`` (per-f
 the mean true depth; the fused map's RMS distance to the true mesh after a rigid ICP, mm). The drop from the
 baseline row is that factor's share. Departures: the specular film (highlights masked and inpainted), sensor
 noise, vignetting (corrected with the calibrated field: residual only), the albedo texture (SfS assumes the
-channel's mean albedo everywhere), and the solver's working resolution (``--max-side``).
+channel's mean albedo everywhere), and the solver's working resolution (``--max-side``). A last row renders
+the former look of the scene (the lumen view at a fixed exposure, before 2026-12-22) for comparison. Where the
+error sits: the share of the squared depth error from the far lumen (pixels deeper than twice the frame's
+median true depth) and the depth RMS without them.
 
 Usage::
 
     .venv/bin/python bench/sfs_error_budget.py [--frames 20] [--out bench/_work/sfs_budget]
         [--md bench/results/sfs_error_budget.md]
 
-Prints a markdown table; with ``--md`` also writes it (atomically). Datasets and runs are kept under
-``--out`` and reused when present (rerun after an interruption continues).
+Prints a markdown table; with ``--md`` also writes it (atomically). Datasets (keyed by their scene's hash, as
+``recon validate``'s cache) and runs are kept under ``--out`` and reused when present (rerun after an
+interruption continues; a changed scene default renders afresh).
 """
 
 from __future__ import annotations
@@ -30,6 +34,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import numpy as np  # noqa: E402
+
+from recon.evaluate import read_depth_png  # noqa: E402
+from recon.validate.cache import ensure_rendered  # noqa: E402
+from simgi.config import load_scene  # noqa: E402
+from simgi.dataset import open as open_dataset  # noqa: E402
 from simgi.io import atomic_write_text  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -44,7 +54,13 @@ ROWS = (
     ("- albedo texture (uniform albedo)", ("material.albedo_variation=0", "material.vessel_density=0"), ()),
     ("ideal: all four removed", IDEAL, ()),
     ("ideal, solver at 128 px (default 64)", IDEAL, ("--max-side", "128")),
+    ("former look (lumen view, fixed exposure)", ("trajectory.look=lumen", "material.film_roughness=0.08",
+                                                  "lights.intensity=600", "material.vessel_density=1.0",
+                                                  "material.albedo_mean=[0.75, 0.35, 0.30]",
+                                                  "camera.auto_exposure=false"), ()),
 )
+#: Far lumen: true depth above this multiple of the frame's median true depth.
+FAR_FACTOR = 2.0
 
 
 def _run(cmd: list[str]) -> None:
@@ -56,13 +72,9 @@ def _run(cmd: list[str]) -> None:
 def measure(label: str, overrides, run_opts, frames: int, out: Path) -> dict:
     """Render (if absent), reconstruct (if absent) and score one row; returns its figures."""
     tag = "".join(c if c.isalnum() else "_" for c in label)[:60]
-    ds, run = out / f"ds-{'_'.join(overrides) or 'base'}"[:200], out / f"run-{tag}"
-    sets = ["--set", "peristalsis.enabled=false"]
-    for o in overrides:
-        sets += ["--set", o]
-    if not (ds / "manifest.json").exists():
-        _run([str(BIN / "simgi"), "render", "scenes/stomach.toml", "-o", str(ds), "--frames", str(frames),
-              "--force", "--quiet", *sets])
+    cfg = load_scene(REPO / "scenes" / "stomach.toml", ["peristalsis.enabled=false", *overrides])
+    ds, _ = ensure_rendered(cfg, frames, out / "datasets")
+    run = out / f"run-{ds.name}-{tag}"
     metrics = run / "scores.json"
     if not metrics.exists():
         # the true poses (an oracle input) keep the map column about the depth alone, as in earlier budgets
@@ -71,7 +83,31 @@ def measure(label: str, overrides, run_opts, frames: int, out: Path) -> dict:
     m = json.loads(metrics.read_text())
     d, mp = m.get("depth") or {}, m.get("map") or {}
     return {"label": label, "depth_pct": d.get("mean_rms_pct"), "depth_mm": d.get("mean_rms_mm"),
-            "map_mm": mp.get("rms_mm"), "map_pct": mp.get("rms_pct")}
+            "map_mm": mp.get("rms_mm"), "map_pct": mp.get("rms_pct"), **far_lumen(ds, run)}
+
+
+def far_lumen(ds_dir: Path, run: Path) -> dict:
+    """Over the frames of a run: the share of the squared depth error from far-lumen pixels (true depth above
+    FAR_FACTOR x the frame's median) and the mean per-frame depth RMS without them (% of their mean true
+    depth, as the depth column)."""
+    ds = open_dataset(ds_dir, verify_checksums=False)
+    sq_far = sq_all = 0.0
+    near_pct = []
+    for f in range(len(ds)):
+        path = run / "depth" / f"{f:06d}.png"
+        if not path.exists():
+            continue
+        gt, est = ds.frame(f).depth, read_depth_png(path)
+        ok = (gt > 0) & (est > 0)
+        if not ok.any():
+            continue
+        e2 = (est - gt) ** 2
+        far = ok & (gt > FAR_FACTOR * np.median(gt[ok]))
+        near = ok & ~far
+        sq_far, sq_all = sq_far + e2[far].sum(), sq_all + e2[ok].sum()
+        near_pct.append(100 * np.sqrt(e2[near].mean()) / gt[near].mean())
+    return {"far_share": sq_far / sq_all if sq_all else float("nan"),
+            "near_pct": float(np.mean(near_pct)) if near_pct else float("nan")}
 
 
 def table(rows: list[dict], frames: int) -> str:
@@ -79,15 +115,17 @@ def table(rows: list[dict], frames: int) -> str:
     out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {frames} frames, "
            f"{_dt.date.today().isoformat()})", "",
            "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm "
+           "| far lumen's share of the squared error | depth RMS % without the far lumen "
            "| map RMS mm (rigid ICP, true poses: oracle) |",
-           "|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['label']} | {r['depth_pct']:.2f} | {r['depth_pct'] - base:+.2f} | {r['depth_mm']:.2f} | "
-                   f"{r['map_mm']:.2f} |")
+                   f"{r['far_share']:.2f} | {r['near_pct']:.2f} | {r['map_mm']:.2f} |")
     out += ["", "Each row removes one departure from near-light SfS's assumptions (scene overrides in "
             "bench/sfs_error_budget.py); depth RMS is the mean over frames of the per-frame RMS, % of the mean "
             "true depth, with no scale fit. What remains in the ideal rows is the solver's own error: its "
-            "smoothness prior across occluding rugae and depth edges, and the working resolution.", ""]
+            "smoothness prior across occluding rugae and depth edges, and the working resolution. Far lumen: "
+            f"true depth above {FAR_FACTOR:g} x the frame's median true depth.", ""]
     return "\n".join(out)
 
 

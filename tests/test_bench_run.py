@@ -62,7 +62,8 @@ def test_targets_table_from_stated_and_derived_figures(tmp_path):
     assert _row(text, "overhead over bare mi.render <= 10 % (naneye preview)")[1:4] == ["+50 % cpu", "**NO**",
                                                                                        "1.36x the limit"]
     assert _row(text, "naneye preview faster than the camera")[2:4] == ["**NO**", "4.00x short"]
-    assert "<!-- target" not in text
+    # the target lines stay in their sections as whole HTML comments (invisible; --merge reads them back)
+    assert all(ln.startswith("<!-- target {") for ln in text.splitlines() if "<!-- target" in ln)
     assert "| chain | 10.0 |" in text
     # preprocessing + SfS: SfS measured at the preset's size -> verdict; elsewhere a lower bound: only 'missed'
     nan = _row(text, "preprocessing + SfS within the frame interval (naneye")
@@ -126,6 +127,36 @@ def test_merge_takes_scripts_not_run_from_their_saved_runs(tmp_path):
     (bench / "bench_b.py").write_text("raise SystemExit('must not run')\n")
     p, text = _run(bench, out, "--saved-only")
     assert p.returncode == 0 and "| a | 1 |" in text and "| b | 3 |" in text and "must not run" not in text
+
+
+def test_merge_without_saved_runs_keeps_the_results_file_as_it_was(tmp_path):
+    """On a fresh checkout (no bench/_work) --merge takes each script not rerun from results.md itself: its
+    section, its Scripts row and its targets, with the verdict and the factor it missed by."""
+    import shutil
+
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    (bench / "bench_a.py").write_text(_script([
+        "## A table", "", "| a | 1 |",
+        _target(target="a fast", measured="3 s", met=False, note="n", value=3.0, limit=2.0),
+        _target(target="a rate", measured="5 fps", met=False, value=5.0, limit=20.0, higher_is_better=True),
+        _target(target="a ok", measured="1", met=True)]))
+    (bench / "bench_b.py").write_text(_script(["| b | 2 |"]))
+    out = tmp_path / "results.md"
+    p, first = _run(bench, out)
+    assert p.returncode == 0
+    shutil.rmtree(bench / "_work")
+    (bench / "bench_b.py").write_text(_script(["| b | 3 |"]))
+    p, text = _run(bench, out, "b", "--merge")
+    assert p.returncode == 0, p.stderr
+    assert "## A table" in text and "| a | 1 |" in text and "| b | 3 |" in text and "| b | 2 |" not in text
+    assert _row(text, "a fast")[2:4] == ["**NO**", "1.50x the limit"]
+    assert _row(text, "a rate")[2:4] == ["**NO**", "4.00x short"]
+    assert _row(text, "a ok")[2] == "yes"
+    assert _row(text, "bench_a.py")[1].startswith("ok (saved run of ")
+    assert "1 met, 2 missed" in text
+    p, again = _run(bench, out, "b", "--merge")  # and again: nothing lost or doubled
+    assert again.count("| a fast |") == 1 and again.count("## bench_a.py") == 1
 
 
 def test_stitch_target_from_committed_results_when_not_run(tmp_path):
