@@ -303,7 +303,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
                                smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,
                                max_side=cfg.max_side, robust=True, interreflections=inter,
-                               z_init=prev_z if warm else None, solver=cfg.sfs_solver,
+                               z_init=prev_z if warm else None, solver=cfg.sfs_solver, depth_bound=cfg.depth_bound,
                                **({"refine_iter": cfg.warm_iterations} if warm else {}))
             since_restart = since_restart + 1 if warm else 1
             info["warm_start"] = bool(warm)

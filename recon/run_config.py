@@ -70,6 +70,9 @@ class RunConfig:
     afresh). Consecutive capsule frames overlap by 90 % or more, so the previous depth is a close start."""
     warm_iterations: int = 2
     """Levenberg-Marquardt iterations of a warm-started frame (and as many of its robust refinement)."""
+    depth_bound: float | None = None
+    """Near-light SfS depth clipped to this multiple of each pixel's photometric upper bound (its
+    fronto-parallel closed form: :data:`recon.sfs.near_light.DEPTH_BOUND_FACTOR`); None: no bound."""
     anchors: bool = False
     """Metric per-frame depth (near-light SfS or ``depth_dir``) multiplied by a smooth field fitted to the
     estimated camera path's triangulated points in and near each frame (:mod:`recon.sfs.anchors`); only where
@@ -147,6 +150,8 @@ def check_config(cfg: RunConfig) -> None:
         raise ValueError(f"sfs_solver {cfg.sfs_solver!r}: expected one of {', '.join(SFS_SOLVERS)}")
     if not (isinstance(cfg.warm_start, int) and cfg.warm_start >= 0):
         raise ValueError(f"warm_start {cfg.warm_start!r}: expected an integer >= 0 (0: no warm start)")
+    if cfg.depth_bound is not None and not (isinstance(cfg.depth_bound, (int, float)) and cfg.depth_bound >= 1):
+        raise ValueError(f"depth_bound {cfg.depth_bound!r}: expected None or a number >= 1")
     if not (isinstance(cfg.warm_iterations, int) and cfg.warm_iterations >= 1):
         raise ValueError(f"warm_iterations {cfg.warm_iterations!r}: expected an integer >= 1")
     if cfg.smoothness is not None and not (np.isfinite(cfg.smoothness) and cfg.smoothness >= 0):

@@ -366,3 +366,36 @@ def test_own_conjugate_gradients_match_scipy():
     b = np.random.default_rng(1).normal(size=n)
     x_ref, _ = splinalg.cg(A, b, M=sparse.diags(1.0 / A.diagonal()), rtol=1e-6, maxiter=500)
     np.testing.assert_allclose(_pcg(A, b, 1e-6, 500), x_ref, rtol=1e-10, atol=1e-12)
+
+
+def _lumen_view():
+    """A near wall on the left and a far, grazing wall on the right (a view into the lumen), exact radiance
+    under the LED ring."""
+    rays = pinhole_rays(64, 40.0)
+    n1 = np.array([0.5, 0.0, -1.0]) / np.linalg.norm([0.5, 0.0, -1.0])
+    n2 = np.array([-0.95, 0.0, -0.3]) / np.linalg.norm([-0.95, 0.0, -0.3])
+    (z1, N1), (z2, N2) = plane(rays, n1, np.array([0.0, 0.0, 15.0])), plane(rays, n2, np.array([0.0, 0.0, 70.0]))
+    right = rays[..., 0] > 0.1
+    z, N = np.where(right, z2, z1), np.where(right[..., None], N2, N1)
+    return rays, z, exact_radiance(z, N, rays, RING)
+
+
+def test_photometric_depth_bound_holds_and_only_clips_runaways():
+    """The fronto-parallel closed form bounds the true depth of a Lambertian surface under the ring (every
+    cosine <= 1); on exact images the bounded solve is the unbounded one, and a solve started from a depth
+    run off to hundreds of mm (as the dark far lumen does on rendered frames) comes back under the bound."""
+    from recon.sfs.near_light import DEPTH_BOUND_FACTOR
+
+    rays, z, L = _lumen_view()
+    z0 = fronto_parallel_depth(L, rays, len(RING), I0, MU, RHO)
+    assert np.nanmax(z / z0) <= 1.0  # the bound holds on the exact image
+    free = near_light_sfs(L, rays, RING, I0, MU, RHO)
+    bounded = near_light_sfs(L, rays, RING, I0, MU, RHO, depth_bound=DEPTH_BOUND_FACTOR)
+    np.testing.assert_array_equal(bounded, free)  # it never binds where the solve is sound
+    runaway = np.where(rays[..., 0] > 0.3, 600.0, z)  # a warm start with a run-off far region
+    free = near_light_sfs(L, rays, RING, I0, MU, RHO, z_init=runaway, refine_iter=1)
+    bounded = near_light_sfs(L, rays, RING, I0, MU, RHO, z_init=runaway, refine_iter=1,
+                             depth_bound=DEPTH_BOUND_FACTOR)
+    assert np.nanmax(free) > 200.0  # the run-off survives a short warm-started solve
+    assert np.nanmax(bounded / z0) <= DEPTH_BOUND_FACTOR * 1.05  # (the bound uses the 3x3 mean radiance)
+    assert np.sqrt(np.nanmean((bounded - z) ** 2)) < 0.5 * np.sqrt(np.nanmean((free - z) ** 2))

@@ -77,6 +77,13 @@ DEFAULT_SIGMA_R = 0.3
 #: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
 #: noisy, or shadowed pixels).
 DARK_FRACTION = 0.02
+#: Depth bound: no pixel's depth exceeds this multiple of its fronto-parallel closed form
+#: (:func:`recon.sfs.near_light_model.fronto_parallel_depth` of the pixel's radiance, 3 x 3 box-averaged). With
+#: the LEDs at the optical centre that closed form is the farthest a Lambertian patch of the given albedo can
+#: be and still send the pixel its light (every cosine <= 1); the factor leaves room for albedo above the mean
+#: (up to 2.25 x), light from interreflections and the LED ring's offset. It stops the dark far lumen, whose
+#: inverse depth the curvature term lets run to 0 unpenalised, from running off to hundreds of mm.
+DEPTH_BOUND_FACTOR = 1.5
 #: Linear solvers of the Levenberg-Marquardt steps (:func:`_solve_spd`).
 SOLVERS = ("superlu", "cg")
 #: Relative residual at which conjugate gradients stop.
@@ -343,7 +350,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    upsample: str = "joint-bilateral", sigma_r: float = DEFAULT_SIGMA_R,
                    guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3,
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
-                   z_init: np.ndarray | None = None, solver: str = "superlu") -> np.ndarray:
+                   z_init: np.ndarray | None = None, solver: str = "superlu",
+                   depth_bound: float | None = None) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -393,6 +401,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         iterations instead of the coarse-to-fine pyramid.
     solver : ``"superlu"`` (sparse factorisation) or ``"cg"`` (conjugate gradients), the linear solver of
         each Levenberg-Marquardt step (:func:`_solve_spd`).
+    depth_bound : float or None, clip each returned depth to this multiple of the pixel's fronto-parallel
+        closed form, the photometric upper bound of :data:`DEPTH_BOUND_FACTOR` (None: no bound).
 
     Returns
     -------
@@ -494,4 +504,18 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         keep = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
     else:
         keep = valid
+    if depth_bound is not None:
+        z = np.minimum(z, depth_bound * _bound_depth(L, rays, valid, len(lights), intensity, mu, alb))
     return np.where(keep, z, np.nan)
+
+
+def _bound_depth(L: np.ndarray, rays: np.ndarray, valid: np.ndarray, n_lights: int, intensity: float, mu: float,
+                 albedo) -> np.ndarray:
+    """(h, w) fronto-parallel closed-form depth of the 3 x 3 box-averaged radiance of valid pixels (inf where
+    a neighbourhood has no valid pixel: no bound there)."""
+    w = cv2.blur(valid.astype(np.float64), (3, 3))
+    Lm = cv2.blur(np.where(valid, L, 0.0), (3, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Lm = np.where(w > 0, Lm / w, np.nan)
+    z0 = fronto_parallel_depth(Lm, rays, n_lights, intensity, mu, albedo)
+    return np.where(np.isfinite(z0), z0, np.inf)
