@@ -230,7 +230,8 @@ def main(argv=None) -> int:
           "twice that, the kernels and Embree run on all cores). sensor+mask = `finish_frame` on a stored "
           "backend output (its floor is numpy's Poisson and normal draws: about 50 ns per value, 9 ms for "
           "250x250x3); backend = simgi - sensor+mask. auto-exposure = `simgi.exposure.auto_exposure` on the same "
-          "output (`camera.auto_exposure`, off in these scenes, adds it to simgi's time when on).")
+          "output (`camera.auto_exposure`, on in the default scene since 2026-12-22: part of simgi's time and of "
+          "the backend column).")
     for p, _size, q, t, fps, _n in rows:
         (sw, sc_), (bw, bc) = t["simgi"], t["bare"]
         target(f"overhead over bare mi.render <= {100 * (TARGET_OVERHEAD - 1):.0f} % ({p} {q})",

@@ -11,8 +11,8 @@ status is then 1.
 
 Targets: a script states one by printing a line ``<!-- target {"target": ..., "measured": ..., "met":
 true/false/null, "note": ..., "data": {...}, "value": x, "limit": y} -->`` (an HTML comment, kept in its
-section, where it is invisible, so that ``--merge`` can read it back; ``value`` and ``limit``, optional, give the "missed by" column: ``value / limit``, or ``limit /
-value`` with ``"higher_is_better": true``).
+section, where it is invisible, so that ``--merge`` can read it back; ``value`` and ``limit``, optional,
+give the "missed by" column: ``value / limit``, or ``limit / value`` with ``"higher_is_better": true``).
 Targets that need two scripts or scripts that print no such line are derived here from their markdown:
 preprocessing + SfS per frame against the frame interval (bench_preprocess.py's chain + bench_sfs.py's
 near-light row at the ``recon run`` default ``max_side``), stitching time and error against OpenCV's Stitcher
