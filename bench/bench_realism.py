@@ -58,6 +58,7 @@ sys.path.insert(0, str(ROOT))
 
 from simgi.config import load_scene  # noqa: E402
 from simgi.io import atomic_write_text  # noqa: E402
+from simgi.presets import STOMACH_FORMER_LOOK  # noqa: E402
 from simgi.render import Renderer  # noqa: E402
 from simgi.sequence import Sequence  # noqa: E402
 
@@ -66,8 +67,7 @@ SCENE = ROOT / "scenes" / "stomach.toml"
 #: Common field-of-view diameter (px) every frame is resampled to before the statistics.
 DIAMETER = 288
 #: The scene's look until 2026-12-22: camera down the lumen, bright grey highlights, fixed exposure.
-FORMER = ("trajectory.look=lumen", "material.film_roughness=0.08", "lights.intensity=600",
-          "material.vessel_density=1.0", "material.albedo_mean=[0.75, 0.35, 0.30]", "camera.auto_exposure=false")
+FORMER = STOMACH_FORMER_LOOK
 #: The first look: flat facets and relief in the mesh (before issue #15), on top of :data:`FORMER`.
 BEFORE = ("material.shading=flat", "material.bump_mm=0", "anatomy.relief_mm=0.3", "anatomy.rugae_height_mm=3.0",
           "anatomy.rugae_width_mm=2.5", *FORMER)

@@ -41,6 +41,7 @@ from recon.validate.cache import ensure_rendered  # noqa: E402
 from simgi.config import load_scene  # noqa: E402
 from simgi.dataset import open as open_dataset  # noqa: E402
 from simgi.io import atomic_write_text  # noqa: E402
+from simgi.presets import STOMACH_FORMER_LOOK  # noqa: E402
 
 BIN = Path(sys.executable).parent
 IDEAL = ("material.film=false", "camera.noise=false", "camera.vignetting_scale=0",
@@ -54,10 +55,7 @@ ROWS = (
     ("- albedo texture (uniform albedo)", ("material.albedo_variation=0", "material.vessel_density=0"), ()),
     ("ideal: all four removed", IDEAL, ()),
     ("ideal, solver at 128 px (default 64)", IDEAL, ("--max-side", "128")),
-    ("former look (lumen view, fixed exposure)", ("trajectory.look=lumen", "material.film_roughness=0.08",
-                                                  "lights.intensity=600", "material.vessel_density=1.0",
-                                                  "material.albedo_mean=[0.75, 0.35, 0.30]",
-                                                  "camera.auto_exposure=false"), ()),
+    ("former look (lumen view, fixed exposure)", STOMACH_FORMER_LOOK, ()),
 )
 #: Far lumen: true depth above this multiple of the frame's median true depth.
 FAR_FACTOR = 2.0

@@ -9,6 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 
 SCENES_DIR = Path(__file__).resolve().parent / "scenes"
+#: ``--set`` keys that give ``stomach.toml`` the look it had until 2026-12-22 (the camera down the lumen, the
+#: rougher film's grey highlights, the former albedo and vessel density, a fixed exposure), so that results of
+#: that look stay reproducible (docs/realism.md; the scene file's header lists them too).
+STOMACH_FORMER_LOOK = ("trajectory.look=lumen", "material.film_roughness=0.08", "lights.intensity=600",
+                       "material.vessel_density=1.0", "material.albedo_mean=[0.75, 0.35, 0.30]",
+                       "camera.auto_exposure=false")
 
 
 def scene_names() -> list[str]:

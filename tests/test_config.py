@@ -51,3 +51,22 @@ def test_config_error_is_a_value_error_that_survives_pickling():
     assert isinstance(e, ValueError)
     assert (e.source, e.key, e.value, e.expected) == ("scene.toml", "camera.preset", "nope", "naneye")
     assert str(e) == "scene.toml: key 'camera.preset' = 'nope': expected naneye"
+
+
+def test_the_former_stomach_look_is_the_one_the_scene_header_gives():
+    """simgi.presets.STOMACH_FORMER_LOOK (used by the benches and the tests pinned to the former look) is the
+    ``--set`` line of scenes/stomach.toml's header, and it loads as the lumen view at a fixed exposure."""
+    import shlex
+    from pathlib import Path
+
+    from simgi.config import load_scene
+    from simgi.presets import STOMACH_FORMER_LOOK
+
+    lines = [ln.lstrip("#").strip() for ln in Path("scenes/stomach.toml").read_text().splitlines()
+             if ln.startswith("#   --set")]
+    words = shlex.split(" ".join(lines))
+    header = [w for w in words if w != "--set"]
+    assert sorted(header) == sorted(STOMACH_FORMER_LOOK)
+    cfg = load_scene("scenes/stomach.toml", list(STOMACH_FORMER_LOOK))
+    assert cfg.trajectory.look == "lumen" and not cfg.camera.auto_exposure
+    assert tuple(cfg.material.albedo_mean) == (0.75, 0.35, 0.30)

@@ -14,8 +14,8 @@ from simgi.anatomy.normals import VertexNormals, rest_normals
 from simgi.camera import preset
 from simgi.material import Material
 from simgi.mitsuba import available_variants
+from simgi.presets import STOMACH_FORMER_LOOK as FORMER_LOOK
 from simgi.render import ViewRenderer, plane_mesh, sphere_cavity
-from tests.looks import FORMER_LOOK
 from tests.test_render_geometry import check_geometry, look_at
 from tests.tolerances import (
     BUMP_NORMAL_DEG,
@@ -172,8 +172,9 @@ def _same_normal_share(normals: np.ndarray, mask: np.ndarray) -> tuple[float, in
 
 @pytest.mark.parametrize("variant", JIT)
 def test_specular_masks_are_not_made_of_facets(variant):
-    """The stomach's lumen view (NanEye, the specular test frame's seeds and former look, tests.looks.FORMER_LOOK:
-    2 % of the frame specular, where the default near-wall look's compact highlights hold 0.5 %): inside the
+    """The stomach's lumen view (NanEye, the specular test frame's seeds and former look,
+    simgi.presets.STOMACH_FORMER_LOOK: 2 % of the frame specular, where the default near-wall look's compact
+    highlights hold 0.5 %): inside the
     ground-truth specular mask, neighbouring pixels of a flat-shaded render share one normal (the mask is a
     set of whole facets, the parallel bars of the earlier look); with the default smooth normals and bump map
     they (almost) never do, so a highlight follows the smooth surface, not the triangles."""

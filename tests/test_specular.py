@@ -18,8 +18,8 @@ from recon.specular import (
     mask_scores,
     scores_from_counts,
 )
+from simgi.presets import STOMACH_FORMER_LOOK as FORMER_LOOK
 from tests import tolerances as tol
-from tests.looks import FORMER_LOOK
 
 #: A pixel is specular in the synthetic ground truth where the specular term exceeds this (linear).
 SPEC_GT_LEVEL = 0.1
@@ -298,9 +298,9 @@ def test_ratio_finds_nothing_without_highlights():
 @pytest.fixture(scope="module")
 def naneye_film_frames(fast_variant):
     """A NanEye preview frame of the stomach (anatomy seed 5, seed 7: neither tuning nor scoring data) in the
-    former look (a lumen view with ample highlights: tests.looks.FORMER_LOOK; the detectors on the default look
-    are measured in bench/results/specular_looks.md), film on and film off. Returns [(display BGR (h, w, 3)
-    float32, gt mask (h, w) bool)] for on, off."""
+    former look (a lumen view with ample highlights: simgi.presets.STOMACH_FORMER_LOOK; the detectors on the
+    default look are measured in bench/results/specular_looks.md), film on and film off. Returns [(display
+    BGR (h, w, 3) float32, gt mask (h, w) bool)] for on, off."""
     from simgi.config import load_scene
     from simgi.render import Renderer
     from simgi.sequence import Sequence
