@@ -17,6 +17,7 @@ Writes ``bench/results/poses.md`` and ``bench/results/poses.json``.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import sys
 import time
@@ -44,10 +45,8 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
     from recon.sfm import SfmOptions
     from recon.validate.cache import ensure_rendered
     from recon.validate.pipeline import reconstruct_and_score
-    from recon.validate.plan import Plan, scene_config
 
-    plan = Plan(cameras=(preset,), groups=(frames,), repeats=1)
-    cfg = scene_config(scene, preset, 0, plan)
+    cfg = scene_cfg(preset, scene)
     t0 = time.perf_counter()
     ds_path, _ = ensure_rendered(cfg, frames, WORK / "cache", quiet=False)
     t_render = time.perf_counter() - t0
@@ -60,8 +59,6 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
                                    out / "oracle")
     p = est.get("path") or {}
     t = est.get("timings") or {}
-    import datetime as dt
-
     return {"preset": preset, "scene": scene, "features": features, "frames": frames, "fps": fps,
             "config_hash": cfg.hash(), "measured": dt.date.today().isoformat(),
             "frame_interval_ms": 1000.0 / fps, "render_s": t_render, "error": est.get("error"),
@@ -79,11 +76,11 @@ def one_row(preset: str, scene: str, frames: int, features: str, work: Path) -> 
             "left_out": est.get("left_out")}
 
 
-def current_hash(preset: str, scene: str) -> str:
-    """The hash of the scene a row of (preset, scene) renders now (seed 0, the validation's settings)."""
+def scene_cfg(preset: str, scene: str):
+    """The resolved scene a row of (preset, scene) renders: seed 0, the validation's settings."""
     from recon.validate.plan import Plan, scene_config
 
-    return scene_config(scene, preset, 0, Plan(cameras=(preset,), repeats=1)).hash()
+    return scene_config(scene, preset, 0, Plan(cameras=(preset,), repeats=1))
 
 
 def _f(v, fmt=".2f") -> str:
@@ -148,12 +145,12 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     saved = work / "rows.json"
     committed = Path(a.out).with_suffix(".json")
-    rows = json.loads((saved if saved.exists() else committed).read_text()) if \
-        saved.exists() or committed.exists() else []
+    source = next((f for f in (saved, committed) if f.exists()), None)
+    rows = json.loads(source.read_text()) if source else []
     feats = ("raw", "undistorted") if a.features == "both" else tuple(a.features.split(","))
     for preset in a.presets.split(","):
         for scene in a.scenes.split(","):
-            h = current_hash(preset, scene)
+            h = scene_cfg(preset, scene).hash()
             for feat in feats:
                 key = (preset, scene, feat, a.frames)
                 same = [r for r in rows if (r["preset"], r["scene"], r["features"], r["frames"]) == key]

@@ -62,7 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"near-light SfS iterations of a warm-started frame (default {d.warm_iterations})")
     p.add_argument("--depth-bound", type=float, default=None, metavar="F",
                    help="near-light SfS: clip each pixel's depth to F x its photometric upper bound, the depth of a "
-                        "patch facing the LEDs that sends that light (1.5 leaves room for albedo and "
+                        "patch facing the LEDs that sends that light (1.5 allows for albedo above the mean and "
                         "interreflections; default: no bound)")
     p.add_argument("--anchors", action="store_true",
                    help="correct each frame's metric depth by the estimated path's triangulated points "

@@ -80,7 +80,7 @@ DARK_FRACTION = 0.02
 #: Depth bound: no pixel's depth exceeds this multiple of its fronto-parallel closed form
 #: (:func:`recon.sfs.near_light_model.fronto_parallel_depth` of the pixel's radiance, 3 x 3 box-averaged). With
 #: the LEDs at the optical centre that closed form is the farthest a Lambertian patch of the given albedo can
-#: be and still send the pixel its light (every cosine <= 1); the factor leaves room for albedo above the mean
+#: be and still send the pixel its light (every cosine <= 1); the factor allows for albedo above the mean
 #: (up to 2.25 x), light from interreflections and the LED ring's offset. It stops the dark far lumen, whose
 #: inverse depth the curvature term lets run to 0 unpenalised, from running off to hundreds of mm.
 DEPTH_BOUND_FACTOR = 1.5
