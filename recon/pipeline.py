@@ -300,7 +300,14 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
             from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
 
             warm = cfg.warm_start > 0 and prev_z is not None and since_restart < cfg.warm_start
+            noise = None
+            if cfg.noise_model and cam.noise:
+                # electrons per radiance unit: L = e / (full well * exposure * V)
+                e_per_L = cam.full_well_e * fr.exposure * (field_v if cfg.vignetting else 1.0)
+                noise = (e_per_L, cam.read_noise_e)
+                mask = mask | (codes[..., ch] == 0)  # zero codes are dark signal plus noise, pooled too
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
+                               sensor_noise=noise,
                                smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,
                                max_side=cfg.max_side, robust=True, interreflections=inter,
                                z_init=prev_z if warm else None, solver=cfg.sfs_solver, depth_bound=cfg.depth_bound,

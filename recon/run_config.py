@@ -70,6 +70,11 @@ class RunConfig:
     afresh). Consecutive capsule frames overlap by 90 % or more, so the previous depth is a close start."""
     warm_iterations: int = 2
     """Levenberg-Marquardt iterations of a warm-started frame (and as many of its robust refinement)."""
+    noise_model: bool = True
+    """Near-light SfS pools the image with the sensor's noise model from camera.json (``noise``: full well,
+    read noise): zero codes are kept as noise around a dark signal and each pooled mean is corrected for the
+    clipping at zero (:func:`recon.sfs.near_light_model.unclipped_mean`). Ignored where camera.json has no
+    enabled noise model."""
     depth_bound: float | None = None
     """Near-light SfS depth clipped to this multiple of each pixel's photometric upper bound (its
     fronto-parallel closed form: :data:`recon.sfs.near_light.DEPTH_BOUND_FACTOR`); None: no bound."""

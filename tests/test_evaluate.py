@@ -288,3 +288,17 @@ def test_evaluate_says_what_it_does_while_it_scores_the_map(plane_dataset, tmp_p
     out = capsys.readouterr().out
     assert "scoring the map: ICP to the true mesh" in out and "map (icp-rigid)" in out
     assert "oracle inputs: true poses, true depth" in out
+
+
+def test_run_options_of_near_light_photometry_reach_the_config():
+    """``--no-noise-model`` and ``--depth-bound`` arrive in the RunConfig that ``recon run`` reconstructs with."""
+    import argparse
+
+    from recon.commands.run import add_arguments, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    default = config_from_args(p.parse_args(["ds", "-o", "out"]), 10)
+    assert default.noise_model and default.depth_bound is None
+    cfg = config_from_args(p.parse_args(["ds", "-o", "out", "--no-noise-model", "--depth-bound", "1.5"]), 10)
+    assert not cfg.noise_model and cfg.depth_bound == 1.5

@@ -399,3 +399,37 @@ def test_photometric_depth_bound_holds_and_only_clips_runaways():
     assert np.nanmax(free) > 200.0  # the run-off survives a short warm-started solve
     assert np.nanmax(bounded / z0) <= DEPTH_BOUND_FACTOR * 1.05  # (the bound uses the 3x3 mean radiance)
     assert np.sqrt(np.nanmean((bounded - z) ** 2)) < 0.5 * np.sqrt(np.nanmean((free - z) ** 2))
+
+
+def test_unclipped_mean_recovers_the_signal_under_clipped_poisson_gaussian_noise():
+    """Pixels of ``mu`` electrons with shot noise and 5 e- read noise, clipped at zero as the response does:
+    their mean reads high (up to 4.5x at 0.5 e-); the inverse of the clipped-normal mean recovers ``mu``."""
+    from recon.sfs.near_light_model import unclipped_mean
+
+    rng = np.random.default_rng(0)
+    mus = np.array([0.5, 2.0, 4.0, 8.0, 20.0, 100.0])
+    m = np.array([np.maximum(rng.poisson(mu, 200_000) + rng.normal(0.0, 5.0, 200_000), 0.0).mean() for mu in mus])
+    assert m[0] > 4 * mus[0]  # the bias the correction removes
+    np.testing.assert_allclose(unclipped_mean(m, 5.0), mus, rtol=tol.UNCLIPPED_MEAN_RTOL,
+                               atol=tol.UNCLIPPED_MEAN_ATOL_E)
+    np.testing.assert_array_equal(unclipped_mean(m, 0.0), m)  # no read noise: nothing to undo
+
+
+def test_sensor_noise_model_removes_the_dark_signal_bias():
+    """A tilted plane at 40 mm imaged at 6 electrons per pixel (5 e- read noise, clipped at zero), solved at 64
+    px as ``recon run`` does: leaving out the zero pixels and averaging the clipped rest makes it look
+    brighter, hence nearer (8-11 % here); pooling every pixel with the noise model does not."""
+    rays = pinhole_rays(256, 160.0)
+    nrm = np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])
+    z, N = plane(rays, nrm, np.array([0.0, 0.0, 40.0]))
+    L = exact_radiance(z, N, rays, RING)
+    k = 6.0 / np.median(L)  # electrons per radiance unit
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        Ln = np.maximum(rng.poisson(L * k) + rng.normal(0.0, 5.0, L.shape), 0.0) / k
+        as_read = near_light_sfs(Ln, rays, RING, I0, MU, RHO, mask=Ln > 0, max_side=64)
+        modelled = near_light_sfs(Ln, rays, RING, I0, MU, RHO, max_side=64, sensor_noise=(k, 5.0))
+        bias_read = abs(float(np.nanmedian(as_read / z)) - 1.0)
+        bias = abs(float(np.nanmedian(modelled / z)) - 1.0)
+        assert bias < tol.SFS_DARK_SIGNAL_BIAS, (seed, bias)
+        assert bias < 0.5 * bias_read, (seed, bias, bias_read)

@@ -113,3 +113,10 @@ BUMP_NORMAL_DEG = 0.5
 FACET_SAME_NORMAL_DEG = 0.01
 FACET_PAIR_SHARE_MAX = 0.05
 FACET_PAIR_SHARE_FLAT_MIN = 0.25
+
+#: :func:`recon.sfs.near_light_model.unclipped_mean` on 200k simulated pixels: electrons absolute (the sampling
+#: error of the mean near zero signal) plus relative.
+UNCLIPPED_MEAN_ATOL_E = 0.05
+UNCLIPPED_MEAN_RTOL = 0.01
+#: Near-light SfS of a plane at 6 electrons per pixel with the sensor noise model: |median depth ratio - 1|.
+SFS_DARK_SIGNAL_BIAS = 0.05

@@ -64,6 +64,7 @@ from recon.sfs.near_light_model import (
     fronto_parallel_depth,
     interreflection_radiance,
     render_radiance,
+    unclipped_mean,
 )
 
 #: Default weight of the inverse-depth curvature term.
@@ -74,9 +75,11 @@ DEFAULT_SMOOTHNESS = 0.5
 DEFAULT_EDGE_MIN_SIDE = 96
 #: Range standard deviation (log radiance) of the joint bilateral upsampling of the solved depth.
 DEFAULT_SIGMA_R = 0.3
-#: Images whose radiance falls below this fraction of the median are left out of the data term (dark,
-#: noisy, or shadowed pixels).
-DARK_FRACTION = 0.02
+#: Pixels (and pooled pyramid pixels) whose radiance falls below this fraction of the median are left out of
+#: the data term (shadowed, or no signal above the noise). Kept low: where a region of the far lumen is left
+#: out, nothing but the curvature term holds its inverse depth, which then runs towards 0 (the depth to
+#: hundreds of mm). Measurements: docs/notes.md#near-light-dark-signal
+DARK_FRACTION = 0.005
 #: Depth bound: no pixel's depth exceeds this multiple of its fronto-parallel closed form
 #: (:func:`recon.sfs.near_light_model.fronto_parallel_depth` of the pixel's radiance, 3 x 3 box-averaged). With
 #: the LEDs at the optical centre that closed form is the farthest a Lambertian patch of the given albedo can
@@ -351,7 +354,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    guide_blur: float = 1.0, interreflections: int = 0, bounces: int = 3,
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
                    z_init: np.ndarray | None = None, solver: str = "superlu",
-                   depth_bound: float | None = None) -> np.ndarray:
+                   depth_bound: float | None = None, sensor_noise: tuple | None = None,
+                   dark_fraction: float = DARK_FRACTION) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -403,6 +407,15 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         each Levenberg-Marquardt step (:func:`_solve_spd`).
     depth_bound : float or None, clip each returned depth to this multiple of the pixel's fronto-parallel
         closed form, the photometric upper bound of :data:`DEPTH_BOUND_FACTOR` (None: no bound).
+    sensor_noise : (e_per_L, read_noise_e) or None: the sensor's noise model, ``e_per_L`` float or (h, w)
+        electrons per radiance unit (full well x exposure x vignetting), ``read_noise_e`` the read noise in
+        electrons. With it every seen pixel, zero radiance included (pass those in ``mask``), is averaged
+        into the pyramid in electrons and each level's means are corrected for the clipping at zero
+        (:func:`recon.sfs.near_light_model.unclipped_mean`): a dark region's pooled radiance is then
+        unbiased, where leaving out its zeros and averaging the clipped rest makes it look brighter, hence
+        nearer. None: the pyramid averages the valid pixels as they read.
+    dark_fraction : float, radiance below this fraction of the median is left out of the data term
+        (:data:`DARK_FRACTION`).
 
     Returns
     -------
@@ -414,14 +427,22 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     rays = np.asarray(rays, np.float64)
     lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
     h, w = L.shape
-    valid = np.isfinite(L) & (L > 0)
+    # seen: the pixels the pyramid averages (with a sensor noise model, zeros too: they are noise around a
+    # dark signal); valid: those of the full-resolution data term
+    seen = np.isfinite(L) & ((L >= 0) if sensor_noise is not None else (L > 0))
     if mask is not None:
-        valid &= np.asarray(mask, bool)
-    if valid.sum() < 4:
+        seen &= np.asarray(mask, bool)
+    lit = seen & (L > 0)
+    if lit.sum() < 4:
         raise ValueError("near_light_sfs: fewer than 4 usable pixels")
-    valid &= L > DARK_FRACTION * np.median(L[valid])
+    dark = dark_fraction * np.median(L[lit])
+    valid = lit & (L > dark)
     alb = np.broadcast_to(np.asarray(albedo, np.float64), (h, w)) if np.ndim(albedo) else float(albedo)
-
+    if sensor_noise is not None:
+        # every seen pixel pooled in electrons; each level's mean is corrected for the clipping at zero
+        # (:func:`unclipped_mean`) before the dark cut
+        e_per_L = np.broadcast_to(np.asarray(sensor_noise[0], np.float64), (h, w))
+        E, Kp, Wp = np.where(seen, L * e_per_L, 0.0), np.where(seen, e_per_L, 0.0), seen.astype(np.float64)
     # pyramid (area averages; rays averaged and renormalised to z = 1)
     pyr = [(L, rays, valid, alb)]
     # at least ``levels`` levels, and more where needed for a level within ``max_side`` (large sensors)
@@ -431,13 +452,21 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         if min(hh, ww) // 2 < min_size:
             break
         size = (ww // 2, hh // 2)
-        vf = vc.astype(np.float64)
-        wsum = cv2.resize(vf, size, interpolation=cv2.INTER_AREA)
-        Ln = cv2.resize(np.where(vc, Lc, 0.0), size, interpolation=cv2.INTER_AREA) / np.maximum(wsum, 1e-12)
         rn = cv2.resize(rc, size, interpolation=cv2.INTER_AREA)
         rn = rn / rn[..., 2:3]
         an = cv2.resize(ac, size, interpolation=cv2.INTER_AREA) if np.ndim(ac) else ac
-        pyr.append((Ln, rn, wsum > 0.5, an))
+        if sensor_noise is None:
+            wsum = cv2.resize(vc.astype(np.float64), size, interpolation=cv2.INTER_AREA)
+            Ln = cv2.resize(np.where(vc, Lc, 0.0), size, interpolation=cv2.INTER_AREA) / np.maximum(wsum, 1e-12)
+            vn = wsum > 0.5
+        else:
+            # block means over the full-resolution seen pixels (the seen fraction, the electrons and their
+            # scale are carried as masked means, so each level averages the same pixels as one area resize)
+            E, Kp, Wp = (cv2.resize(a, size, interpolation=cv2.INTER_AREA) for a in (E, Kp, Wp))
+            ws = np.maximum(Wp, 1e-12)
+            Ln = unclipped_mean(E / ws, float(sensor_noise[1])) / np.maximum(Kp / ws, 1e-300)
+            vn = (Wp > 0.5) & (Ln > dark)
+        pyr.append((Ln, rn, vn, an))
 
     if max_side is not None:
         pyr = [lv for lv in pyr if max(lv[0].shape) <= max_side] or pyr[-1:]

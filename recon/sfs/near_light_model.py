@@ -11,6 +11,7 @@ codes into radiance.
 from __future__ import annotations
 
 import numpy as np
+from scipy import special
 
 #: Edge-aware normals: ``eps`` of the one-sided difference weights (relative depth change squared; 0.01 =
 #: 10 % per pixel), see :func:`_masked_diff`.
@@ -45,6 +46,45 @@ def radiance_from_codes(png: np.ndarray, bit_depth: int, gain: float, gamma: flo
         V = np.asarray(vignetting, np.float64)
         L = L / (V[..., None] if L.ndim == 3 else V)
     return L
+
+
+def unclipped_mean(m: np.ndarray, read_noise_e: float, iterations: int = 30) -> np.ndarray:
+    """Mean signal ``mu`` (electrons) of pixels whose read-out, clipped at zero, averages ``m`` (electrons).
+
+    A sensor's signal ``X ~ N(mu, mu + r^2)`` (Poisson shot noise and Gaussian read noise ``r``) is clipped at
+    zero by the response, so dark pixels read brighter on average than they are:
+    ``E[max(0, X)] = mu Phi(t) + sigma phi(t)``, ``t = mu / sigma``. This inverts that relation by Newton's
+    method from ``mu = m`` (``f`` is increasing and convex in ``mu``, so the iterates fall monotonically
+    towards the root). It is consistent for means over many pixels of about the same signal, not for one
+    pixel. Where ``m`` is at or below the mean of pure read noise (``r / sqrt(2 pi)``) no positive signal
+    explains it; the result is then ``floor`` = 1 % of ``r``.
+
+    Parameters
+    ----------
+    m : (...) float, mean clipped signal, electrons.
+    read_noise_e : float >= 0, read-noise standard deviation, electrons.
+    iterations : int, Newton steps at most.
+
+    Returns
+    -------
+    (...) float64 mean signal, electrons (``m`` itself where ``read_noise_e`` is 0 and ``m`` > 0).
+    """
+    m = np.asarray(m, np.float64)
+    r = float(read_noise_e)
+    floor = 0.01 * r if r > 0 else 1e-12
+    mu = np.maximum(m, floor)
+    if r <= 0:
+        return mu
+    for _ in range(int(iterations)):
+        sig = np.sqrt(np.maximum(mu, 0.0) + r * r)
+        t = mu / sig
+        cdf = special.ndtr(t)
+        f = mu * cdf + sig * np.exp(-0.5 * t * t) / np.sqrt(2 * np.pi)
+        step = (f - m) / np.maximum(cdf, 1e-12)
+        mu = np.maximum(mu - step, floor)
+        if float(np.max(np.abs(step))) < 1e-9 * max(r, 1.0):
+            break
+    return mu
 
 
 def _masked_diff(X: np.ndarray, m: np.ndarray, axis: int, edge_eps: float | None = None) -> np.ndarray:
