@@ -355,7 +355,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
                    z_init: np.ndarray | None = None, solver: str = "superlu",
                    depth_bound: float | None = None, sensor_noise: tuple | None = None,
-                   dark_fraction: float = DARK_FRACTION) -> np.ndarray:
+                   dark_fraction: float | None = None) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -414,8 +414,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         (:func:`recon.sfs.near_light_model.unclipped_mean`): a dark region's pooled radiance is then
         unbiased, where leaving out its zeros and averaging the clipped rest makes it look brighter, hence
         nearer. None: the pyramid averages the valid pixels as they read.
-    dark_fraction : float, radiance below this fraction of the median is left out of the data term
-        (:data:`DARK_FRACTION`).
+    dark_fraction : float or None, radiance below this fraction of the median is left out of the data term
+        (None: :data:`DARK_FRACTION`).
 
     Returns
     -------
@@ -435,7 +435,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     lit = seen & (L > 0)
     if lit.sum() < 4:
         raise ValueError("near_light_sfs: fewer than 4 usable pixels")
-    dark = dark_fraction * np.median(L[lit])
+    dark = (DARK_FRACTION if dark_fraction is None else float(dark_fraction)) * np.median(L[lit])
     valid = lit & (L > dark)
     alb = np.broadcast_to(np.asarray(albedo, np.float64), (h, w)) if np.ndim(albedo) else float(albedo)
     if sensor_noise is not None:
