@@ -42,40 +42,62 @@ from simgi.io import atomic_write_text  # noqa: E402
 #: (label, RunConfig changes, dark cut)
 VARIANTS = (("former (as read, 2 % cut)", {"noise_model": False}, 0.02),
             ("dark cut 0.5 %", {"noise_model": False}, None),
-            ("noise model (default)", {}, None))
+            ("noise model (default)", {}, None),
+            ("noise model + film 1.47 (--film-ior)", {"film_ior": 1.47}, None))
+#: Far lumen (for the second score column): true depth above this multiple of the frame's median true depth.
+FAR_FACTOR = 2.0
 
 
-def one_case(preset: str, scene: str, seed: int, frames: int, work: Path) -> list[dict]:
-    """The three variants of one sequence; their per-frame depth figures (cached in ``work``)."""
-    import recon.sfs.near_light as nl
+def _sequence(preset: str, scene: str, seed: int, frames: int):
+    """The validation's sequence (rendered into its cache if absent) and what the near-light model needs:
+    (dataset, camera, default RunConfig, rays (h, w, 3), LED positions (k, 3) mm, albedo, vignetting (h, w))."""
     import simgi.dataset
-    from recon.evaluate import depth_error, read_depth_png
-    from recon.pipeline import RunConfig, reconstruct
+    from recon.pipeline import RunConfig, _albedo
     from recon.validate.cache import default_cache_dir, ensure_rendered
     from recon.validate.plan import Plan, scene_config
 
     cfg = scene_config(scene, preset, seed, Plan(cameras=(preset,), groups=(frames,), repeats=1))
     path, _ = ensure_rendered(cfg, frames, default_cache_dir(), quiet=False)
     ds = simgi.dataset.open(path, verify_checksums=False)
+    cam, run = ds.camera, RunConfig()
+    return (ds, cam, run, cam.pixel_rays(), np.asarray(cam.lights.positions_mm, np.float64), _albedo(run)[0],
+            ds.vignetting.astype(np.float64))
+
+
+def one_case(preset: str, scene: str, seed: int, frames: int, work: Path) -> list[dict]:
+    """The variants of one sequence; their per-frame depth figures (the runs cached in ``work``)."""
+    import recon.sfs.near_light as nl
+    from recon.evaluate import depth_error, read_depth_png
+    from recon.pipeline import RunConfig, reconstruct
+
+    ds = _sequence(preset, scene, seed, frames)[0]
+    path = Path(ds.root)
     rows = []
     for k, (label, changes, dark) in enumerate(VARIANTS):
         out = work / f"{path.name}-v{k}"
-        done = out / "scores.json"
-        if done.exists():
-            rows.append(json.loads(done.read_text()))
-            continue
-        run_cfg = dataclasses.replace(RunConfig(sfs="near-light", map="none", poses="none", quiet=True), **changes)
-        former = nl.DARK_FRACTION
-        nl.DARK_FRACTION = former if dark is None else dark
-        try:
-            res = reconstruct(ds, run_cfg, out)
-        finally:
-            nl.DARK_FRACTION = former
-        errs = [depth_error(read_depth_png(out / "depth" / f"{i:06d}.png"), ds.frame(i).depth)["rms_pct"]
-                for i in res.depth_frames]
+        if not (out / "run.json").exists():
+            run_cfg = dataclasses.replace(RunConfig(sfs="near-light", map="none", poses="none", quiet=True),
+                                          **changes)
+            former = nl.DARK_FRACTION
+            nl.DARK_FRACTION = former if dark is None else dark
+            try:
+                reconstruct(ds, run_cfg, out)
+            finally:
+                nl.DARK_FRACTION = former
+        errs, near = [], []
+        for i in json.loads((out / "run.json").read_text())["frames"]:
+            p = out / "depth" / f"{i:06d}.png"
+            if not p.exists():
+                continue
+            z, gt = read_depth_png(p), ds.frame(i).depth.astype(np.float64)
+            errs.append(depth_error(z, gt)["rms_pct"])
+            # the same denominator (mean true depth of all scored pixels), the far lumen's pixels left out
+            full = depth_error(z, gt)
+            d = depth_error(z, gt, mask=gt <= FAR_FACTOR * np.median(gt[gt > 0]))
+            near.append(100.0 * d["rms_mm"] / full["mean_gt_mm"])
         row = {"case": f"{preset} {scene} seed {seed}", "variant": label, "frames": len(errs),
-               "mean_pct": float(np.mean(errs)), "std_pct": float(np.std(errs)), "max_pct": float(np.max(errs))}
-        atomic_write_text(done, json.dumps(row))
+               "mean_pct": float(np.mean(errs)), "std_pct": float(np.std(errs)), "max_pct": float(np.max(errs)),
+               "near_pct": float(np.mean(near))}
         rows.append(row)
         print(f"[dark] {row['case']}: {label}: {row['mean_pct']:.2f} +- {row['std_pct']:.2f} %", file=sys.stderr,
               flush=True)
@@ -86,20 +108,11 @@ def consistency(preset: str, scene: str, seed: int, frames: int, which: list[int
     """Markdown rows: pooled observed / model radiance at the true depth by depth band (module docstring)."""
     import cv2
 
-    import simgi.dataset
-    from recon.pipeline import RunConfig, _albedo, preprocess
+    from recon.pipeline import preprocess
     from recon.preprocess import PreprocessParams, preprocess_frame
     from recon.sfs.near_light_model import render_radiance, unclipped_mean
-    from recon.validate.cache import default_cache_dir, ensure_rendered
-    from recon.validate.plan import Plan, scene_config
 
-    cfg = scene_config(scene, preset, seed, Plan(cameras=(preset,), groups=(frames,), repeats=1))
-    path, _ = ensure_rendered(cfg, frames, default_cache_dir(), quiet=False)
-    ds = simgi.dataset.open(path, verify_checksums=False)
-    cam, run = ds.camera, RunConfig()
-    rays, lights = cam.pixel_rays(), np.asarray(cam.lights.positions_mm, np.float64)
-    albedo, _ = _albedo(run)
-    V = ds.vignetting.astype(np.float64)
+    ds, cam, run, rays, lights, albedo, V = _sequence(preset, scene, seed, frames)
     top = 2 ** cam.bit_depth - 1
     bands = ((0, 1), (1, 2), (2, 4), (4, 9))
     sums = {b: np.zeros(6) for b in bands}  # blocks, the four pooled radiances, the model: summed per band
@@ -154,19 +167,10 @@ def timing(preset: str, scene: str, seed: int, frames: int, n: int) -> list[str]
     the same ``n`` frames in this process (medians, and their ratio)."""
     import time
 
-    import simgi.dataset
-    from recon.pipeline import RunConfig, _albedo, preprocess
+    from recon.pipeline import preprocess
     from recon.sfs.near_light import near_light_sfs
-    from recon.validate.cache import default_cache_dir, ensure_rendered
-    from recon.validate.plan import Plan, scene_config
 
-    cfg = scene_config(scene, preset, seed, Plan(cameras=(preset,), groups=(frames,), repeats=1))
-    path, _ = ensure_rendered(cfg, frames, default_cache_dir(), quiet=False)
-    ds = simgi.dataset.open(path, verify_checksums=False)
-    cam, run = ds.camera, RunConfig()
-    rays, lights = cam.pixel_rays(), np.asarray(cam.lights.positions_mm, np.float64)
-    albedo, _ = _albedo(run)
-    V = ds.vignetting.astype(np.float64)
+    ds, cam, run, rays, lights, albedo, V = _sequence(preset, scene, seed, frames)
     t = {False: [], True: []}
     for i in np.linspace(0, frames - 1, n).astype(int):
         fr = ds.frame(int(i))
@@ -199,14 +203,16 @@ def main(argv=None) -> int:
         preset, scene, seed = case.split(":")
         rows += one_case(preset, scene, int(seed), a.frames, Path(a.work))
     lines = [f"# Near-light SfS on dark pixels: former pooling against the sensor noise model ({a.frames} frames)",
-             "", "Per-frame depth RMS, % of the mean true depth, no fit (mean +- std over the frames, largest). "
+             "", "Per-frame depth RMS, % of the mean true depth, no fit (mean +- std over the frames, largest; and "
+             "the mean over the frames without the far lumen, pixels deeper than twice the frame's median true "
+             "depth, against the same denominator). "
              "Command: `" + " ".join([".venv/bin/python bench/compare_dark_signal.py",
                                      *(sys.argv[1:] if argv is None else argv)]) + "`.", "",
-             "| sequence | variant | depth RMS % | largest % |", "|---|---|---|---|"]
+             "| sequence | variant | depth RMS % | largest % | without the far lumen % |", "|---|---|---|---|---|"]
     for r in rows:
         big = f"{r['max_pct']:.1f}" if r["max_pct"] < 1e4 else f"{r['max_pct']:.1e} (run off)"
         mean = f"{r['mean_pct']:.2f} +- {r['std_pct']:.2f}" if r["mean_pct"] < 1e4 else "run off"
-        lines.append(f"| {r['case']} | {r['variant']} | {mean} | {big} |")
+        lines.append(f"| {r['case']} | {r['variant']} | {mean} | {big} | {r['near_pct']:.2f} |")
     if a.consistency:
         preset, scene, seed = a.cases.split(",")[0].split(":")
         lines += consistency(preset, scene, int(seed), a.frames, [int(f) for f in a.consistency.split(",")])

@@ -307,7 +307,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
                 noise = (e_per_L, cam.read_noise_e)
                 mask = mask | (codes[..., ch] == 0)  # zero codes are dark signal plus noise, pooled too
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
-                               sensor_noise=noise,
+                               sensor_noise=noise, film_ior=cfg.film_ior,
                                smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,
                                max_side=cfg.max_side, robust=True, interreflections=inter,
                                z_init=prev_z if warm else None, solver=cfg.sfs_solver, depth_bound=cfg.depth_bound,

@@ -75,6 +75,9 @@ class RunConfig:
     read noise): zero codes are kept as noise around a dark signal and each pooled mean is corrected for the
     clipping at zero (:func:`recon.sfs.near_light_model.unclipped_mean`). Ignored where camera.json has no
     enabled noise model."""
+    film_ior: float | None = None
+    """Near-light SfS models the mucus as a smooth dielectric film of this refractive index over Lambertian
+    tissue (:func:`recon.sfs.near_light_model.film_factor`: grazing walls darker); None: bare Lambertian."""
     depth_bound: float | None = None
     """Near-light SfS depth clipped to this multiple of each pixel's photometric upper bound (its
     fronto-parallel closed form: :data:`recon.sfs.near_light.DEPTH_BOUND_FACTOR`); None: no bound."""
@@ -155,6 +158,8 @@ def check_config(cfg: RunConfig) -> None:
         raise ValueError(f"sfs_solver {cfg.sfs_solver!r}: expected one of {', '.join(SFS_SOLVERS)}")
     if not (isinstance(cfg.warm_start, int) and cfg.warm_start >= 0):
         raise ValueError(f"warm_start {cfg.warm_start!r}: expected an integer >= 0 (0: no warm start)")
+    if cfg.film_ior is not None and not (isinstance(cfg.film_ior, (int, float)) and 1.0 < cfg.film_ior <= 3.0):
+        raise ValueError(f"film_ior {cfg.film_ior!r}: expected None or a refractive index in (1, 3]")
     if cfg.depth_bound is not None and not (isinstance(cfg.depth_bound, (int, float)) and cfg.depth_bound >= 1):
         raise ValueError(f"depth_bound {cfg.depth_bound!r}: expected None or a number >= 1")
     if not (isinstance(cfg.warm_iterations, int) and cfg.warm_iterations >= 1):

@@ -433,3 +433,52 @@ def test_sensor_noise_model_removes_the_dark_signal_bias():
         bias = abs(float(np.nanmedian(modelled / z)) - 1.0)
         assert bias < tol.SFS_DARK_SIGNAL_BIAS, (seed, bias)
         assert bias < 0.5 * bias_read, (seed, bias, bias_read)
+
+
+def test_film_fresnel_terms_known_answers():
+    """Normal-incidence reflectance ((n - 1) / (n + 1))^2, total internal reflection beyond the critical angle,
+    and the internal diffuse reflectance from the external one (Stokes: 1 - F_int = (1 - F_ext) / n^2)."""
+    from recon.sfs.near_light_model import fresnel_reflectance, internal_diffuse_reflectance
+
+    n = 1.47
+    assert fresnel_reflectance(1.0, n) == pytest.approx(((n - 1) / (n + 1)) ** 2, rel=1e-12)
+    assert fresnel_reflectance(np.cos(np.arcsin(1 / n)) - 1e-6, 1 / n) == 1.0
+    mu = (np.arange(20000) + 0.5) / 20000
+    f_ext = float(np.mean(fresnel_reflectance(mu, n) * 2 * mu))
+    assert internal_diffuse_reflectance(n) == pytest.approx(1 - (1 - f_ext) / n ** 2,
+                                                             abs=tol.FILM_DIFFUSE_REFLECTANCE_ATOL)
+
+
+def test_mitsuba_plastic_sphere_matches_the_film_model(mitsuba):
+    """A sphere under a smooth film (Mitsuba's ``plastic``, LED at the optical centre): the film model predicts
+    the rendered radiance, also at grazing angles where a bare Lambertian one is 20-60 % too bright, and
+    near-light SfS with the film's index recovers the depth that the Lambertian solve gets wrong."""
+    import trimesh
+
+    from simgi.camera import Lights
+    from simgi.material import Material
+
+    lights = Lights(((0.0, 0.0, 0.0),), I0, MU)
+    cam = _mitsuba_camera(lights)
+    rays = cam.pixel_rays()
+    s = trimesh.creation.icosphere(subdivisions=6, radius=12.0)
+    mat = Material(albedo=np.array([RHO, RHO, RHO], np.float32), film=True, film_ior=1.47, film_roughness=0.0)
+    ft = mitsuba.render_view([(np.asarray(s.vertices) + [1.0, -0.5, 30.0], np.asarray(s.faces), None, mat)],
+                             cam, np.eye(4), spp=64, quality="preview", all_lights=True)
+    z = ft.depth_mm.astype(float)
+    facing = np.sum(-ft.normals * rays, 2) / np.linalg.norm(rays, axis=2)
+    mask = (z > 0) & (facing > 0.2)
+    L = ft.radiance[..., 0].astype(float)
+    n = ft.normals.astype(float)
+    film = render_radiance(np.where(z > 0, z, 30.0), rays, CENTRE, I0, MU, RHO, normals=n, film_ior=1.47)
+    bare = render_radiance(np.where(z > 0, z, 30.0), rays, CENTRE, I0, MU, RHO, normals=n)
+    grazing = mask & (facing < 0.5)
+    assert np.median(np.abs(L[mask] / film[mask] - 1)) < tol.RADIOMETRY_RTOL
+    assert np.median(np.abs(L[grazing] / film[grazing] - 1)) < tol.RADIOMETRY_RTOL
+    assert np.median(bare[grazing] / L[grazing]) > 1.2
+    with_film = near_light_sfs(L, rays, CENTRE, I0, MU, RHO, mask=mask, film_ior=1.47)
+    lambert = near_light_sfs(L, rays, CENTRE, I0, MU, RHO, mask=mask)
+    rel = np.sqrt(np.mean((with_film - z)[mask] ** 2)) / z[mask].mean()
+    rel_bare = np.sqrt(np.mean((lambert - z)[mask] ** 2)) / z[mask].mean()
+    assert rel < tol.SFS_NEAR_LIGHT_REL, rel
+    assert rel < 0.5 * rel_bare, (rel, rel_bare)

@@ -120,3 +120,6 @@ UNCLIPPED_MEAN_ATOL_E = 0.05
 UNCLIPPED_MEAN_RTOL = 0.01
 #: Near-light SfS of a plane at 6 electrons per pixel with the sensor noise model: |median depth ratio - 1|.
 SFS_DARK_SIGNAL_BIAS = 0.05
+#: Internal diffuse reflectance of a dielectric film, against the closed form 1 - (1 - F_dr,ext) / n^2 with the
+#: external one from its own quadrature (absolute).
+FILM_DIFFUSE_REFLECTANCE_ATOL = 1e-4

@@ -63,6 +63,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-noise-model", action="store_true",
                    help="near-light SfS: do not use camera.json's sensor noise model when pooling dark pixels "
                         "(zero codes are then left out and dark means are taken as read)")
+    p.add_argument("--film-ior", type=float, default=None, metavar="N",
+                   help="near-light SfS: model the mucus as a smooth dielectric film of refractive index N over the "
+                        "tissue (grazing walls look darker under it; e.g. 1.47, simgi's film); default: bare "
+                        "Lambertian")
     p.add_argument("--depth-bound", type=float, default=None, metavar="F",
                    help="near-light SfS: clip each pixel's depth to F x its photometric upper bound, the depth of a "
                         "patch facing the LEDs that sends that light (1.5 allows for albedo above the mean and "
@@ -106,7 +110,7 @@ def config_from_args(args: argparse.Namespace, n_frames: int):
                      vignetting=not args.no_vignetting, unsharp=not args.no_unsharp, max_side=args.max_side,
                      smoothness=args.smoothness, sfs_solver=args.sfs_solver, warm_start=args.warm_start,
                      warm_iterations=args.warm_iterations, anchors=args.anchors,
-                     depth_bound=args.depth_bound, noise_model=not args.no_noise_model,
+                     depth_bound=args.depth_bound, noise_model=not args.no_noise_model, film_ior=args.film_ior,
                      interreflections=args.interreflections, iterations=args.iterations,
                      ts_max_side=args.ts_max_side, voxel_mm=args.voxel, stride=args.stride,
                      max_depth_mm=args.max_depth, features=args.features, sfm=sfm, quiet=args.quiet)

@@ -192,7 +192,8 @@ def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape
 
 
 def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
-                 f_scale, edge_eps=None, smooth_scale=None, anchors=None, solver="superlu", rel_tol=1e-7):
+                 f_scale, edge_eps=None, smooth_scale=None, anchors=None, solver="superlu", rel_tol=1e-7,
+                 film_ior=None):
     """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse solves
     (:func:`_solve_spd` with ``solver``); stops after ``max_iter`` iterations or when an iteration lowers the
     cost by less than ``rel_tol`` of it. ``anchors`` (from :func:`_anchor_terms`) add
@@ -218,7 +219,8 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         """Residuals of ``u`` (n,), or of each row of ``u`` (b, n) at once (the Jacobian's colours)."""
         lead = u.shape[:-1]
         z = np.exp(u.reshape(lead + (h, w)))
-        pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid, edge_eps=edge_eps)
+        pred = render_radiance(z, rays, lights, intensity, mu, albedo, mask=valid, edge_eps=edge_eps,
+                               film_ior=film_ior)
         rd = np.where(valid, np.log(np.maximum(pred, 1e-300)) - logL, 0.0)
         rd = rd.reshape(lead + (n,)) * wnoise
         inv = z_ref / z
@@ -355,7 +357,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
                    z_init: np.ndarray | None = None, solver: str = "superlu",
                    depth_bound: float | None = None, sensor_noise: tuple | None = None,
-                   dark_fraction: float | None = None) -> np.ndarray:
+                   dark_fraction: float | None = None, film_ior: float | None = None) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -416,6 +418,9 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         nearer. None: the pyramid averages the valid pixels as they read.
     dark_fraction : float or None, radiance below this fraction of the median is left out of the data term
         (None: :data:`DARK_FRACTION`).
+    film_ior : float or None, the tissue under a smooth dielectric film (mucus) of this refractive index: the
+        forward model's diffuse term falls at grazing angles as the film's transmittance does
+        (:func:`recon.sfs.near_light_model.film_factor`); None: bare Lambertian.
 
     Returns
     -------
@@ -485,7 +490,7 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     for level, (Lc, rc, vc, ac) in enumerate(levels_solved):
         hh, ww = Lc.shape
         if z is None:
-            z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac)
+            z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac, film_ior)
             fill = np.nanmedian(z0)
             z0 = np.where(np.isfinite(z0), z0, fill)
         else:
@@ -493,12 +498,12 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         iters = max_iter if level == 0 else refine_iter
         z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
                          edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, (hh, ww), (h, w)), solver=solver)
+                         _anchor_terms(anchors, (hh, ww), (h, w)), solver=solver, film_ior=film_ior)
     if z_init is not None:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
                          edge_eps if max(Lc.shape) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
+                         _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver, film_ior=film_ior)
     if max(pyr[0][0].shape) < edge_min_side:
         edge_eps = None
     if interreflections > 0:
@@ -507,12 +512,14 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
             L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
             z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
-                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
+                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
+                             film_ior=film_ior)
         pyr[0] = (L_dir, rc, vc, ac)
     if robust:
         Lc, rc, vc, ac = pyr[0]
         z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
-                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver)
+                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
+                         film_ior=film_ior)
     if z.shape != (h, w):
         if upsample == "joint-bilateral":
             Lc, vc = pyr[0][0], pyr[0][2]
@@ -534,17 +541,17 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     else:
         keep = valid
     if depth_bound is not None:
-        z = np.minimum(z, depth_bound * _bound_depth(L, rays, valid, len(lights), intensity, mu, alb))
+        z = np.minimum(z, depth_bound * _bound_depth(L, rays, valid, len(lights), intensity, mu, alb, film_ior))
     return np.where(keep, z, np.nan)
 
 
 def _bound_depth(L: np.ndarray, rays: np.ndarray, valid: np.ndarray, n_lights: int, intensity: float, mu: float,
-                 albedo) -> np.ndarray:
+                 albedo, film_ior: float | None = None) -> np.ndarray:
     """(h, w) fronto-parallel closed-form depth of the 3 x 3 box-averaged radiance of valid pixels (inf where
     a neighbourhood has no valid pixel: no bound there)."""
     w = cv2.blur(valid.astype(np.float64), (3, 3))
     Lm = cv2.blur(np.where(valid, L, 0.0), (3, 3))
     with np.errstate(invalid="ignore", divide="ignore"):
         Lm = np.where(w > 0, Lm / w, np.nan)
-    z0 = fronto_parallel_depth(Lm, rays, n_lights, intensity, mu, albedo)
+    z0 = fronto_parallel_depth(Lm, rays, n_lights, intensity, mu, albedo, film_ior)
     return np.where(np.isfinite(z0), z0, np.inf)

@@ -160,9 +160,52 @@ def surface_normals(points: np.ndarray, mask: np.ndarray | None = None,
     return n
 
 
+def fresnel_reflectance(cos_t: np.ndarray, eta: float) -> np.ndarray:
+    """Unpolarised Fresnel reflectance of a smooth dielectric interface, light arriving at ``cos_t`` (...) in
+    [0, 1] from the side of relative index ``eta`` = n_beyond / n_here (total internal reflection: 1)."""
+    c = np.clip(np.asarray(cos_t, np.float64), 0.0, 1.0)
+    s2 = (1.0 - c * c) / (eta * eta)  # sin^2 of the refracted angle
+    ct = np.sqrt(np.maximum(1.0 - s2, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rs = (c - eta * ct) / (c + eta * ct)
+        rp = (eta * c - ct) / (eta * c + ct)
+        F = 0.5 * (rs * rs + rp * rp)
+    return np.where(s2 >= 1.0, 1.0, np.nan_to_num(F, nan=1.0))
+
+
+def film_factor(cos_in: np.ndarray, cos_out: np.ndarray, ior: float) -> np.ndarray:
+    """Diffuse reflection under a smooth dielectric film relative to a bare Lambertian surface of the same albedo.
+
+    Light enters the film (transmittance ``1 - F(cos_in)``), is scattered diffusely by the tissue, part of it
+    is reflected back down inside the film (the internal diffuse reflectance ``F_dr``) and the rest leaves it
+    towards the camera (``1 - F(cos_out)``), spread over a solid angle ``ior^2`` larger:
+    ``(1 - F(cos_in)) (1 - F(cos_out)) / (ior^2 (1 - F_dr))``, the diffuse term of a coated (``plastic``)
+    BSDF, linear in the albedo. About 1.02 at normal incidence for ``ior`` 1.47, 0.62 at 75 deg: grazing
+    walls under the mucus look darker than Lambertian ones.
+
+    Parameters
+    ----------
+    cos_in, cos_out : (...) float, cosines of incidence and of exitance towards the camera.
+    ior : float > 1, refractive index of the film (air outside).
+
+    Returns
+    -------
+    (...) float64 factor.
+    """
+    return (1.0 - fresnel_reflectance(cos_in, ior)) * (1.0 - fresnel_reflectance(cos_out, ior)) / (
+        ior * ior * (1.0 - internal_diffuse_reflectance(ior)))
+
+
+def internal_diffuse_reflectance(ior: float, n: int = 2048) -> float:
+    """Hemispherical average ``int F(mu) 2 mu dmu`` of the reflectance seen from inside a film of index ``ior``."""
+    mu = (np.arange(n) + 0.5) / n
+    return float(np.sum(fresnel_reflectance(mu, 1.0 / ior) * 2 * mu) / n)
+
+
 def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.ndarray, intensity: float,
                     mu: float, albedo: float | np.ndarray, normals: np.ndarray | None = None,
-                    mask: np.ndarray | None = None, edge_eps: float | None = None) -> np.ndarray:
+                    mask: np.ndarray | None = None, edge_eps: float | None = None,
+                    film_ior: float | None = None) -> np.ndarray:
     """Radiance the near-light model predicts for a depth map (the forward model of this module).
 
     Parameters
@@ -176,6 +219,8 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
     normals : (h, w, 3) float or None, unit normals towards the camera; None = from ``depth``.
     mask : (h, w) bool or None, the surface's pixels (see :func:`surface_normals`).
     edge_eps : float or None, edge-aware normals (see :func:`surface_normals`).
+    film_ior : float or None, a smooth dielectric film of this index over the Lambertian tissue
+        (:func:`film_factor`); None: bare Lambertian.
 
     Returns
     -------
@@ -190,12 +235,18 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
         r = np.sqrt(r2)
         cos_inc = np.maximum(np.sum(n * d, axis=-1) / r, 0.0)
         cos_led = np.maximum(-d[..., 2] / r, 0.0)
+        if film_ior is not None:
+            cos_inc = cos_inc * (1.0 - fresnel_reflectance(cos_inc, film_ior))
         L += intensity * cos_led ** mu * cos_inc / r2
+    if film_ior is not None:
+        cos_out = np.maximum(-np.sum(n * X, axis=-1) / np.linalg.norm(X, axis=-1), 0.0)
+        L *= (1.0 - fresnel_reflectance(cos_out, film_ior)) / (
+            film_ior * film_ior * (1.0 - internal_diffuse_reflectance(film_ior)))
     return np.asarray(albedo) / np.pi * L
 
 
 def fronto_parallel_depth(radiance: np.ndarray, rays: np.ndarray, n_lights: int, intensity: float, mu: float,
-                          albedo: float | np.ndarray) -> np.ndarray:
+                          albedo: float | np.ndarray, film_ior: float | None = None) -> np.ndarray:
     """Closed-form depth of each pixel as if it were a patch facing the camera, all LEDs at the centre.
 
     Parameters
@@ -206,14 +257,16 @@ def fronto_parallel_depth(radiance: np.ndarray, rays: np.ndarray, n_lights: int,
     intensity : float, on-axis radiant intensity of each LED.
     mu : float, LED angular profile exponent ``cos^mu``.
     albedo : float or (h, w) float, diffuse albedo.
+    film_ior : float or None, the film of :func:`render_radiance` (its factor at normal incidence).
 
     Returns
     -------
     (h, w) float64 depth, mm (nan where radiance <= 0).
     """
     vn = np.linalg.norm(rays, axis=2)
+    g = 1.0 if film_ior is None else float(film_factor(1.0, 1.0, film_ior))
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.sqrt(np.asarray(albedo) * n_lights * intensity * vn ** (-(mu + 2)) / (np.pi * radiance))
+        z = np.sqrt(g * np.asarray(albedo) * n_lights * intensity * vn ** (-(mu + 2)) / (np.pi * radiance))
     z[~(radiance > 0)] = np.nan
     return z
 
