@@ -53,9 +53,9 @@ def unclipped_mean(m: np.ndarray, read_noise_e: float, iterations: int = 30) -> 
 
     A sensor's signal ``X ~ N(mu, mu + r^2)`` (Poisson shot noise and Gaussian read noise ``r``) is clipped at
     zero by the response, so dark pixels read brighter on average than they are:
-    ``E[max(0, X)] = mu Phi(t) + sigma phi(t)``, ``t = mu / sigma``. This inverts that relation by Newton's
-    method from ``mu = m`` (``f`` is increasing and convex in ``mu``, so the iterates fall monotonically
-    towards the root). It is consistent for means over many pixels of about the same signal, not for one
+    ``E[max(0, X)] = mu Phi(t) + sigma phi(t)``, ``t = mu / sigma``. This inverts that relation from ``mu = m``
+    (the clipped mean is never below the signal) by Newton steps with the slope ``Phi(t)`` of the mean at a
+    fixed ``sigma``. It is consistent for means over many pixels of about the same signal, not for one
     pixel. Where ``m`` is at or below the mean of pure read noise (``r / sqrt(2 pi)``) no positive signal
     explains it; the result is then ``floor`` = 1 % of ``r``.
 
@@ -192,8 +192,12 @@ def film_factor(cos_in: np.ndarray, cos_out: np.ndarray, ior: float) -> np.ndarr
     -------
     (...) float64 factor.
     """
-    return (1.0 - fresnel_reflectance(cos_in, ior)) * (1.0 - fresnel_reflectance(cos_out, ior)) / (
-        ior * ior * (1.0 - internal_diffuse_reflectance(ior)))
+    return (1.0 - fresnel_reflectance(cos_in, ior)) * _film_exit(cos_out, ior)
+
+
+def _film_exit(cos_out: np.ndarray, ior: float) -> np.ndarray:
+    """The exit half of :func:`film_factor`: ``(1 - F(cos_out)) / (ior^2 (1 - F_dr))``."""
+    return (1.0 - fresnel_reflectance(cos_out, ior)) / (ior * ior * (1.0 - internal_diffuse_reflectance(ior)))
 
 
 def internal_diffuse_reflectance(ior: float, n: int = 2048) -> float:
@@ -239,9 +243,8 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
             cos_inc = cos_inc * (1.0 - fresnel_reflectance(cos_inc, film_ior))
         L += intensity * cos_led ** mu * cos_inc / r2
     if film_ior is not None:
-        cos_out = np.maximum(-np.sum(n * X, axis=-1) / np.linalg.norm(X, axis=-1), 0.0)
-        L *= (1.0 - fresnel_reflectance(cos_out, film_ior)) / (
-            film_ior * film_ior * (1.0 - internal_diffuse_reflectance(film_ior)))
+        # film_factor, split: the entry term per LED above, the exit term towards the camera here
+        L *= _film_exit(np.maximum(-np.sum(n * X, axis=-1) / np.linalg.norm(X, axis=-1), 0.0), film_ior)
     return np.asarray(albedo) / np.pi * L
 
 
