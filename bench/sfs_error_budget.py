@@ -7,8 +7,11 @@ true poses, the command's defaults) and scores it with ``recon evaluate`` (per-f
 the mean true depth; the fused map's RMS distance to the true mesh after a rigid ICP, mm). The drop from the
 baseline row is that factor's share. Departures: the specular film (highlights masked and inpainted), sensor
 noise, vignetting (corrected with the calibrated field: residual only), the albedo texture (SfS assumes the
-channel's mean albedo everywhere), and the solver's working resolution (``--max-side``). A last row renders
-the former look of the scene (the lumen view at a fixed exposure, before 2026-12-22) for comparison. Where the
+channel's mean albedo everywhere), and the solver's working resolution (``--max-side``). A further row renders
+the former look of the scene (the lumen view at a fixed exposure, before 2026-12-22) for comparison, and the
+last two solve the baseline frames with the film model (``--film-ior 1.47``) and without the sensor noise
+model (``--no-noise-model``). Runs are cached by dataset and row, not by code: remove ``--out``'s ``run-*``
+folders after a change to recon. Where the
 error sits: the share of the squared depth error from the far lumen (pixels deeper than twice the frame's
 median true depth) and the depth RMS without them.
 
@@ -56,6 +59,8 @@ ROWS = (
     ("ideal: all four removed", IDEAL, ()),
     ("ideal, solver at 128 px (default 64)", IDEAL, ("--max-side", "128")),
     ("former look (lumen view, fixed exposure)", STOMACH_FORMER_LOOK, ()),
+    ("baseline, SfS with the film model (--film-ior 1.47)", (), ("--film-ior", "1.47")),
+    ("baseline, SfS without the noise model (--no-noise-model)", (), ("--no-noise-model",)),
 )
 #: Far lumen: true depth above this multiple of the frame's median true depth.
 FAR_FACTOR = 2.0
