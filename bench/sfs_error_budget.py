@@ -17,7 +17,7 @@ median true depth) and the depth RMS without them.
 
 Usage::
 
-    .venv/bin/python bench/sfs_error_budget.py [--frames 20] [--out bench/_work/sfs_budget]
+    .venv/bin/python bench/sfs_error_budget.py [--frames 20] [--start 0] [--out bench/_work/sfs_budget]
         [--md bench/results/sfs_error_budget.md]
 
 Prints a markdown table; with ``--md`` also writes it (atomically). Datasets (keyed by their scene's hash, as
@@ -72,16 +72,18 @@ def _run(cmd: list[str]) -> None:
         raise SystemExit(f"failed ({r.returncode}): {' '.join(cmd)}\n{r.stderr[-2000:]}")
 
 
-def measure(label: str, overrides, run_opts, frames: int, out: Path) -> dict:
-    """Render (if absent), reconstruct (if absent) and score one row; returns its figures."""
+def measure(label: str, overrides, run_opts, frames: int, out: Path, start: int = 0) -> dict:
+    """Render (if absent), reconstruct (if absent) and score one row (frames ``start`` .. ``start + frames - 1``
+    of the sequence); returns its figures."""
     tag = "".join(c if c.isalnum() else "_" for c in label)[:60]
     cfg = load_scene(REPO / "scenes" / "stomach.toml", ["peristalsis.enabled=false", *overrides])
-    ds, _ = ensure_rendered(cfg, frames, out / "datasets")
-    run = out / f"run-{ds.name}-{tag}"
+    ds, _ = ensure_rendered(cfg, start + frames, out / "datasets")
+    run = out / (f"run-{ds.name}-{tag}" if start == 0 else f"run-{ds.name}-from{start}-{tag}")
     metrics = run / "scores.json"
     if not metrics.exists():
         # the true poses (an oracle input) keep the map column about the depth alone, as in earlier budgets
-        _run([str(BIN / "recon"), "run", str(ds), "-o", str(run), "-q", "--poses", "gt", *run_opts])
+        _run([str(BIN / "recon"), "run", str(ds), "-o", str(run), "-q", "--poses", "gt",
+              "--frames", f"{start}:{start + frames}", *run_opts])
         _run([str(BIN / "recon"), "evaluate", str(ds), str(run), "-o", str(metrics), "-q"])
     m = json.loads(metrics.read_text())
     d, mp = m.get("depth") or {}, m.get("map") or {}
@@ -113,9 +115,10 @@ def far_lumen(ds_dir: Path, run: Path) -> dict:
             "near_pct": float(np.mean(near_pct)) if near_pct else float("nan")}
 
 
-def table(rows: list[dict], frames: int) -> str:
+def table(rows: list[dict], frames: int, start: int = 0) -> str:
     base = rows[0]["depth_pct"]
-    out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {frames} frames, "
+    which = f"{frames} frames" if start == 0 else f"frames {start}-{start + frames - 1}"
+    out = [f"# Near-light SfS error budget (NanEye, default stomach, static, {which}, "
            f"{_dt.date.today().isoformat()})", "",
            "| scene | depth RMS % (no fit) | change vs baseline (points) | depth RMS mm "
            "| far lumen's share of the squared error | depth RMS % without the far lumen "
@@ -135,6 +138,7 @@ def table(rows: list[dict], frames: int) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--start", type=int, default=0, help="first frame (e.g. 40: views into the lumen)")
     ap.add_argument("--out", default=str(REPO / "bench" / "_work" / "sfs_budget"))
     ap.add_argument("--md", default=None, help="also write the table to this markdown file")
     a = ap.parse_args(argv)
@@ -142,10 +146,10 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for label, ov, opts in ROWS:
-        rows.append(measure(label, ov, opts, a.frames, out))
+        rows.append(measure(label, ov, opts, a.frames, out, a.start))
         print(f"{label}: depth {rows[-1]['depth_pct']:.2f} %, map {rows[-1]['map_mm']:.2f} mm", file=sys.stderr,
               flush=True)
-    md = table(rows, a.frames)
+    md = table(rows, a.frames, a.start)
     print(md)
     if a.md:
         atomic_write_text(Path(a.md), md + "\n")
