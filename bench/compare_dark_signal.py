@@ -44,8 +44,6 @@ VARIANTS = (("former (as read, 2 % cut)", {"noise_model": False}, 0.02),
             ("dark cut 0.5 %", {"noise_model": False}, None),
             ("noise model (default)", {}, None),
             ("noise model + film 1.47 (--film-ior)", {"film_ior": 1.47}, None))
-#: Far lumen (for the second score column): true depth above this multiple of the frame's median true depth.
-FAR_FACTOR = 2.0
 
 
 def _sequence(preset: str, scene: str, seed: int, frames: int):
@@ -67,7 +65,7 @@ def _sequence(preset: str, scene: str, seed: int, frames: int):
 def one_case(preset: str, scene: str, seed: int, frames: int, work: Path) -> list[dict]:
     """The variants of one sequence; their per-frame depth figures (the runs cached in ``work``)."""
     import recon.sfs.near_light as nl
-    from recon.evaluate import depth_error, read_depth_png
+    from recon.evaluate import depth_error, far_lumen_mask, read_depth_png
     from recon.pipeline import RunConfig, reconstruct
 
     ds = _sequence(preset, scene, seed, frames)[0]
@@ -90,10 +88,10 @@ def one_case(preset: str, scene: str, seed: int, frames: int, work: Path) -> lis
             if not p.exists():
                 continue
             z, gt = read_depth_png(p), ds.frame(i).depth.astype(np.float64)
-            errs.append(depth_error(z, gt)["rms_pct"])
-            # the same denominator (mean true depth of all scored pixels), the far lumen's pixels left out
             full = depth_error(z, gt)
-            d = depth_error(z, gt, mask=gt <= FAR_FACTOR * np.median(gt[gt > 0]))
+            errs.append(full["rms_pct"])
+            # the same denominator (mean true depth of all scored pixels), the far lumen's pixels left out
+            d = depth_error(z, gt, mask=~far_lumen_mask(gt))
             near.append(100.0 * d["rms_mm"] / full["mean_gt_mm"])
         row = {"case": f"{preset} {scene} seed {seed}", "variant": label, "frames": len(errs),
                "mean_pct": float(np.mean(errs)), "std_pct": float(np.std(errs)), "max_pct": float(np.max(errs)),

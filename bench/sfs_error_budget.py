@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from recon.evaluate import read_depth_png  # noqa: E402
+from recon.evaluate import FAR_LUMEN_FACTOR, far_lumen_mask, read_depth_png  # noqa: E402
 from recon.validate.cache import ensure_rendered  # noqa: E402
 from simgi.config import load_scene  # noqa: E402
 from simgi.dataset import open as open_dataset  # noqa: E402
@@ -62,8 +62,6 @@ ROWS = (
     ("baseline, SfS with the film model (--film-ior 1.47)", (), ("--film-ior", "1.47")),
     ("baseline, SfS without the noise model (--no-noise-model)", (), ("--no-noise-model",)),
 )
-#: Far lumen: true depth above this multiple of the frame's median true depth.
-FAR_FACTOR = 2.0
 
 
 def _run(cmd: list[str]) -> None:
@@ -93,7 +91,7 @@ def measure(label: str, overrides, run_opts, frames: int, out: Path, start: int 
 
 def far_lumen(ds_dir: Path, run: Path) -> dict:
     """Over the frames of a run: the share of the squared depth error from far-lumen pixels (true depth above
-    FAR_FACTOR x the frame's median) and the mean per-frame depth RMS without them (% of their mean true
+    FAR_LUMEN_FACTOR x the frame's median) and the mean per-frame depth RMS without them (% of their mean true
     depth, as the depth column)."""
     ds = open_dataset(ds_dir, verify_checksums=False)
     sq_far = sq_all = 0.0
@@ -107,7 +105,7 @@ def far_lumen(ds_dir: Path, run: Path) -> dict:
         if not ok.any():
             continue
         e2 = (est - gt) ** 2
-        far = ok & (gt > FAR_FACTOR * np.median(gt[ok]))
+        far = ok & far_lumen_mask(gt, over=ok)
         near = ok & ~far
         sq_far, sq_all = sq_far + e2[far].sum(), sq_all + e2[ok].sum()
         near_pct.append(100 * np.sqrt(e2[near].mean()) / gt[near].mean())
@@ -131,7 +129,7 @@ def table(rows: list[dict], frames: int, start: int = 0) -> str:
             "bench/sfs_error_budget.py); depth RMS is the mean over frames of the per-frame RMS, % of the mean "
             "true depth, with no scale fit. What remains in the ideal rows is the solver's own error: its "
             "smoothness prior across occluding rugae and depth edges, and the working resolution. Far lumen: "
-            f"true depth above {FAR_FACTOR:g} x the frame's median true depth.", ""]
+            f"true depth above {FAR_LUMEN_FACTOR:g} x the frame's median true depth.", ""]
     return "\n".join(out)
 
 

@@ -62,6 +62,29 @@ def fit_scale_offset(est: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
     return float(a), float(b)
 
 
+#: The far lumen of a frame: true depth above this multiple of the frame's median true depth (the split of the
+#: near-light SfS benchmarks' depth error).
+FAR_LUMEN_FACTOR = 2.0
+
+
+def far_lumen_mask(gt: np.ndarray, over: np.ndarray | None = None, factor: float = FAR_LUMEN_FACTOR) -> np.ndarray:
+    """Pixels of the far lumen: true depth above ``factor`` x the median true depth of the pixels ``over``.
+
+    Parameters
+    ----------
+    gt : (h, w) float, mm, true z-depth (0 = none).
+    over : (h, w) bool or None, pixels whose median is taken (None: every pixel with a true depth).
+    factor : float, multiple of the median.
+
+    Returns
+    -------
+    (h, w) bool.
+    """
+    g = np.asarray(gt, np.float64)
+    sel = g > 0 if over is None else np.asarray(over, bool)
+    return g > factor * np.median(g[sel])
+
+
 def depth_error(est: np.ndarray, gt: np.ndarray, alignment: str = "none",
                 mask: np.ndarray | None = None) -> dict:
     """Depth error of one frame.

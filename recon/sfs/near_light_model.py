@@ -10,6 +10,8 @@ codes into radiance.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import special
 
@@ -200,6 +202,7 @@ def _film_exit(cos_out: np.ndarray, ior: float) -> np.ndarray:
     return (1.0 - fresnel_reflectance(cos_out, ior)) / (ior * ior * (1.0 - internal_diffuse_reflectance(ior)))
 
 
+@functools.lru_cache(maxsize=16)  # a constant of the film, asked for on every forward-model evaluation
 def internal_diffuse_reflectance(ior: float, n: int = 2048) -> float:
     """Hemispherical average ``int F(mu) 2 mu dmu`` of the reflectance seen from inside a film of index ``ior``."""
     mu = (np.arange(n) + 0.5) / n
