@@ -70,6 +70,15 @@ ANCHOR_FIELD_FRACTION = 0.25
 SFS_NEAR_LIGHT_REL = 0.02
 #: Near-light SfS with conjugate gradients vs the sparse factorisation: RMS depth difference / mean depth.
 SFS_SOLVER_AGREEMENT_REL = 0.005
+#: TSDF mesh of exact depth maps of a sphere (0.5 mm voxels): RMS and largest distance of its vertices from
+#: the sphere, mm (marching cubes on a linear interpolation of the distance: a small fraction of a voxel).
+MESH_SPHERE_RMS_MM = 0.05
+MESH_SPHERE_MAX_MM = 0.25
+#: Multi-view near-light SfS: depth RMS (relative) of a plane solved with a 30 % wrong albedo and three
+#: neighbours along the optical axis; the single-view solve is about 14 % off.
+SFS_MULTIVIEW_REL = 0.01
+#: Multi-view residuals at the exact depth, exact poses and noise-free images (bilinear sampling only).
+SFS_MULTIVIEW_RESIDUAL_ATOL = 1e-3
 #: Depth RMS (percentage points of the mean depth) that the video warm start may add over solving afresh.
 SFS_WARM_START_EXTRA_PCT = 0.5
 #: Tsai-Shah target on a Lambertian sphere under a distant light: RMS height error after a scale-and-offset

@@ -106,13 +106,16 @@ def _colours(h: int, w: int) -> np.ndarray:
     return ((x + 2 * y) % 5).ravel()
 
 
-def _stencil(h: int, w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of the Jacobian's non-zeros, each row listed with the columns it may depend on."""
+def _stencil(h: int, w: int, extra_pixels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the Jacobian's non-zeros, each row listed with the columns it may depend on: the data
+    residuals, the curvature residuals, then one row per entry of ``extra_pixels`` (flat pixel indices of
+    residuals that, like the data term, depend on a pixel's 5-point stencil: the multi-view term)."""
     n = h * w
     idx = np.arange(n).reshape(h, w)
     rows, cols = [], []
     pad = np.pad(idx, 1, constant_values=-1)
-    for dy, dx in ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0)):
+    offsets = ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0))
+    for dy, dx in offsets:
         c = pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
         ok = c >= 0
         rows.append(idx[ok])
@@ -125,6 +128,15 @@ def _stencil(h: int, w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
     for o in range(3):
         rows.append(sy.ravel())
         cols.append(idx[o:o + h - 2, :].ravel())
+    if extra_pixels is not None and len(extra_pixels):
+        first = n + h * (w - 2) + (h - 2) * w
+        er = first + np.arange(len(extra_pixels))
+        py, px = np.divmod(np.asarray(extra_pixels, np.int64), w)
+        for dy, dx in offsets:
+            c = pad[1 + py + dy, 1 + px + dx]
+            ok = c >= 0
+            rows.append(er[ok])
+            cols.append(c[ok])
     return np.concatenate(rows), np.concatenate(cols)
 
 
@@ -193,11 +205,12 @@ def _anchor_terms(anchors: np.ndarray | None, shape: tuple[int, int], full_shape
 
 def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoothness, max_iter, robust,
                  f_scale, edge_eps=None, smooth_scale=None, anchors=None, solver="superlu", rel_tol=1e-7,
-                 film_ior=None):
+                 film_ior=None, views=None):
     """Levenberg-Marquardt on ``u = log z``: finite-difference Jacobian (5 colours), sparse solves
     (:func:`_solve_spd` with ``solver``); stops after ``max_iter`` iterations or when an iteration lowers the
     cost by less than ``rel_tol`` of it. ``anchors`` (from :func:`_anchor_terms`) add
-    ``(u_i - log z_a)^2 / sigma^2``, linear in ``u``."""
+    ``(u_i - log z_a)^2 / sigma^2``, linear in ``u``; ``views`` (a :class:`recon.sfs.multiview.ViewTerms`)
+    appends the multi-view residuals (robust like the data term)."""
     h, w = L_obs.shape
     n = h * w
     if anchors is not None:
@@ -226,21 +239,27 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
         inv = z_ref / z
         sx = smoothness * (inv[..., 2:] - 2 * inv[..., 1:-1] + inv[..., :-2])
         sy = smoothness * (inv[..., 2:, :] - 2 * inv[..., 1:-1, :] + inv[..., :-2, :])
-        return np.concatenate([rd, sx.reshape(lead + (-1,)), sy.reshape(lead + (-1,))], axis=-1)
+        parts = [rd, sx.reshape(lead + (-1,)), sy.reshape(lead + (-1,))]
+        if views is not None:
+            parts.append(views.residuals(z))
+        return np.concatenate(parts, axis=-1)
 
     colours = _colours(h, w)
     u = np.log(z_init).ravel().astype(np.float64)
     r = residuals(u)
-    rows, cols = _stencil(h, w, r.size)
+    rows, cols = _stencil(h, w, None if views is None else views.pixels)
     col_colour = colours[cols]
+    n_smooth = h * (w - 2) + (h - 2) * w
 
     def weights(r):
         wt = np.ones_like(r)
         if robust:
             wt[:n] = 1.0 / np.sqrt(np.sqrt(1.0 + (r[:n] / f_scale) ** 2))  # sqrt of the soft-L1 IRLS weight
+            e = r[n + n_smooth:]  # the multi-view residuals, relative to their own weight
+            wt[n + n_smooth:] = 1.0 / np.sqrt(np.sqrt(1.0 + (e / f_scale) ** 2))
         if smooth_scale is not None:
             # Cauchy penalty on the curvature residuals: sqrt of its IRLS weight 1 / (1 + (s / c)^2)
-            wt[n:] = 1.0 / np.sqrt(1.0 + (r[n:] / smooth_scale) ** 2)
+            wt[n:n + n_smooth] = 1.0 / np.sqrt(1.0 + (r[n:n + n_smooth] / smooth_scale) ** 2)
         return wt
 
     def cost(r, wt, u):
@@ -357,7 +376,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    edge_min_side: int = DEFAULT_EDGE_MIN_SIDE, anchors: np.ndarray | None = None,
                    z_init: np.ndarray | None = None, solver: str = "superlu",
                    depth_bound: float | None = None, sensor_noise: tuple | None = None,
-                   dark_fraction: float | None = None, film_ior: float | None = None) -> np.ndarray:
+                   dark_fraction: float | None = None, film_ior: float | None = None,
+                   views: list | None = None, project=None, view_weight: float = 1.0) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -421,6 +441,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     film_ior : float or None, the tissue under a smooth dielectric film (mucus) of this refractive index: the
         forward model's diffuse term falls at grazing angles as the film's transmittance does
         (:func:`recon.sfs.near_light_model.film_factor`); None: bare Lambertian.
+    views : list of :class:`recon.sfs.multiview.NeighbourView` or None, neighbouring frames with known
+        relative poses whose shading the depth must explain too (the multi-view term of
+        :mod:`recon.sfs.multiview`), on the finest solve level's grid (:func:`solve_level_image`); used on
+        that level only, not in the interreflection rounds. None: single view.
+    project : callable, (n, 3) camera-frame points (mm) -> (n, 2) full-resolution pixels (``CameraModel.project``);
+        needed with ``views``.
+    view_weight : float, weight of each multi-view residual relative to a single-view data residual.
 
     Returns
     -------
@@ -431,6 +458,100 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     L = np.asarray(radiance, np.float64)
     rays = np.asarray(rays, np.float64)
     lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
+    h, w = L.shape
+    pyr, valid, alb, dark = _pyramid(L, rays, mask, albedo, levels, max_side, min_size, sensor_noise, dark_fraction)
+    if views and project is None:
+        raise ValueError("near_light_sfs: views need project (the camera's projection)")
+    finest_eps = edge_eps if max(pyr[0][0].shape) >= edge_min_side else None
+
+    def view_terms(z_level, L_level=None):
+        """The multi-view residuals at the finest solve level, visibility from ``z_level``."""
+        if not views:
+            return None
+        from recon.sfs.multiview import ViewTerms
+
+        Lc, rc, vc, _ = pyr[0]
+        return ViewTerms(views, rc, Lc if L_level is None else L_level, vc, project, (h, w), lights, intensity, mu,
+                         film_ior, finest_eps, view_weight, z_level)
+
+    z = None
+    levels_solved = list(reversed(pyr))
+    if z_init is not None:
+        zi = np.asarray(z_init, np.float64)
+        ok = np.isfinite(zi) & (zi > 0)
+        if not ok.any():
+            raise ValueError("near_light_sfs: z_init has no finite positive depth")
+        hh, ww = pyr[0][0].shape
+        # holes (highlights, newly seen borders) take the nearest known depth, then the area average
+        near = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
+        z = cv2.resize(zi[tuple(near)], (ww, hh), interpolation=cv2.INTER_AREA)
+        levels_solved = []
+    for level, (Lc, rc, vc, ac) in enumerate(levels_solved):
+        hh, ww = Lc.shape
+        if z is None:
+            z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac, film_ior)
+            fill = np.nanmedian(z0)
+            z0 = np.where(np.isfinite(z0), z0, fill)
+        else:
+            z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
+        iters = max_iter if level == 0 else refine_iter
+        last = level == len(levels_solved) - 1
+        z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
+                         edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale,
+                         _anchor_terms(anchors, (hh, ww), (h, w)), solver=solver, film_ior=film_ior,
+                         views=view_terms(z0) if last else None)
+    if z_init is not None:
+        Lc, rc, vc, ac = pyr[0]
+        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
+                         finest_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
+                         film_ior=film_ior, views=view_terms(z))
+    if max(pyr[0][0].shape) < edge_min_side:
+        edge_eps = None
+    if interreflections > 0:
+        Lc, rc, vc, ac = pyr[0]
+        for _ in range(int(interreflections)):
+            L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
+            L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
+            z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
+                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
+                             film_ior=film_ior)
+        pyr[0] = (L_dir, rc, vc, ac)
+    if robust:
+        Lc, rc, vc, ac = pyr[0]
+        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
+                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
+                         film_ior=film_ior, views=view_terms(z, Lc))
+    if z.shape != (h, w):
+        if upsample == "joint-bilateral":
+            Lc, vc = pyr[0][0], pyr[0][2]
+            gc = np.where(vc & (Lc > 0), np.log(np.maximum(Lc, 1e-300)), np.nan)
+            gf = np.log(np.where(valid, L, np.nan))
+            if guide_blur > 0:
+                # blur the guide at the solve level's scale: noise and fine texture do not select samples
+                sig = guide_blur * w / z.shape[1] / 2
+                num = cv2.GaussianBlur(np.nan_to_num(gf), (0, 0), sig)
+                den = cv2.GaussianBlur(np.isfinite(gf).astype(np.float64), (0, 0), sig)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    gf = np.where(valid & (den > 1e-6), num / den, np.nan)
+            z = np.exp(joint_bilateral_upsample(np.log(z), gc, gf, vc, sigma_r=sigma_r))
+        else:
+            z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
+    if fill_px > 0:
+        k = np.ones((2 * fill_px + 1, 2 * fill_px + 1), np.uint8)
+        keep = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
+    else:
+        keep = valid
+    if depth_bound is not None:
+        z = np.minimum(z, depth_bound * _bound_depth(L, rays, valid, len(lights), intensity, mu, alb, film_ior))
+    return np.where(keep, z, np.nan)
+
+
+def _pyramid(L: np.ndarray, rays: np.ndarray, mask: np.ndarray | None, albedo, levels: int, max_side: int | None,
+             min_size: int, sensor_noise: tuple | None, dark_fraction: float | None):
+    """The image pyramid of :func:`near_light_sfs`: its solve levels ``[(L, rays, valid, albedo), ...]`` (those
+    within ``max_side``) from the finest down (area averages, rays renormalised to z = 1; with ``sensor_noise``
+    every seen pixel pooled in electrons and each level's mean corrected for the clipping at zero), and the
+    full-resolution ``valid`` mask, albedo and dark cut."""
     h, w = L.shape
     # seen: the pixels the pyramid averages (with a sensor noise model, zeros too: they are noise around a
     # dark signal); valid: those of the full-resolution data term
@@ -472,77 +593,31 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
             Ln = unclipped_mean(E / ws, float(sensor_noise[1])) / np.maximum(Kp / ws, 1e-300)
             vn = (Wp > 0.5) & (Ln > dark)
         pyr.append((Ln, rn, vn, an))
-
     if max_side is not None:
         pyr = [lv for lv in pyr if max(lv[0].shape) <= max_side] or pyr[-1:]
-    z = None
-    levels_solved = list(reversed(pyr))
-    if z_init is not None:
-        zi = np.asarray(z_init, np.float64)
-        ok = np.isfinite(zi) & (zi > 0)
-        if not ok.any():
-            raise ValueError("near_light_sfs: z_init has no finite positive depth")
-        hh, ww = pyr[0][0].shape
-        # holes (highlights, newly seen borders) take the nearest known depth, then the area average
-        near = ndimage.distance_transform_edt(~ok, return_distances=False, return_indices=True)
-        z = cv2.resize(zi[tuple(near)], (ww, hh), interpolation=cv2.INTER_AREA)
-        levels_solved = []
-    for level, (Lc, rc, vc, ac) in enumerate(levels_solved):
-        hh, ww = Lc.shape
-        if z is None:
-            z0 = fronto_parallel_depth(np.where(vc, Lc, np.nan), rc, len(lights), intensity, mu, ac, film_ior)
-            fill = np.nanmedian(z0)
-            z0 = np.where(np.isfinite(z0), z0, fill)
-        else:
-            z0 = cv2.resize(z, (ww, hh), interpolation=cv2.INTER_LINEAR)
-        iters = max_iter if level == 0 else refine_iter
-        z = _solve_level(Lc, rc, vc, z0, lights, intensity, mu, ac, smoothness, iters, False, f_scale,
-                         edge_eps if max(hh, ww) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, (hh, ww), (h, w)), solver=solver, film_ior=film_ior)
-    if z_init is not None:
-        Lc, rc, vc, ac = pyr[0]
-        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
-                         edge_eps if max(Lc.shape) >= edge_min_side else None, smooth_scale,
-                         _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver, film_ior=film_ior)
-    if max(pyr[0][0].shape) < edge_min_side:
-        edge_eps = None
-    if interreflections > 0:
-        Lc, rc, vc, ac = pyr[0]
-        for _ in range(int(interreflections)):
-            L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
-            L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
-            z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
-                             edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
-                             film_ior=film_ior)
-        pyr[0] = (L_dir, rc, vc, ac)
-    if robust:
-        Lc, rc, vc, ac = pyr[0]
-        z = _solve_level(Lc, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, True, f_scale,
-                         edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
-                         film_ior=film_ior)
-    if z.shape != (h, w):
-        if upsample == "joint-bilateral":
-            Lc, vc = pyr[0][0], pyr[0][2]
-            gc = np.where(vc & (Lc > 0), np.log(np.maximum(Lc, 1e-300)), np.nan)
-            gf = np.log(np.where(valid, L, np.nan))
-            if guide_blur > 0:
-                # blur the guide at the solve level's scale: noise and fine texture do not select samples
-                sig = guide_blur * w / z.shape[1] / 2
-                num = cv2.GaussianBlur(np.nan_to_num(gf), (0, 0), sig)
-                den = cv2.GaussianBlur(np.isfinite(gf).astype(np.float64), (0, 0), sig)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    gf = np.where(valid & (den > 1e-6), num / den, np.nan)
-            z = np.exp(joint_bilateral_upsample(np.log(z), gc, gf, vc, sigma_r=sigma_r))
-        else:
-            z = cv2.resize(z, (w, h), interpolation=cv2.INTER_LINEAR)
-    if fill_px > 0:
-        k = np.ones((2 * fill_px + 1, 2 * fill_px + 1), np.uint8)
-        keep = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, k) > 0
-    else:
-        keep = valid
-    if depth_bound is not None:
-        z = np.minimum(z, depth_bound * _bound_depth(L, rays, valid, len(lights), intensity, mu, alb, film_ior))
-    return np.where(keep, z, np.nan)
+    return pyr, valid, alb, dark
+
+
+def solve_level_image(radiance: np.ndarray, rays: np.ndarray, mask: np.ndarray | None = None,
+                      max_side: int | None = None, levels: int = 4, min_size: int = 16,
+                      sensor_noise: tuple | None = None, dark_fraction: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The pooled image :func:`near_light_sfs` solves on (its finest solve level) with the same arguments: what
+    a neighbouring view contributes to the multi-view term (:mod:`recon.sfs.multiview`).
+
+    Parameters
+    ----------
+    radiance, rays, mask, max_side, levels, min_size, sensor_noise, dark_fraction : as :func:`near_light_sfs`.
+
+    Returns
+    -------
+    L : (hl, wl) float64, pooled radiance.
+    valid : (hl, wl) bool, pooled pixels of the data term.
+    """
+    L = np.asarray(radiance, np.float64)
+    pyr, _, _, _ = _pyramid(L, np.asarray(rays, np.float64), mask, 1.0, levels, max_side, min_size, sensor_noise,
+                            dark_fraction)
+    return pyr[0][0], pyr[0][2]
 
 
 def _bound_depth(L: np.ndarray, rays: np.ndarray, valid: np.ndarray, n_lights: int, intensity: float, mu: float,

@@ -235,7 +235,31 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
     """
     X = rays * np.asarray(depth, np.float64)[..., None]
     n = surface_normals(X, mask, edge_eps) if normals is None else normals
-    L = np.zeros(X.shape[:-1])
+    return np.asarray(albedo) / np.pi * point_irradiance(X, n, light_positions, intensity, mu, film_ior)
+
+
+def point_irradiance(points: np.ndarray, normals: np.ndarray, light_positions: np.ndarray, intensity: float,
+                     mu: float, film_ior: float | None = None) -> np.ndarray:
+    """The LEDs' direct light at surface points, ``sum_k I0 cos^mu(theta_k) max(0, n . l_k) / r_k^2`` (times the
+    film's factor): the radiance of :func:`render_radiance` before ``albedo / pi``, for points and normals in
+    any camera's frame (the LEDs move with the camera), as the multi-view term needs.
+
+    Parameters
+    ----------
+    points : (..., 3) float, mm, camera frame.
+    normals : (..., 3) float, unit surface normals (towards the camera).
+    light_positions : (k, 3) float, mm, camera frame.
+    intensity : float, on-axis radiant intensity of each LED.
+    mu : float, angular profile exponent ``cos^mu``.
+    film_ior : float or None, a smooth dielectric film of this index (:func:`film_factor`); None: bare.
+
+    Returns
+    -------
+    (...) float64 irradiance.
+    """
+    X = np.asarray(points, np.float64)
+    n = np.asarray(normals, np.float64)
+    E = np.zeros(X.shape[:-1])
     for P in np.asarray(light_positions, np.float64).reshape(-1, 3):
         d = P - X
         r2 = np.sum(d * d, axis=-1)
@@ -244,11 +268,11 @@ def render_radiance(depth: np.ndarray, rays: np.ndarray, light_positions: np.nda
         cos_led = np.maximum(-d[..., 2] / r, 0.0)
         if film_ior is not None:
             cos_inc = cos_inc * (1.0 - fresnel_reflectance(cos_inc, film_ior))
-        L += intensity * cos_led ** mu * cos_inc / r2
+        E += intensity * cos_led ** mu * cos_inc / r2
     if film_ior is not None:
         # film_factor, split: the entry term per LED above, the exit term towards the camera here
-        L *= _film_exit(np.maximum(-np.sum(n * X, axis=-1) / np.linalg.norm(X, axis=-1), 0.0), film_ior)
-    return np.asarray(albedo) / np.pi * L
+        E *= _film_exit(np.maximum(-np.sum(n * X, axis=-1) / np.linalg.norm(X, axis=-1), 0.0), film_ior)
+    return E
 
 
 def fronto_parallel_depth(radiance: np.ndarray, rays: np.ndarray, n_lights: int, intensity: float, mu: float,
