@@ -360,6 +360,17 @@ def read_ply_points(path: Path) -> np.ndarray:
     return np.asarray(obj.vertices, np.float64)
 
 
+def read_ply_mesh(path: Path) -> trimesh.Trimesh:
+    """A triangle mesh from a PLY file (at least one face)."""
+    try:
+        obj = trimesh.load(str(path), process=False, force="mesh")
+    except Exception as e:  # trimesh raises many kinds
+        raise ValueError(f"{path}: cannot read PLY ({e})") from None
+    if len(getattr(obj, "faces", ())) == 0:
+        raise ValueError(f"{path}: no triangles")
+    return obj
+
+
 def _read_run_meta(run_dir: Path) -> dict:
     """``run.json`` of a run folder, or ``{}`` when there is none (a folder written by another method)."""
     import json
@@ -416,7 +427,8 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
 
     The folder is the contract of ``recon run`` and of any other method: ``depth/NNNNNN.png`` (the
     dataset's depth encoding), ``map.ply`` (points, mm, in the frame of ``poses.txt`` when there is one,
-    else the world frame), ``poses.txt`` (TUM, camera-to-world, mm, times of the dataset's frames) and
+    else the world frame), ``mesh.ply`` (a surface in the same frame, scored in the alignment found for
+    ``map.ply``), ``poses.txt`` (TUM, camera-to-world, mm, times of the dataset's frames) and
     ``run.json``, each optional. Without ``run.json`` the frames scored are those with a depth map or a
     pose, depth and map are taken as metric and the path as mm, unless the arguments say otherwise.
 
@@ -533,4 +545,12 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
         out["map"]["init"] = ("the estimated path aligned to the true path" if init is not None
                               and meta.get("map_reference_frame") is None else
                               "the mosaic's reference frame" if init is not None else "identity (world frame)")
+        mesh_path = run_dir / "mesh.ply"
+        if mesh_path.exists():
+            # the surface scored in the alignment found for the points, so the two figures compare
+            T_map = np.asarray(out["map"]["alignment"]["T"], np.float64)
+            surf = surface_sample(read_ply_mesh(mesh_path), 0.25, 0, max_points)
+            out["mesh"] = map_error(surf, mesh, ref_pts, ref_depth, init=T_map, align=False, max_points=max_points)
+            out["mesh"]["alignment"]["method"] = "the map's"
+            out["mesh"]["n_faces"] = int(len(read_ply_mesh(mesh_path).faces))
     return out

@@ -7,7 +7,8 @@ in it (and, optionally, of their normals) and how many there were. This is a vox
 numpy; open3d's TSDF integration was considered and not used (a 400 MB wheel pulling a web stack, for what
 a few array operations do here).
 
-A surface mesh is not built from the fused cloud (no TSDF); :mod:`recon.mapping` meshes height maps.
+The surface (``OUT/mesh.ply``) is built from the same depth maps by :mod:`recon.mesh` (signed distance
+fusion around this cloud); :mod:`recon.mapping` meshes the paper's height maps.
 """
 
 from __future__ import annotations

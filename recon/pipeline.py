@@ -16,8 +16,9 @@ From the frames and camera.json alone (ground truth is read only where the confi
    registered frame is the world frame. Written to ``OUT/poses.txt`` (TUM, mm) and ``OUT/sparse/``
    (COLMAP text, model units).
 4. **Map**: ``fusion`` back-projects each registered frame's depth with its pose into a voxel-merged cloud
-   (:mod:`recon.fusion`); ``mosaic`` is the seed paper's route (stitch -> Tsai-Shah on the mosaic -> height
-   map, up to scale).
+   (:mod:`recon.fusion`, ``OUT/map.ply``) and fuses the same depth into a truncated signed distance field,
+   meshed (:mod:`recon.mesh`, ``OUT/mesh.ply``); ``mosaic`` is the seed paper's route (stitch -> Tsai-Shah
+   on the mosaic -> height map, up to scale).
 
 The options are :class:`recon.run_config.RunConfig` (importable from here too); step 3 is
 :func:`recon.camera_path.camera_path`.
@@ -356,6 +357,8 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         if used:
             P, _, _ = fused.points()
             atomic_write_bytes(out / "map.ply", fmt.ply_bytes(P, np.zeros((0, 3), np.int64)))
+            if cfg.mesh_trunc_mm is not None:
+                meta.update(_mesh(depths, poses, used, cam.project, rays, P, cfg, out, timings))
             meta["map_frame"] = "world, mm" if cfg.poses != "estimate" else \
                 f"camera of frame {path_meta.get('origin_frame')}, mm (the estimated path's frame)"
             meta["map_points"] = int(len(P))
@@ -378,6 +381,24 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
         raise ReconstructionError(f"{ds.root}: {metrics['error']}; see {out / 'metrics.json'}")
     return RunResult(out=out, frames=frames, depth_frames=sorted(depths), poses=poses, left_out=left_out,
                      meta=meta, metrics=metrics)
+
+
+def _mesh(depths: dict, poses: dict, used: list[int], project, rays: np.ndarray, P: np.ndarray, cfg: RunConfig,
+          out: Path, timings: dict) -> dict:
+    """``OUT/mesh.ply``: the used frames' depth fused into a truncated signed distance field around the fused
+    points ``P`` and meshed (:mod:`recon.mesh`); returns run.json's entries and adds ``mesh_s`` to ``timings``."""
+    from recon.mesh import tsdf_fuse, tsdf_mesh
+    from simgi.dataset import format as fmt
+    from simgi.io import atomic_write_bytes
+
+    t1 = time.perf_counter()
+    grid = tsdf_fuse([depths[i] for i in used], [poses[i] for i in used], project, rays, P, cfg.voxel_mm,
+                     cfg.mesh_trunc_mm, cfg.max_depth_mm)
+    k = min(cfg.mesh_min_frames, len(used))
+    V, F = tsdf_mesh(*grid, min_weight=k)
+    atomic_write_bytes(out / "mesh.ply", fmt.ply_bytes(V, F))
+    timings["mesh_s"] = time.perf_counter() - t1
+    return {"mesh_vertices": int(len(V)), "mesh_faces": int(len(F)), "mesh_min_frames": k}
 
 
 def _write_depth(folder: Path, i: int, z: np.ndarray) -> np.ndarray:

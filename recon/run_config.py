@@ -100,6 +100,12 @@ class RunConfig:
     """Fusion: every k-th pixel of each depth map."""
     max_depth_mm: float = 60.0
     """Fusion: metric depth beyond this is ignored (mm)."""
+    mesh_trunc_mm: float | None = 2.0
+    """Fusion: also mesh the map (``OUT/mesh.ply``): the depth maps fused into a signed distance field
+    truncated at this distance (mm) on the voxel grid, its zero level set (:mod:`recon.mesh`); None: no mesh."""
+    mesh_min_frames: int = 5
+    """Fusion mesh: a triangle is kept where every voxel around it was seen by at least this many frames (or by
+    every frame of a shorter run): surfaces one or two frames alone put somewhere are left out."""
     features: str = "raw"
     """Images the SfM features are found on: ``raw`` (the preprocessed frames, with the lens model in
     COLMAP's camera) or ``undistorted`` (remapped to a pinhole camera first)."""
@@ -144,10 +150,12 @@ def check_config(cfg: RunConfig) -> None:
     if cfg.map == "fusion" and cfg.poses == "none":
         raise ValueError("map fusion needs a camera path: poses estimate, gt or a TUM file")
     for name, v, lo in (("max_side", cfg.max_side, 8), ("ts_max_side", cfg.ts_max_side, 16),
-                        ("iterations", cfg.iterations, 1), ("stride", cfg.stride, 1)):
+                        ("iterations", cfg.iterations, 1), ("stride", cfg.stride, 1),
+                        ("mesh_min_frames", cfg.mesh_min_frames, 1)):
         if not int(v) >= lo:
             raise ValueError(f"{name} {v}: expected at least {lo}")
-    for name, v in (("voxel_mm", cfg.voxel_mm), ("max_depth_mm", cfg.max_depth_mm)):
+    for name, v in (("voxel_mm", cfg.voxel_mm), ("max_depth_mm", cfg.max_depth_mm),
+                    *((("mesh_trunc_mm", cfg.mesh_trunc_mm),) if cfg.mesh_trunc_mm is not None else ())):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} {v}: expected a positive number")
     if cfg.albedo is not None and not (np.isfinite(cfg.albedo) and 0 < cfg.albedo <= 1):

@@ -151,6 +151,38 @@ def test_run_gt_depth_fusion_then_evaluate(plane_dataset, tmp_path):
     assert m["depth"]["alignment"] == "none" and m["depth"]["mean_rms_mm"] < 0.01  # 0.01 mm depth quantum
     assert m["map"]["rms_mm"] < tol.FUSION_EXACT_RMS_MM
     assert m["map"]["completeness"]["1mm"] > 0.99
+    # the surface of the same exact depth: on the plane; where every frame saw it by default (4 frames: the
+    # default 5 becomes 4), and as complete as the points when one frame suffices
+    run = json.loads((out / "run.json").read_text())
+    assert run["mesh_faces"] > 0 and run["mesh_min_frames"] == 4
+    assert m["mesh"]["rms_mm"] < tol.FUSION_EXACT_RMS_MM
+    one = tmp_path / "one"
+    assert main(["run", str(plane_dataset), "-o", str(one), "--sfs", "gt", "--poses", "gt", "--mesh-min-frames", "1",
+                 "-q"]) == 0
+    assert main(["evaluate", str(plane_dataset), str(one), "-o", str(tmp_path / "m1.json"), "-q"]) == 0
+    m1 = json.loads((tmp_path / "m1.json").read_text())["mesh"]
+    assert m1["rms_mm"] < tol.FUSION_EXACT_RMS_MM
+    assert m1["completeness"]["1mm"] > tol.MESH_EXACT_COMPLETENESS > m["mesh"]["completeness"]["1mm"]
+
+
+def test_a_mesh_is_scored_in_the_points_alignment(plane_dataset, tmp_path):
+    """A foreign run's surface moved with its path and points: scored where the points' ICP put it."""
+    from recon.evaluate import evaluate_run
+    from simgi.dataset import open as open_dataset
+    from simgi.dataset.format import ply_bytes
+
+    G = np.eye(4)
+    G[:3, :3] = Rotation.from_euler("xyz", [10, 25, -40], degrees=True).as_matrix()
+    G[:3, 3] = [5.0, 3.0, -9.0]
+    run = tmp_path / "theirs"
+    _write_foreign_run(plane_dataset, run, G, sigma_mm=0.0)
+    truth = open_dataset(plane_dataset).mesh(0)
+    (run / "mesh.ply").write_bytes(ply_bytes(truth.vertices @ G[:3, :3].T + G[:3, 3], truth.faces))
+    m = evaluate_run(plane_dataset, run)
+    assert m["mesh"]["rms_mm"] < tol.FUSION_EXACT_RMS_MM and m["mesh"]["alignment"]["method"] == "the map's"
+    shifted = truth.vertices @ G[:3, :3].T + G[:3, 3] + [0.0, 0.0, 1.0]  # 1 mm off along world z
+    (run / "mesh.ply").write_bytes(ply_bytes(shifted, truth.faces))
+    assert evaluate_run(plane_dataset, run)["mesh"]["rms_mm"] > 0.3
 
 
 def test_run_rejects_near_light_on_a_mosaic(plane_dataset, tmp_path, capsys):

@@ -74,6 +74,8 @@ SFS_SOLVER_AGREEMENT_REL = 0.005
 #: the sphere, mm (marching cubes on a linear interpolation of the distance: a small fraction of a voxel).
 MESH_SPHERE_RMS_MM = 0.05
 MESH_SPHERE_MAX_MM = 0.25
+#: ... and of the analytic plane dataset's exact depth: completeness at 1 mm of its mesh.
+MESH_EXACT_COMPLETENESS = 0.95
 #: Multi-view near-light SfS: depth RMS (relative) of a plane solved with a 30 % wrong albedo and three
 #: neighbours along the optical axis; the single-view solve is about 14 % off.
 SFS_MULTIVIEW_REL = 0.01

@@ -76,4 +76,9 @@ def summary_lines(m: dict) -> list[str]:
         lines.append(f"map ({mp['alignment']['method']}): RMS {mp['rms_mm']:.3f} mm = {mp['rms_pct']:.2f} % of "
                      f"{mp['ref_depth_mm']:.1f} mm; chamfer {mp['chamfer_mm']:.3f} mm; accuracy@2mm "
                      f"{mp['accuracy']['2mm']:.3f}; completeness@2mm {mp['completeness']['2mm']:.3f}")
+    me = m.get("mesh")
+    if me:
+        lines.append(f"mesh ({me['n_faces']} triangles, the map's alignment): RMS {me['rms_mm']:.3f} mm = "
+                     f"{me['rms_pct']:.2f} %; chamfer {me['chamfer_mm']:.3f} mm; accuracy@2mm "
+                     f"{me['accuracy']['2mm']:.3f}; completeness@2mm {me['completeness']['2mm']:.3f}")
     return lines

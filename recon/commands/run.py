@@ -77,6 +77,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--voxel", type=float, default=d.voxel_mm, help=f"fusion voxel edge, mm (default {d.voxel_mm})")
     p.add_argument("--stride", type=int, default=d.stride, help="fusion: use every k-th pixel of each depth map")
     p.add_argument("--max-depth", type=float, default=d.max_depth_mm, help="fusion: ignore depth beyond this, mm")
+    p.add_argument("--mesh-trunc", type=float, default=d.mesh_trunc_mm, metavar="MM",
+                   help=f"fusion: mesh the map (OUT/mesh.ply) from a signed distance field truncated at MM "
+                        f"(default {d.mesh_trunc_mm})")
+    p.add_argument("--mesh-min-frames", type=int, default=d.mesh_min_frames, metavar="K",
+                   help="fusion mesh: keep the triangles seen by at least K frames (or by every frame of a shorter "
+                        f"run; default {d.mesh_min_frames})")
+    p.add_argument("--no-mesh", action="store_true", help="fusion: points only (OUT/map.ply), no OUT/mesh.ply")
     p.add_argument("--iterations", type=int, default=d.iterations, help="Tsai-Shah iterations (default 300)")
     p.add_argument("--ts-max-side", type=int, default=TS_MAX_SIDE,
                    help="per-frame Tsai-Shah solves at most at this resolution (px), then upsamples "
@@ -113,7 +120,9 @@ def config_from_args(args: argparse.Namespace, n_frames: int):
                      depth_bound=args.depth_bound, noise_model=not args.no_noise_model, film_ior=args.film_ior,
                      interreflections=args.interreflections, iterations=args.iterations,
                      ts_max_side=args.ts_max_side, voxel_mm=args.voxel, stride=args.stride,
-                     max_depth_mm=args.max_depth, features=args.features, sfm=sfm, quiet=args.quiet)
+                     max_depth_mm=args.max_depth, mesh_trunc_mm=None if args.no_mesh else args.mesh_trunc,
+                     mesh_min_frames=args.mesh_min_frames,
+                     features=args.features, sfm=sfm, quiet=args.quiet)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -77,6 +77,10 @@ def reconstruct_and_score(ds_dir: str | Path, frames: list[int], cfg: RunConfig,
                      map_points=mp["n_points"], map_accuracy_2mm=mp["accuracy"]["2mm"],
                      map_completeness_2mm=mp["completeness"]["2mm"], map_chamfer_mm=mp["chamfer_mm"],
                      map_T=mp["alignment"]["T"])
+        me = m.get("mesh")
+        if me:
+            r.update(mesh_rms_mm=me["rms_mm"], mesh_rms_pct=me["rms_pct"], mesh_faces=me["n_faces"],
+                     mesh_accuracy_2mm=me["accuracy"]["2mm"], mesh_completeness_2mm=me["completeness"]["2mm"])
         if "mosaic" in res.meta:
             r["registered"] = int(res.meta["mosaic"]["registered"])
         path = res.meta.get("path", {})
