@@ -36,8 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-
-from simgi.io import atomic_write_text  # noqa: E402
+from md_report import publish  # noqa: E402
 
 #: (label, RunConfig changes, dark cut)
 VARIANTS = (("former (as read, 2 % cut)", {"noise_model": False}, 0.02),
@@ -217,11 +216,7 @@ def main(argv=None) -> int:
     if a.timing:
         preset, scene, seed = a.cases.split(",")[0].split(":")
         lines += timing(preset, scene, int(seed), a.frames, a.timing)
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if a.out:
-        atomic_write_text(Path(a.out), text)
-    return 0
+    return publish(lines, a.out)
 
 
 if __name__ == "__main__":

@@ -24,8 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-
-from simgi.io import atomic_write_text  # noqa: E402
+from md_report import publish  # noqa: E402
 
 
 def one_case(case: str, run: Path, truncs: list[float], min_frames: list[int]) -> list[dict]:
@@ -114,11 +113,7 @@ def main(argv=None) -> int:
         s = "" if not np.isfinite(r["s"]) else f"{r['s']:.1f}"
         lines.append(f"| {r['case']} | {r['what']} | {r['n']} | {r['rms_mm']:.3f} | {r['rms_pct']:.2f} | "
                      f"{r['median_mm']:.3f} | {r['acc']:.3f} | {r['compl']:.3f} | {s} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if a.out:
-        atomic_write_text(Path(a.out), text)
-    return 0
+    return publish(lines, a.out)
 
 
 if __name__ == "__main__":

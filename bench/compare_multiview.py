@@ -31,8 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-
-from simgi.io import atomic_write_text  # noqa: E402
+from md_report import publish  # noqa: E402
 
 
 def _run(case: str, run: str | None, work: Path):
@@ -226,11 +225,7 @@ def main(argv=None) -> int:
         detail += ["", f"Solve time per frame (s): control {secs[0]:.2f}; "
                    + ", ".join(f"weight {w:g} signal {sig:g}: {t:.2f}" for (w, sig), t in zip(variants, secs[1:],
                                                                                            strict=True)) + "."]
-    text = "\n".join(summary + detail + diagnostic(*first, refs[-1], offsets)) + "\n"
-    print(text)
-    if a.out:
-        atomic_write_text(Path(a.out), text)
-    return 0
+    return publish(summary + detail + diagnostic(*first, refs[-1], offsets), a.out)
 
 
 if __name__ == "__main__":

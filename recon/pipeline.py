@@ -386,7 +386,8 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
 def _mesh(depths: dict, poses: dict, used: list[int], project, rays: np.ndarray, P: np.ndarray, cfg: RunConfig,
           out: Path, timings: dict) -> dict:
     """``OUT/mesh.ply``: the used frames' depth fused into a truncated signed distance field around the fused
-    points ``P`` and meshed (:mod:`recon.mesh`); returns run.json's entries and adds ``mesh_s`` to ``timings``."""
+    points ``P`` and meshed (:mod:`recon.mesh`; no file when no triangle is left); returns run.json's entries
+    and adds ``mesh_s`` to ``timings``."""
     from recon.mesh import tsdf_fuse, tsdf_mesh
     from simgi.dataset import format as fmt
     from simgi.io import atomic_write_bytes
@@ -396,9 +397,13 @@ def _mesh(depths: dict, poses: dict, used: list[int], project, rays: np.ndarray,
                      cfg.mesh_trunc_mm, cfg.max_depth_mm)
     k = min(cfg.mesh_min_frames, len(used))
     V, F = tsdf_mesh(*grid, min_weight=k)
-    atomic_write_bytes(out / "mesh.ply", fmt.ply_bytes(V, F))
+    info = {"mesh_vertices": int(len(V)), "mesh_faces": int(len(F)), "mesh_min_frames": k}
+    if len(F):
+        atomic_write_bytes(out / "mesh.ply", fmt.ply_bytes(V, F))
+    else:
+        info["mesh_note"] = f"no surface seen by {k} frames: no mesh.ply"
     timings["mesh_s"] = time.perf_counter() - t1
-    return {"mesh_vertices": int(len(V)), "mesh_faces": int(len(F)), "mesh_min_frames": k}
+    return info
 
 
 def _write_depth(folder: Path, i: int, z: np.ndarray) -> np.ndarray:

@@ -81,3 +81,11 @@ def test_a_grid_too_large_is_refused_with_the_voxel_size():
     P = np.array([[0.0, 0, 0], [1e5, 1e5, 1e5]])
     with pytest.raises(ValueError, match="voxel"):
         tsdf_fuse(depths, poses, project, r, P, voxel_mm=0.5)
+
+
+def test_a_surface_too_few_frames_saw_gives_no_triangles():
+    r, poses, depths = views()
+    P, _ = fuse_depth_maps(depths, poses, r, voxel_mm=0.5)
+    grid = tsdf_fuse(depths, poses, project, r, P, voxel_mm=0.5, trunc_mm=2.0)
+    V, Fc = tsdf_mesh(*grid, min_weight=len(poses) + 1)
+    assert V.shape == (0, 3) and Fc.shape == (0, 3)

@@ -482,3 +482,25 @@ def test_mitsuba_plastic_sphere_matches_the_film_model(mitsuba):
     rel_bare = np.sqrt(np.mean((lambert - z)[mask] ** 2)) / z[mask].mean()
     assert rel < tol.SFS_NEAR_LIGHT_REL, rel
     assert rel < 0.5 * rel_bare, (rel, rel_bare)
+
+
+def test_a_known_interreflected_part_is_taken_instead_of_the_estimate():
+    """A tilted plane with extra light on half of it that no model of the plane predicts (say, from an unseen
+    part of the cavity): told how much (``indirect``), SfS removes it and the depth is the plane's again; where
+    ``indirect`` is nan the rounds keep their own estimate (all nan: the same depth as without it)."""
+    rays = pinhole_rays(64, 40.0)
+    nrm = np.array([np.sin(np.radians(20)), 0.0, -1.0])
+    nrm /= np.linalg.norm(nrm)
+    z, n = plane(rays, nrm, np.array([0.0, 0.0, 25.0]))
+    L = exact_radiance(z, n, rays, RING)
+    extra = np.zeros_like(L)
+    extra[:, 32:] = 0.3 * np.median(L)
+    off = near_light_sfs(L + extra, rays, RING, I0, MU, RHO, interreflections=1)
+    back = near_light_sfs(L + extra, rays, RING, I0, MU, RHO, interreflections=1, indirect=extra)
+    assert np.sqrt(np.mean((off - z) ** 2)) / z.mean() > 5 * tol.SFS_NEAR_LIGHT_REL  # the extra light misleads
+    assert np.sqrt(np.mean((back - z) ** 2)) / z.mean() < tol.SFS_NEAR_LIGHT_REL
+    unknown = near_light_sfs(L + extra, rays, RING, I0, MU, RHO, interreflections=1,
+                             indirect=np.full_like(L, np.nan))
+    np.testing.assert_array_equal(unknown, off)
+    with pytest.raises(ValueError, match="indirect"):
+        near_light_sfs(L, rays, RING, I0, MU, RHO, interreflections=1, indirect=extra[::2])

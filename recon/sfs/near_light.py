@@ -377,7 +377,8 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
                    z_init: np.ndarray | None = None, solver: str = "superlu",
                    depth_bound: float | None = None, sensor_noise: tuple | None = None,
                    dark_fraction: float | None = None, film_ior: float | None = None,
-                   views: list | None = None, project=None, view_weight: float = 1.0) -> np.ndarray:
+                   views: list | None = None, project=None, view_weight: float = 1.0,
+                   indirect: np.ndarray | None = None) -> np.ndarray:
     """Metric z-depth from one image under the capsule's near point lights (module docstring).
 
     Parameters
@@ -448,6 +449,10 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     project : callable, (n, 3) camera-frame points (mm) -> (n, 2) full-resolution pixels (``CameraModel.project``);
         needed with ``views``.
     view_weight : float, weight of each multi-view residual relative to a single-view data residual.
+    indirect : (h, w) float or None, the interreflected part of ``radiance`` where it is known from elsewhere
+        (e.g. rendered on the fused surface of many frames), nan where not: it is subtracted before the solve
+        (keeping at least 20 % of each pixel), and the interreflection rounds estimate only the rest (solve-level
+        blocks mostly not covered by it).
 
     Returns
     -------
@@ -459,6 +464,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
     rays = np.asarray(rays, np.float64)
     lights = np.asarray(light_positions, np.float64).reshape(-1, 3)
     h, w = L.shape
+    if indirect is not None:
+        # a known interreflected part leaves the image before anything is solved (at least 20 % of each pixel
+        # kept, as in the rounds below)
+        indirect = np.asarray(indirect, np.float64)
+        if indirect.shape != (h, w):
+            raise ValueError(f"near_light_sfs: indirect is {indirect.shape}, expected the image's {(h, w)}")
+        L = np.where(np.isfinite(indirect) & (L > 0), np.maximum(L - np.nan_to_num(indirect), 0.2 * L), L)
     pyr, valid, alb, dark = _pyramid(L, rays, mask, albedo, levels, max_side, min_size, sensor_noise, dark_fraction)
     if views and project is None:
         raise ValueError("near_light_sfs: views need project (the camera's projection)")
@@ -509,8 +521,13 @@ def near_light_sfs(radiance: np.ndarray, rays: np.ndarray, light_positions: np.n
         edge_eps = None
     if interreflections > 0:
         Lc, rc, vc, ac = pyr[0]
+        # where the interreflected light was given it is out of the image already: no estimate there
+        known = None if indirect is None else cv2.resize(np.isfinite(indirect).astype(np.float64),
+                                                         (Lc.shape[1], Lc.shape[0]), interpolation=cv2.INTER_AREA)
         for _ in range(int(interreflections)):
             L_ind = interreflection_radiance(z, rc, lights, intensity, mu, ac, vc, bounces, edge_eps)
+            if known is not None:
+                L_ind = np.where(known > 0.5, 0.0, L_ind)
             L_dir = np.where(vc, np.maximum(Lc - L_ind, 0.2 * Lc), Lc)
             z = _solve_level(L_dir, rc, vc, z, lights, intensity, mu, ac, smoothness, refine_iter, False, f_scale,
                              edge_eps, smooth_scale, _anchor_terms(anchors, Lc.shape, (h, w)), solver=solver,
