@@ -549,8 +549,9 @@ def evaluate_run(dataset_dir: str | Path, run_dir: str | Path, *, max_points: in
         if mesh_path.exists():
             # the surface scored in the alignment found for the points, so the two figures compare
             T_map = np.asarray(out["map"]["alignment"]["T"], np.float64)
-            surf = surface_sample(read_ply_mesh(mesh_path), 0.25, 0, max_points)
+            theirs = read_ply_mesh(mesh_path)
+            surf = surface_sample(theirs, 0.25, 0, max_points)
             out["mesh"] = map_error(surf, mesh, ref_pts, ref_depth, init=T_map, align=False, max_points=max_points)
             out["mesh"]["alignment"]["method"] = "the map's"
-            out["mesh"]["n_faces"] = int(len(read_ply_mesh(mesh_path).faces))
+            out["mesh"]["n_faces"] = int(len(theirs.faces))
     return out
