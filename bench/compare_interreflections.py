@@ -51,7 +51,7 @@ def one_case(ds_path: Path, run: Path, frames: list[int] | None, side: int, spp:
 
     import simgi.dataset
     from recon.evaluate import depth_error, far_lumen_mask, read_depth_png, read_run_poses
-    from recon.pipeline import CHANNELS, _albedo, preprocess
+    from recon.pipeline import CHANNELS, _albedo, preprocess, sfs_noise
     from recon.run_config import RunConfig
     from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
     from simgi.material import Material
@@ -82,8 +82,7 @@ def one_case(ds_path: Path, run: Path, frames: list[int] | None, side: int, spp:
             continue
         fr = ds.frame(f)
         L, mask, _ = preprocess(fr.rgb_codes, cam, field, cfg, fr.exposure)
-        noise = (cam.full_well_e * fr.exposure * field, cam.read_noise_e)
-        mask = mask | (fr.rgb_codes[..., ch] == 0)
+        mask, noise = sfs_noise(fr.rgb_codes, mask, cam, field, cfg, fr.exposure)
         gt = fr.depth.astype(np.float64)
         z_run = read_depth_png(run / "depth" / f"{f:06d}.png")
         z_run = np.where(z_run > 0, z_run, np.nan)

@@ -57,12 +57,11 @@ class _Frames:
     """Preprocessed frames of a dataset as ``recon run`` reads them, with their pooled solve-level images."""
 
     def __init__(self, ds):
-        from recon.pipeline import CHANNELS, _albedo
+        from recon.pipeline import _albedo
         from recon.run_config import RunConfig
 
         self.ds, self.cfg = ds, RunConfig()
         self.cam = ds.camera
-        self.ch = CHANNELS[self.cfg.channel]
         self.albedo = _albedo(self.cfg)[0]
         self.field = ds.vignetting.astype(np.float64)
         self.rays = self.cam.pixel_rays()
@@ -71,14 +70,13 @@ class _Frames:
 
     def get(self, i: int) -> tuple:
         """(radiance, mask, sensor noise, pooled radiance, pooled valid, true depth) of frame ``i``."""
-        from recon.pipeline import preprocess
+        from recon.pipeline import preprocess, sfs_noise
         from recon.sfs.near_light import solve_level_image
 
         if i not in self._cache:
             fr = self.ds.frame(i)
             L, mask, _ = preprocess(fr.rgb_codes, self.cam, self.field, self.cfg, fr.exposure)
-            noise = (self.cam.full_well_e * fr.exposure * self.field, self.cam.read_noise_e)
-            mask = mask | (fr.rgb_codes[..., self.ch] == 0)
+            mask, noise = sfs_noise(fr.rgb_codes, mask, self.cam, self.field, self.cfg, fr.exposure)
             Ll, vl = solve_level_image(L, self.rays, mask, max_side=self.cfg.max_side, sensor_noise=noise)
             self._cache[i] = (L, mask, noise, Ll, vl, fr.depth.astype(np.float64))
         return self._cache[i]

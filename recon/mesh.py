@@ -69,11 +69,10 @@ class _SlopeToPixel:
         my = ((np.asarray(sy, np.float32) - self.y0) / self.dy).astype(np.float32).reshape(-1, 1)
         if mx.shape[0] == 0:
             return np.zeros((0, 2))
-        out = np.empty((0, 2), np.float32)
         # cv2.remap's maps are limited to 32767 rows: sample in chunks
-        parts = [cv2.remap(self.table, mx[k:k + REMAP_ROWS], my[k:k + REMAP_ROWS], cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE).reshape(-1, 2) for k in range(0, len(mx), REMAP_ROWS)]
-        return np.concatenate(parts) if parts else out
+        return np.concatenate([cv2.remap(self.table, mx[k:k + REMAP_ROWS], my[k:k + REMAP_ROWS], cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_REPLICATE).reshape(-1, 2)
+                               for k in range(0, len(mx), REMAP_ROWS)])
 
 
 def tsdf_fuse(depths: list[np.ndarray], poses: list[np.ndarray], project: Callable[[np.ndarray], np.ndarray],

@@ -141,6 +141,32 @@ def preprocess(codes: np.ndarray, camera, field: np.ndarray, cfg: RunConfig, exp
     return L, mask, image
 
 
+def sfs_noise(codes: np.ndarray, mask: np.ndarray, camera, field: np.ndarray, cfg: RunConfig, exposure: float
+              ) -> tuple[np.ndarray, tuple | None]:
+    """The sensor noise model near-light SfS pools one frame with, and its mask.
+
+    Parameters
+    ----------
+    codes : (h, w, 3) uint16 sensor codes (``Frame.rgb_codes``).
+    mask : (h, w) bool, the frame's SfS mask (:func:`preprocess`).
+    camera : simgi.camera.CameraModel, its full well, read noise and noise model.
+    field : (h, w) float, the calibrated vignetting field.
+    cfg : RunConfig, ``noise_model``, ``vignetting`` and the channel.
+    exposure : float, the frame's exposure.
+
+    Returns
+    -------
+    mask : (h, w) bool, with the zero codes added where the model is used (dark signal plus noise, pooled too).
+    noise : ``(e_per_L, read_noise_e)`` for :func:`recon.sfs.near_light.near_light_sfs` (electrons per radiance
+        unit, ``L = e / (full well * exposure * V)``, as :func:`preprocess` divides them out), or None where the
+        config or camera.json has no enabled noise model.
+    """
+    if not (cfg.noise_model and camera.noise):
+        return mask, None
+    e_per_L = camera.full_well_e * exposure * (field if cfg.vignetting else 1.0)
+    return mask | (codes[..., CHANNELS[cfg.channel]] == 0), (e_per_L, camera.read_noise_e)
+
+
 #: Default resolution cap of per-frame Tsai-Shah (px, longest side): the NanEye's native size. Information
 #: travels one pixel per sweep, so at 300 sweeps a larger frame is not solved across anyway.
 TS_MAX_SIDE = 256
@@ -301,12 +327,7 @@ def reconstruct(dataset, config: RunConfig, out: str | Path) -> RunResult:
             from recon.sfs.near_light import DEFAULT_SMOOTHNESS, near_light_sfs
 
             warm = cfg.warm_start > 0 and prev_z is not None and since_restart < cfg.warm_start
-            noise = None
-            if cfg.noise_model and cam.noise:
-                # electrons per radiance unit: L = e / (full well * exposure * V)
-                e_per_L = cam.full_well_e * fr.exposure * (field_v if cfg.vignetting else 1.0)
-                noise = (e_per_L, cam.read_noise_e)
-                mask = mask | (codes[..., ch] == 0)  # zero codes are dark signal plus noise, pooled too
+            mask, noise = sfs_noise(codes, mask, cam, field_v, cfg, fr.exposure)
             z = near_light_sfs(L, rays, lights, cam.lights.intensity, cam.lights.mu, albedo, mask=mask,
                                sensor_noise=noise, film_ior=cfg.film_ior,
                                smoothness=DEFAULT_SMOOTHNESS if cfg.smoothness is None else cfg.smoothness,

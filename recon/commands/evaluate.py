@@ -73,12 +73,14 @@ def summary_lines(m: dict) -> list[str]:
         lines.append(s)
     mp = m.get("map")
     if mp:
-        lines.append(f"map ({mp['alignment']['method']}): RMS {mp['rms_mm']:.3f} mm = {mp['rms_pct']:.2f} % of "
-                     f"{mp['ref_depth_mm']:.1f} mm; chamfer {mp['chamfer_mm']:.3f} mm; accuracy@2mm "
-                     f"{mp['accuracy']['2mm']:.3f}; completeness@2mm {mp['completeness']['2mm']:.3f}")
+        lines.append(f"map ({mp['alignment']['method']}): " + _surface_figures(mp, f" of {mp['ref_depth_mm']:.1f} mm"))
     me = m.get("mesh")
     if me:
-        lines.append(f"mesh ({me['n_faces']} triangles, the map's alignment): RMS {me['rms_mm']:.3f} mm = "
-                     f"{me['rms_pct']:.2f} %; chamfer {me['chamfer_mm']:.3f} mm; accuracy@2mm "
-                     f"{me['accuracy']['2mm']:.3f}; completeness@2mm {me['completeness']['2mm']:.3f}")
+        lines.append(f"mesh ({me['n_faces']} triangles, the map's alignment): " + _surface_figures(me))
     return lines
+
+
+def _surface_figures(e: dict, of: str = "") -> str:
+    """RMS, Chamfer, accuracy and completeness of a map or mesh score (``recon.evaluate.map_error``)."""
+    return (f"RMS {e['rms_mm']:.3f} mm = {e['rms_pct']:.2f} %{of}; chamfer {e['chamfer_mm']:.3f} mm; accuracy@2mm "
+            f"{e['accuracy']['2mm']:.3f}; completeness@2mm {e['completeness']['2mm']:.3f}")

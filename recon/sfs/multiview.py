@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from recon.sfs.near_light_model import point_irradiance, surface_normals
+from recon.sfs.near_light_model import noise_weight, point_irradiance, surface_normals
 
 #: A point counts as facing a neighbour when the cosine between its normal and the direction to that
 #: camera is at least this (grazing views carry little shading and much misregistration).
@@ -75,12 +75,6 @@ def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return a * (1 - fy) + b * fy
 
 
-def _noise_weight(L: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Shot-noise weight of the log radiance relative to the median pixel (as the single-view data term)."""
-    med = float(np.median(L[valid])) if valid.any() else 1.0
-    return np.where(valid, np.sqrt(np.minimum(np.where(valid, L, 0.0) / med, 1.0)), 0.0)
-
-
 def _fill_log(L: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """log radiance with every invalid pixel set to its nearest valid one (so bilinear samples are defined)."""
     logL = np.log(np.where(valid, L, 1.0))
@@ -121,7 +115,7 @@ class ViewTerms:
         H, W = full_shape
         self._scale = (wl / W, hl / H)
         self.logL_ref = np.log(np.where(valid_ref, L_ref, 1.0)).ravel()
-        w_ref = _noise_weight(L_ref, valid_ref).ravel()
+        w_ref = noise_weight(L_ref, valid_ref).ravel()
         X = rays * np.asarray(z, np.float64)[..., None]
         n = surface_normals(X, valid_ref, edge_eps)
         Xf, nf = X.reshape(-1, 3), n.reshape(-1, 3)
@@ -156,7 +150,7 @@ class ViewTerms:
             ok &= Xj[:, 2] <= zbuf[cell] * (1.0 + OCCLUSION_TOL)
             if not ok.any():
                 continue
-            w_n = _noise_weight(v.radiance, v.valid)
+            w_n = noise_weight(v.radiance, v.valid)
             wj = _bilinear(w_n, x[ok], y[ok])
             wr = w_ref[ref_px[ok]]
             wpair = weight / np.sqrt(1.0 / np.maximum(wr, 1e-6) ** 2 + 1.0 / np.maximum(wj, 1e-6) ** 2) * np.sqrt(2.0)

@@ -63,6 +63,7 @@ from recon.sfs.near_light_model import (
     DEFAULT_EDGE_EPS,
     fronto_parallel_depth,
     interreflection_radiance,
+    noise_weight,
     render_radiance,
     unclipped_mean,
 )
@@ -106,6 +107,11 @@ def _colours(h: int, w: int) -> np.ndarray:
     return ((x + 2 * y) % 5).ravel()
 
 
+def _n_curvature(h: int, w: int) -> int:
+    """Number of curvature residuals of an (h, w) level: second differences along rows, then along columns."""
+    return h * (w - 2) + (h - 2) * w
+
+
 def _stencil(h: int, w: int, extra_pixels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) of the Jacobian's non-zeros, each row listed with the columns it may depend on: the data
     residuals, the curvature residuals, then one row per entry of ``extra_pixels`` (flat pixel indices of
@@ -129,8 +135,7 @@ def _stencil(h: int, w: int, extra_pixels: np.ndarray | None = None) -> tuple[np
         rows.append(sy.ravel())
         cols.append(idx[o:o + h - 2, :].ravel())
     if extra_pixels is not None and len(extra_pixels):
-        first = n + h * (w - 2) + (h - 2) * w
-        er = first + np.arange(len(extra_pixels))
+        er = n + _n_curvature(h, w) + np.arange(len(extra_pixels))
         py, px = np.divmod(np.asarray(extra_pixels, np.int64), w)
         for dy, dx in offsets:
             c = pad[1 + py + dy, 1 + px + dx]
@@ -225,8 +230,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     logL = np.log(np.where(valid, L_obs, 1.0))
     z_ref = float(np.nanmedian(z_init))
     # shot noise: std(log L) ~ 1 / sqrt(L); weight dark pixels down (1 at and above the median radiance)
-    med = float(np.median(L_obs[valid])) if valid.any() else 1.0
-    wnoise = np.where(valid, np.sqrt(np.minimum(np.where(valid, L_obs, 0.0) / med, 1.0)), 0.0).ravel()
+    wnoise = noise_weight(L_obs, valid).ravel()
 
     def residuals(u):
         """Residuals of ``u`` (n,), or of each row of ``u`` (b, n) at once (the Jacobian's colours)."""
@@ -249,7 +253,7 @@ def _solve_level(L_obs, rays, valid, z_init, lights, intensity, mu, albedo, smoo
     r = residuals(u)
     rows, cols = _stencil(h, w, None if views is None else views.pixels)
     col_colour = colours[cols]
-    n_smooth = h * (w - 2) + (h - 2) * w
+    n_smooth = _n_curvature(h, w)
 
     def weights(r):
         wt = np.ones_like(r)

@@ -162,6 +162,25 @@ def surface_normals(points: np.ndarray, mask: np.ndarray | None = None,
     return n
 
 
+def noise_weight(radiance: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Weight of each pixel's log-radiance residual: ``min(1, sqrt(L / median L))``, the shot-noise standard
+    deviation of ``log L`` relative to the median valid pixel, so dark, noisy pixels pull less (0 where not
+    valid).
+
+    Parameters
+    ----------
+    radiance : (h, w) float, radiance.
+    valid : (h, w) bool, the pixels with a data term.
+
+    Returns
+    -------
+    (h, w) float64 weights in [0, 1].
+    """
+    L = np.asarray(radiance, np.float64)
+    med = float(np.median(L[valid])) if valid.any() else 1.0
+    return np.where(valid, np.sqrt(np.minimum(np.where(valid, L, 0.0) / med, 1.0)), 0.0)
+
+
 def fresnel_reflectance(cos_t: np.ndarray, eta: float) -> np.ndarray:
     """Unpolarised Fresnel reflectance of a smooth dielectric interface, light arriving at ``cos_t`` (...) in
     [0, 1] from the side of relative index ``eta`` = n_beyond / n_here (total internal reflection: 1)."""
