@@ -314,3 +314,33 @@ def test_mitsuba_sphere_with_estimated_illuminant(slant_deg, tilt_deg):
     with np.errstate(all="ignore"):
         Z = tsai_shah(L, est.slant, est.tilt, albedo=est.albedo, mask=hit, iterations=300, scheme="upwind")
     assert sphere_error(Z, h, E, MI_RADIUS_PX)[0] < tol.SFS_TSAI_SHAH_SPHERE_REL
+
+
+def test_paper_sweeps_in_place_are_the_array_expressions_bit_for_bit():
+    """The in-place sweeps give the heights of the paper's update written as plain array expressions, bit for
+    bit (the scheme amplifies rounding differences, so a reordered formula would give other heights), on a
+    noisy image whose sweeps diverge and on a lit sphere, with unlit pixels and a mask."""
+    from recon.sfs.tsai_shah import _gradients
+
+    def reference(E, m, a, b, c, iterations, damping):
+        Z = np.zeros_like(E)
+        for _ in range(iterations):
+            p, q = _gradients(Z)
+            Nn = np.sqrt(1.0 + p * p + q * q)
+            A = c - p * a - q * b
+            lit = A > 0
+            f = E - np.where(lit, A / Nn, 0.0)
+            df = np.where(lit, (a + b) / Nn + A * (p + q) / Nn ** 3, 0.0)
+            step = -f * df / (df * df + damping)
+            step[~m] = 0.0
+            Z += step
+        return Z
+
+    rng = np.random.default_rng(0)
+    noisy = np.clip(0.6 + 0.1 * rng.standard_normal((40, 50)), 0, 1)
+    E_s, _, m_s = sphere_image(40, np.radians(30), np.radians(60))
+    for E, m, abc in ((noisy, np.arange(50)[None, :] > 3 * np.ones((40, 1)), (0.2, 0.1, 0.97)),
+                      (E_s, m_s, tuple(light(np.radians(30), np.radians(60))))):
+        want = reference(E, m, *abc, 120, DEFAULT_DAMPING)
+        got = _paper_sweeps(E, m, *abc, np.zeros_like(E), 120, DEFAULT_DAMPING, 0.0)
+        assert np.array_equal(got, want, equal_nan=True)

@@ -31,8 +31,9 @@ def pinhole():
 
 @pytest.fixture(scope="module")
 def matched(pinhole):
-    """Stages 1-3 kept (the loop pairs the stitcher adds are appended to them) and the stitch result."""
-    p = StitchParams(mosaic_max_px=1500)
+    """Stages 1-3 kept (the loop pairs the stitcher adds are appended to them) and the stitch result; loop
+    pairs from half an overlap (the default 0.7 finds none in 20 frames whose candidates found them all)."""
+    p = StitchParams(mosaic_max_px=1500, loop_min_overlap=0.5)
     fm0 = match_frames(pinhole.images, p)
     fm = copy.deepcopy(fm0)
     return fm, stitch(pinhole.images, pinhole.K, p, matches=fm), fm0
@@ -78,9 +79,10 @@ def test_loop_pairs_are_true_overlaps(pinhole, matched):
 def test_loop_holdout_rejects_loops_that_do_not_help(pinhole, matched):
     """With the held-out check on and a gain no loop pairs can bring, the mosaic is the one without them."""
     fm0 = matched[2]
-    r = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_holdout=True, loop_holdout_gain=0.99),
-               matches=copy.deepcopy(fm0))
-    base = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_rounds=0), matches=copy.deepcopy(fm0))
+    r = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_holdout=True, loop_holdout_gain=0.99,
+                                                       loop_min_overlap=0.5), matches=copy.deepcopy(fm0))
+    base = stitch(pinhole.images, pinhole.K, StitchParams(blend=False, loop_rounds=0, loop_min_overlap=0.5),
+                  matches=copy.deepcopy(fm0))
     assert not r.metrics["loop_pairs_used"] and r.metrics["loop_pairs_added"] == 0
     e0, e1 = r.metrics["loop_holdout_px"]
     assert e1 > 0.01 * e0  # measured, and not 99 % better
@@ -319,3 +321,90 @@ def test_threads_give_the_same_mosaic(pinhole):
         assert np.array_equal(one.homographies[f], two.homographies[f])
     with pytest.raises(ValueError, match="threads"):
         match_frames(imgs[:3], StitchParams(threads=-1))
+
+
+def test_blending_feeds_only_each_frames_region(pinhole, stitched):
+    """The blender is fed each frame's own region plus the margin its bands reach: the mosaic it gives is
+    that of feeding every whole warped frame (computed here with the same seams and OpenCV's blender)."""
+    from recon.stitch.blend import blend_mosaic, feed_margin_px
+    from recon.stitch.match import valid_mask
+    from recon.stitch.models import frame_corners
+
+    reg = stitched.registered
+    imgs = [pinhole.images[f] for f in reg]
+    masks = [valid_mask(im) for im in imgs]
+    Hs = [stitched.homographies[f] for f in reg]
+    W, H = stitched.metrics["mosaic_size"]
+    bands = 5
+    out, out_mask = blend_mosaic(imgs, masks, Hs, (W, H), bands)
+    # the reference: the same maximum-distance seams, every frame fed over its whole warped box
+    best, owner, boxes = np.zeros((H, W), np.float32), np.full((H, W), -1), []
+    for k, (im, m, Hk) in enumerate(zip(imgs, masks, Hs, strict=True)):
+        c = cv2.perspectiveTransform(frame_corners(*im.shape[1::-1]).reshape(-1, 1, 2), Hk).reshape(-1, 2)
+        x0, y0 = np.maximum(np.floor(c.min(0)).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(c.max(0)).astype(int) + 1, [W, H])
+        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], float) @ Hk
+        dist = (cv2.distanceTransform((m > 0).astype(np.uint8), cv2.DIST_L2, 3) + 1e-3) * (m > 0)
+        dw = cv2.warpPerspective(dist, T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        sub = best[y0:y1, x0:x1]
+        upd = dw > sub
+        sub[upd] = dw[upd]
+        owner[y0:y1, x0:x1][upd] = k
+        boxes.append((x0, y0, x1, y1, T))
+    bl = cv2.detail_MultiBandBlender(0, bands)
+    bl.prepare((0, 0, W, H))
+    for k, (x0, y0, x1, y1, T) in enumerate(boxes):
+        seam = (owner[y0:y1, x0:x1] == k).astype(np.uint8) * 255
+        if seam.any():
+            warped = cv2.warpPerspective(imgs[k], T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_REFLECT)
+            bl.feed(warped.astype(np.int16), seam, (int(x0), int(y0)))
+    ref, ref_mask = bl.blend(None, None)
+    ref = np.clip(ref, 0, 255).astype(np.uint8)
+    assert np.array_equal(out_mask, ref_mask)
+    d = np.abs(out.astype(int) - ref.astype(int))[ref_mask > 0]
+    assert np.percentile(d, 99.9) <= tol.BLEND_CROP_P999_GREY and d.mean() < tol.BLEND_CROP_MEAN_GREY
+    assert feed_margin_px(5) == 64 and feed_margin_px(0) == 2
+
+
+def test_vote_subset_and_a_smaller_vote_keep_the_neighbours(pinhole, matched):
+    """The default candidate vote (300 of each frame's 1000 descriptors, strided) proposes nearly all the truly
+    overlapping pairs (more than half of a frame inside the other, from the true homographies) that the full
+    vote does; the loop pairs find the rest (the known-answer test above stitches with this vote)."""
+    from recon.stitch.match import candidate_pairs, vote_subset
+    from recon.stitch.models import overlap_fraction
+
+    fm0 = matched[2]
+    d = fm0.descs[0]
+    sub = vote_subset(d, 50)
+    assert len(sub) == 50 and np.array_equal(sub[0], d[0]) and np.array_equal(sub[-1], d[-1])
+    assert vote_subset(d, 0) is d and vote_subset(d, len(d) + 1) is d
+    assert min(len(x) for x in fm0.descs.values()) == 1000  # the cap
+    w, h = pinhole.size
+    overlapping = {(a, b) for a in range(20) for b in range(a + 1, 20)
+                   if overlap_fraction(pinhole.true_homography(a, b)[None], w, h)[0] > 0.5}
+    full = candidate_pairs(fm0.descs, fm0.norm, 6)
+    part = candidate_pairs(fm0.descs, fm0.norm, 6, vote_features=StitchParams().vote_features)  # 300 of 1000
+    assert {(i, i + 1) for i in range(19)} <= part
+    assert len(part) <= len(full) + 2
+    assert len(overlapping & part) >= tol.VOTE_SUBSET_RECALL * len(overlapping & full)
+
+
+def test_hom_apply_is_the_projective_map(pinhole):
+    """One homography per point, written out per element: the same points as the matrix products."""
+    from recon.stitch.models import hom_apply, pair_residuals
+
+    rng = np.random.default_rng(3)
+    G = np.eye(3) + 0.05 * rng.normal(size=(50, 3, 3))
+    p = rng.uniform(0, 200, (50, 2))
+    q = np.einsum("mij,mj->mi", G, np.column_stack([p, np.ones(50)]))
+    assert np.allclose(hom_apply(G, p), q[:, :2] / q[:, 2:3], rtol=1e-12, atol=1e-9)
+    Ga, Gb = G[:5], G[5:10]
+    pidx = rng.integers(0, 5, 40)
+    pi, pj = p[:40], p[10:50]
+    r = pair_residuals(Ga, Gb, pidx, pi, pj, np.full(40, 2.0))
+    Hab, Hba = Gb @ np.linalg.inv(Ga), Ga @ np.linalg.inv(Gb)
+    for m in (0, 17, 39):
+        x = Hab[pidx[m]] @ [*pi[m], 1.0]
+        y = Hba[pidx[m]] @ [*pj[m], 1.0]
+        assert np.allclose(r[m], 2 * np.r_[x[:2] / x[2] - pj[m], y[:2] / y[2] - pi[m]], rtol=1e-10, atol=1e-8)

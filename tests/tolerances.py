@@ -52,6 +52,13 @@ CORR_PLANE_PX = 1e-6
 #: overlapping frame pairs through the mosaic (px), pinhole frames / distorted frames undistorted first.
 STITCH_SYNTH_RMS_PX = 0.3
 STITCH_SYNTH_DISTORTED_RMS_PX = 0.5
+#: Cropped against whole-frame feeds of the multi-band blender: grey levels (uint8) of the mosaic, 99.9th
+#: percentile and mean of the absolute difference (only the coarsest band differs, near the crop's edge).
+BLEND_CROP_P999_GREY = 2
+BLEND_CROP_MEAN_GREY = 0.05
+#: The default candidate vote (300 of 1000 descriptors per frame) finds this fraction of the truly overlapping
+#: pairs the full vote finds (65 of 72 on the serpentine fixture).
+VOTE_SUBSET_RECALL = 0.85
 #: OpenCV Stitcher homographies recovered from its cameras vs registering frames to its panorama, on a
 #: similarity-only sequence where its affine model is exact (px, median over frames).
 PEER_RECOVERY_PX = 1.0

@@ -180,8 +180,29 @@ def valid_mask(image: np.ndarray, erode_px: int = 3) -> np.ndarray:
     return m
 
 
-def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, threads: int = 1
-                    ) -> set[tuple[int, int]]:
+def vote_subset(d: np.ndarray, k: int) -> np.ndarray:
+    """At most ``k`` of one frame's descriptors, evenly strided through them, for the candidate vote.
+
+    Parameters
+    ----------
+    d : (n, d) array
+        Descriptors of one frame.
+    k : int
+        Most kept; 0: all.
+
+    Returns
+    -------
+    (min(n, k), d) array
+        A view when strided, ``d`` itself when ``n <= k`` or ``k`` is 0.
+    """
+    n = len(d)
+    if k <= 0 or n <= k:
+        return d
+    return d[np.linspace(0, n - 1, k).round().astype(int)]
+
+
+def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, threads: int = 1,
+                    vote_features: int = 0) -> set[tuple[int, int]]:
     """Frames with most nearest-neighbour votes for each frame (Brown & Lowe), plus sequence successors.
 
     Parameters
@@ -194,6 +215,10 @@ def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, th
         Frames kept per frame.
     threads : int
         Threads querying the trained index (its search draws no random numbers: the same votes).
+    vote_features : int
+        Descriptors per frame in the vote, in the index and as queries (:func:`vote_subset`); 0: all.
+        The vote only ranks frames, so a few hundred per frame rank them as all do, at a fraction of the
+        index's cost (it grows with the total count, and the queries with it).
 
     Returns
     -------
@@ -208,10 +233,11 @@ def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, th
                                         dict(checks=32))
     else:
         matcher = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=48))
-    matcher.add([descs[i] for i in ids])
+    sub = {i: vote_subset(descs[i], vote_features) for i in ids}
+    matcher.add([sub[i] for i in ids])
     matcher.train()
     k = min(5, len(ids))
-    knn = thread_map(lambda i: matcher.knnMatch(descs[i], k=k), ids, threads)
+    knn = thread_map(lambda i: matcher.knnMatch(sub[i], k=k), ids, threads)
     for qi, i in enumerate(ids):
         votes = np.zeros(len(ids))
         for ms in knn[qi]:
@@ -616,7 +642,7 @@ def match_frames(images: list, params: StitchParams | None = None, masks: list |
     fm = FrameMatches(pts, descs, method.norm, [], set(), unregistered, {})
     fm.timings["features_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    cand = sorted(candidate_pairs(descs, method.norm, p.candidates, threads) if descs else set())
+    cand = sorted(candidate_pairs(descs, method.norm, p.candidates, threads, p.vote_features) if descs else set())
     if p.pair_matcher == "flann":  # FLANN's trees draw from OpenCV's RNG: one pair after the other
         found = [None] * len(cand)
     else:

@@ -182,8 +182,18 @@ def hom_apply(G: np.ndarray, p: np.ndarray) -> np.ndarray:
     -------
     (m, 2) float64
     """
-    q = np.einsum("mij,mj->mi", G, np.column_stack([p, np.ones(len(p))]))
-    return q[:, :2] / q[:, 2:3]
+    out = np.empty((len(p), 2))
+    _hom_into(np.asarray(G, np.float64).reshape(-1, 9), np.asarray(p, np.float64), out)
+    return out
+
+
+def _hom_into(g: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """``out = hom_apply(G, p)`` with ``g = G.reshape(-1, 9)``: written out per element, which is several times
+    faster than a batched product of (m, 3, 3) matrices with (m, 3) vectors (the adjustment's inner loop)."""
+    x, y = p[:, 0], p[:, 1]
+    den = g[:, 6] * x + g[:, 7] * y + g[:, 8]
+    np.divide(g[:, 0] * x + g[:, 1] * y + g[:, 2], den, out=out[:, 0])
+    np.divide(g[:, 3] * x + g[:, 4] * y + g[:, 5], den, out=out[:, 1])
 
 
 def pair_residuals(Ga: np.ndarray, Gb: np.ndarray, pidx: np.ndarray, pi: np.ndarray, pj: np.ndarray,
@@ -213,10 +223,16 @@ def pair_residuals(Ga: np.ndarray, Gb: np.ndarray, pidx: np.ndarray, pi: np.ndar
     (m, 4) float64
         px: the first two columns in frame b, the last two in frame a.
     """
-    Hab = Gb @ np.linalg.inv(Ga)
-    Hba = Ga @ np.linalg.inv(Gb)
-    r = np.column_stack([hom_apply(Hab[pidx], pi) - pj, hom_apply(Hba[pidx], pj) - pi])
-    return r if w is None else r * w[:, None]
+    Hab = (Gb @ np.linalg.inv(Ga)).reshape(-1, 9)
+    Hba = (Ga @ np.linalg.inv(Gb)).reshape(-1, 9)
+    r = np.empty((len(pidx), 4))
+    _hom_into(Hab[pidx], pi, r[:, :2])
+    _hom_into(Hba[pidx], pj, r[:, 2:])
+    r[:, :2] -= pj
+    r[:, 2:] -= pi
+    if w is not None:
+        r *= w[:, None]
+    return r
 
 
 def frame_corners(w: int, h: int) -> np.ndarray:

@@ -13,20 +13,24 @@ class StitchParams:
     """Feature method (see :func:`recon.features.available_methods`); SIFT with a low contrast threshold
     by default: capsule frames are dark and vignetted (the best method of ``recon features`` on rendered
     open-scene NanEye frames)."""
-    max_features: int = 1500
-    """Keep at most this many features per frame (strongest first, spread by ``feature_cells``)."""
+    max_features: int = 1000
+    """Keep at most this many features per frame (strongest first, spread by ``feature_cells``); pair
+    matching costs the square of it. Measurements: bench/results/stitch_speed.md"""
     feature_cells: int = 0
     """The feature cap keeps the strongest of every cell of a ``feature_cells`` square grid first
     (:func:`recon.features.strongest_spread`); 0: the globally strongest."""
-    feature_max_side: int = 540
+    feature_max_side: int = 400
     """Features are detected on frames shrunk to this longer side (px; positions scaled back, every later
     step works at full size); 0: at full size. OpenCV's SIFT doubles its input, so on the 720 and 1280 px
-    presets this mostly drops the costliest, finest octave (NanEye's 250 px frames are not shrunk).
+    presets this mostly drops the costliest, finest octaves (NanEye's 250 px frames are not shrunk).
     Measurements: bench/results/stitch_speed.md"""
     min_features: int = 30
     """Frames with fewer features are left out ("no texture")."""
     candidates: int = 6
     """Candidate frames per frame (most nearest-neighbour votes)."""
+    vote_features: int = 300
+    """Descriptors per frame that take part in the candidate vote (evenly strided through the frame's;
+    0: all of them): the vote only ranks frames, and its index grows with the total count."""
     pair_matcher: str = "exact"
     """Descriptor matching of a candidate pair: ``exact`` nearest neighbours (one matrix product of the two
     frames' descriptors for SIFT's integer-valued ones, else ``cv2.BFMatcher``) or ``flann`` (approximate
@@ -44,7 +48,7 @@ class StitchParams:
     """Brown-Lowe pair check: inliers > alpha + beta * matches."""
     beta: float = 0.3
     """See ``alpha``."""
-    max_matches_per_pair: int = 120
+    max_matches_per_pair: int = 60
     """Inlier matches per pair kept for bundle adjustment (subset spread over the frame, ``match_cells``)."""
     match_cells: int = 0
     """Kept matches are spread over a ``match_cells x match_cells`` grid (round robin over the cells) so
@@ -60,8 +64,9 @@ class StitchParams:
     loop_rounds: int = 1
     """Rounds of loop-pair search after the adjustment: every untested pair of registered frames whose
     adjusted maps overlap by at least ``loop_min_overlap`` is matched, checked and added; re-adjust."""
-    loop_min_overlap: float = 0.5
-    """Predicted overlap fraction (of frame a's area inside frame b) for a loop pair to be tried, (0, 1]."""
+    loop_min_overlap: float = 0.7
+    """Predicted overlap fraction (of frame a's area inside frame b) for a loop pair to be tried, (0, 1]
+    (0.5 tries 5-20 times as many pairs for a mosaic within 1 % of this one's error: stitch_speed.md)."""
     loop_holdout: bool = False
     """Keep the loop pairs only when a mosaic adjusted with half of them predicts the other half better
     (by ``loop_holdout_gain``) than the mosaic without them (held-out transfer error); otherwise the
