@@ -46,6 +46,9 @@ WARMUP = 3  # frames before timing: kernel compilation and the first frozen-func
 #: Issue 9 targets.
 TARGET_OVERHEAD = 1.10  # simgi / bare mi.render, CPU time
 TARGET_FPS_PRESET = "naneye"  # preview rendering faster than this camera's frame rate on the machine's cores
+#: The default scene's samples per pixel (scenes/stomach.toml render.spp): the preview a user renders, so the
+#: preview targets are judged there; the rows at ``--spp`` (4) show how the per-pixel costs weigh at fewer samples.
+SCENE_SPP = load_scene(REPO / "scenes" / "stomach.toml").render.spp
 
 
 def _timed(fn, i: int) -> tuple[float, float]:
@@ -66,9 +69,9 @@ def _interleaved(fns: dict, n: int, warmup: int = WARMUP) -> dict:
     return {k: tuple(np.median(np.array(v), axis=0)) for k, v in acc.items()}
 
 
-def _cfg(preset: str, quality: str, a, extra=()):
+def _cfg(preset: str, quality: str, a, extra=(), spp: int | None = None):
     return load_scene(REPO / "scenes" / "stomach.toml",
-                      [f"camera.preset={preset}", "peristalsis.enabled=false", f"render.spp={a.spp}",
+                      [f"camera.preset={preset}", "peristalsis.enabled=false", f"render.spp={spp or a.spp}",
                        f"render.quality={quality}", f"render.max_depth={a.max_depth}",
                        "material.texture_px_per_mm=4.0", *extra])
 
@@ -86,11 +89,13 @@ def target(name: str, measured: str, met: bool | None, note: str = "", value: fl
 
 def _time_presets(a) -> tuple[list, str, int]:
     rows, variant, faces = [], "?", 0
+    settings = [(q, spp) for q in a.qualities.split(",")
+                for spp in ([a.spp] if q != "preview" else [int(v) for v in a.preview_spp.split(",")])]
     for preset in a.presets.split(","):
-        for quality in a.qualities.split(","):
+        for quality, spp in settings:
             prod = quality != "preview"
             warmup, n = (1, a.production_frames) if prod else (WARMUP, a.frames)
-            seq = Sequence.from_config(_cfg(preset, quality, a), frames=warmup + n)
+            seq = Sequence.from_config(_cfg(preset, quality, a, spp=spp), frames=warmup + n)
             r = Renderer(seq)
             variant = r.variant
             sc = r.view.scene
@@ -107,9 +112,10 @@ def _time_presets(a) -> tuple[list, str, int]:
             t["backend"] = tuple(np.subtract(t["simgi"], t["sensor"]))
             faces = len(seq.anatomy.render_faces)
             cam = seq.camera
-            rows.append((preset, f"{cam.width}x{cam.height}", quality, t, cam.fps, n))
-            print(f"# {preset} {quality}: simgi {t['simgi'][0] * 1e3:.1f} ms wall / {t['simgi'][1] * 1e3:.1f} ms cpu,"
-                  f" bare {t['bare'][0] * 1e3:.1f} / {t['bare'][1] * 1e3:.1f}", file=sys.stderr)
+            rows.append((preset, f"{cam.width}x{cam.height}", quality, t, cam.fps, spp))
+            print(f"# {preset} {quality} {spp} spp: simgi {t['simgi'][0] * 1e3:.1f} ms wall / "
+                  f"{t['simgi'][1] * 1e3:.1f} ms cpu, bare {t['bare'][0] * 1e3:.1f} / {t['bare'][1] * 1e3:.1f}",
+                  file=sys.stderr)
     return rows, variant, faces
 
 
@@ -194,7 +200,9 @@ def _variants(a) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--spp", type=int, default=4, help="spp of the production rows, the breakdown and the rest")
+    ap.add_argument("--preview-spp", default=f"4,{SCENE_SPP}",
+                    help=f"spp of the preview rows, comma-separated ({SCENE_SPP}: the scene's own, the target's)")
     ap.add_argument("--frames", type=int, default=5, help="timed preview frames per configuration (median)")
     ap.add_argument("--production-frames", type=int, default=2, help="timed production frames (seconds each)")
     ap.add_argument("--presets", default="naneye,voyager,potensic")
@@ -209,16 +217,17 @@ def main(argv=None) -> int:
     import os
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"## Rendering ({variant}, {a.spp} spp, stomach {faces} faces, production max_depth {a.max_depth}, "
+    print(f"## Rendering ({variant}, preview at {a.preview_spp} spp, production at {a.spp} spp, stomach {faces} "
+          f"faces, production max_depth {a.max_depth}, "
           f"median of {a.frames} preview" + (f" / {a.production_frames} production" if "production" in a.qualities
                                               else "") + f" frames, {cores} cores)\n")
-    print("| preset | size | quality | simgi ms/frame wall (cpu) | bare mi.render ms/frame wall (cpu) | "
+    print("| preset | size | quality | spp | simgi ms/frame wall (cpu) | bare mi.render ms/frame wall (cpu) | "
           "ratio wall (cpu) | backend / sensor+mask ms cpu | auto-exposure ms cpu | fps simgi (wall) | "
           "fps at 1 core (1/cpu) | camera fps |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for p, size, q, t, fps, _n in rows:
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for p, size, q, t, fps, spp in rows:
         (sw, sc_), (bw, bc) = t["simgi"], t["bare"]
-        print(f"| {p} | {size} | {q} | {sw * 1e3:.1f} ({sc_ * 1e3:.1f}) | {bw * 1e3:.1f} ({bc * 1e3:.1f}) | "
+        print(f"| {p} | {size} | {q} | {spp} | {sw * 1e3:.1f} ({sc_ * 1e3:.1f}) | {bw * 1e3:.1f} ({bc * 1e3:.1f}) | "
               f"{sw / bw:.2f} ({sc_ / bc:.2f}) | {t['backend'][1] * 1e3:.1f} / {t['sensor'][1] * 1e3:.1f} | "
               f"{t['auto-exposure'][1] * 1e3:.1f} | {1 / sw:.1f} | {1 / sc_:.1f} | {fps:g} |")
     print("\nsimgi = radiance pass (lens rays, LED integrator, one LED per sample) + exact pixel-centre GT pass "
@@ -232,13 +241,14 @@ def main(argv=None) -> int:
           "250x250x3); backend = simgi - sensor+mask. auto-exposure = `simgi.exposure.auto_exposure` on the same "
           "output (`camera.auto_exposure`, on in the default scene since 2026-12-22: part of simgi's time and of "
           "the backend column).")
-    for p, _size, q, t, fps, _n in rows:
+    for p, _size, q, t, fps, spp in rows:
         (sw, sc_), (bw, bc) = t["simgi"], t["bare"]
-        target(f"overhead over bare mi.render <= {100 * (TARGET_OVERHEAD - 1):.0f} % ({p} {q})",
+        label = f"{p} {q}" if spp == SCENE_SPP or q != "preview" else f"{p} {q}, {spp} spp"
+        target(f"overhead over bare mi.render <= {100 * (TARGET_OVERHEAD - 1):.0f} % ({label})",
                f"{100 * (sc_ / bc - 1):+.0f} % cpu ({100 * (sw / bw - 1):+.0f} % wall)", sc_ / bc <= TARGET_OVERHEAD,
                f"backend {t['backend'][1] * 1e3:.1f} ms + sensor/mask {t['sensor'][1] * 1e3:.1f} ms vs bare "
                f"{bc * 1e3:.1f} ms cpu", value=sc_ / bc, limit=TARGET_OVERHEAD)
-        if p == TARGET_FPS_PRESET and q == "preview":
+        if p == TARGET_FPS_PRESET and q == "preview" and spp == SCENE_SPP:
             target(f"{p} preview rendering faster than the camera ({fps:g} fps) on {cores} cores",
                    f"{1 / sw:.1f} fps wall ({1 / sc_:.1f} fps per core from cpu time)", 1 / sw >= fps,
                    "wall time on the shared machine; see the load average in the header", value=1 / sw, limit=fps,

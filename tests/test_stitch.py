@@ -326,9 +326,8 @@ def test_threads_give_the_same_mosaic(pinhole):
 def test_blending_feeds_only_each_frames_region(pinhole, stitched):
     """The blender is fed each frame's own region plus the margin its bands reach: the mosaic it gives is
     that of feeding every whole warped frame (computed here with the same seams and OpenCV's blender)."""
-    from recon.stitch.blend import blend_mosaic, feed_margin_px
+    from recon.stitch.blend import blend_mosaic, feed_margin_px, seams
     from recon.stitch.match import valid_mask
-    from recon.stitch.models import frame_corners
 
     reg = stitched.registered
     imgs = [pinhole.images[f] for f in reg]
@@ -337,22 +336,11 @@ def test_blending_feeds_only_each_frames_region(pinhole, stitched):
     W, H = stitched.metrics["mosaic_size"]
     bands = 5
     out, out_mask = blend_mosaic(imgs, masks, Hs, (W, H), bands)
-    # the reference: the same maximum-distance seams, every frame fed over its whole warped box
-    best, owner, boxes = np.zeros((H, W), np.float32), np.full((H, W), -1), []
-    for k, (im, m, Hk) in enumerate(zip(imgs, masks, Hs, strict=True)):
-        c = cv2.perspectiveTransform(frame_corners(*im.shape[1::-1]).reshape(-1, 1, 2), Hk).reshape(-1, 2)
-        x0, y0 = np.maximum(np.floor(c.min(0)).astype(int), 0)
-        x1, y1 = np.minimum(np.ceil(c.max(0)).astype(int) + 1, [W, H])
-        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], float) @ Hk
-        dist = (cv2.distanceTransform((m > 0).astype(np.uint8), cv2.DIST_L2, 3) + 1e-3) * (m > 0)
-        dw = cv2.warpPerspective(dist, T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
-        sub = best[y0:y1, x0:x1]
-        upd = dw > sub
-        sub[upd] = dw[upd]
-        owner[y0:y1, x0:x1][upd] = k
-        boxes.append((x0, y0, x1, y1, T))
+    # the reference: the same seams, every frame fed over its whole warped box
+    owner, boxes = seams(imgs, masks, Hs, (W, H))
     bl = cv2.detail_MultiBandBlender(0, bands)
     bl.prepare((0, 0, W, H))
+    assert all(b is not None for b in boxes) and set(np.unique(owner)) <= set(range(-1, len(imgs)))
     for k, (x0, y0, x1, y1, T) in enumerate(boxes):
         seam = (owner[y0:y1, x0:x1] == k).astype(np.uint8) * 255
         if seam.any():

@@ -240,8 +240,8 @@ def _paper_sweeps(E: np.ndarray, m: np.ndarray, a: float, b: float, c: float, Z:
     Each sweep is ``p, q = _gradients(Z)``, ``N = sqrt(1 + p^2 + q^2)``, ``A = c - p a - q b``, ``R = A / N``
     where lit (``A > 0``, else 0), ``df = (a + b) / N + A (p + q) / N^3`` where lit, ``Z += -(E - R) df /
     (df^2 + damping)`` inside the mask, written in place into six buffers in the same order of operations
-    (the same heights bit for bit, which matters: the scheme amplifies rounding differences; about 1.4x
-    faster than the array expressions).
+    (the same heights bit for bit, which matters: the scheme amplifies rounding differences; no temporaries,
+    so faster: bench_sfs.py times it).
     """
     Z = np.array(Z, np.float64)
     p, q, N, A, t, u = (np.empty_like(Z) for _ in range(6))

@@ -37,6 +37,56 @@ def feed_margin_px(bands: int) -> int:
     return 2 ** (max(int(bands), 0) + 1)
 
 
+def seams(images: list, masks: list, homographies: list, size: tuple[int, int]
+          ) -> tuple[np.ndarray, list[tuple | None]]:
+    """Which frame each mosaic pixel comes from: the one whose warped distance to its own border is largest.
+
+    Parameters
+    ----------
+    images : list of (h, w, 3) uint8
+        Undistorted frames.
+    masks : list of (h, w) uint8
+        Valid-pixel masks of the frames.
+    homographies : list of (3, 3) float
+        Frame pixels -> mosaic pixels.
+    size : (int, int)
+        (width, height) of the mosaic (px).
+
+    Returns
+    -------
+    owner : (height, width) int32
+        Index of the frame owning each mosaic pixel, -1 where none covers it.
+    boxes : list of (x0, y0, x1, y1, T) or None
+        Per frame its bounding box in the mosaic (px, end exclusive) and ``T`` (3, 3), frame pixels -> box
+        pixels; None for a frame outside the mosaic.
+    """
+    W, H = size
+    best = np.zeros((H, W), np.float32)
+    owner = np.full((H, W), -1, np.int32)
+    rois = []
+    last_mask, dist = None, None
+    for k, (im, m, Hk) in enumerate(zip(images, masks, homographies, strict=True)):
+        h, w = im.shape[:2]
+        c = cv2.perspectiveTransform(frame_corners(w, h).reshape(-1, 1, 2), Hk).reshape(-1, 2)
+        x0, y0 = np.maximum(np.floor(c.min(0)).astype(int), 0)
+        x1, y1 = np.minimum(np.ceil(c.max(0)).astype(int) + 1, [W, H])
+        if x1 <= x0 or y1 <= y0:
+            rois.append(None)
+            continue
+        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], np.float64) @ Hk
+        if last_mask is None or not np.array_equal(m, last_mask):  # undistorted frames share one mask
+            valid = m > 0
+            dist = (cv2.distanceTransform(valid.astype(np.uint8), cv2.DIST_L2, 3) + 1e-3) * valid
+            last_mask = m
+        dw = cv2.warpPerspective(dist, T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        sub = best[y0:y1, x0:x1]
+        upd = dw > sub
+        sub[upd] = dw[upd]
+        owner[y0:y1, x0:x1][upd] = k
+        rois.append((x0, y0, x1, y1, T))
+    return owner, rois
+
+
 def blend_mosaic(images: list, masks: list, homographies: list, size: tuple[int, int], bands: int = 5
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Warp frames into the mosaic and blend them with ``cv2.detail_MultiBandBlender``.
@@ -65,29 +115,7 @@ def blend_mosaic(images: list, masks: list, homographies: list, size: tuple[int,
         255 where a frame covers the mosaic.
     """
     W, H = size
-    best = np.zeros((H, W), np.float32)
-    owner = np.full((H, W), -1, np.int32)
-    rois = []
-    last_mask, dist = None, None
-    for k, (im, m, Hk) in enumerate(zip(images, masks, homographies, strict=True)):
-        h, w = im.shape[:2]
-        c = cv2.perspectiveTransform(frame_corners(w, h).reshape(-1, 1, 2), Hk).reshape(-1, 2)
-        x0, y0 = np.maximum(np.floor(c.min(0)).astype(int), 0)
-        x1, y1 = np.minimum(np.ceil(c.max(0)).astype(int) + 1, [W, H])
-        if x1 <= x0 or y1 <= y0:
-            rois.append(None)
-            continue
-        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], np.float64) @ Hk
-        if last_mask is None or not np.array_equal(m, last_mask):  # undistorted frames share one mask
-            valid = m > 0
-            dist = (cv2.distanceTransform(valid.astype(np.uint8), cv2.DIST_L2, 3) + 1e-3) * valid
-            last_mask = m
-        dw = cv2.warpPerspective(dist, T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
-        sub = best[y0:y1, x0:x1]
-        upd = dw > sub
-        sub[upd] = dw[upd]
-        owner[y0:y1, x0:x1][upd] = k
-        rois.append((x0, y0, x1, y1, T))
+    owner, rois = seams(images, masks, homographies, size)
     blender = cv2.detail_MultiBandBlender(0, bands)
     blender.prepare((0, 0, W, H))
     margin = feed_margin_px(bands)
