@@ -351,3 +351,17 @@ def test_near_light_depth_of_a_frame_does_not_depend_on_its_group(tmp_path):
     fresh = ex._run_near_light_reusing_depth(ds, [0, 1], oracle, tmp_path / "g2f", (tmp_path / "g12" / "depth", 3),
                                              quiet=True)
     assert "depth_from" not in fresh
+
+
+def test_default_workers_one_per_core_at_most_one_per_job(monkeypatch):
+    """recon validate's default worker count: the usable cores, capped at the (camera, repeat) jobs."""
+    import os
+
+    from recon.validate.experiments import default_workers
+    from recon.validate.plan import Plan
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert default_workers(Plan(cameras=("naneye",), repeats=1)) == 1
+    assert default_workers(Plan(cameras=("naneye", "voyager"), repeats=3)) == 2
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(16)), raising=False)
+    assert default_workers(Plan(cameras=("naneye", "voyager", "potensic"), repeats=3)) == 9

@@ -68,7 +68,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames per stress sequence (default 10 with "
                    "--quick, else 44)")
     p.add_argument("--stress-only", action="store_true", help="run only the stress sweep (with --stress)")
-    p.add_argument("--workers", type=positive_int, default=1, help="worker processes over (camera, repeat) jobs")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="worker processes over (camera, repeat) jobs (default: one per usable core, at most one "
+                   "per job; 1: in this process)")
     p.add_argument("--merge", nargs="+", default=None, metavar="REPORT", help="join finished reports (e.g. one "
                    "camera per machine) into -o REPORT: no run, the tables and plots of all their records")
     p.add_argument("--cache", default=None, metavar="DIR", help="cache of rendered sequences (default "
@@ -104,15 +106,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from recon.validate.cache import default_cache_dir
-    from recon.validate.experiments import PARTIAL_NAME, run_plan, stage_seconds, summarise
+    from recon.validate.experiments import PARTIAL_NAME, default_workers, run_plan, stage_seconds, summarise
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
     if args.merge:
         return _merge(args)
     plan = plan_from_args(args)
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers {args.workers}: expected a value >= 1")
+    workers = args.workers or default_workers(plan)
     if args.stress_only and not args.stress:
         raise UserError("--stress-only needs --stress peristalsis")
     amps = _floats(args.amplitudes, "--amplitudes")
@@ -125,10 +128,13 @@ def _run(args: argparse.Namespace) -> int:
     overlays: list[str] = []
     t0 = time.perf_counter()
     if not args.stress_only:
-        records = run_plan(plan, cache, work, args.workers, quiet=args.quiet, overlay_dir=out)
+        if not args.quiet:
+            print(f"[validate] {len(plan.cameras) * plan.repeats} (camera, repeat) job(s) on {workers} worker "
+                  f"process(es)", flush=True)
+        records = run_plan(plan, cache, work, workers, quiet=args.quiet, overlay_dir=out)
         summary = summarise(records)
         overlays = [r["png"] for r in records if r.get("experiment") == "overlay" and r.get("png")]
-        timings["experiments (render + reconstruct + score)"] = time.perf_counter() - t0
+        timings[f"experiments (render + reconstruct + score; {workers} worker process(es))"] = time.perf_counter() - t0
         timings["of which rendering"] = sum(r["seconds"] for r in records if r.get("experiment") == "render")
         for k, v in stage_seconds(records).items():
             timings[f"{k}, summed over the jobs"] = v

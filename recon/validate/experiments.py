@@ -210,6 +210,32 @@ def load_finished(path: Path, fingerprint: dict) -> list[dict]:
     return list(data.get("records", []))
 
 
+def default_workers(plan: Plan) -> int:
+    """Worker processes of a validation by default: one per usable core, at most one per (camera, repeat) job.
+
+    A job is mostly single-threaded (deterministic SfM runs on one thread, SfS and scoring are NumPy), so
+    jobs side by side use the cores a lone job leaves idle; the records are the same as from one process.
+    Measured: bench/results/validate_workers.md.
+
+    Parameters
+    ----------
+    plan : Plan
+        The run's plan (its cameras and repeats make the jobs).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, len(plan.cameras) * plan.repeats))
+
+
 def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: int = 1, quiet: bool = True,
              overlay_dir: str | Path | None = None) -> list[dict]:
     """Run every (camera, repeat) job, in ``workers`` processes; returns all records (see :func:`run_job`)."""
