@@ -334,3 +334,19 @@ def test_run_options_of_near_light_photometry_reach_the_config():
     assert default.noise_model and default.depth_bound is None
     cfg = config_from_args(p.parse_args(["ds", "-o", "out", "--no-noise-model", "--depth-bound", "1.5"]), 10)
     assert not cfg.noise_model and cfg.depth_bound == 1.5
+
+
+def test_surface_distance_is_trimeshs_exact_closest_point_distance():
+    """The scoring's point-to-surface distance (VTK's cell locator) equals trimesh's exact closest-point
+    distance, for points inside, outside and on a sphere mesh and far from it."""
+    from recon.evaluate import surface_distance
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    P = d * rng.uniform(0.0, 30.0, (3000, 1))
+    _, want, _ = trimesh.proximity.closest_point(mesh, P)
+    got = surface_distance(mesh, P)
+    assert got.shape == (3000,) and np.allclose(got, want, rtol=0, atol=tol.SURFACE_DISTANCE_MM)
+    assert surface_distance(mesh, np.zeros((0, 3))).shape == (0,)

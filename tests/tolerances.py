@@ -141,3 +141,6 @@ SFS_DARK_SIGNAL_BIAS = 0.05
 #: Internal diffuse reflectance of a dielectric film, against the closed form 1 - (1 - F_dr,ext) / n^2 with the
 #: external one from its own quadrature (absolute).
 FILM_DIFFUSE_REFLECTANCE_ATOL = 1e-4
+#: recon.evaluate.surface_distance (VTK's cell locator) against trimesh's exact closest points, mm (their rounding
+#: differs by about 1e-8 mm on a 10 mm sphere).
+SURFACE_DISTANCE_MM = 1e-6

@@ -146,10 +146,8 @@ def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: st
     -------
     ``"pyvista"`` or ``"matplotlib"``: which renderer drew it.
     """
-    import trimesh
-
     import simgi.dataset
-    from recon.evaluate import read_ply_points, transform
+    from recon.evaluate import read_ply_points, surface_distance, transform
 
     ds = simgi.dataset.open(ds_dir, verify_checksums=False)
     meta = json.loads((Path(run_dir) / "run.json").read_text())
@@ -158,7 +156,7 @@ def overlay_png(ds_dir: str | Path, run_dir: str | Path, T: np.ndarray, path: st
     rng = np.random.default_rng(0)
     if len(P) > max_points:
         P = P[rng.choice(len(P), max_points, replace=False)]
-    _, d, _ = trimesh.proximity.closest_point(mesh, P)
+    d = surface_distance(mesh, P)
     # crop the mesh to the reconstructed region (plus a margin) so the view is of what was seen
     lo, hi = P.min(0) - 10, P.max(0) + 10
     keep = np.all((mesh.triangles_center >= lo) & (mesh.triangles_center <= hi), axis=1)

@@ -141,10 +141,8 @@ def _frame_medians(ds_dir: Path, run_dir: Path, frames: list[int], T, n_sample: 
                    max_depth_mm: float = RunConfig.max_depth_mm) -> list[float]:
     """Per frame: median distance of its aligned points to the true mesh at the group's first frame, as a
     fraction of the frame's mean true depth."""
-    import trimesh
-
     import simgi.dataset
-    from recon.evaluate import read_depth_png, transform
+    from recon.evaluate import read_depth_png, surface_distance, transform
     from recon.fusion import backproject
 
     if T is None:
@@ -162,7 +160,7 @@ def _frame_medians(ds_dir: Path, run_dir: Path, frames: list[int], T, n_sample: 
             out.append(float("inf"))
             continue
         P = P[rng.choice(len(P), min(n_sample, len(P)), replace=False)]
-        _, d, _ = trimesh.proximity.closest_point(mesh, transform(P, np.asarray(T)))
+        d = surface_distance(mesh, transform(P, np.asarray(T)))
         gt = ds[i].depth
         out.append(float(np.median(d)) / float(gt[gt > 0].mean()))
     return out
