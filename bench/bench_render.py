@@ -19,7 +19,10 @@ where a GPU is usable, and the per-frame cost of a deforming mesh (vertex update
 Prints markdown; targets (issue 9) as ``<!-- target {json} -->`` lines that ``bench/run.py`` collects into
 its summary table.
 
-Usage: ``.venv/bin/python bench/bench_render.py [--spp 4] [--frames 5] [--production-frames 2]
+Preview is timed at 4 spp and at the default scene's own spp (16, ``--preview-spp``; the preview targets are judged
+there), production at ``--spp``.
+
+Usage: ``.venv/bin/python bench/bench_render.py [--spp 4] [--preview-spp 4,16] [--frames 5] [--production-frames 2]
 [--presets naneye,voyager] [--qualities preview] [--no-scalar] [--no-deform] [--no-breakdown]``
 """
 

@@ -190,9 +190,9 @@ def surface_sample(mesh: trimesh.Trimesh, spacing_mm: float = 0.25, rng=0, max_p
 def surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Distance of every point to its exact closest point on a triangle mesh (VTK's cell locator, via pyvista).
 
-    The same distances as ``trimesh.proximity.closest_point`` (to rounding, about 1e-8 mm) about 8x faster:
-    the locator's search and the point-triangle projection run in C++ rather than per point in Python, and
-    the scoring of a validation calls this for every map and mesh it scores.
+    The same distances as ``trimesh.proximity.closest_point`` (to rounding), faster: the locator's search and
+    the point-triangle projection run in C++ rather than per point in Python, and the scoring of a validation
+    calls this for every map and mesh it scores (bench/compare_scoring_speed.py).
 
     Parameters
     ----------

@@ -193,7 +193,7 @@ def vote_subset(d: np.ndarray, k: int) -> np.ndarray:
     Returns
     -------
     (min(n, k), d) array
-        A view when strided, ``d`` itself when ``n <= k`` or ``k`` is 0.
+        A copy when strided, ``d`` itself when ``n <= k`` or ``k`` is 0.
     """
     n = len(d)
     if k <= 0 or n <= k:
@@ -217,8 +217,8 @@ def candidate_pairs(descs: dict[int, np.ndarray], norm: int, candidates: int, th
         Threads querying the trained index (its search draws no random numbers: the same votes).
     vote_features : int
         Descriptors per frame in the vote, in the index and as queries (:func:`vote_subset`); 0: all.
-        The vote only ranks frames, so a few hundred per frame rank them as all do, at a fraction of the
-        index's cost (it grows with the total count, and the queries with it).
+        The vote only ranks frames, so a few hundred per frame rank them nearly as all do (the loop pairs
+        find the overlaps it misses), at a fraction of the cost of an index that grows with the total count.
 
     Returns
     -------

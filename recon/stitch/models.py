@@ -188,8 +188,8 @@ def hom_apply(G: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def _hom_into(g: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """``out = hom_apply(G, p)`` with ``g = G.reshape(-1, 9)``: written out per element, which is several times
-    faster than a batched product of (m, 3, 3) matrices with (m, 3) vectors (the adjustment's inner loop)."""
+    """``out = hom_apply(G, p)`` with ``g = G.reshape(-1, 9)``, written out per element: no homogeneous (m, 3)
+    copy and no batched (m, 3, 3) product, which cost more than the arithmetic in the adjustment's inner loop."""
     x, y = p[:, 0], p[:, 1]
     den = g[:, 6] * x + g[:, 7] * y + g[:, 8]
     np.divide(g[:, 0] * x + g[:, 1] * y + g[:, 2], den, out=out[:, 0])
