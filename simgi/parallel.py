@@ -106,6 +106,14 @@ _CACHE: collections.OrderedDict[Hashable, Any] = collections.OrderedDict()
 _CACHE_LOCK = threading.RLock()
 
 
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS has one, else the CPU count), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def process_cache(key: Hashable, factory: Callable[[], Any], *, maxsize: int = 2) -> Any:
     """The object built by ``factory()`` for ``key``, built at most once per process while cached.
 

@@ -378,7 +378,7 @@ def test_vote_subset_and_a_smaller_vote_keep_the_neighbours(pinhole, matched):
     assert len(overlapping & part) >= tol.VOTE_SUBSET_RECALL * len(overlapping & full)
 
 
-def test_hom_apply_is_the_projective_map(pinhole):
+def test_hom_apply_is_the_projective_map():
     """One homography per point, written out per element: the same points as the matrix products."""
     from recon.stitch.models import hom_apply, pair_residuals
 

@@ -106,7 +106,14 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from recon.validate.cache import default_cache_dir
-    from recon.validate.experiments import PARTIAL_NAME, default_workers, run_plan, stage_seconds, summarise
+    from recon.validate.experiments import (
+        PARTIAL_NAME,
+        default_workers,
+        job_count,
+        run_plan,
+        stage_seconds,
+        summarise,
+    )
     from recon.validate.report import summary_table, write_report
     from simgi.errors import UserError
 
@@ -129,7 +136,7 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if not args.stress_only:
         if not args.quiet:
-            print(f"[validate] {len(plan.cameras) * plan.repeats} (camera, repeat) job(s) on {workers} worker "
+            print(f"[validate] {job_count(plan)} (camera, repeat) job(s) on {workers} worker "
                   f"process(es)", flush=True)
         records = run_plan(plan, cache, work, workers, quiet=args.quiet, overlay_dir=out)
         summary = summarise(records)

@@ -227,13 +227,14 @@ def default_workers(plan: Plan) -> int:
     int
         At least 1.
     """
-    import os
+    from simgi.parallel import usable_cores
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, len(plan.cameras) * plan.repeats))
+    return max(1, min(usable_cores(), job_count(plan)))
+
+
+def job_count(plan: Plan) -> int:
+    """The (camera, repeat) jobs of a plan, one per camera and repeat."""
+    return len(plan.cameras) * plan.repeats
 
 
 def run_plan(plan: Plan, cache_dir: str | Path, work_dir: str | Path, workers: int = 1, quiet: bool = True,

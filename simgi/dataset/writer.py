@@ -42,7 +42,6 @@ import functools
 import hashlib
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -354,11 +353,9 @@ def _factories_token(sequence_factory, renderer_factory) -> str:
 
 
 def _local_threads(workers: int) -> int:
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, workers))
+    from simgi.parallel import usable_cores
+
+    return max(1, usable_cores() // max(1, workers))
 
 
 def render_dataset(cfg, out: str | Path, *, frames: int | None = None, resume: bool = False,
